@@ -1,0 +1,245 @@
+"""Input checks shared by every public entry point.
+
+Every public function validates through here so that bad input gets the
+same kind of message everywhere: a ``ValueError`` naming the argument, what
+was wrong and what was expected. Validators never modify their input; they
+return new arrays.
+"""
+
+from __future__ import annotations
+
+import numbers
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "as_points",
+    "as_point_pairs",
+    "as_matrix",
+    "check_threshold",
+    "check_int",
+    "check_fraction",
+    "make_rng",
+    "NoModelFoundError",
+]
+
+
+class NoModelFoundError(ValueError):
+    """Raised when the data admit no model (all samples degenerate, no inliers)."""
+
+
+def _describe(x: Any) -> str:
+    shape = getattr(x, "shape", None)
+    dtype = getattr(x, "dtype", None)
+    if shape is not None:
+        return f"array of shape {shape} and dtype {dtype}"
+    return f"{type(x).__name__}"
+
+
+def _to_float_array(x: Any, name: str) -> np.ndarray:
+    """Convert to a float64 ndarray (a copy), rejecting non-numeric input."""
+    if x is None:
+        raise ValueError(f"{name} must be an array of numbers, got None.")
+    try:
+        arr = np.asarray(x)
+    except Exception as exc:  # ragged lists and the like
+        raise ValueError(f"{name} must be a rectangular array of numbers: {exc}") from None
+    if arr.dtype == object or not (
+        np.issubdtype(arr.dtype, np.number) or arr.dtype == bool
+    ):
+        raise ValueError(
+            f"{name} must hold real numbers, got {_describe(arr)}."
+        )
+    if np.issubdtype(arr.dtype, np.complexfloating):
+        raise ValueError(f"{name} must hold real numbers, got complex values.")
+    out = np.array(arr, dtype=np.float64, copy=True)
+    return out
+
+
+def _check_finite(arr: np.ndarray, name: str) -> None:
+    if not np.all(np.isfinite(arr)):
+        bad = int(np.count_nonzero(~np.isfinite(arr)))
+        raise ValueError(
+            f"{name} contains {bad} NaN or infinite value(s); all values must be finite."
+        )
+
+
+def as_points(
+    x: Any,
+    name: str = "X",
+    *,
+    dim: int | None = None,
+    min_dim: int = 1,
+    min_points: int = 1,
+) -> np.ndarray:
+    """Validate a point set and return it as a new ``(N, d)`` float64 array.
+
+    Accepts lists, integer and float arrays, and OpenCV's ``(N, 1, d)``
+    layout.
+
+    Parameters
+    ----------
+    x : array-like
+        The points.
+    name : str
+        Argument name used in error messages.
+    dim : int, optional
+        Required number of coordinates per point.
+    min_dim : int
+        Smallest number of coordinates accepted when ``dim`` is None.
+    min_points : int
+        Smallest number of points accepted.
+
+    Returns
+    -------
+    ndarray of shape (N, d)
+    """
+    arr = _to_float_array(x, name)
+    if arr.ndim == 3 and arr.shape[1] == 1:
+        arr = arr[:, 0, :]
+    if arr.ndim != 2:
+        expected = f"(N, {dim})" if dim is not None else "(N, d)"
+        raise ValueError(
+            f"{name} must be a 2-D array of shape {expected} (or OpenCV's (N, 1, d)), "
+            f"got {arr.ndim}-D array of shape {arr.shape}."
+        )
+    if dim is not None and arr.shape[1] != dim:
+        raise ValueError(
+            f"{name} must have {dim} coordinates per point (shape (N, {dim})), "
+            f"got shape {arr.shape}."
+        )
+    if arr.shape[1] < min_dim:
+        raise ValueError(
+            f"{name} must have at least {min_dim} coordinate(s) per point, got shape {arr.shape}."
+        )
+    if arr.shape[0] < min_points:
+        raise ValueError(
+            f"{name} needs at least {min_points} point(s), got {arr.shape[0]}."
+        )
+    _check_finite(arr, name)
+    return arr
+
+
+def as_point_pairs(
+    src: Any,
+    dst: Any,
+    *,
+    dim: int = 2,
+    min_points: int = 1,
+    names: tuple[str, str] = ("src", "dst"),
+) -> tuple[np.ndarray, np.ndarray]:
+    """Validate two corresponding point sets of equal length.
+
+    Returns
+    -------
+    src, dst : ndarray of shape (N, dim)
+    """
+    a = as_points(src, names[0], dim=dim, min_points=0)
+    b = as_points(dst, names[1], dim=dim, min_points=0)
+    if a.shape[0] != b.shape[0]:
+        raise ValueError(
+            f"{names[0]} and {names[1]} must hold the same number of points, "
+            f"got {a.shape[0]} and {b.shape[0]}."
+        )
+    if a.shape[0] < min_points:
+        raise ValueError(
+            f"at least {min_points} correspondences are needed, got {a.shape[0]}."
+        )
+    return a, b
+
+
+def as_matrix(A: Any, name: str = "A", *, square: bool = False) -> Any:
+    """Validate an affinity matrix (dense or scipy.sparse).
+
+    Dense input is returned as a float32 or float64 ndarray (float32 is kept
+    as float32, integer and boolean input become float64); sparse input is
+    returned in CSR form.
+    """
+    try:
+        import scipy.sparse as sp
+    except ImportError:  # pragma: no cover - scipy ships with scikit-learn
+        sp = None
+    if sp is not None and sp.issparse(A):
+        M = sp.csr_matrix(A)
+        if M.dtype not in (np.float32, np.float64):
+            M = M.astype(np.float64)
+        data = M.data
+        if not np.all(np.isfinite(data)):
+            raise ValueError(f"{name} contains NaN or infinite values; all must be finite.")
+    else:
+        arr = np.asarray(A) if A is not None else None
+        if arr is None or arr.dtype == object or not (
+            np.issubdtype(arr.dtype, np.number) or arr.dtype == bool
+        ) or np.issubdtype(arr.dtype, np.complexfloating):
+            raise ValueError(f"{name} must be a real numeric matrix, got {_describe(A)}.")
+        if arr.dtype not in (np.float32, np.float64):
+            arr = arr.astype(np.float64)
+        M = arr
+        if M.ndim != 2:
+            raise ValueError(f"{name} must be a 2-D matrix, got shape {M.shape}.")
+        _check_finite(M, name)
+    if M.shape[0] == 0 or M.shape[1] == 0:
+        raise ValueError(f"{name} must not be empty, got shape {M.shape}.")
+    if square and M.shape[0] != M.shape[1]:
+        raise ValueError(f"{name} must be square, got shape {M.shape}.")
+    return M
+
+
+def check_threshold(value: Any, name: str = "residual_threshold", *, allow_zero: bool = False) -> float:
+    """Return ``value`` as a positive finite float, or raise ``ValueError``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name} must be a positive real number, got {value!r}.")
+    v = float(value)
+    if not np.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        raise ValueError(f"{name} must be a positive finite number, got {value!r}.")
+    return v
+
+
+def check_int(value: Any, name: str, *, minimum: int = 1, maximum: int | None = None) -> int:
+    """Return ``value`` as an int within bounds, or raise ``ValueError``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        if isinstance(value, numbers.Real) and float(value).is_integer():
+            value = int(value)
+        else:
+            raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}.")
+    v = int(value)
+    if v < minimum or (maximum is not None and v > maximum):
+        bound = f"between {minimum} and {maximum}" if maximum is not None else f">= {minimum}"
+        raise ValueError(f"{name} must be an integer {bound}, got {v}.")
+    return v
+
+
+def check_fraction(value: Any, name: str, *, inclusive_high: bool = True) -> float:
+    """Return ``value`` as a float in (0, 1] (or (0, 1)), or raise ``ValueError``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name} must be a number in (0, 1], got {value!r}.")
+    v = float(value)
+    ok = 0 < v <= 1 if inclusive_high else 0 < v < 1
+    if not ok:
+        interval = "(0, 1]" if inclusive_high else "(0, 1)"
+        raise ValueError(f"{name} must be in {interval}, got {value!r}.")
+    return v
+
+
+def make_rng(random_state: Any) -> np.random.Generator:
+    """Turn a ``random_state`` argument into a private numpy Generator.
+
+    ``None`` gives fresh entropy; an int seeds a new Generator; a Generator
+    is used as given; a legacy ``RandomState`` seeds a new Generator from
+    its stream. The global numpy random state is never touched.
+    """
+    if random_state is None:
+        return np.random.default_rng()
+    if isinstance(random_state, np.random.Generator):
+        return random_state
+    if isinstance(random_state, np.random.RandomState):
+        return np.random.default_rng(random_state.randint(0, 2**31 - 1))
+    if isinstance(random_state, numbers.Integral) and not isinstance(random_state, bool):
+        if int(random_state) < 0:
+            raise ValueError(f"random_state must be a non-negative integer, got {random_state}.")
+        return np.random.default_rng(int(random_state))
+    raise ValueError(
+        "random_state must be None, a non-negative int, a numpy Generator or RandomState, "
+        f"got {random_state!r}."
+    )
