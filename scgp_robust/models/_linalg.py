@@ -1,0 +1,213 @@
+"""Small numerical helpers shared by the point-set models (line, plane, circle).
+
+Everything here works on whole arrays: weighted centring and scaling of a
+point set, principal axes with accurate spreads, canonical signs of batches
+of vectors and scale-invariant coincidence tests on batches of samples.
+
+Tolerances
+----------
+COINCIDENT_RTOL
+    Points whose spread is at most ``COINCIDENT_RTOL`` times their largest
+    coordinate magnitude are treated as one point. Below that the
+    differences are a few hundred units in the last place of the
+    coordinates, i.e. rounding noise, and carry no geometric information.
+DEGENERACY_TOL
+    Relative rank tolerance. A sample (or a data set) is flat in a
+    direction when its extent in that direction, divided by its largest
+    extent, is below ``DEGENERACY_TOL``. For three points this is, up to a
+    factor close to one, the triangle's area over its squared longest side.
+SIGN_TOL
+    Components of a unit vector at most this large count as zero when the
+    canonical sign is chosen (they are rounding noise of a zero component).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+__all__ = [
+    "COINCIDENT_RTOL",
+    "DEGENERACY_TOL",
+    "SIGN_TOL",
+    "Normalized",
+    "check_weights",
+    "normalize_points",
+    "principal_axes",
+    "canonical_signs",
+    "coincident_samples",
+    "as_param_batch",
+]
+
+COINCIDENT_RTOL = 1e-13
+DEGENERACY_TOL = 1e-10
+SIGN_TOL = 1e-12
+
+
+class Normalized(NamedTuple):
+    """A point set centred on its weighted centroid and scaled to unit RMS radius.
+
+    Attributes
+    ----------
+    Y : ndarray of shape (n, d)
+        ``(X - center) / scale`` for the points of positive weight.
+    w : ndarray of shape (n,)
+        Their weights, normalised to sum to one.
+    center : ndarray of shape (d,)
+        Weighted centroid in the original coordinates.
+    scale : float
+        Weighted RMS distance from the centroid (> 0).
+    """
+
+    Y: np.ndarray
+    w: np.ndarray
+    center: np.ndarray
+    scale: float
+
+
+def check_weights(weights: np.ndarray | None, n: int) -> np.ndarray:
+    """Return ``weights`` as a float64 vector of length ``n`` (ones if None).
+
+    Raises
+    ------
+    ValueError
+        If the weights have the wrong shape, are not finite or are negative.
+    """
+    if weights is None:
+        return np.ones(n)
+    w = np.asarray(weights, dtype=np.float64)
+    if w.shape != (n,):
+        raise ValueError(f"weights must have shape ({n},), got shape {w.shape}.")
+    if not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise ValueError("weights must be finite and non-negative.")
+    return w
+
+
+def normalize_points(
+    data: np.ndarray, weights: np.ndarray | None, min_points: int
+) -> Normalized | None:
+    """Centre and scale the positively weighted points of ``data``.
+
+    Working in these coordinates makes every later step independent of the
+    data's position and unit, so data around 1e12 or of size 1e-12 are
+    solved as accurately as data of size one.
+
+    Parameters
+    ----------
+    data : ndarray of shape (n, d)
+    weights : ndarray of shape (n,) or None
+    min_points : int
+        Fewest points of positive weight accepted.
+
+    Returns
+    -------
+    Normalized or None
+        None when fewer than ``min_points`` points have positive weight or
+        when all of them coincide (to ``COINCIDENT_RTOL``).
+    """
+    data = np.asarray(data, dtype=np.float64)
+    if data.ndim != 2:
+        raise ValueError(f"data must be a 2-D array (n, d), got shape {data.shape}.")
+    w = check_weights(weights, data.shape[0])
+    keep = w > 0
+    if np.count_nonzero(keep) < min_points:
+        return None
+    if not keep.all():
+        # Zero-weight points must not even enter the coordinate magnitude.
+        data = data[keep]
+        w = w[keep]
+    w = w / w.sum()
+    center = w @ data
+    centered = data - center
+    scale = float(np.sqrt(w @ np.einsum("ij,ij->i", centered, centered)))
+    magnitude = float(np.max(np.abs(data)))
+    if not np.isfinite(scale) or scale <= COINCIDENT_RTOL * magnitude:
+        return None
+    return Normalized(centered / scale, w, center, scale)
+
+
+def principal_axes(Y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Principal axes of a centred, weighted point set and its RMS extent along each.
+
+    Parameters
+    ----------
+    Y : ndarray of shape (n, d)
+        Centred points (weighted mean zero).
+    w : ndarray of shape (n,)
+        Weights summing to one.
+
+    Returns
+    -------
+    axes : ndarray of shape (d, d)
+        Orthonormal axes as columns, by increasing extent.
+    extent : ndarray of shape (d,)
+        Weighted RMS coordinate along each axis.
+
+    Notes
+    -----
+    The axes come from the d-by-d weighted scatter matrix (cheap for many
+    points), but the extents are measured again on the projected points:
+    eigenvalues of the scatter are only accurate to ``eps`` in absolute
+    terms, so their square roots cannot resolve relative extents below
+    about 1e-8, whereas the projections resolve them down to ``eps``.
+    That is what makes the ``DEGENERACY_TOL`` rank test meaningful.
+    """
+    scatter = (Y * w[:, None]).T @ Y
+    _, axes = np.linalg.eigh(scatter)
+    Z = Y @ axes
+    extent = np.sqrt(w @ (Z * Z))
+    return axes, extent
+
+
+def canonical_signs(vectors: np.ndarray, tol: float = SIGN_TOL) -> np.ndarray:
+    """Signs that make the first clearly nonzero component of each vector positive.
+
+    Parameters
+    ----------
+    vectors : ndarray of shape (..., d)
+        Unit vectors (or NaN rows).
+    tol : float
+        Components with magnitude at most ``tol`` count as zero.
+
+    Returns
+    -------
+    ndarray of shape (...,)
+        +1.0 or -1.0 (+1.0 for all-zero or NaN rows).
+    """
+    significant = np.abs(vectors) > tol
+    first = np.argmax(significant, axis=-1)
+    lead = np.take_along_axis(vectors, first[..., None], axis=-1)[..., 0]
+    return np.where(lead < 0, -1.0, 1.0)
+
+
+def coincident_samples(samples: np.ndarray) -> np.ndarray:
+    """Flag samples whose points all coincide (scale-invariant).
+
+    Parameters
+    ----------
+    samples : ndarray of shape (M, m, d)
+
+    Returns
+    -------
+    ndarray of shape (M,), bool
+        True when the largest distance from the first point is at most
+        ``COINCIDENT_RTOL`` times the largest coordinate magnitude.
+    """
+    diffs = samples[:, 1:, :] - samples[:, :1, :]
+    spread = np.sqrt(np.max(np.einsum("mid,mid->mi", diffs, diffs), axis=1, initial=0.0))
+    magnitude = np.max(np.abs(samples), axis=(1, 2), initial=0.0)
+    return ~(spread > COINCIDENT_RTOL * magnitude)
+
+
+def as_param_batch(params: np.ndarray, n_params: int, name: str) -> tuple[np.ndarray, bool]:
+    """Return ``params`` as an ``(M, n_params)`` array and whether it was 1-D."""
+    params = np.asarray(params, dtype=np.float64)
+    single = params.ndim == 1
+    batch = params[None, :] if single else params
+    if batch.ndim != 2 or batch.shape[1] != n_params:
+        raise ValueError(
+            f"{name} parameters must have shape ({n_params},) or (M, {n_params}), "
+            f"got shape {params.shape}."
+        )
+    return batch, single
