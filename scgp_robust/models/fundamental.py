@@ -1,0 +1,375 @@
+"""Fundamental matrix of two uncalibrated views, ``dst^T F src = 0``."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import _projective as pj
+from .base import GeometricModel
+
+__all__ = ["FundamentalMatrix"]
+
+# Inverse Vandermonde matrix of t = -1, 0, 1, 2: turns four samples of a
+# cubic into its coefficients (c0, c1, c2, c3).
+_T_EVAL = np.array([-1.0, 0.0, 1.0, 2.0])
+_VINV = np.linalg.inv(np.vander(_T_EVAL, 4, increasing=True))
+
+# Candidate directions (lambda, mu) for the leading term of the 7-point cubic.
+_DIRS = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0], [1.0, -1.0]]) / np.array(
+    [[1.0], [1.0], [np.sqrt(2.0)], [np.sqrt(2.0)]]
+)
+
+
+class FundamentalMatrix(GeometricModel):
+    """Fundamental matrix ``F`` with ``[dst, 1] F [src, 1]^T = 0``.
+
+    Parameters are the row-major 3x3 ``F`` (``P = 9``) with unit Frobenius
+    norm, rank 2, and the sign that makes its largest-magnitude entry
+    positive. Data are ``np.hstack([src, dst])`` of shape ``(N, 4)``.
+
+    Parameters
+    ----------
+    method : {"7point", "8point"}
+        Minimal solver: the 7-point algorithm (``min_samples = 7``, up to 3
+        solutions per sample) or the linear 8-point algorithm
+        (``min_samples = 8``, one solution).
+    degeneracy_tol : float
+        Unit-free tolerance (Hartley-normalized coordinates, mean distance
+        sqrt(2) from the centroid) of the sample degeneracy test, see
+        ``is_degenerate``.
+
+    Notes
+    -----
+    The residual is the Sampson distance in pixels,
+    ``|x'^T F x| / sqrt((Fx)_1^2 + (Fx)_2^2 + (F^T x')_1^2 + (F^T x')_2^2)``:
+    the first-order estimate of how far (jointly, in both images) a
+    correspondence must move to satisfy the epipolar constraint. It is the
+    square root of the Sampson squared error, so a threshold is in pixels
+    like the one of ``cv2.findFundamentalMat``.
+    """
+
+    name = "fundamental"
+    paired = True
+
+    def __init__(self, method: str = "7point", degeneracy_tol: float = 1e-2) -> None:
+        if method not in ("7point", "8point"):
+            raise ValueError(f"method must be '7point' or '8point', got {method!r}.")
+        self.method = method
+        self.degeneracy_tol = pj.check_tol(degeneracy_tol)
+
+    @property
+    def min_samples(self) -> int:  # type: ignore[override]
+        """7 for the 7-point solver, 8 for the 8-point solver."""
+        return 7 if self.method == "7point" else 8
+
+    @property
+    def max_solutions(self) -> int:  # type: ignore[override]
+        """3 real roots of the 7-point cubic at most; 1 for the 8-point solver."""
+        return 3 if self.method == "7point" else 1
+
+    @property
+    def n_columns(self) -> int:
+        """Correspondences ``(x, y, x', y')``: 4 columns."""
+        return 4
+
+    def __repr__(self) -> str:
+        return f"FundamentalMatrix(method={self.method!r}, degeneracy_tol={self.degeneracy_tol!r})"
+
+    # ------------------------------------------------------------------ samples
+    def is_degenerate(self, samples: np.ndarray) -> np.ndarray:
+        """Flag samples that cannot determine ``F`` (cheap tests only).
+
+        After Hartley normalization of each image, a sample is degenerate
+        when two of its points lie closer than ``degeneracy_tol / 10`` in
+        either image (several matches at one keypoint), or when four or more
+        points lie within ``degeneracy_tol`` of one line in *both* images
+        (points on a 3-D line: they give only three independent epipolar
+        constraints, so the system loses rank). Dominant-plane degeneracy
+        (five or more points related by one homography) is not tested.
+
+        Parameters
+        ----------
+        samples : ndarray of shape (M, m, 4)
+
+        Returns
+        -------
+        ndarray of shape (M,), bool
+        """
+        samples = np.asarray(samples, dtype=np.float64)
+        src, dst = pj.split_pairs(samples)
+        src_n, _, ok_s = pj.hartley_normalize(src)
+        dst_n, _, ok_d = pj.hartley_normalize(dst)
+        m = samples.shape[1]
+        i, j = np.triu_indices(m, 1)
+        tol = self.degeneracy_tol
+
+        def line_dists(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            e = p[:, j] - p[:, i]  # (M, pairs, 2)
+            length = np.linalg.norm(e, axis=-1)
+            r = p[:, None, :, :] - p[:, i][:, :, None, :]  # (M, pairs, m, 2)
+            cross = np.abs(e[..., None, 0] * r[..., 1] - e[..., None, 1] * r[..., 0])
+            safe = np.where(length > 0, length, 1.0)
+            return length, cross / safe[..., None]
+
+        len_s, dist_s = line_dists(src_n)
+        len_d, dist_d = line_dists(dst_n)
+        coincident = (len_s < 0.1 * tol).any(axis=1) | (len_d < 0.1 * tol).any(axis=1)
+        on_line = (dist_s < tol) & (dist_d < tol)
+        on_3d_line = (np.count_nonzero(on_line, axis=2) >= 4).any(axis=1)
+        return ~ok_s | ~ok_d | coincident | on_3d_line
+
+    def solve_minimal(self, samples: np.ndarray) -> np.ndarray:
+        """Fundamental matrices of a batch of minimal samples.
+
+        7-point: the 2-D null space ``{F1, F2}`` of the normalized ``7 x 9``
+        system (batched SVD), then the real roots of the cubic
+        ``det(lam F1 + mu F2) = 0``. The cubic is sampled at four values of
+        ``t`` along a direction chosen per sample so that its leading
+        coefficient is the largest of four candidates (no root at infinity),
+        and its roots are the eigenvalues of a batch of 3x3 companion
+        matrices. 8-point: the null vector of the normalized ``8 x 9``
+        system, projected to rank 2.
+
+        Parameters
+        ----------
+        samples : ndarray of shape (M, 7, 4) or (M, 8, 4)
+
+        Returns
+        -------
+        ndarray of shape (K, 9)
+            ``K <= 3 M`` (7-point) or ``K <= M`` (8-point); degenerate
+            samples and complex roots give no row. Solutions of one sample
+            are consecutive, samples in order.
+        """
+        samples = np.asarray(samples, dtype=np.float64)
+        m = self.min_samples
+        if samples.ndim != 3 or samples.shape[1:] != (m, 4):
+            raise ValueError(f"samples must have shape (M, {m}, 4), got {samples.shape}.")
+        samples = samples[~self.is_degenerate(samples)]
+        if samples.shape[0] == 0:
+            return np.empty((0, 9))
+        src, dst = pj.split_pairs(samples)
+        src_n, Ts, _ = pj.hartley_normalize(src)
+        dst_n, Td, _ = pj.hartley_normalize(dst)
+        A = pj.fundamental_rows(src_n, dst_n)
+        if self.method == "8point":
+            V, _ = pj.null_vectors(A, 1)
+            Fn = V[:, 0].reshape(-1, 3, 3)
+            Tsr, Tdr = Ts, Td
+        else:
+            V, _ = pj.null_vectors(A, 2)
+            Fn, owner = _seven_point_roots(V[:, 0].reshape(-1, 3, 3), V[:, 1].reshape(-1, 3, 3))
+            Tsr, Tdr = Ts[owner], Td[owner]
+        # Rank 2 is enforced on the normalized F (the closest rank-2 matrix
+        # in pixel units would weigh entries of wildly different scales);
+        # the similarity transforms then preserve the rank.
+        Fn = _rank2(Fn)
+        F = np.swapaxes(Tdr, 1, 2) @ Fn @ Tsr
+        F = _finish(F)
+        return F[np.all(np.isfinite(F), axis=1)]
+
+    # ---------------------------------------------------------------- fitting
+    def fit(self, data: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray | None:
+        """Weighted normalized 8-point fit on ``n >= 8`` correspondences, rank 2.
+
+        Minimizes ``sum_i w_i (x_i'^T F x_i)^2`` over unit ``F`` in weighted
+        Hartley-normalized coordinates (SVD of the weighted ``n x 9``
+        system), then projects to rank 2 (closest in Frobenius norm).
+
+        Parameters
+        ----------
+        data : ndarray of shape (n, 4)
+        weights : ndarray of shape (n,), optional
+
+        Returns
+        -------
+        ndarray of shape (9,) or None
+            None with fewer than 8 positively weighted points, coincident
+            points in either image, or a null space of dimension > 1.
+        """
+        data = np.asarray(data, dtype=np.float64)
+        self.validate_data(data)
+        w = pj.check_weights(weights, data.shape[0])
+        sel = w > 0
+        if np.count_nonzero(sel) < 8:
+            return None
+        data, w = data[sel], w[sel]
+        src, dst = pj.split_pairs(data)
+        src_n, Ts, ok_s = pj.hartley_normalize(src, w)
+        dst_n, Td, ok_d = pj.hartley_normalize(dst, w)
+        if not (ok_s and ok_d):
+            return None
+        A = pj.fundamental_rows(src_n, dst_n) * np.sqrt(w)[:, None]
+        V, s = pj.null_vectors(A, 1)
+        if s[-2] <= 1e-10 * s[0]:
+            return None
+        F = Td.T @ _rank2(V[0].reshape(1, 3, 3))[0] @ Ts
+        F = _finish(F[None])[0]
+        return F if np.all(np.isfinite(F)) else None
+
+    # -------------------------------------------------------------- residuals
+    def residuals(self, params: np.ndarray, data: np.ndarray) -> np.ndarray:
+        """Sampson distance of every correspondence to every ``F``, in pixels.
+
+        ``|x'^T F x| / sqrt(l1^2 + l2^2 + l1'^2 + l2'^2)`` with ``l = F x``
+        and ``l' = F^T x'``. A zero denominator (the point is an epipole of
+        ``F``) gives 0 when ``x'^T F x = 0`` and ``LARGE_RESIDUAL`` otherwise.
+
+        Parameters
+        ----------
+        params : ndarray of shape (M, 9) or (9,)
+        data : ndarray of shape (N, 4)
+
+        Returns
+        -------
+        ndarray of shape (M, N), or (N,) for 1-D ``params``
+        """
+        p, single = pj.as_param_batch(params, 9)
+        src, dst = pj.split_pairs(data)
+        finite = np.all(np.isfinite(p), axis=1)
+        F = np.where(finite[:, None], p, 0.0).reshape(-1, 3, 3)
+        # Scale-free residual, but a huge or tiny F could over/underflow the
+        # squares: bring every row to unit norm first.
+        nrm = np.sqrt(np.einsum("mij,mij->m", F, F))
+        F = F / np.where(nrm > 0, nrm, 1.0)[:, None, None]
+        N = src.shape[0]
+        xs = np.empty((3, N))
+        xs[:2] = src.T
+        xs[2] = 1.0
+        xd = np.empty((3, N))
+        xd[:2] = dst.T
+        xd[2] = 1.0
+        out = np.empty((F.shape[0], N))
+        step = max(1, pj.CHUNK_ELEMENTS // max(1, N))
+        for i in range(0, F.shape[0], step):
+            Fc = F[i : i + step]
+            k = Fc.shape[0]
+            l = (Fc.reshape(3 * k, 3) @ xs).reshape(k, 3, N)  # epipolar lines in dst
+            lt = (np.swapaxes(Fc, 1, 2).reshape(3 * k, 3) @ xd).reshape(k, 3, N)
+            e = l[:, 0] * dst[:, 0] + l[:, 1] * dst[:, 1] + l[:, 2]
+            den = l[:, 0] ** 2 + l[:, 1] ** 2 + lt[:, 0] ** 2 + lt[:, 1] ** 2
+            pos = den > 0
+            r = np.abs(e)
+            np.divide(r, np.sqrt(den), out=r, where=pos)
+            r[~pos & (e != 0)] = pj.LARGE_RESIDUAL
+            np.minimum(r, pj.LARGE_RESIDUAL, out=r)
+            out[i : i + step] = r
+        out[~finite] = pj.LARGE_RESIDUAL
+        return out[0] if single else out
+
+    def refine(self, params: np.ndarray, data: np.ndarray) -> np.ndarray:
+        """Levenberg-Marquardt polish of the Sampson error on the inliers.
+
+        ``F`` is parametrized by its 9 entries and projected to rank 2 inside
+        the cost, so every evaluated matrix is a valid fundamental matrix;
+        the result is kept only if it lowers the cost.
+
+        Parameters
+        ----------
+        params : ndarray of shape (9,)
+        data : ndarray of shape (n, 4)
+
+        Returns
+        -------
+        ndarray of shape (9,)
+        """
+        from scipy.optimize import least_squares
+
+        params = np.asarray(params, dtype=np.float64).reshape(9)
+        data = np.asarray(data, dtype=np.float64)
+        if data.shape[0] < 9 or not np.all(np.isfinite(params)):
+            return params
+        src, dst = pj.split_pairs(data)
+        _, Ts, ok_s = pj.hartley_normalize(src)
+        _, Td, ok_d = pj.hartley_normalize(dst)
+        if not (ok_s and ok_d):
+            return params
+        # Work on the normalized F = Td^-T F Ts^-1 so that all entries have
+        # comparable magnitude (LM's finite differences need it).
+        Tdi = pj.inverse_normalization(Td)
+        Tsi = pj.inverse_normalization(Ts)
+
+        def to_F(x: np.ndarray) -> np.ndarray:
+            return _finish((Td.T @ _rank2(x.reshape(1, 3, 3))[0] @ Ts)[None])[0]
+
+        def fun(x: np.ndarray) -> np.ndarray:
+            return self.residuals(to_F(x), data)
+
+        Fn = Tdi.T @ params.reshape(3, 3) @ Tsi
+        x0 = (Fn / np.linalg.norm(Fn)).ravel()
+        r0 = self.residuals(params, data)
+        cost0 = float(r0 @ r0)
+        try:
+            sol = least_squares(fun, x0, method="lm", max_nfev=200)
+        except (ValueError, np.linalg.LinAlgError):
+            return params
+        F = to_F(sol.x)
+        r1 = self.residuals(F, data)
+        cost1 = float(r1 @ r1)
+        return F if np.isfinite(cost1) and cost1 < cost0 else params
+
+
+def _seven_point_roots(F1: np.ndarray, F2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rank-deficient members of the pencils ``lam F1 + mu F2``.
+
+    Returns
+    -------
+    F : ndarray of shape (K, 3, 3)
+    owner : int ndarray of shape (K,)
+        Index of the sample (pencil) each solution belongs to.
+    """
+    M = F1.shape[0]
+    # Leading coefficient along direction d is det(d0 F1 + d1 F2): choose the
+    # direction where it is largest so that no root sits at t = infinity.
+    cand = pj.det3(_DIRS[None, :, 0, None, None] * F1[:, None] + _DIRS[None, :, 1, None, None]
+                   * F2[:, None])  # (M, 4)
+    best = np.argmax(np.abs(cand), axis=1)
+    d0 = _DIRS[best]  # (M, 2)
+    d1 = np.stack([-d0[:, 1], d0[:, 0]], axis=1)
+    # F(t) = t * (d0 . [F1, F2]) + (d1 . [F1, F2]); det(F(t)) is the cubic.
+    G0 = d0[:, 0, None, None] * F1 + d0[:, 1, None, None] * F2
+    G1 = d1[:, 0, None, None] * F1 + d1[:, 1, None, None] * F2
+    vals = pj.det3(_T_EVAL[None, :, None, None] * G0[:, None] + G1[:, None])  # (M, 4)
+    c = vals @ _VINV.T  # (M, 4): c0 + c1 t + c2 t^2 + c3 t^3
+    c3 = c[:, 3]
+    ok = np.abs(c3) > 1e-14 * np.abs(c).max(axis=1)
+    c3s = np.where(ok, c3, 1.0)
+    comp = np.zeros((M, 3, 3))
+    comp[:, 0, 0] = -c[:, 2] / c3s
+    comp[:, 0, 1] = -c[:, 1] / c3s
+    comp[:, 0, 2] = -c[:, 0] / c3s
+    comp[:, 1, 0] = 1.0
+    comp[:, 2, 1] = 1.0
+    roots = np.linalg.eigvals(comp)  # (M, 3) complex
+    # Double roots come out with imaginary parts ~sqrt(eps); keep them.
+    real = np.abs(roots.imag) <= 1e-7 * np.maximum(1.0, np.abs(roots.real))
+    real &= ok[:, None]
+    t = roots.real
+    owner, which = np.nonzero(real)
+    tt = t[owner, which]
+    F = tt[:, None, None] * G0[owner] + G1[owner]
+    return F, owner
+
+
+def _rank2(F: np.ndarray) -> np.ndarray:
+    """Closest rank-2 matrices (Frobenius norm) of ``(K, 3, 3)``; non-finite rows stay NaN."""
+    if F.shape[0] == 0:
+        return F
+    good = np.all(np.isfinite(F), axis=(1, 2))
+    Fg = np.where(good[:, None, None], F, np.eye(3))
+    u, s, vh = np.linalg.svd(Fg)
+    s[:, 2] = 0.0
+    return np.where(good[:, None, None], (u * s[:, None, :]) @ vh, np.nan)
+
+
+def _finish(F: np.ndarray) -> np.ndarray:
+    """Unit Frobenius norm and sign (largest entry positive): ``(K, 3, 3) -> (K, 9)``."""
+    if F.shape[0] == 0:
+        return np.empty((0, 9))
+    flat = F.reshape(-1, 9)
+    nrm = np.linalg.norm(flat, axis=1)
+    idx = np.argmax(np.abs(flat), axis=1)
+    sign = np.sign(np.take_along_axis(flat, idx[:, None], axis=1))[:, 0]
+    sign = np.where(sign == 0, 1.0, sign)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return flat * (sign / nrm)[:, None]
