@@ -1,0 +1,599 @@
+"""Square pairwise consistency of rigid correspondences, and its SCGP.
+
+Two correspondences ``(p_i, q_i)`` and ``(p_j, q_j)`` that both obey one
+rigid motion preserve their distance: ``‖p_i − p_j‖ = ‖q_i − q_j‖``. The
+affinity between them is a kernel of the length discrepancy
+
+    r_ij = | ‖p_i − p_j‖ − ‖q_i − q_j‖ |,
+
+the paper's data-association use of SCGP (Section V-C) with a continuous
+consistency instead of a boolean one. Wrong correspondences are consistent
+with each other only by chance, but there are many of them: summed over
+all pairs that chance level outweighs a small inlier cluster (the "DC
+offset" of Section IV-D, inequality (11)). We subtract it: every
+off-diagonal entry loses the mean off-diagonal affinity ``c``, so that
+only consistency *above chance* counts and the matrix becomes signed,
+
+    A = K − c (11ᵀ − I),   diag(A) = 0.
+
+Memory
+------
+``K`` correspondences give ``K²`` pairs (TEASER++ needed ~50 GB at 30 000).
+The kernel matrix is never held in float64. It is computed in float32 row
+blocks (distances by the ``‖a‖² + ‖b‖² − 2 a·b`` identity on centred
+coordinates, a BLAS product) and stored in one of three ways, the first
+that fits ``memory_budget``:
+
+``"dense"``
+    the signed float32 matrix (``4 K²`` bytes);
+``"sparse"``
+    the truncated kernel as a float32 CSR matrix (the kernels have compact
+    support, so most wrong pairs are exact zeros), with the offset applied
+    implicitly as a rank-one correction;
+``"implicit"``
+    nothing stored: every product with ``A`` recomputes the blocks
+    (matrix-free, ``O(K)`` memory, ``O(K²)`` time per product).
+
+All three give the same matrix, so the results agree up to float32
+summation order.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from ._validation import as_point_pairs, check_int, check_threshold
+
+__all__ = [
+    "DEFAULT_MEMORY_BUDGET",
+    "PAIRWISE_KERNELS",
+    "PairwiseAffinity",
+    "PairwiseSCGPResult",
+    "rigid_length_affinity",
+    "pairwise_scgp",
+    "single_threaded_blas",
+]
+
+#: Default memory budget for the pairwise affinity, in bytes (512 MiB).
+DEFAULT_MEMORY_BUDGET = 512 * 2**20
+
+#: Kernels ``k(r)`` of the length discrepancy ``r`` with threshold ``t``:
+#: ``"gaussian"`` ``exp(−2 r²/t²)`` (σ = t/2) truncated to zero beyond
+#: ``r = 1.5 t`` (where it is 0.011); ``"quadratic"`` ``max(0, 1 − r²/t²)``;
+#: ``"binary"`` ``r ≤ t``. All have compact support, which is what makes the
+#: sparse storage exact.
+PAIRWISE_KERNELS = ("gaussian", "quadratic", "binary")
+_GAUSSIAN_CUTOFF = 1.5
+
+# Rows per block are chosen so that one block's float32 temporaries stay
+# near this many bytes: large enough for BLAS and ufunc efficiency, small
+# enough to stay in cache and to keep the working set bounded.
+_BLOCK_BYTES = 4 * 2**20
+
+# Relative float32 rounding of the ‖a‖² + ‖b‖² − 2ab identity; above this
+# ratio of (scene extent / threshold) the distances are computed from
+# coordinate differences instead (slower, exact to float32 rounding).
+_GEMM_MAX_EXTENT_RATIO = 2000.0
+
+
+def _n_threads() -> int:
+    return max(1, min(4, os.cpu_count() or 1))
+
+
+_CONTROLLER = None
+
+
+def single_threaded_blas() -> contextlib.AbstractContextManager:
+    """A context in which BLAS runs on one thread.
+
+    Our products are thin (K × 5 by 5 × K, or matrix-vector): a threaded
+    BLAS spends more time waking and spinning its threads than computing,
+    and it competes with our own block threads. threadpoolctl ships with
+    scikit-learn; without it this is a no-op.
+    """
+    global _CONTROLLER
+    try:
+        if _CONTROLLER is None:
+            from threadpoolctl import ThreadpoolController
+
+            _CONTROLLER = ThreadpoolController()
+        return _CONTROLLER.limit(limits=1, user_api="blas")
+    except Exception:  # pragma: no cover - threadpoolctl missing or broken
+        return contextlib.nullcontext()
+
+
+def _map_blocks(fn: Callable[[int, int], object], n_rows: int, block: int) -> list:
+    """Apply ``fn(start, stop)`` to row blocks, in threads, results in block order."""
+    bounds = [(s, min(n_rows, s + block)) for s in range(0, n_rows, block)]
+    n_threads = _n_threads()
+    if n_threads == 1 or len(bounds) == 1:
+        return [fn(s, e) for s, e in bounds]
+    # numpy's ufuncs and BLAS release the GIL, so threads overlap the
+    # per-block work; results are collected in block order, which keeps
+    # every reduction deterministic.
+    with ThreadPoolExecutor(max_workers=n_threads) as pool:
+        return list(pool.map(lambda se: fn(*se), bounds))
+
+
+class _KernelRows:
+    """Computes float32 rows of the (unsigned, zero-diagonal) length-consistency kernel."""
+
+    def __init__(self, P: np.ndarray, Q: np.ndarray, threshold: float, kernel: str):
+        if kernel not in PAIRWISE_KERNELS:
+            raise ValueError(
+                f"kernel must be one of {', '.join(PAIRWISE_KERNELS)}, got {kernel!r}."
+            )
+        self.n = P.shape[0]
+        self.kernel = kernel
+        self.threshold = threshold
+        Pc = P - P.mean(axis=0)
+        Qc = Q - Q.mean(axis=0)
+        extent = float(max(np.abs(Pc).max(initial=0.0), np.abs(Qc).max(initial=0.0)))
+        self.use_gemm = extent <= _GEMM_MAX_EXTENT_RATIO * threshold
+        # Work in units of the threshold: the kernel then depends on r alone.
+        self.P = (Pc / threshold).astype(np.float32)
+        self.Q = (Qc / threshold).astype(np.float32)
+        if self.use_gemm:
+            ones = np.ones((self.n, 1), dtype=np.float32)
+            pn = np.einsum("ij,ij->i", self.P, self.P)[:, None].astype(np.float32)
+            qn = np.einsum("ij,ij->i", self.Q, self.Q)[:, None].astype(np.float32)
+            # [p, |p|², 1] · [−2p, 1, |p|²]ᵀ = |p_i|² − 2 p_i·p_j + |p_j|²
+            self.Pl = np.hstack([self.P, pn, ones])
+            self.Pr = np.ascontiguousarray(np.hstack([-2.0 * self.P, ones, pn]).T)
+            self.Ql = np.hstack([self.Q, qn, ones])
+            self.Qr = np.ascontiguousarray(np.hstack([-2.0 * self.Q, ones, qn]).T)
+        self.support = _GAUSSIAN_CUTOFF if kernel == "gaussian" else 1.0
+
+    def subset(self, order: np.ndarray) -> _KernelRows:
+        """The same kernel restricted to the correspondences ``order``, in that order."""
+        sub = object.__new__(_KernelRows)
+        sub.__dict__.update(self.__dict__)
+        sub.n = int(order.shape[0])
+        sub.P = self.P[order]
+        sub.Q = self.Q[order]
+        if self.use_gemm:
+            sub.Pl = self.Pl[order]
+            sub.Pr = np.ascontiguousarray(self.Pr[:, order])
+            sub.Ql = self.Ql[order]
+            sub.Qr = np.ascontiguousarray(self.Qr[:, order])
+        return sub
+
+    def block_rows(self) -> int:
+        return int(max(1, min(self.n, _BLOCK_BYTES // (8 * max(1, self.n)))))
+
+    def _dist(self, side: int, lo: int, hi: int, cols: slice, out: np.ndarray) -> None:
+        """Pairwise distances on the source (side 0) or target (side 1) points."""
+        if self.use_gemm:
+            L, R = (self.Pl, self.Pr) if side == 0 else (self.Ql, self.Qr)
+            np.matmul(L[lo:hi], R[:, cols], out=out)
+            np.maximum(out, 0.0, out=out)
+        else:
+            X = self.P if side == 0 else self.Q
+            out[...] = 0.0
+            for c in range(3):
+                diff = X[lo:hi, c, None] - X[None, cols, c]
+                diff *= diff
+                out += diff
+        np.sqrt(out, out=out)
+
+    def rows(self, lo: int, hi: int, cols: slice | None = None) -> np.ndarray:
+        """Kernel values of rows ``lo:hi`` against columns ``cols`` (all by default)."""
+        cols = slice(0, self.n) if cols is None else cols
+        n_cols = len(range(*cols.indices(self.n)))
+        a = np.empty((hi - lo, n_cols), dtype=np.float32)
+        b = np.empty_like(a)
+        self._dist(0, lo, hi, cols, a)
+        self._dist(1, lo, hi, cols, b)
+        a -= b  # length discrepancy, in units of the threshold
+        np.abs(a, out=a)
+        if self.kernel == "gaussian":
+            np.less_equal(a, _GAUSSIAN_CUTOFF, out=b, casting="unsafe")
+            np.square(a, out=a)
+            a *= np.float32(-2.0)
+            np.exp(a, out=a)
+            a *= b
+        elif self.kernel == "quadratic":
+            np.square(a, out=a)
+            np.subtract(np.float32(1.0), a, out=a)
+            np.maximum(a, 0.0, out=a)
+        else:
+            np.less_equal(a, np.float32(1.0), out=a, casting="unsafe")
+        # Self-consistency carries no information (paper IV-D: it only shifts
+        # the spectrum), so the diagonal is zero.
+        start = cols.start or 0
+        diag = np.arange(max(lo, start), min(hi, start + n_cols))
+        a[diag - lo, diag - start] = 0.0
+        return a
+
+
+@dataclass
+class PairwiseAffinity:
+    """The signed pairwise consistency matrix ``A = K − c (11ᵀ − I)`` of K correspondences.
+
+    Attributes
+    ----------
+    n : int
+        Number of correspondences ``K``.
+    storage : {"dense", "sparse", "implicit"}
+        How ``A`` is held (see the module notes).
+    offset : float
+        The chance level ``c`` subtracted from every off-diagonal entry.
+    matrix : ndarray or scipy.sparse.csr_matrix or None
+        ``"dense"``: the signed float32 matrix itself. ``"sparse"``: the
+        unsigned float32 kernel ``K`` (the offset is applied implicitly).
+        ``"implicit"``: None.
+    nbytes : int
+        Bytes held by ``matrix``.
+    """
+
+    n: int
+    storage: str
+    offset: float
+    matrix: np.ndarray | sp.csr_matrix | None
+    nbytes: int
+    _rows: _KernelRows
+
+    def matvec(self, x: np.ndarray) -> np.ndarray:
+        """Return ``A @ x`` as float32 (``x`` is cast to float32, never the matrix to float64)."""
+        x = np.asarray(x, dtype=np.float32)
+        if self.storage == "dense":
+            return self.matrix @ x
+        if self.storage == "sparse":
+            y = self.matrix @ x
+        else:
+            block = self._rows.block_rows()
+            parts = _map_blocks(lambda s, e: self._rows.rows(s, e) @ x, self.n, block)
+            y = np.concatenate(parts)
+        if self.offset != 0.0:
+            y -= np.float32(self.offset) * (np.float32(x.sum(dtype=np.float64)) - x)
+        return y
+
+    def prefix_scores(self, order: np.ndarray) -> np.ndarray:
+        """Average consensus ``r(v_k) = v_kᵀ A v_k / k`` of the prefixes of ``order``.
+
+        Parameters
+        ----------
+        order : ndarray of int, shape (L,)
+            Correspondence indices, best first.
+
+        Returns
+        -------
+        ndarray of shape (L,), float64
+            Entry ``k − 1`` is the score of the set ``order[:k]``.
+        """
+        L = order.shape[0]
+        lower = np.zeros(L)  # lower[k] = sum_{j<k} A[order[k], order[j]]
+        if self.storage == "dense":
+            # lower[k] = sum of row order[k] over the columns ranked before it:
+            # a masked row sum, without gathering an L × L submatrix.
+            rank = np.full(self.n, L, dtype=np.int64)
+            rank[order] = np.arange(L)
+            block = self._rows.block_rows()
+
+            def lower_sums(s: int, e: int) -> np.ndarray:
+                rows = self.matrix[order[s:e]]
+                mask = rank[None, :] < rank[order[s:e], None]
+                return np.add.reduce(rows, axis=1, where=mask, dtype=np.float64)
+
+            lower = np.concatenate(_map_blocks(lower_sums, L, block))
+        else:
+            # Recompute the kernel among the ordered set only: O(L²) time,
+            # block-sized memory, for every storage.
+            rows = self._rows.subset(order)
+            block = rows.block_rows()
+
+            def lower_sums(s: int, e: int) -> np.ndarray:
+                blk = rows.rows(s, e, slice(0, e))
+                # Keep only columns j < row index k.
+                blk = np.tril(blk, k=s - 1)
+                return blk.sum(axis=1, dtype=np.float64)
+
+            lower = np.concatenate(_map_blocks(lower_sums, L, block))
+            k = np.arange(L, dtype=np.float64)
+            lower -= self.offset * k
+        totals = np.cumsum(2.0 * lower)
+        return totals / np.arange(1, L + 1)
+
+
+def _estimate_density(rows: _KernelRows, n_probe: int = 256) -> float:
+    """Fraction of nonzero kernel entries, from evenly spaced probe rows."""
+    n = rows.n
+    idx = np.unique(np.linspace(0, n - 1, min(n, n_probe)).astype(np.int64))
+    nnz = 0
+    for i in idx:
+        nnz += int(np.count_nonzero(rows.rows(int(i), int(i) + 1)))
+    return nnz / max(1, idx.size * max(1, n - 1))
+
+
+def rigid_length_affinity(
+    P: np.ndarray,
+    Q: np.ndarray,
+    threshold: float,
+    *,
+    kernel: str = "gaussian",
+    dc_offset: bool | float = True,
+    memory_budget: int = DEFAULT_MEMORY_BUDGET,
+    storage: str = "auto",
+) -> PairwiseAffinity:
+    """Build the signed length-consistency affinity of rigid correspondences.
+
+    Parameters
+    ----------
+    P, Q : array-like of shape (K, 3)
+        Corresponding source and target points (``Q ≈ R P + t`` for inliers).
+    threshold : float
+        Kernel scale ``t`` in data units: the length discrepancy at which two
+        correspondences stop counting as consistent (see `PAIRWISE_KERNELS`).
+        About the residual threshold of the registration.
+    kernel : {"gaussian", "quadratic", "binary"}, default "gaussian"
+    dc_offset : bool or float, default True
+        True: subtract the chance level, estimated as the mean off-diagonal
+        kernel value (dominated by the wrong pairs, which are the vast
+        majority when outliers are many). A float: subtract that value.
+        False: keep the plain, non-negative kernel.
+    memory_budget : int, default 512 MiB
+        Bytes the stored matrix may take. The dense float32 matrix is used
+        when ``4 K²`` bytes fit, else a sparse matrix when its estimated
+        size fits, else the matrix-free form.
+    storage : {"auto", "dense", "sparse", "implicit"}, default "auto"
+        Force a storage (mainly for tests); "auto" applies the budget.
+
+    Returns
+    -------
+    PairwiseAffinity
+
+    Raises
+    ------
+    ValueError
+        On NaN/inf, mismatched or wrongly shaped inputs, fewer than 2
+        correspondences, a non-positive threshold or an unknown option.
+    """
+    P, Q = as_point_pairs(P, Q, dim=3, min_points=2, names=("P", "Q"))
+    threshold = check_threshold(threshold, "threshold")
+    memory_budget = check_int(memory_budget, "memory_budget", minimum=1)
+    if storage not in ("auto", "dense", "sparse", "implicit"):
+        raise ValueError(
+            f"storage must be 'auto', 'dense', 'sparse' or 'implicit', got {storage!r}."
+        )
+    if isinstance(dc_offset, bool):
+        fixed_offset = None if dc_offset else 0.0
+    else:
+        fixed_offset = check_threshold(float(dc_offset), "dc_offset", allow_zero=True)
+
+    rows = _KernelRows(P, Q, threshold, kernel)
+    n = rows.n
+    block = rows.block_rows()
+    n_pairs = n * (n - 1)
+
+    if storage == "auto":
+        if 4 * n * n <= memory_budget:
+            storage = "dense"
+        else:
+            density = _estimate_density(rows)
+            # CSR: 4-byte value + 4-byte column per entry, and about as much
+            # again while the blocks are concatenated; 1.5x safety margin.
+            est = int(1.5 * 2 * 8 * density * n * n) + 8 * (n + 1)
+            storage = "sparse" if est <= memory_budget else "implicit"
+
+    if storage == "dense":
+        A = np.empty((n, n), dtype=np.float32)
+
+        def fill(s: int, e: int) -> float:
+            A[s:e] = rows.rows(s, e)
+            return float(A[s:e].sum(dtype=np.float64))
+
+        total = float(np.sum(_map_blocks(fill, n, block)))
+        offset = total / n_pairs if fixed_offset is None else fixed_offset
+        if offset != 0.0:
+
+            def shift(s: int, e: int) -> None:
+                A[s:e] -= np.float32(offset)
+
+            _map_blocks(shift, n, block)
+            A[np.arange(n), np.arange(n)] = 0.0
+        return PairwiseAffinity(n, "dense", offset, A, A.nbytes, rows)
+
+    if storage == "sparse":
+
+        def sparse_block(s: int, e: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+            blk = rows.rows(s, e)
+            r, c = np.nonzero(blk)
+            vals = blk[r, c]
+            counts = np.bincount(r, minlength=e - s).astype(np.int64)
+            return counts, c.astype(np.int32), vals, float(vals.sum(dtype=np.float64))
+
+        parts = _map_blocks(sparse_block, n, block)
+        counts = np.concatenate([p[0] for p in parts])
+        indptr = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(counts, out=indptr[1:])
+        indices = np.concatenate([p[1] for p in parts])
+        data = np.concatenate([p[2] for p in parts])
+        total = float(sum(p[3] for p in parts))
+        del parts
+        if indptr[-1] < np.iinfo(np.int32).max:
+            indptr = indptr.astype(np.int32)
+        M = sp.csr_matrix((data, indices, indptr), shape=(n, n))
+        offset = total / n_pairs if fixed_offset is None else fixed_offset
+        nbytes = M.data.nbytes + M.indices.nbytes + M.indptr.nbytes
+        return PairwiseAffinity(n, "sparse", offset, M, nbytes, rows)
+
+    # Matrix-free: only the chance level needs a pass now.
+    if fixed_offset is None:
+        sums = _map_blocks(lambda s, e: float(rows.rows(s, e).sum(dtype=np.float64)), n, block)
+        offset = float(np.sum(sums)) / n_pairs
+    else:
+        offset = fixed_offset
+    return PairwiseAffinity(n, "implicit", offset, None, 0, rows)
+
+
+@dataclass
+class PairwiseSCGPResult:
+    """Result of `pairwise_scgp`.
+
+    Attributes
+    ----------
+    mask : ndarray of shape (K,), bool
+        The selected cluster (discretized indicator).
+    indicator : ndarray of shape (K,), float64
+        Dominant eigenvector, unit norm, oriented so that its best prefix
+        is the cluster (inliers large and positive).
+    score : float
+        Average consensus ``vᵀAv / vᵀv`` of the selected set.
+    eigenvalue : float
+        Rayleigh quotient of the indicator.
+    n_iter : int
+        Power iterations used.
+    converged : bool
+        Whether the iteration met ``tol``.
+    ambiguity : float
+        ``|λ₂| / |λ₁|`` in [0, 1] (NaN if not computed): near one, two
+        explanations of the data are about equally good.
+    storage : str
+        Storage of the affinity that was used.
+    """
+
+    mask: np.ndarray
+    indicator: np.ndarray
+    score: float
+    eigenvalue: float
+    n_iter: int
+    converged: bool
+    ambiguity: float
+    storage: str
+
+
+def _power(
+    matvec: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, max_iter: int, tol: float
+) -> tuple[np.ndarray, float, int, bool]:
+    x = x0 / np.linalg.norm(x0)
+    lam = 0.0
+    for it in range(1, max_iter + 1):
+        y = matvec(x).astype(np.float64)
+        lam = float(x @ y)
+        ny = float(np.linalg.norm(y))
+        if not ny > 0:
+            return x, 0.0, it, True
+        y /= ny
+        # Compare up to sign: a negative dominant eigenvalue flips x every step.
+        delta = min(np.linalg.norm(y - x), np.linalg.norm(y + x))
+        x = y
+        if delta < tol:
+            return x, lam, it, True
+    return x, lam, max_iter, False
+
+
+def pairwise_scgp(
+    affinity: PairwiseAffinity,
+    *,
+    discretization: str = "optimal",
+    max_iter: int = 10,
+    tol: float = 1e-4,
+    compute_ambiguity: bool = True,
+) -> PairwiseSCGPResult:
+    """Single-cluster spectral partitioning of a pairwise affinity.
+
+    The dominant eigenvector of ``A`` (power iteration from the all-ones
+    vector, in float32; a few iterations fix the ranking) is discretized
+    into the cluster that maximizes the average consensus
+    ``r(v) = vᵀAv / vᵀv`` over the prefixes of its sorted entries (paper,
+    Section III-B). ``A`` is signed, so its largest-magnitude eigenvalue
+    can be negative; the iteration is then re-run shifted by that
+    magnitude, which makes the largest *positive* eigenvalue dominant.
+
+    Parameters
+    ----------
+    affinity : PairwiseAffinity
+        From `rigid_length_affinity`.
+    discretization : {"optimal", "fast"}, default "optimal"
+        ``"optimal"``: exact ``r(v)`` of every prefix among the ``L`` best
+        entries, ``L = min(K, max(256, 4 k))`` with ``k`` the "fast" set
+        size (larger sets are never better in practice, and reselection by
+        residual follows anyway). ``"fast"``: the rank-one approximation
+        ``(Σ u_S)² / |S|`` (paper, Section IV-B), O(K log K).
+    max_iter : int, default 10
+    tol : float, default 1e-4
+        Stop when the unit iterate moves less than this.
+    compute_ambiguity : bool, default True
+        Estimate ``|λ₂| / |λ₁|`` by a deflated power iteration.
+
+    Returns
+    -------
+    PairwiseSCGPResult
+    """
+    if discretization not in ("optimal", "fast"):
+        raise ValueError(f"discretization must be 'optimal' or 'fast', got {discretization!r}.")
+    max_iter = check_int(max_iter, "max_iter", minimum=1)
+    n = affinity.n
+    ones = np.ones(n)
+    x, lam, it, conv = _power(affinity.matvec, ones, max_iter, tol)
+    if lam < 0:
+        shift = -lam
+        x, _, it2, conv = _power(
+            lambda v: affinity.matvec(v) + np.float32(shift) * v.astype(np.float32),
+            ones,
+            max_iter,
+            tol,
+        )
+        it += it2
+        lam = float(x @ affinity.matvec(x).astype(np.float64))
+
+    def discretize(u: np.ndarray) -> tuple[float, np.ndarray]:
+        order = np.argsort(-u, kind="stable")
+        cs = np.cumsum(u[order])
+        fast = cs * cs / np.arange(1, n + 1)
+        k = int(np.argmax(fast)) + 1
+        if discretization == "optimal":
+            L = min(n, max(256, 4 * k))
+            scores = affinity.prefix_scores(order[:L])
+            k = int(np.argmax(scores)) + 1
+            return float(scores[k - 1]), order[:k]
+        return float(affinity.prefix_scores(order[:k])[-1]), order[:k]
+
+    # Orientation: the cluster's entries are the large ones, so the sign of
+    # the third moment points at it (the sum can be dominated by many small
+    # outlier entries of the other sign). Should that orientation give no
+    # cluster above chance, the other one is tried too.
+    sign = 1.0 if float(np.sum(x**3)) >= 0 else -1.0
+    score, selected = discretize(sign * x)
+    if not score > 0:
+        score_neg, selected_neg = discretize(-sign * x)
+        if score_neg > score:
+            sign, score, selected = -sign, score_neg, selected_neg
+    mask = np.zeros(n, dtype=bool)
+    mask[selected] = True
+    indicator = sign * x
+
+    ambiguity = float("nan")
+    if compute_ambiguity and n > 1 and lam != 0:
+        u32 = indicator.astype(np.float32)
+
+        def deflated(v: np.ndarray) -> np.ndarray:
+            v = np.asarray(v, dtype=np.float32)
+            return affinity.matvec(v) - np.float32(lam) * u32 * np.float32(u32 @ v)
+
+        # A deterministic start with no component along the indicator.
+        start = np.cos(np.arange(n) * 2.399963)  # golden-angle phases
+        start -= indicator * (indicator @ start)
+        if np.linalg.norm(start) > 0:
+            y, lam2, _, _ = _power(deflated, start, max(5, max_iter), tol)
+            lam2 = abs(float(y @ deflated(y).astype(np.float64)))
+            ambiguity = float(min(1.0, lam2 / abs(lam)))
+        else:
+            ambiguity = 0.0
+    return PairwiseSCGPResult(
+        mask=mask,
+        indicator=indicator,
+        score=score,
+        eigenvalue=lam,
+        n_iter=it,
+        converged=conv,
+        ambiguity=ambiguity,
+        storage=affinity.storage,
+    )
