@@ -45,12 +45,8 @@ def _to_float_array(x: Any, name: str) -> np.ndarray:
         arr = np.asarray(x)
     except Exception as exc:  # ragged lists and the like
         raise ValueError(f"{name} must be a rectangular array of numbers: {exc}") from None
-    if arr.dtype == object or not (
-        np.issubdtype(arr.dtype, np.number) or arr.dtype == bool
-    ):
-        raise ValueError(
-            f"{name} must hold real numbers, got {_describe(arr)}."
-        )
+    if arr.dtype == object or not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):
+        raise ValueError(f"{name} must hold real numbers, got {_describe(arr)}.")
     if np.issubdtype(arr.dtype, np.complexfloating):
         raise ValueError(f"{name} must hold real numbers, got complex values.")
     out = np.array(arr, dtype=np.float64, copy=True)
@@ -114,9 +110,7 @@ def as_points(
             f"{name} must have at least {min_dim} coordinate(s) per point, got shape {arr.shape}."
         )
     if arr.shape[0] < min_points:
-        raise ValueError(
-            f"{name} needs at least {min_points} point(s), got {arr.shape[0]}."
-        )
+        raise ValueError(f"{name} needs at least {min_points} point(s), got {arr.shape[0]}.")
     _check_finite(arr, name)
     return arr
 
@@ -143,9 +137,7 @@ def as_point_pairs(
             f"got {a.shape[0]} and {b.shape[0]}."
         )
     if a.shape[0] < min_points:
-        raise ValueError(
-            f"at least {min_points} correspondences are needed, got {a.shape[0]}."
-        )
+        raise ValueError(f"at least {min_points} correspondences are needed, got {a.shape[0]}.")
     return a, b
 
 
@@ -169,9 +161,12 @@ def as_matrix(A: Any, name: str = "A", *, square: bool = False) -> Any:
             raise ValueError(f"{name} contains NaN or infinite values; all must be finite.")
     else:
         arr = np.asarray(A) if A is not None else None
-        if arr is None or arr.dtype == object or not (
-            np.issubdtype(arr.dtype, np.number) or arr.dtype == bool
-        ) or np.issubdtype(arr.dtype, np.complexfloating):
+        if (
+            arr is None
+            or arr.dtype == object
+            or not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool)
+            or np.issubdtype(arr.dtype, np.complexfloating)
+        ):
             raise ValueError(f"{name} must be a real numeric matrix, got {_describe(A)}.")
         if arr.dtype not in (np.float32, np.float64):
             arr = arr.astype(np.float64)
@@ -186,7 +181,9 @@ def as_matrix(A: Any, name: str = "A", *, square: bool = False) -> Any:
     return M
 
 
-def check_threshold(value: Any, name: str = "residual_threshold", *, allow_zero: bool = False) -> float:
+def check_threshold(
+    value: Any, name: str = "residual_threshold", *, allow_zero: bool = False
+) -> float:
     """Return ``value`` as a positive finite float, or raise ``ValueError``."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise ValueError(f"{name} must be a positive real number, got {value!r}.")

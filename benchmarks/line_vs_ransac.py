@@ -1,0 +1,172 @@
+"""Line fitting: SCGP against RANSAC, the paper's Fig. 6 experiment and a harder grid.
+
+Setting (Olson et al., RSS 2005, Fig. 6): 200 points in [-1, 1]², of which
+a share lie on a random line with isotropic Gaussian noise σ = 0.1 and the
+rest are uniform outliers; every method gets the same number of line
+hypotheses (minimal samples of 2 points). Methods:
+
+* ``RANSAC (paper)``: the hypothesis with the most inliers, no refit;
+* ``RANSAC + refit``: the same, then a total-least-squares refit on its inliers;
+* ``sklearn RANSACRegressor``: ``RANSACRegressor(max_trials=M)`` on y(x);
+* ``SCGP``: ``SCGPEstimator(model="line", n_hypotheses=M)``.
+
+All use the inlier threshold 2.5 σ. Errors are absolute slope and
+intercept errors (each capped at 10 so that a vertical mis-fit does not
+turn a mean into infinity; the cap applies to every method alike).
+Success: angle error < 5° and intercept error < 0.1.
+
+Run ``python benchmarks/line_vs_ransac.py`` (about 3 minutes on 2 cores);
+``--trials`` and ``--grid-trials`` trade time for precision.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import warnings
+
+import numpy as np
+from sklearn.linear_model import RANSACRegressor
+
+from scgp_robust import SCGPEstimator
+from scgp_robust.models.line import Line2D
+
+SIGMA = 0.1
+THRESHOLD = 2.5 * SIGMA
+N_POINTS = 200
+ERROR_CAP = 10.0
+LINE = Line2D()
+
+
+def make_problem(rng: np.random.Generator, outlier_ratio: float):
+    """Points on a random line (slope in [-1, 1], intercept in [-0.5, 0.5]) plus outliers."""
+    slope = rng.uniform(-1, 1)
+    intercept = rng.uniform(-0.5, 0.5)
+    n_out = int(round(outlier_ratio * N_POINTS))
+    n_in = N_POINTS - n_out
+    x = rng.uniform(-1, 1, n_in)
+    direction = np.array([1.0, slope]) / np.hypot(1.0, slope)
+    normal = np.array([-direction[1], direction[0]])
+    pts = np.c_[x, slope * x + intercept]
+    pts = (
+        pts + rng.normal(0, SIGMA, (n_in, 1)) * normal + rng.normal(0, SIGMA, (n_in, 1)) * direction
+    )
+    outliers = rng.uniform(-1, 1, (n_out, 2))
+    X = np.vstack([pts, outliers])
+    perm = rng.permutation(N_POINTS)
+    return X[perm], slope, intercept
+
+
+def ransac_line(X: np.ndarray, n_hypotheses: int, rng: np.random.Generator, refit: bool):
+    """Plain RANSAC over ``n_hypotheses`` minimal samples (vectorized)."""
+    idx = rng.integers(0, len(X), size=(n_hypotheses, 2))
+    idx = idx[idx[:, 0] != idx[:, 1]]
+    samples = X[idx]
+    samples = samples[~LINE.is_degenerate(samples)]
+    params = LINE.solve_minimal(samples)
+    counts = (LINE.residuals(params, X) <= THRESHOLD).sum(axis=1)
+    best = params[int(np.argmax(counts))]
+    if refit:
+        inliers = LINE.residuals(best, X) <= THRESHOLD
+        fitted = LINE.fit(X[inliers])
+        if fitted is not None:
+            best = fitted
+    return LINE.slope_intercept(best)
+
+
+def sklearn_line(X: np.ndarray, n_hypotheses: int, seed: int):
+    reg = RANSACRegressor(max_trials=n_hypotheses, residual_threshold=THRESHOLD, random_state=seed)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        reg.fit(X[:, :1], X[:, 1])
+    return float(reg.estimator_.coef_[0]), float(reg.estimator_.intercept_)
+
+
+def scgp_line(X: np.ndarray, n_hypotheses: int, seed: int):
+    est = SCGPEstimator(
+        model="line", residual_threshold=THRESHOLD, n_hypotheses=n_hypotheses, random_state=seed
+    ).fit(X)
+    return LINE.slope_intercept(est.model_)
+
+
+METHODS = {
+    "RANSAC (paper)": lambda X, m, seed: ransac_line(X, m, np.random.default_rng(seed), False),
+    "RANSAC + refit": lambda X, m, seed: ransac_line(X, m, np.random.default_rng(seed), True),
+    "sklearn RANSACRegressor": sklearn_line,
+    "SCGP": scgp_line,
+}
+
+
+def run_cell(outlier_ratio: float, n_hypotheses: int, trials: int, methods: list[str], seed0: int):
+    errs = {name: [] for name in methods}
+    times = {name: [] for name in methods}
+    for trial in range(trials):
+        rng = np.random.default_rng(seed0 + trial)
+        X, slope, intercept = make_problem(rng, outlier_ratio)
+        for name in methods:
+            t0 = time.perf_counter()
+            try:
+                m, q = METHODS[name](X, n_hypotheses, seed0 + trial)
+            except ValueError:
+                m, q = np.inf, np.inf
+            times[name].append(time.perf_counter() - t0)
+            m, q = float(m), float(q)
+            e_slope = min(abs(m - slope), ERROR_CAP) if np.isfinite(m) else ERROR_CAP
+            e_int = min(abs(q - intercept), ERROR_CAP) if np.isfinite(q) else ERROR_CAP
+            angle = np.degrees(abs(np.arctan(m) - np.arctan(slope))) if np.isfinite(m) else 90.0
+            errs[name].append((e_slope, e_int, angle < 5 and e_int < 0.1))
+    rows = {}
+    for name in methods:
+        e = np.array(errs[name], dtype=float)
+        rows[name] = dict(
+            slope_mae=e[:, 0].mean(),
+            slope_std=e[:, 0].std(),
+            int_mae=e[:, 1].mean(),
+            int_std=e[:, 1].std(),
+            success=e[:, 2].mean(),
+            ms=1000 * float(np.median(times[name])),
+        )
+    return rows
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--trials", type=int, default=500, help="trials of the Fig. 6 setting")
+    parser.add_argument("--grid-trials", type=int, default=200, help="trials per grid cell")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+
+    print(
+        "## Fig. 6 setting: 200 points, 50 % outliers, σ = 0.1, 40 hypotheses, "
+        f"{args.trials} trials\n"
+    )
+    print("| method | slope MAE (std) | intercept MAE (std) | success | median ms |")
+    print("| --- | --- | --- | --- | --- |")
+    fig6 = run_cell(0.5, 40, args.trials, list(METHODS), args.seed)
+    for name, r in fig6.items():
+        print(
+            f"| {name} | {r['slope_mae']:.4f} ({r['slope_std']:.4f}) | "
+            f"{r['int_mae']:.4f} ({r['int_std']:.4f}) | {r['success']:.3f} | {r['ms']:.2f} |"
+        )
+
+    grid_methods = ["RANSAC (paper)", "RANSAC + refit", "SCGP"]
+    print(f"\n## Grid: outlier ratio × hypotheses, {args.grid_trials} trials per cell\n")
+    print("| outliers | hypotheses | method | slope MAE | intercept MAE | success | median ms |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    grid = {}
+    for ratio in (0.5, 0.7, 0.9):
+        for n_hyp in (40, 200, 1000):
+            cell = run_cell(ratio, n_hyp, args.grid_trials, grid_methods, args.seed + 10_000)
+            grid[(ratio, n_hyp)] = cell
+            for name, r in cell.items():
+                print(
+                    f"| {ratio:.0%} | {n_hyp} | {name} | {r['slope_mae']:.4f} | "
+                    f"{r['int_mae']:.4f} | {r['success']:.3f} | {r['ms']:.2f} |"
+                )
+    return {"fig6": fig6, "grid": grid}
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,399 @@
+"""`SCGPRegressor`: a drop-in replacement of scikit-learn's ``RANSACRegressor``."""
+
+from __future__ import annotations
+
+import warnings
+from numbers import Real
+from typing import Any
+
+import numpy as np
+from sklearn.base import clone
+from sklearn.exceptions import ConvergenceWarning
+from sklearn.linear_model import LinearRegression, RANSACRegressor
+from sklearn.linear_model._ransac import _dynamic_max_trials
+from sklearn.utils import check_consistent_length, check_random_state
+from sklearn.utils._param_validation import Interval, StrOptions
+from sklearn.utils.metadata_routing import _raise_for_params, _routing_enabled, process_routing
+from sklearn.utils.random import sample_without_replacement
+from sklearn.utils.validation import _check_sample_weight, has_fit_parameter, validate_data
+
+from .affinity import KERNELS, chance_level, kernel_values, remove_chance_level
+from .spectral import scgp_rectangular
+
+__all__ = ["SCGPRegressor"]
+
+_MAX_REFIT_STEPS = 20
+
+
+def _mad_threshold(y: np.ndarray) -> float:
+    """RANSACRegressor's default threshold (MAD of ``y``), kept positive.
+
+    When more than half of ``y`` is one value the MAD is 0 and every point
+    with a non-zero residual would be an outlier (scikit-learn issue 16147);
+    fall back on the mean absolute deviation, then on a relative epsilon.
+    """
+    dev = np.abs(y - np.median(y, axis=0))
+    mad = float(np.median(dev))
+    if mad > 0:
+        return mad
+    mean_dev = float(np.mean(dev))
+    if mean_dev > 0:
+        return mean_dev
+    return float(1e-12 * max(1.0, float(np.max(np.abs(y)))))
+
+
+def _loss_function(loss: Any, y: np.ndarray):
+    if callable(loss):
+        return loss
+    if loss == "absolute_error":
+        if y.ndim == 1:
+            return lambda y_true, y_pred: np.abs(y_true - y_pred)
+        return lambda y_true, y_pred: np.sum(np.abs(y_true - y_pred), axis=1)
+    if y.ndim == 1:
+        return lambda y_true, y_pred: (y_true - y_pred) ** 2
+    return lambda y_true, y_pred: np.sum((y_true - y_pred) ** 2, axis=1)
+
+
+def _refit_to_fixed_point(
+    estimator, X, y, mask, min_samples, threshold, loss_function, subset_params
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Refit on ``mask``, reselect by loss, repeat until the set is stable.
+
+    Returns the final mask and the losses of the model fit on it, or None
+    when ``mask`` is too small to fit.
+    """
+    mask = np.asarray(mask, dtype=bool)
+    if np.count_nonzero(mask) < min_samples:
+        return None
+    for _ in range(_MAX_REFIT_STEPS):
+        idx = np.flatnonzero(mask)
+        estimator.fit(X[idx], y[idx], **subset_params(idx))
+        loss = np.asarray(loss_function(y, estimator.predict(X)), dtype=np.float64)
+        new_mask = loss <= threshold
+        if np.count_nonzero(new_mask) < min_samples or np.array_equal(new_mask, mask):
+            break
+        mask = new_mask
+    return mask, loss
+
+
+class SCGPRegressor(RANSACRegressor):
+    """SCGP robust regression with the interface of ``RANSACRegressor``.
+
+    Every argument of `sklearn.linear_model.RANSACRegressor` is accepted
+    with the same meaning, so replacing the class name is the whole change.
+    Hypotheses are fits of ``estimator`` on random minimal samples, as in
+    RANSAC; instead of keeping the single best one, every hypothesis scores
+    every sample through a kernel of its loss, and the dominant singular pair
+    of that affinity selects the consensus set (Olson et al., RSS 2005). The
+    final estimator is refit on it, inliers are reselected by
+    ``loss <= residual_threshold`` and the refit repeated until stable.
+
+    Parameters
+    ----------
+    estimator : object, default=None
+        Base estimator with ``fit``, ``score`` and ``predict``;
+        ``LinearRegression()`` when None.
+    min_samples : int (>= 1) or float ([0, 1]), default=None
+        Minimal sample size; a float is a fraction of the samples. None
+        means ``X.shape[1] + 1`` (only for ``LinearRegression``).
+    residual_threshold : float, default=None
+        Largest loss of an inlier. None uses the median absolute deviation
+        of ``y`` (kept positive when that is 0, unlike RANSACRegressor).
+    is_data_valid : callable, default=None
+        ``is_data_valid(X_subset, y_subset) -> bool``; False skips a sample.
+    is_model_valid : callable, default=None
+        ``is_model_valid(estimator, X_subset, y_subset) -> bool``.
+    max_trials : int, default=100
+        Hypothesis budget (random minimal samples drawn).
+    max_skips : int, default=np.inf
+        Largest number of skipped samples (invalid data or model, or no
+        inliers) before drawing stops.
+    stop_n_inliers : int, default=np.inf
+        Stop drawing once a hypothesis has this many inliers.
+    stop_score : float, default=np.inf
+        Stop drawing once a hypothesis's inliers score this much.
+    stop_probability : float in [0, 1], default=0.99
+        Stop drawing once an outlier-free sample has been drawn with this
+        probability (RANSAC's dynamic bound).
+    loss : {"absolute_error", "squared_error"} or callable, default="absolute_error"
+        Per-sample loss ``loss(y_true, y_pred) -> (n_samples,)``.
+    random_state : int, RandomState instance or None, default=None
+    kernel : {"gaussian", "binary", "quadratic"}, default="gaussian"
+        Kernel of the loss giving the affinity (width from the threshold).
+    dc_offset : {"median", "mean"} or bool, default="median"
+        Removal of the chance level of consistency (the paper's DC offset).
+
+    Attributes
+    ----------
+    estimator_ : object
+        The final estimator, fit on the inliers.
+    inlier_mask_ : ndarray of shape (n_samples,), bool
+    inlier_scores_ : ndarray of shape (n_samples,)
+        SCGP's continuous sample indicator, largest value 1.
+    ambiguity_ : float
+        Second over first singular value of the affinity.
+    n_trials_ : int
+        Samples drawn.
+    n_skips_no_inliers_, n_skips_invalid_data_, n_skips_invalid_model_ : int
+        Samples skipped for each reason.
+    n_features_in_ : int
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from scgp_robust import SCGPRegressor
+    >>> X = np.arange(-200, 200, dtype=float)[:, None]
+    >>> y = 0.2 * X[:, 0] + 20
+    >>> y[::3] += 50
+    >>> reg = SCGPRegressor(min_samples=2, residual_threshold=5, random_state=0).fit(X, y)
+    >>> bool(np.all(reg.inlier_mask_ == (np.arange(400) % 3 != 0)))
+    True
+    """
+
+    _parameter_constraints: dict = {
+        **RANSACRegressor._parameter_constraints,
+        "kernel": [StrOptions(set(KERNELS))],
+        "dc_offset": [StrOptions({"mean", "median"}), "boolean"],
+        "stop_score": [Interval(Real, None, None, closed="both")],
+    }
+
+    def __init__(
+        self,
+        estimator: Any = None,
+        *,
+        min_samples: int | float | None = None,
+        residual_threshold: float | None = None,
+        is_data_valid: Any = None,
+        is_model_valid: Any = None,
+        max_trials: int = 100,
+        max_skips: int | float = np.inf,
+        stop_n_inliers: int | float = np.inf,
+        stop_score: float = np.inf,
+        stop_probability: float = 0.99,
+        loss: Any = "absolute_error",
+        random_state: Any = None,
+        kernel: str = "gaussian",
+        dc_offset: str | bool = "median",
+    ) -> None:
+        super().__init__(
+            estimator,
+            min_samples=min_samples,
+            residual_threshold=residual_threshold,
+            is_data_valid=is_data_valid,
+            is_model_valid=is_model_valid,
+            max_trials=max_trials,
+            max_skips=max_skips,
+            stop_n_inliers=stop_n_inliers,
+            stop_score=stop_score,
+            stop_probability=stop_probability,
+            loss=loss,
+            random_state=random_state,
+        )
+        self.kernel = kernel
+        self.dc_offset = dc_offset
+
+    def _skips(self) -> int:
+        return self.n_skips_no_inliers_ + self.n_skips_invalid_data_ + self.n_skips_invalid_model_
+
+    def fit(self, X: Any, y: Any, sample_weight: Any = None, **fit_params: Any) -> SCGPRegressor:
+        """Fit the estimator robustly with SCGP.
+
+        Parameters
+        ----------
+        X : {array-like, sparse matrix} of shape (n_samples, n_features)
+        y : array-like of shape (n_samples,) or (n_samples, n_targets)
+        sample_weight : array-like of shape (n_samples,), default=None
+            Passed to every fit of the estimator (which must accept it).
+        **fit_params : dict
+            Routed to the estimator's ``fit`` (metadata routing only).
+
+        Returns
+        -------
+        self : SCGPRegressor
+
+        Raises
+        ------
+        ValueError
+            If no valid consensus set could be found, with RANSACRegressor's
+            messages.
+        """
+        self._validate_params()
+        _raise_for_params(fit_params, self, "fit")
+        X, y = validate_data(
+            self,
+            X,
+            y,
+            validate_separately=(
+                dict(accept_sparse="csr", ensure_all_finite=False),
+                dict(ensure_2d=False),
+            ),
+        )
+        check_consistent_length(X, y)
+        estimator = clone(self.estimator) if self.estimator is not None else LinearRegression()
+        n_samples = X.shape[0]
+        if self.min_samples is None:
+            if not isinstance(estimator, LinearRegression):
+                raise ValueError(
+                    "`min_samples` needs to be explicitly set when estimator "
+                    "is not a LinearRegression."
+                )
+            min_samples = X.shape[1] + 1
+        elif 0 < self.min_samples < 1:
+            min_samples = int(np.ceil(self.min_samples * n_samples))
+        else:
+            min_samples = int(self.min_samples)
+        if min_samples > n_samples:
+            raise ValueError(
+                f"`min_samples` may not be larger than number of samples: n_samples = {n_samples}."
+            )
+        threshold = (
+            _mad_threshold(y) if self.residual_threshold is None else float(self.residual_threshold)
+        )
+        loss_function = _loss_function(self.loss, y)
+        random_state = check_random_state(self.random_state)
+        try:
+            estimator.set_params(random_state=random_state)
+        except ValueError:
+            pass
+        if sample_weight is not None and not has_fit_parameter(estimator, "sample_weight"):
+            raise ValueError(
+                f"{type(estimator).__name__} does not support sample_weight. Sample"
+                " weights are only used for the calibration itself."
+            )
+        if sample_weight is not None:
+            fit_params["sample_weight"] = sample_weight
+        if _routing_enabled():
+            routed = process_routing(self, "fit", **fit_params).estimator.fit
+        else:
+            routed = (
+                {"sample_weight": _check_sample_weight(sample_weight, X)}
+                if sample_weight is not None
+                else {}
+            )
+
+        def subset_params(idx: np.ndarray) -> dict:
+            return {
+                k: (v[idx] if hasattr(v, "__len__") and len(v) == n_samples else v)
+                for k, v in routed.items()
+            }
+
+        losses, inlier_counts = self._draw_hypotheses(
+            estimator, X, y, min_samples, threshold, loss_function, random_state, subset_params
+        )
+        if not losses:
+            if self._skips() > self.max_skips:
+                raise ValueError(
+                    "RANSAC skipped more iterations than `max_skips` without"
+                    " finding a valid consensus set. Iterations were skipped"
+                    " because each randomly chosen sub-sample failed the"
+                    " passing criteria. See estimator attributes for"
+                    " diagnostics (n_skips*)."
+                )
+            raise ValueError(
+                "RANSAC could not find a valid consensus set. All"
+                " `max_trials` iterations were skipped because each"
+                " randomly chosen sub-sample failed the passing criteria."
+                " See estimator attributes for diagnostics (n_skips*)."
+            )
+        if self._skips() > self.max_skips:
+            warnings.warn(
+                "RANSAC found a valid consensus set but exited"
+                " early due to skipping more iterations than"
+                " `max_skips`. See estimator attributes for"
+                " diagnostics (n_skips*).",
+                ConvergenceWarning,
+                stacklevel=2,
+            )
+
+        L = np.vstack(losses)
+        threshold_k = threshold if threshold > 0 else np.finfo(float).tiny
+        A = kernel_values(L, threshold_k, self.kernel)
+        spectral = scgp_rectangular(
+            remove_chance_level(A, chance_level(A, self.dc_offset)), max_iter=30
+        )
+        # Two starting sets compete: SCGP's selection and the inliers of the
+        # hypothesis of greatest consensus, so that a structured outlier
+        # cluster that wins the spectral objective cannot beat a larger true set.
+        starts = [spectral.col_mask, L[int(np.argmax(A.sum(axis=1)))] <= threshold]
+        best = None
+        for start in starts:
+            fitted = _refit_to_fixed_point(
+                estimator, X, y, start, min_samples, threshold, loss_function, subset_params
+            )
+            if fitted is None:
+                continue
+            mask, loss = fitted
+            consensus = float(kernel_values(loss, threshold_k, self.kernel).sum(dtype=np.float64))
+            if best is None or consensus > best[0]:
+                best = (consensus, mask)
+        if best is None:
+            raise ValueError(
+                "RANSAC could not find a valid consensus set: no candidate set had "
+                f"`min_samples` = {min_samples} inliers."
+            )
+        mask = best[1]
+        idx = np.flatnonzero(mask)
+        estimator.fit(X[idx], y[idx], **subset_params(idx))
+        self.estimator_ = estimator
+        self.inlier_mask_ = mask
+        scores = np.asarray(spectral.col_indicator, dtype=np.float64)
+        peak = np.max(np.abs(scores))
+        self.inlier_scores_ = scores / peak if peak > 0 else scores
+        self.ambiguity_ = float(spectral.ambiguity)
+        self.residual_threshold_ = threshold
+        return self
+
+    def _draw_hypotheses(
+        self, estimator, X, y, min_samples, threshold, loss_function, random_state, subset_params
+    ) -> tuple[list[np.ndarray], list[int]]:
+        """RANSAC's sampling loop, keeping every valid hypothesis's losses."""
+        self.n_skips_no_inliers_ = 0
+        self.n_skips_invalid_data_ = 0
+        self.n_skips_invalid_model_ = 0
+        self.n_trials_ = 0
+        n_samples = X.shape[0]
+        max_trials = self.max_trials
+        losses: list[np.ndarray] = []
+        counts: list[int] = []
+        n_inliers_best = 0
+        score_best = -np.inf
+        while self.n_trials_ < max_trials:
+            self.n_trials_ += 1
+            if self._skips() > self.max_skips:
+                break
+            subset = sample_without_replacement(n_samples, min_samples, random_state=random_state)
+            X_subset, y_subset = X[subset], y[subset]
+            if self.is_data_valid is not None and not self.is_data_valid(X_subset, y_subset):
+                self.n_skips_invalid_data_ += 1
+                continue
+            hypothesis = clone(estimator)
+            hypothesis.fit(X_subset, y_subset, **subset_params(subset))
+            if self.is_model_valid is not None and not self.is_model_valid(
+                hypothesis, X_subset, y_subset
+            ):
+                self.n_skips_invalid_model_ += 1
+                continue
+            loss = np.asarray(loss_function(y, hypothesis.predict(X)), dtype=np.float64)
+            if not np.all(np.isfinite(loss)):
+                loss = np.where(np.isfinite(loss), loss, np.inf)
+            inliers = loss <= threshold
+            n_inliers = int(np.count_nonzero(inliers))
+            if n_inliers == 0:
+                self.n_skips_no_inliers_ += 1
+                continue
+            losses.append(loss)
+            counts.append(n_inliers)
+            if self.stop_score < np.inf:
+                idx = np.flatnonzero(inliers)
+                score_best = max(score_best, hypothesis.score(X[idx], y[idx]))
+            if n_inliers > n_inliers_best:
+                n_inliers_best = n_inliers
+                max_trials = min(
+                    max_trials,
+                    _dynamic_max_trials(
+                        n_inliers_best, n_samples, min_samples, self.stop_probability
+                    ),
+                )
+            if n_inliers_best >= self.stop_n_inliers or score_best >= self.stop_score:
+                break
+        return losses, counts
