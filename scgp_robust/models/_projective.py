@@ -39,15 +39,11 @@ __all__ = [
 # meet inf or NaN; its square (1e24) still fits in float32.
 LARGE_RESIDUAL = 1e12
 
-# Mapped coordinates are clipped to this magnitude before differences are
-# squared, so that a point mapped next to infinity cannot overflow.
-_COORD_CLIP = 1e13
-
 _SQRT2 = np.sqrt(2.0)
 
 # Elements per (rows, N) temporary when residuals are computed block-wise
-# (about 0.5 MB of float64: a few of them fit in L2 cache).
-CHUNK_ELEMENTS = 1 << 16
+# (256 KB of float64: the dozen temporaries of a block stay in L2 cache).
+CHUNK_ELEMENTS = 1 << 15
 
 
 def split_pairs(data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -261,13 +257,13 @@ def _row_sign(w: np.ndarray) -> np.ndarray:
 
     A homography is defined up to a sign, so "in front" cannot be read off
     the parameters alone; the side of the line at infinity holding the
-    majority of the points is taken as the front (ties: positive).
+    majority of the points is taken as the front (w > 0 wins ties).
     """
-    votes = np.count_nonzero(w > 0, axis=1) - np.count_nonzero(w < 0, axis=1)
-    return np.where(votes >= 0, 1.0, -1.0)[:, None]
+    pos = np.count_nonzero(w > 0, axis=1)
+    return np.where(2 * pos >= w.shape[1], 1.0, -1.0)[:, None]
 
 
-def apply_homographies(H: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def apply_homographies(H: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Map ``(N, 2)`` points through ``(M, 3, 3)`` homographies.
 
     One BLAS product ``(3M, 3) @ (3, N)`` instead of an ``(M, N, 3)``
@@ -276,10 +272,12 @@ def apply_homographies(H: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.n
     Returns
     -------
     x, y : ndarray of shape (M, N)
-        Mapped coordinates, clipped to +-1e13; meaningless where not valid.
-    valid : ndarray of shape (M, N), bool
-        False for points mapped onto or beyond the line at infinity (the
-        homogeneous scale is ~0 or has the minority sign, see ``_row_sign``).
+        Mapped coordinates. NaN for points mapped onto or beyond the line
+        at infinity (the homogeneous scale is ~0 or has the minority sign,
+        see ``_row_sign``): NaN propagates silently through the arithmetic
+        of the callers, which turn it into ``LARGE_RESIDUAL`` with
+        ``np.fmin``. May be +-inf (overflow, warning suppressed) next to
+        the line at infinity, never NaN for a valid point.
     """
     M = H.shape[0]
     N = pts.shape[0]
@@ -288,8 +286,12 @@ def apply_homographies(H: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.n
     ph[1] = pts[:, 1]
     ph[2] = 1.0
     q = (H.reshape(3 * M, 3) @ ph).reshape(M, 3, N)
+    # Orient each hypothesis so that its front (majority side) has w > 0;
+    # then one comparison finds the points behind or at infinity.
+    neg = _row_sign(q[:, 2])[:, 0] < 0
+    if neg.any():
+        q[neg] *= -1.0
     w = q[:, 2]
-    sign = _row_sign(w)
     # "~0" relative to the size of the terms making up w: beyond this the
     # mapped point is numerically at infinity.
     wscale = (
@@ -297,28 +299,26 @@ def apply_homographies(H: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.n
         + np.abs(H[:, 2, 1]) * np.abs(pts[:, 1]).max(initial=0.0)
         + np.abs(H[:, 2, 2])
     )[:, None]
-    ws = w * sign
-    valid = ws > 1e-12 * wscale
-    wsafe = np.where(valid, w, 1.0)
+    iw = np.full_like(w, np.nan)
+    np.divide(1.0, w, out=iw, where=w > 1e-12 * wscale)
+    x = q[:, 0]
+    y = q[:, 1]
     with np.errstate(over="ignore"):
-        x = np.divide(q[:, 0], wsafe)
-        y = np.divide(q[:, 1], wsafe)
-    np.clip(x, -_COORD_CLIP, _COORD_CLIP, out=x)
-    np.clip(y, -_COORD_CLIP, _COORD_CLIP, out=y)
-    return x, y, valid
+        x *= iw
+        y *= iw
+    return x, y
 
 
-def squared_transfer(
-    H: np.ndarray, src: np.ndarray, dst: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """``||dst - H src||^2`` of shape (M, N) and its validity mask."""
-    x, y, valid = apply_homographies(H, src)
-    x -= dst[:, 0]
-    y -= dst[:, 1]
-    x *= x
-    y *= y
-    x += y
-    return x, valid
+def squared_transfer(H: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """``||dst - H src||^2`` of shape (M, N); NaN for points behind, maybe inf (see above)."""
+    x, y = apply_homographies(H, src)
+    with np.errstate(over="ignore", invalid="ignore"):
+        x -= dst[:, 0]
+        y -= dst[:, 1]
+        x *= x
+        y *= y
+        x += y
+    return x
 
 
 def adjugates(H: np.ndarray) -> np.ndarray:

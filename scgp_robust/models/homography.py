@@ -228,15 +228,13 @@ class Homography(GeometricModel):
         step = max(1, pj.CHUNK_ELEMENTS // max(1, data.shape[0]))
         for i in range(0, H.shape[0], step):
             sl = slice(i, i + step)
-            err, valid = pj.squared_transfer(H[sl], src, dst)
+            err = pj.squared_transfer(H[sl], src, dst)
             if symmetric:
-                err_b, valid_b = pj.squared_transfer(Hb[sl], dst, src)
-                err += err_b
+                err += pj.squared_transfer(Hb[sl], dst, src)
                 err *= 0.5
-                valid &= valid_b
             np.sqrt(err, out=err)
-            np.minimum(err, pj.LARGE_RESIDUAL, out=err)
-            err[~valid] = pj.LARGE_RESIDUAL
+            # fmin, not minimum: NaN (behind / at infinity) becomes LARGE too.
+            np.fmin(err, pj.LARGE_RESIDUAL, out=err)
             out[sl] = err
         out[~finite] = pj.LARGE_RESIDUAL
         err = out
