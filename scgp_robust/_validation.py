@@ -20,13 +20,69 @@ __all__ = [
     "check_threshold",
     "check_int",
     "check_fraction",
+    "as_sample_scores",
     "make_rng",
+    "check_numeric",
     "NoModelFoundError",
+    "InputTypeError",
 ]
 
 
 class NoModelFoundError(ValueError):
     """Raised when the data admit no model (all samples degenerate, no inliers)."""
+
+
+class InputTypeError(ValueError, TypeError):
+    """Raised for input that does not hold real numbers (strings, dicts, dates).
+
+    A ``ValueError`` like every other input error of this package; it is also
+    a ``TypeError``, which is what scikit-learn's estimator checks expect when
+    an object array holds a non-number.
+    """
+
+
+def check_numeric(x: Any, name: str = "X") -> None:
+    """Raise `InputTypeError` unless ``x`` holds real numbers (or can be read as such).
+
+    Numeric arrays, lists of numbers, sparse matrices and object arrays of
+    numbers pass (scikit-learn accepts object arrays of numbers); strings,
+    bytes, dates, durations and objects that are not numbers are rejected
+    with a message naming ``name``. ``x`` is not converted or modified; shape,
+    finiteness and complex values are left to the caller's own checks.
+    ``None`` passes too (the caller reports it).
+    """
+    if x is None:
+        return
+    try:
+        import scipy.sparse as sp
+    except ImportError:  # pragma: no cover - scipy ships with scikit-learn
+        sp = None
+    if sp is not None and sp.issparse(x):
+        kind = x.dtype.kind
+        arr = None
+    else:
+        try:
+            arr = np.asarray(x)
+        except Exception as exc:  # ragged lists and the like
+            raise ValueError(f"{name} must be a rectangular array of numbers: {exc}") from None
+        kind = arr.dtype.kind
+    if kind in "biufc":
+        return
+    if kind == "O" and arr is not None:
+        try:
+            arr.astype(np.float64)
+        except (TypeError, ValueError) as exc:
+            raise InputTypeError(
+                f"{name} must hold real numbers; an object array element is not one: {exc}"
+            ) from None
+        return
+    what = {"U": "strings", "S": "bytes", "M": "dates", "m": "time durations"}.get(
+        kind, f"values of dtype {getattr(x, 'dtype', kind)}"
+    )
+    raise InputTypeError(
+        f"{name} must hold real numbers, got {what} ({_describe(arr if arr is not None else x)}); "
+        "convert them to numbers first."
+    )
 
 
 def _describe(x: Any) -> str:
@@ -217,6 +273,20 @@ def check_fraction(value: Any, name: str, *, inclusive_high: bool = True) -> flo
         interval = "(0, 1]" if inclusive_high else "(0, 1)"
         raise ValueError(f"{name} must be in {interval}, got {value!r}.")
     return v
+
+
+def as_sample_scores(x: Any, n: int, name: str = "sample_scores") -> np.ndarray:
+    """Validate per-point quality scores: a new finite float64 array of shape ``(n,)``.
+
+    Accepts ``(n,)`` and ``(n, 1)`` input (OpenCV's column layout).
+    """
+    arr = _to_float_array(x, name)
+    if arr.ndim == 2 and arr.shape[1] == 1:
+        arr = arr[:, 0]
+    if arr.shape != (n,):
+        raise ValueError(f"{name} must have shape ({n},), one per point, got shape {arr.shape}.")
+    _check_finite(arr, name)
+    return arr
 
 
 def make_rng(random_state: Any) -> np.random.Generator:

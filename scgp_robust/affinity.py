@@ -47,18 +47,18 @@ def kernel_values(residuals: np.ndarray, threshold: float, kernel: str = "gaussi
     ndarray of the same shape, float32
     """
     r = np.asarray(residuals)
+    if kernel == "binary":
+        return (r <= threshold).astype(np.float32)
+    if kernel not in KERNELS:
+        raise ValueError(f"kernel must be one of {', '.join(KERNELS)}, got {kernel!r}.")
+    # A residual far beyond a tiny threshold overflows r / t to inf, whose
+    # kernel value is exactly 0: that is the right answer, not a warning.
+    with np.errstate(over="ignore"):
+        z = np.square(r / threshold, dtype=np.float64)
     if kernel == "gaussian":
         # exp(-r²/(2 (t/2)²)) = exp(-2 r²/t²)
-        z = np.square(r / threshold, dtype=np.float64)
-        out = np.exp(-2.0 * z).astype(np.float32)
-    elif kernel == "binary":
-        out = (r <= threshold).astype(np.float32)
-    elif kernel == "quadratic":
-        z = np.square(r / threshold, dtype=np.float64)
-        out = np.maximum(0.0, 1.0 - z).astype(np.float32)
-    else:
-        raise ValueError(f"kernel must be one of {', '.join(KERNELS)}, got {kernel!r}.")
-    return out
+        return np.exp(-2.0 * z).astype(np.float32)
+    return np.maximum(0.0, 1.0 - z).astype(np.float32)
 
 
 def build_affinity(

@@ -10,7 +10,7 @@ from sklearn.base import BaseEstimator, OutlierMixin
 from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import check_is_fitted, validate_data
 
-from ._validation import make_rng
+from ._validation import check_numeric, make_rng
 from .affinity import DEFAULT_MEMORY_BUDGET, KERNELS
 from .engine import DEFAULT_MAX_SPECTRAL_POINTS, estimate_threshold, fit_model
 from .models.base import GeometricModel
@@ -40,6 +40,7 @@ def _stack_pairs(model: GeometricModel, X: np.ndarray, Y: Any) -> np.ndarray:
         return X
     if Y is None:
         return X
+    check_numeric(Y, "y")
     Y = np.asarray(Y, dtype=np.float64)
     if Y.ndim == 3 and Y.shape[1] == 1:
         Y = Y[:, 0, :]
@@ -204,6 +205,7 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         self : SCGPEstimator
         """
         self._validate_params()
+        check_numeric(X, "X")
         model = get_model(self.model)
         if model.paired and y is not None:
             X = validate_data(self, X, dtype=np.float64, reset=True)
@@ -258,6 +260,7 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
 
     def _prepared(self, X: Any, y: Any) -> np.ndarray:
         check_is_fitted(self)
+        check_numeric(X, "X")
         model = self.geometric_model_
         if model.paired and y is not None:
             X = np.asarray(X, dtype=np.float64)

@@ -17,6 +17,7 @@ from sklearn.utils.metadata_routing import _raise_for_params, _routing_enabled, 
 from sklearn.utils.random import sample_without_replacement
 from sklearn.utils.validation import _check_sample_weight, has_fit_parameter, validate_data
 
+from ._validation import check_numeric
 from .affinity import KERNELS, chance_level, kernel_values, remove_chance_level
 from .spectral import scgp_rectangular
 
@@ -192,6 +193,27 @@ class SCGPRegressor(RANSACRegressor):
         self.kernel = kernel
         self.dc_offset = dc_offset
 
+    def predict(self, X: Any, **params: Any) -> np.ndarray:
+        """Predict with the final estimator (see ``RANSACRegressor.predict``).
+
+        Returns
+        -------
+        ndarray of shape (n_samples,) or (n_samples, n_targets)
+        """
+        check_numeric(X, "X")
+        return super().predict(X, **params)
+
+    def score(self, X: Any, y: Any, **params: Any) -> float:
+        """Score of the final estimator (see ``RANSACRegressor.score``).
+
+        Returns
+        -------
+        float
+        """
+        check_numeric(X, "X")
+        check_numeric(y, "y")
+        return super().score(X, y, **params)
+
     def _skips(self) -> int:
         return self.n_skips_no_inliers_ + self.n_skips_invalid_data_ + self.n_skips_invalid_model_
 
@@ -218,6 +240,8 @@ class SCGPRegressor(RANSACRegressor):
             messages.
         """
         self._validate_params()
+        check_numeric(X, "X")
+        check_numeric(y, "y")
         _raise_for_params(fit_params, self, "fit")
         X, y = validate_data(
             self,

@@ -198,6 +198,26 @@ def _check_symmetric(A: Any, scale: float, name: str = "A") -> None:
         )
 
 
+
+def _rescale_if_huge(A: Any, scale: float) -> tuple[Any, float]:
+    """Divide ``A`` by a power of two when its products could overflow.
+
+    Products and norms of the iteration grow like ``max|A| * size``; past
+    about the square root of the largest float they overflow (to inf, with
+    warnings). Such a matrix is replaced by a copy scaled by an exact power
+    of two, which leaves every set and indicator unchanged; the returned
+    factor scales the score and eigen/singular value back. Ordinary
+    matrices are returned as they are (no copy).
+    """
+    limit = float(np.sqrt(np.finfo(A.dtype).max)) / (4.0 * max(A.shape))
+    if scale <= limit:
+        return A, 1.0
+    factor = float(np.ldexp(1.0, int(np.frexp(scale)[1]) - 1))
+    if sp.issparse(A):
+        return (A * A.dtype.type(1.0 / factor)).tocsr(), factor
+    return A * A.dtype.type(1.0 / factor), factor
+
+
 # --------------------------------------------------------------------------
 # iteration helpers
 
@@ -685,6 +705,9 @@ def scgp(
     lo, hi = _value_range(M)
     scale = max(abs(lo), abs(hi))
     _check_symmetric(M, scale)
+    M, factor = _rescale_if_huge(M, scale)
+    if factor != 1.0:
+        lo, hi, scale, shift = lo / factor, hi / factor, scale / factor, shift / factor
 
     b = min(2 if compute_ambiguity else 1, n)
     if scale == 0.0:
@@ -715,8 +738,8 @@ def scgp(
     return SCGPResult(
         mask=best_mask,
         indicator=indicator,
-        score=float(best_score),
-        eigenvalue=lam1,
+        score=float(best_score) * factor,
+        eigenvalue=lam1 * factor,
         n_iter=int(n_iter),
         converged=bool(converged),
         ambiguity=ambiguity,
@@ -799,6 +822,8 @@ def scgp_rectangular(
     m, n = M.shape
     mode = _check_discretization(discretization, n, "the number of columns")
     lo, hi = _value_range(M)
+    M, factor = _rescale_if_huge(M, max(abs(lo), abs(hi)))
+    lo, hi = lo / factor, hi / factor
 
     b = min(2 if compute_ambiguity else 1, m, n)
     if lo == 0.0 and hi == 0.0:
@@ -829,8 +854,8 @@ def scgp_rectangular(
         col_mask=col_mask,
         row_indicator=row_ind,
         col_indicator=col_ind,
-        score=float(score),
-        singular_value=s1,
+        score=float(score) * factor,
+        singular_value=s1 * factor,
         n_iter=int(n_iter),
         converged=bool(converged),
         ambiguity=ambiguity,
