@@ -82,11 +82,20 @@ def sklearn_line(X: np.ndarray, n_hypotheses: int, seed: int):
     return float(reg.estimator_.coef_[0]), float(reg.estimator_.intercept_)
 
 
-def scgp_line(X: np.ndarray, n_hypotheses: int, seed: int):
+def scgp_line(X: np.ndarray, n_hypotheses: int, seed: int, **options):
     est = SCGPEstimator(
-        model="line", residual_threshold=THRESHOLD, n_hypotheses=n_hypotheses, random_state=seed
+        model="line",
+        residual_threshold=THRESHOLD,
+        n_hypotheses=n_hypotheses,
+        random_state=seed,
+        **options,
     ).fit(X)
-    return LINE.slope_intercept(est.model_)
+    params = est.model_
+    if not options.get("refine", True):
+        # The paper's SCGP: a least-squares line through the selected points.
+        fitted = LINE.fit(X[est.inlier_mask_])
+        params = params if fitted is None else fitted
+    return LINE.slope_intercept(params)
 
 
 METHODS = {
@@ -94,6 +103,11 @@ METHODS = {
     "RANSAC + refit": lambda X, m, seed: ransac_line(X, m, np.random.default_rng(seed), True),
     "sklearn RANSACRegressor": sklearn_line,
     "SCGP": scgp_line,
+    # Ablations: what each lever of the engine is worth.
+    "SCGP, no chance-level removal": lambda X, m, seed: scgp_line(X, m, seed, dc_offset=False),
+    "SCGP as in the paper (one pass, no offset, no reselection)": lambda X, m, seed: scgp_line(
+        X, m, seed, dc_offset=False, refine=False, resample_rounds=0
+    ),
 }
 
 
@@ -136,6 +150,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--trials", type=int, default=500, help="trials of the Fig. 6 setting")
     parser.add_argument("--grid-trials", type=int, default=200, help="trials per grid cell")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--ablations", action="store_true", help="also run SCGP without its levers in the grid"
+    )
     args = parser.parse_args(argv)
 
     print(
@@ -144,7 +161,7 @@ def main(argv: list[str] | None = None) -> dict:
     )
     print("| method | slope MAE (std) | intercept MAE (std) | success | median ms |")
     print("| --- | --- | --- | --- | --- |")
-    fig6 = run_cell(0.5, 40, args.trials, list(METHODS), args.seed)
+    fig6 = run_cell(0.5, 40, args.trials, list(METHODS)[:4], args.seed)
     for name, r in fig6.items():
         print(
             f"| {name} | {r['slope_mae']:.4f} ({r['slope_std']:.4f}) | "
@@ -152,6 +169,8 @@ def main(argv: list[str] | None = None) -> dict:
         )
 
     grid_methods = ["RANSAC (paper)", "RANSAC + refit", "SCGP"]
+    if args.ablations:
+        grid_methods += list(METHODS)[4:]
     print(f"\n## Grid: outlier ratio × hypotheses, {args.grid_trials} trials per cell\n")
     print("| outliers | hypotheses | method | slope MAE | intercept MAE | success | median ms |")
     print("| --- | --- | --- | --- | --- | --- | --- |")
