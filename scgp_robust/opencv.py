@@ -1,0 +1,615 @@
+"""Drop-in replacements of OpenCV's robust estimators, backed by SCGP.
+
+Each adapter has the calling convention and the return contract of its
+``cv2`` namesake, and is exported under both spellings:
+
+=================================  =========================================
+scgp_robust.opencv                 replaces
+=================================  =========================================
+``find_homography``                ``cv2.findHomography``
+``estimate_affine_2d``             ``cv2.estimateAffine2D``
+``estimate_affine_partial_2d``     ``cv2.estimateAffinePartial2D``
+``find_fundamental_mat``           ``cv2.findFundamentalMat``
+=================================  =========================================
+
+Swap ``cv2.findHomography(src, dst, cv2.RANSAC, 3.0)`` for
+``scgp_robust.opencv.find_homography(src, dst, cv2.RANSAC, 3.0)`` and keep
+the rest of the script: the result is ``(matrix, mask)`` with a float64
+matrix (3x3 with ``H[2, 2] = 1``, or 2x3 for the affine maps) and an
+``(N, 1)`` uint8 mask of 0/1, or ``(None, zero mask)`` when no model exists.
+
+Differences from cv2, all deliberate:
+
+* ``method`` is accepted for compatibility and ignored: the estimator is
+  always SCGP (``cv2``'s ``0`` / least squares on all points included).
+* The optional keyword ``scores`` (one quality per match, higher is
+  better, e.g. the third output of `points_from_matches`) turns on
+  progressive sampling from the best matches, which is what keeps SCGP
+  reliable below ~30 % inliers.
+* Malformed input (NaN, wrong shapes, mismatched lengths, non-positive
+  threshold) raises ``ValueError`` instead of ``cv2.error``; too few points
+  or hard data give ``(None, zero mask)`` instead of an exception.
+* Results are deterministic (``random_state=0`` by default), like cv2's.
+
+``cv2`` itself is imported lazily: the array functions work without it.
+Helpers that have to build cv2 objects raise an ``ImportError`` naming the
+extra to install (``pip install scgp_robust[opencv]``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from ._validation import (
+    NoModelFoundError,
+    as_point_pairs,
+    as_sample_scores,
+    check_fraction,
+    check_int,
+    check_threshold,
+)
+from .engine import fit_model
+from .models.affine import Affine2D, PartialAffine2D
+from .models.base import GeometricModel
+from .models.fundamental import FundamentalMatrix
+from .models.homography import Homography
+
+__all__ = [
+    "find_homography",
+    "findHomography",
+    "estimate_affine_2d",
+    "estimateAffine2D",
+    "estimate_affine_partial_2d",
+    "estimateAffinePartial2D",
+    "find_fundamental_mat",
+    "findFundamentalMat",
+    "points_from_matches",
+    "filter_matches",
+    "DEFAULT_SCHEDULE",
+]
+
+# cv2's method constants, so that defaults need no cv2 import.
+_RANSAC = 8
+_FM_RANSAC = 8
+_LMEDS = 4
+
+_EXTRA_HINT = "pip install scgp_robust[opencv]"
+
+#: Hypothesis schedule of the adapters: ``n_hypotheses`` over all rounds
+#: (half in the first, progressive pass; the rest in ``resample_rounds``
+#: rounds guided by SCGP's point indicator, stopping early once the inlier
+#: set is stable). ``maxIters`` only caps it.
+DEFAULT_SCHEDULE: dict[str, dict[str, int]] = {
+    "homography": {"n_hypotheses": 200, "resample_rounds": 2},
+    "affine": {"n_hypotheses": 150, "resample_rounds": 2},
+    "partial_affine": {"n_hypotheses": 100, "resample_rounds": 2},
+    "fundamental": {"n_hypotheses": 300, "resample_rounds": 2},
+}
+
+
+def _require_cv2() -> Any:
+    """Import cv2, or raise an ImportError that says how to get it."""
+    try:
+        import cv2
+    except ImportError as exc:  # pragma: no cover - exercised with cv2 hidden
+        raise ImportError(
+            f"this function needs OpenCV (cv2), which is not installed; run `{_EXTRA_HINT}`."
+        ) from exc
+    return cv2
+
+
+def _zeros_mask(n: int) -> np.ndarray:
+    return np.zeros((n, 1), dtype=np.uint8)
+
+
+def _fit(
+    model: GeometricModel,
+    src: Any,
+    dst: Any,
+    threshold: Any,
+    max_iters: Any,
+    confidence: Any,
+    scores: Any,
+    random_state: Any,
+    n_hypotheses: int | None,
+    names: tuple[str, str],
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """Validate, run the engine, and map failure to OpenCV's ``(None, zeros)``."""
+    a, b = as_point_pairs(src, dst, dim=2, min_points=0, names=names)
+    t = check_threshold(threshold, "ransacReprojThreshold")
+    iters = check_int(max_iters, "maxIters", minimum=1)
+    check_fraction(confidence, "confidence")
+    n = a.shape[0]
+    s = None if scores is None else as_sample_scores(scores, n, "scores")
+    if n < model.min_samples:
+        return None, _zeros_mask(n)
+    schedule = DEFAULT_SCHEDULE[model.name]
+    budget = schedule["n_hypotheses"] if n_hypotheses is None else n_hypotheses
+    budget = check_int(min(budget, iters), "n_hypotheses", minimum=1)
+    data = np.hstack([a, b])
+    try:
+        result = fit_model(
+            model,
+            data,
+            residual_threshold=t,
+            n_hypotheses=budget,
+            resample_rounds=schedule["resample_rounds"],
+            sample_scores=s,
+            random_state=random_state,
+        )
+    except NoModelFoundError:
+        return None, _zeros_mask(n)
+    params = np.asarray(result.params, dtype=np.float64)
+    if not np.all(np.isfinite(params)):
+        return None, _zeros_mask(n)
+    return params, result.inlier_mask.astype(np.uint8).reshape(n, 1)
+
+
+def _normalize_3x3(M: np.ndarray) -> np.ndarray | None:
+    """Scale to ``M[2, 2] = 1`` as cv2 does (unit norm when ``M[2, 2]`` is ~0)."""
+    M = M.reshape(3, 3).astype(np.float64)
+    scale = np.linalg.norm(M)
+    if not np.isfinite(scale) or scale == 0:
+        return None
+    if abs(M[2, 2]) > 1e-12 * scale:
+        return M / M[2, 2]
+    return M / scale
+
+
+def find_homography(
+    srcPoints: Any,
+    dstPoints: Any,
+    method: int = 0,
+    ransacReprojThreshold: float = 3.0,
+    mask: Any = None,
+    maxIters: int = 2000,
+    confidence: float = 0.995,
+    *,
+    scores: Any = None,
+    random_state: Any = 0,
+    n_hypotheses: int | None = None,
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """Homography between two planes, like ``cv2.findHomography``.
+
+    Parameters
+    ----------
+    srcPoints, dstPoints : array-like of shape (N, 2) or (N, 1, 2)
+        Corresponding points (float32, float64, int or lists).
+    method : int, default=0
+        Accepted for drop-in compatibility and ignored (always SCGP).
+    ransacReprojThreshold : float, default=3.0
+        Largest forward reprojection error ``||dst - H src||`` (pixels) of an
+        inlier, as in cv2; also sets the kernel width.
+    mask : ignored
+        cv2's optional output array; the mask is returned instead.
+    maxIters : int, default=2000
+        Upper bound on the hypotheses drawn.
+    confidence : float, default=0.995
+        Accepted for compatibility (validated, otherwise unused: SCGP stops
+        when its inlier set is stable, not by a RANSAC confidence bound).
+    scores : array-like of shape (N,), optional
+        Match qualities, higher is better (see `points_from_matches`):
+        hypotheses are drawn progressively from the best matches first.
+    random_state : int, numpy Generator or None, default=0
+        Seed of the sampling; the default makes results reproducible.
+    n_hypotheses : int, optional
+        Hypothesis budget; default ``DEFAULT_SCHEDULE["homography"]``.
+
+    Returns
+    -------
+    H : ndarray of shape (3, 3), float64, or None
+        ``dst ~ H src`` with ``H[2, 2] = 1``; None with fewer than 4 points
+        or when no model is found.
+    mask : ndarray of shape (N, 1), uint8
+        1 for inliers (forward error at most the threshold), else 0.
+
+    Raises
+    ------
+    ValueError
+        For malformed input: NaN/inf, wrong shapes, mismatched lengths,
+        non-positive threshold.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from scgp_robust.opencv import find_homography
+    >>> src = np.random.default_rng(0).uniform(0, 100, (30, 2))
+    >>> H, mask = find_homography(src, src + [5.0, -2.0], 8, 3.0)
+    >>> np.round(H[:2, 2], 6).tolist(), int(mask.sum())
+    ([5.0, -2.0], 30)
+    """
+    del method, mask  # compatibility only
+    model = Homography(residual="reprojection")
+    params, m = _fit(
+        model,
+        srcPoints,
+        dstPoints,
+        ransacReprojThreshold,
+        maxIters,
+        confidence,
+        scores,
+        random_state,
+        n_hypotheses,
+        ("srcPoints", "dstPoints"),
+    )
+    if params is None:
+        return None, m
+    H = _normalize_3x3(params)
+    return (None, np.zeros_like(m)) if H is None else (H, m)
+
+
+def _estimate_affine(
+    model: GeometricModel,
+    from_: Any,
+    to: Any,
+    ransacReprojThreshold: float,
+    maxIters: int,
+    confidence: float,
+    refineIters: int,
+    scores: Any,
+    random_state: Any,
+    n_hypotheses: int | None,
+) -> tuple[np.ndarray | None, np.ndarray]:
+    check_int(refineIters, "refineIters", minimum=0)
+    params, m = _fit(
+        model,
+        from_,
+        to,
+        ransacReprojThreshold,
+        maxIters,
+        confidence,
+        scores,
+        random_state,
+        n_hypotheses,
+        ("from_", "to"),
+    )
+    if params is None:
+        return None, m
+    return params.reshape(2, 3).copy(), m
+
+
+def estimate_affine_2d(
+    from_: Any,
+    to: Any,
+    inliers: Any = None,
+    method: int = _RANSAC,
+    ransacReprojThreshold: float = 3.0,
+    maxIters: int = 2000,
+    confidence: float = 0.99,
+    refineIters: int = 10,
+    *,
+    scores: Any = None,
+    random_state: Any = 0,
+    n_hypotheses: int | None = None,
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """Full 6-dof affine map between two point sets, like ``cv2.estimateAffine2D``.
+
+    Parameters
+    ----------
+    from_, to : array-like of shape (N, 2) or (N, 1, 2)
+        Corresponding points.
+    inliers : ignored
+        cv2's optional output array; the mask is returned instead.
+    method : int, default=cv2.RANSAC
+        Accepted for drop-in compatibility and ignored (always SCGP).
+    ransacReprojThreshold : float, default=3.0
+        Largest reprojection error ``||to - A [from_; 1]||`` of an inlier.
+    maxIters : int, default=2000
+        Upper bound on the hypotheses drawn.
+    confidence : float, default=0.99
+        Accepted for compatibility (validated, otherwise unused).
+    refineIters : int, default=10
+        Accepted for compatibility (validated); the final least-squares
+        refit of SCGP is exact for this linear model.
+    scores, random_state, n_hypotheses
+        See `find_homography`.
+
+    Returns
+    -------
+    A : ndarray of shape (2, 3), float64, or None
+        ``to = A [from_; 1]``; None with fewer than 3 points or no model.
+    inliers : ndarray of shape (N, 1), uint8
+
+    Raises
+    ------
+    ValueError
+        For malformed input.
+    """
+    del inliers, method
+    return _estimate_affine(
+        Affine2D(),
+        from_,
+        to,
+        ransacReprojThreshold,
+        maxIters,
+        confidence,
+        refineIters,
+        scores,
+        random_state,
+        n_hypotheses,
+    )
+
+
+def estimate_affine_partial_2d(
+    from_: Any,
+    to: Any,
+    inliers: Any = None,
+    method: int = _RANSAC,
+    ransacReprojThreshold: float = 3.0,
+    maxIters: int = 2000,
+    confidence: float = 0.99,
+    refineIters: int = 10,
+    *,
+    scores: Any = None,
+    random_state: Any = 0,
+    n_hypotheses: int | None = None,
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """4-dof similarity (rotation, scale, translation), like ``cv2.estimateAffinePartial2D``.
+
+    Parameters and returns as `estimate_affine_2d`; the 2x3 matrix is
+    ``[[s cos a, -s sin a, tx], [s sin a, s cos a, ty]]``. None with fewer
+    than 2 points or no model.
+    """
+    del inliers, method
+    return _estimate_affine(
+        PartialAffine2D(),
+        from_,
+        to,
+        ransacReprojThreshold,
+        maxIters,
+        confidence,
+        refineIters,
+        scores,
+        random_state,
+        n_hypotheses,
+    )
+
+
+def find_fundamental_mat(
+    points1: Any,
+    points2: Any,
+    method: int = _FM_RANSAC,
+    ransacReprojThreshold: float = 3.0,
+    confidence: float = 0.99,
+    maxIters: Any = 1000,
+    mask: Any = None,
+    *,
+    scores: Any = None,
+    random_state: Any = 0,
+    n_hypotheses: int | None = None,
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """Fundamental matrix of two views, like ``cv2.findFundamentalMat``.
+
+    Parameters
+    ----------
+    points1, points2 : array-like of shape (N, 2) or (N, 1, 2)
+        Corresponding points, ``[p2, 1] F [p1, 1]^T = 0``.
+    method : int, default=cv2.FM_RANSAC
+        Accepted for drop-in compatibility and ignored (always SCGP with the
+        7-point solver).
+    ransacReprojThreshold : float, default=3.0
+        Largest Sampson distance (pixels) of an inlier.
+    confidence : float, default=0.99
+        Accepted for compatibility (validated, otherwise unused).
+    maxIters : int, default=1000
+        Upper bound on the hypotheses drawn. An array in this position is
+        taken as cv2's older ``mask`` argument (the overload
+        ``findFundamentalMat(p1, p2, method, thr, confidence, mask)``).
+    mask : ignored
+        cv2's optional output array.
+    scores, random_state, n_hypotheses
+        See `find_homography`.
+
+    Returns
+    -------
+    F : ndarray of shape (3, 3), float64, or None
+        Rank 2, scaled to ``F[2, 2] = 1`` like cv2's RANSAC (unit Frobenius
+        norm when ``F[2, 2]`` is ~0); None with fewer than 7 points or no
+        model. (cv2 returns ``(None, None)`` below 7 points; the adapter
+        returns a zero mask so the mask is always an array.)
+    mask : ndarray of shape (N, 1), uint8
+
+    Raises
+    ------
+    ValueError
+        For malformed input.
+    """
+    del method, mask
+    if isinstance(maxIters, np.ndarray) or maxIters is None:
+        maxIters = 1000  # cv2's overload with ``mask`` in sixth position
+    params, m = _fit(
+        FundamentalMatrix(),
+        points1,
+        points2,
+        ransacReprojThreshold,
+        maxIters,
+        confidence,
+        scores,
+        random_state,
+        n_hypotheses,
+        ("points1", "points2"),
+    )
+    if params is None:
+        return None, m
+    F = _normalize_3x3(params)
+    return (None, np.zeros_like(m)) if F is None else (F, m)
+
+
+# cv2 spellings.
+findHomography = find_homography
+estimateAffine2D = estimate_affine_2d
+estimateAffinePartial2D = estimate_affine_partial_2d
+findFundamentalMat = find_fundamental_mat
+
+
+# ------------------------------------------------------------------ matches
+def _keypoint_xy(keypoints: Any, name: str) -> np.ndarray:
+    """``(K, 2)`` float64 coordinates of cv2.KeyPoint objects or of a point array."""
+    if isinstance(keypoints, np.ndarray):
+        arr = np.asarray(keypoints, dtype=np.float64)
+        if arr.ndim == 3 and arr.shape[1] == 1:
+            arr = arr[:, 0]
+        if arr.ndim != 2 or arr.shape[1] != 2:
+            raise ValueError(
+                f"{name} must be cv2.KeyPoint objects or an (K, 2) array, "
+                f"got an array of shape {keypoints.shape}."
+            )
+        return arr
+    try:
+        return np.array([kp.pt for kp in keypoints], dtype=np.float64).reshape(-1, 2)
+    except (AttributeError, TypeError) as exc:
+        raise ValueError(
+            f"{name} must be a sequence of cv2.KeyPoint (objects with .pt) or a (K, 2) array."
+        ) from exc
+
+
+def _select_matches(matches: Any, ratio: float | None) -> tuple[list[Any], np.ndarray]:
+    """Best match of each item and its quality score (higher is better).
+
+    Items are cv2.DMatch objects (``match`` output) or sequences of them
+    (``knnMatch`` output). With at least two neighbours the score is the
+    Lowe margin ``1 - d1 / d2``; otherwise it is ``-distance``.
+    """
+    if isinstance(matches, np.ndarray):
+        # (M, 2) index pairs (queryIdx, trainIdx): needs cv2 to build DMatch objects.
+        idx = np.asarray(matches)
+        if idx.ndim != 2 or idx.shape[1] != 2 or not np.issubdtype(idx.dtype, np.integer):
+            raise ValueError(
+                "matches must be a list of cv2.DMatch, knnMatch's list of lists, or an "
+                f"(M, 2) integer array of (queryIdx, trainIdx), got shape {idx.shape}."
+            )
+        cv2 = _require_cv2()
+        matches = [cv2.DMatch(int(q), int(t), 0.0) for q, t in idx]
+    kept: list[Any] = []
+    scores: list[float] = []
+    for item in matches:
+        if hasattr(item, "queryIdx"):
+            best, second = item, None
+        else:
+            seq = list(item)
+            if not seq:
+                continue  # knnMatch gives an empty list for an unmatched query
+            best = seq[0]
+            second = seq[1] if len(seq) > 1 else None
+            if not hasattr(best, "queryIdx"):
+                raise ValueError("matches must hold cv2.DMatch objects (or lists of them).")
+        d1 = float(best.distance)
+        if second is not None and float(second.distance) > 0:
+            r = d1 / float(second.distance)
+            if ratio is not None and not r < ratio:
+                continue
+            scores.append(1.0 - r)
+        else:
+            # A plain match (or a lone neighbour) cannot be ratio-tested: kept.
+            scores.append(-d1)
+        kept.append(best)
+    return kept, np.asarray(scores, dtype=np.float64)
+
+
+def points_from_matches(
+    keypoints1: Any,
+    keypoints2: Any,
+    matches: Sequence[Any],
+    *,
+    ratio: float | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Turn keypoints and matches into point arrays and match scores.
+
+    Parameters
+    ----------
+    keypoints1, keypoints2 : sequence of cv2.KeyPoint or ndarray of shape (K, 2)
+        Query and train keypoints.
+    matches : list of cv2.DMatch, or knnMatch's list of lists
+        With ``knnMatch(..., k=2)`` output the first neighbour is the match
+        and the ratio of the two distances gives its score.
+    ratio : float, optional
+        Lowe's ratio test: keep a knn match only when
+        ``d1 < ratio * d2`` (e.g. 0.8). Needs knnMatch output.
+
+    Returns
+    -------
+    pts1, pts2 : ndarray of shape (N, 2), float64
+        Matched points (``queryIdx`` into ``keypoints1``, ``trainIdx`` into
+        ``keypoints2``), in the order of ``matches``.
+    scores : ndarray of shape (N,)
+        Match qualities, higher is better: ``1 - d1 / d2`` for knn matches,
+        ``-distance`` for plain ones. Pass them as ``scores=`` to the
+        adapters.
+    """
+    if ratio is not None:
+        ratio = check_fraction(ratio, "ratio")
+    xy1 = _keypoint_xy(keypoints1, "keypoints1")
+    xy2 = _keypoint_xy(keypoints2, "keypoints2")
+    kept, scores = _select_matches(matches, ratio)
+    q = np.array([m.queryIdx for m in kept], dtype=np.int64)
+    t = np.array([m.trainIdx for m in kept], dtype=np.int64)
+    if q.size and (
+        q.min() < 0 or q.max() >= xy1.shape[0] or t.min() < 0 or t.max() >= xy2.shape[0]
+    ):
+        raise ValueError("a match refers to a keypoint index out of range.")
+    return xy1[q].reshape(-1, 2), xy2[t].reshape(-1, 2), scores
+
+
+_FILTER_MODELS = {
+    "homography": find_homography,
+    "affine": estimate_affine_2d,
+    "partial_affine": estimate_affine_partial_2d,
+    "similarity": estimate_affine_partial_2d,
+    "fundamental": find_fundamental_mat,
+}
+
+
+def filter_matches(
+    keypoints1: Any,
+    keypoints2: Any,
+    matches: Sequence[Any],
+    model: str = "homography",
+    *,
+    ratio: float | None = None,
+    ransacReprojThreshold: float = 3.0,
+    random_state: Any = 0,
+    **kwargs: Any,
+) -> tuple[list[Any], np.ndarray | None]:
+    """Keep the matches consistent with one geometric model.
+
+    Parameters
+    ----------
+    keypoints1, keypoints2 : sequence of cv2.KeyPoint or ndarray of shape (K, 2)
+    matches : list of cv2.DMatch, or knnMatch's list of lists
+    model : {"homography", "affine", "partial_affine", "fundamental"}
+    ratio : float, optional
+        Lowe's ratio test applied first (knnMatch output).
+    ransacReprojThreshold : float, default=3.0
+    random_state : int, numpy Generator or None, default=0
+    **kwargs
+        Passed to the adapter (``n_hypotheses``, ``maxIters``, ...).
+
+    Returns
+    -------
+    inlier_matches : list of cv2.DMatch
+        The (best-neighbour) matches that are inliers of the model.
+    matrix : ndarray or None
+        The model, as the matching adapter returns it.
+    """
+    if model not in _FILTER_MODELS:
+        raise ValueError(f"model must be one of {', '.join(_FILTER_MODELS)}, got {model!r}.")
+    if ratio is not None:
+        ratio = check_fraction(ratio, "ratio")
+    xy1 = _keypoint_xy(keypoints1, "keypoints1")
+    xy2 = _keypoint_xy(keypoints2, "keypoints2")
+    kept, scores = _select_matches(matches, ratio)
+    pts1, pts2, _ = points_from_matches(xy1, xy2, kept)
+    fn = _FILTER_MODELS[model]
+    M, mask = fn(
+        pts1,
+        pts2,
+        ransacReprojThreshold=ransacReprojThreshold,
+        scores=scores if len(kept) else None,
+        random_state=random_state,
+        **kwargs,
+    )
+    inl = [m for m, keep in zip(kept, mask.ravel(), strict=True) if keep]
+    return inl, M
