@@ -58,6 +58,7 @@ __all__ = [
     "PairwiseSCGPResult",
     "rigid_length_affinity",
     "pairwise_scgp",
+    "shuffled_chance_level",
     "single_threaded_blas",
 ]
 
@@ -302,6 +303,52 @@ class PairwiseAffinity:
         return totals / np.arange(1, L + 1)
 
 
+#: Pairs of each cloud sampled for the shuffled chance level.
+_SHUFFLE_PAIRS = 20_000
+#: Multiple of the shuffled chance level that the "auto" offset may reach.
+_AUTO_SHUFFLE_FACTOR = 2.0
+
+
+def shuffled_chance_level(rows: _KernelRows, n_pairs: int = _SHUFFLE_PAIRS) -> float:
+    """Expected kernel value between two *random* correspondences.
+
+    Lengths ``‖p_i − p_j‖`` of random source pairs are compared with
+    lengths ``‖q_a − q_b‖`` of independent random target pairs: this is
+    the consistency two wrong correspondences have by chance when their
+    targets are unrelated to their sources, whatever the share of inliers.
+    Computed from histograms of the two length samples (bin = t / 16)
+    convolved with the kernel. The pairs are drawn with a fixed seed in a
+    canonical (sorted) order of the correspondences, so the value does not
+    depend on the order of the input or on the caller's random state.
+    """
+    n = rows.n
+    order = np.lexsort(np.hstack([rows.P, rows.Q]).T[::-1])
+    gen = np.random.default_rng(0x5C6B)
+    i, j, a, b = (order[gen.integers(0, n, n_pairs)] for _ in range(4))
+    keep_p = i != j
+    keep_q = a != b
+    x = np.linalg.norm(rows.P[i[keep_p]].astype(np.float64) - rows.P[j[keep_p]], axis=1)
+    y = np.linalg.norm(rows.Q[a[keep_q]].astype(np.float64) - rows.Q[b[keep_q]], axis=1)
+    if x.size == 0 or y.size == 0:
+        return 0.0
+    h = 1.0 / 16.0
+    top = float(max(x.max(), y.max()))
+    h = max(h, top / 2e6)  # bound the histogram length for huge extents
+    nb = int(top / h) + 2
+    hx = np.bincount((x / h).astype(np.int64), minlength=nb).astype(np.float64)
+    hy = np.bincount((y / h).astype(np.int64), minlength=nb).astype(np.float64)
+    w = int(np.ceil(rows.support / h))
+    r = np.abs(np.arange(-w, w + 1)) * h
+    if rows.kernel == "gaussian":
+        kv = np.where(r <= _GAUSSIAN_CUTOFF, np.exp(-2.0 * r * r), 0.0)
+    elif rows.kernel == "quadratic":
+        kv = np.maximum(0.0, 1.0 - r * r)
+    else:
+        kv = (r <= 1.0).astype(np.float64)
+    smooth = np.convolve(hy, kv)[w : w + nb]
+    return float(hx @ smooth) / (x.size * y.size)
+
+
 def _estimate_density(rows: _KernelRows, n_probe: int = 256) -> float:
     """Fraction of nonzero kernel entries, from evenly spaced probe rows."""
     n = rows.n
@@ -318,7 +365,7 @@ def rigid_length_affinity(
     threshold: float,
     *,
     kernel: str = "gaussian",
-    dc_offset: bool | float = True,
+    dc_offset: bool | str | float = "auto",
     memory_budget: int = DEFAULT_MEMORY_BUDGET,
     storage: str = "auto",
 ) -> PairwiseAffinity:
@@ -333,11 +380,19 @@ def rigid_length_affinity(
         correspondences stop counting as consistent (see `PAIRWISE_KERNELS`).
         About the residual threshold of the registration.
     kernel : {"gaussian", "quadratic", "binary"}, default "gaussian"
-    dc_offset : bool or float, default True
-        True: subtract the chance level, estimated as the mean off-diagonal
-        kernel value (dominated by the wrong pairs, which are the vast
-        majority when outliers are many). A float: subtract that value.
-        False: keep the plain, non-negative kernel.
+    dc_offset : {"auto", "mean", "shuffle"}, bool or float, default "auto"
+        The chance level ``c`` subtracted from every off-diagonal entry.
+        ``"mean"``: the mean off-diagonal kernel value; exact when nearly
+        all correspondences are wrong, whatever their structure, but it
+        also contains the inliers' own consistency, and so it wipes out
+        the cluster when almost all correspondences are right.
+        ``"shuffle"``: `shuffled_chance_level`, the consistency of random,
+        unrelated correspondences; independent of the inlier share, but
+        low when the wrong matches are structured (e.g. feature matches
+        on repeated geometry). ``"auto"`` (and True): the mean, capped at
+        twice the shuffled level, which keeps the mean where outliers
+        dominate and falls back towards the shuffled level where inliers
+        do. A float: subtract that value. False: no offset.
     memory_budget : int, default 512 MiB
         Bytes the stored matrix may take. The dense float32 matrix is used
         when ``4 K²`` bytes fit, else a sparse matrix when its estimated
@@ -362,15 +417,35 @@ def rigid_length_affinity(
         raise ValueError(
             f"storage must be 'auto', 'dense', 'sparse' or 'implicit', got {storage!r}."
         )
-    if isinstance(dc_offset, bool):
-        fixed_offset = None if dc_offset else 0.0
+    if dc_offset is True:
+        dc_offset = "auto"
+    if dc_offset is False or dc_offset is None:
+        dc_offset = 0.0
+    if isinstance(dc_offset, str):
+        if dc_offset not in ("auto", "mean", "shuffle"):
+            raise ValueError(
+                "dc_offset must be 'auto', 'mean', 'shuffle', a bool or a number, "
+                f"got {dc_offset!r}."
+            )
     else:
-        fixed_offset = check_threshold(float(dc_offset), "dc_offset", allow_zero=True)
+        dc_offset = check_threshold(dc_offset, "dc_offset", allow_zero=True)
 
     rows = _KernelRows(P, Q, threshold, kernel)
     n = rows.n
     block = rows.block_rows()
     n_pairs = n * (n - 1)
+
+    def resolve(total: float | None) -> float:
+        if not isinstance(dc_offset, str):
+            return float(dc_offset)
+        if dc_offset == "mean":
+            return float(total) / n_pairs
+        shuffled = shuffled_chance_level(rows)
+        if dc_offset == "shuffle":
+            return shuffled
+        return min(float(total) / n_pairs, _AUTO_SHUFFLE_FACTOR * shuffled)
+
+    needs_total = dc_offset in ("auto", "mean")
 
     if storage == "auto":
         if 4 * n * n <= memory_budget:
@@ -390,7 +465,7 @@ def rigid_length_affinity(
             return float(A[s:e].sum(dtype=np.float64))
 
         total = float(np.sum(_map_blocks(fill, n, block)))
-        offset = total / n_pairs if fixed_offset is None else fixed_offset
+        offset = resolve(total)
         if offset != 0.0:
 
             def shift(s: int, e: int) -> None:
@@ -420,16 +495,16 @@ def rigid_length_affinity(
         if indptr[-1] < np.iinfo(np.int32).max:
             indptr = indptr.astype(np.int32)
         M = sp.csr_matrix((data, indices, indptr), shape=(n, n))
-        offset = total / n_pairs if fixed_offset is None else fixed_offset
+        offset = resolve(total)
         nbytes = M.data.nbytes + M.indices.nbytes + M.indptr.nbytes
         return PairwiseAffinity(n, "sparse", offset, M, nbytes, rows)
 
     # Matrix-free: only the chance level needs a pass now.
-    if fixed_offset is None:
+    total = None
+    if needs_total:
         sums = _map_blocks(lambda s, e: float(rows.rows(s, e).sum(dtype=np.float64)), n, block)
-        offset = float(np.sum(sums)) / n_pairs
-    else:
-        offset = fixed_offset
+        total = float(np.sum(sums))
+    offset = resolve(total)
     return PairwiseAffinity(n, "implicit", offset, None, 0, rows)
 
 

@@ -117,7 +117,7 @@ def register_correspondences(
     max_correspondence_distance: float,
     kernel_threshold: float | None = None,
     kernel: str = "gaussian",
-    dc_offset: bool | float = True,
+    dc_offset: bool | str | float = "auto",
     discretization: str = "optimal",
     max_iter: int = 8,
     max_refits: int = 20,
@@ -140,8 +140,8 @@ def register_correspondences(
         ``max_correspondence_distance`` (length discrepancies of inlier
         pairs are about as large as their residuals).
     kernel : {"gaussian", "quadratic", "binary"}, default "gaussian"
-    dc_offset : bool or float, default True
-        Remove the chance level of consistency (see
+    dc_offset : {"auto", "mean", "shuffle"}, bool or float, default "auto"
+        Removal of the chance level of consistency (see
         `scgp_robust.pairwise.rigid_length_affinity`). Without it, SCGP
         fails once wrong correspondences are the vast majority.
     discretization : {"optimal", "fast"}, default "optimal"

@@ -134,7 +134,7 @@ def test_storages_agree():
 
 def test_chance_level_makes_matrix_signed():
     P, Q, *_ = make_problem(k=200, outliers=0.9)
-    A = rigid_length_affinity(P, Q, 0.01, storage="dense")
+    A = rigid_length_affinity(P, Q, 0.01, storage="dense", dc_offset="mean")
     assert A.offset > 0
     assert A.matrix.dtype == np.float32
     assert np.all(np.diag(A.matrix) == 0)
@@ -142,6 +142,23 @@ def test_chance_level_makes_matrix_signed():
     assert abs(off.mean(dtype=np.float64)) < 1e-5  # mean off-diagonal removed
     plain = rigid_length_affinity(P, Q, 0.01, storage="dense", dc_offset=False)
     assert plain.offset == 0 and plain.matrix.min() >= 0
+
+
+def test_shuffled_chance_level_matches_background_and_ignores_inliers():
+    # All wrong: the shuffled level estimates the mean off-diagonal affinity.
+    P, Q, *_ = make_problem(k=1500, outliers=1.0, seed=11)
+    mean = rigid_length_affinity(P, Q, 0.02, dc_offset="mean").offset
+    shuffled = rigid_length_affinity(P, Q, 0.02, dc_offset="shuffle").offset
+    assert shuffled == pytest.approx(mean, rel=0.15)
+    # All right: the mean is the inliers' own consistency, the shuffled level is not,
+    # and "auto" keeps the cluster.
+    P, Q, *_ = make_problem(k=300, outliers=0.0, noise=0.0, seed=12)
+    auto = rigid_length_affinity(P, Q, 0.02)
+    assert auto.offset < 0.2 * rigid_length_affinity(P, Q, 0.02, dc_offset="mean").offset
+    assert pairwise_scgp(auto).mask.all()
+    # Independent of the order of the correspondences.
+    perm = np.random.default_rng(0).permutation(300)
+    assert rigid_length_affinity(P[perm], Q[perm], 0.02).offset == auto.offset
 
 
 def test_pairwise_rejects_bad_input():
@@ -152,6 +169,8 @@ def test_pairwise_rejects_bad_input():
         rigid_length_affinity(P, Q, 0.01, storage="nope")
     with pytest.raises(ValueError, match="threshold"):
         rigid_length_affinity(P, Q, 0.0)
+    with pytest.raises(ValueError, match="dc_offset"):
+        rigid_length_affinity(P, Q, 0.01, dc_offset="median")
 
 
 def test_memory_stays_under_budget_for_20000_correspondences():

@@ -1,0 +1,290 @@
+"""Contract tests of scgp_robust.open3d against Open3D itself, on the same inputs."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+o3d = pytest.importorskip("open3d")
+
+from scgp_robust import open3d as so3d  # noqa: E402
+
+reg = o3d.pipelines.registration
+
+
+def cloud(points):
+    return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, float)))
+
+
+def plane_cloud(n=3000, outliers=0.3, noise=0.002, seed=0):
+    rng = np.random.default_rng(seed)
+    n_in = int(n * (1 - outliers))
+    xy = rng.uniform(-1, 1, (n_in, 2))
+    z = 0.3 * xy[:, 0] - 0.2 * xy[:, 1] + 0.5 + rng.normal(0, noise, n_in)
+    pts = np.vstack([np.column_stack([xy, z]), rng.uniform(-1, 1, (n - n_in, 3))])
+    normal = np.array([-0.3, 0.2, 1.0]) / np.linalg.norm([-0.3, 0.2, 1.0])
+    return pts, normal, n_in
+
+
+def angle_deg(a, b):
+    cos = abs(a @ b) / np.linalg.norm(a) / np.linalg.norm(b)
+    return float(np.degrees(np.arccos(min(1.0, cos))))
+
+
+# --------------------------------------------------------------------------
+# segment_plane
+# --------------------------------------------------------------------------
+
+
+def test_segment_plane_contract_and_agreement_with_open3d():
+    pts, normal, n_in = plane_cloud(outliers=0.3)
+    pcd = cloud(pts)
+    o3d.utility.random.seed(0)
+    ref_model, ref_inliers = pcd.segment_plane(0.01, 3, 1000)
+    model, inliers = so3d.segment_plane(pcd, 0.01, 3, 1000, seed=0)
+    # Same types and shapes as Open3D.
+    assert type(model) is type(ref_model) is np.ndarray
+    assert model.shape == ref_model.shape == (4,) and model.dtype == np.float64
+    assert type(inliers) is type(ref_inliers) is list
+    assert all(type(i) is int for i in inliers)
+    assert inliers == sorted(inliers)
+    assert np.isclose(np.linalg.norm(model[:3]), 1.0)
+    # Same plane and (almost) the same inliers on clean data.
+    assert angle_deg(model[:3], ref_model[:3]) < 0.5
+    assert angle_deg(model[:3], normal) < 0.5
+    a, b = set(inliers), set(ref_inliers)
+    assert len(a & b) / len(a | b) > 0.97
+    # Inliers are exactly the points strictly within the threshold of the model.
+    dist = np.abs(pts @ model[:3] + model[3])
+    assert np.array_equal(np.flatnonzero(dist < 0.01), np.array(inliers))
+
+
+def test_segment_plane_accepts_arrays_and_is_deterministic():
+    pts, *_ = plane_cloud(outliers=0.6, seed=1)
+    pcd = cloud(pts)
+    before = np.asarray(pcd.points).copy()
+    pts_copy = pts.copy()
+    m1, i1 = so3d.segment_plane(pcd, 0.01, seed=5)
+    m2, i2 = so3d.segment_plane(pts, 0.01, seed=5)
+    m3, i3 = so3d.segment_plane(pts.astype(np.float32), 0.01, seed=5)
+    assert np.array_equal(m1, m2) and i1 == i2
+    assert angle_deg(m1[:3], m3[:3]) < 0.01 and len(set(i1) ^ set(i3)) < 10
+    assert np.array_equal(np.asarray(pcd.points), before)
+    assert np.array_equal(pts, pts_copy)
+
+
+def test_segment_plane_large_cloud_bounded():
+    pts, normal, _ = plane_cloud(n=200_000, outliers=0.5, seed=2)
+    model, inliers = so3d.segment_plane(pts, 0.01, seed=0)
+    assert angle_deg(model[:3], normal) < 0.2
+    assert len(inliers) >= 100_000
+
+
+@pytest.mark.parametrize(
+    "args, match",
+    [
+        ((np.full((10, 3), np.nan), 0.01), "NaN"),
+        ((np.zeros((10, 2)), 0.01), "3 coordinates"),
+        ((np.zeros((2, 3)), 0.01), "at least 3"),
+        ((np.random.default_rng(0).random((10, 3)), 0.0), "distance_threshold"),
+        ((np.random.default_rng(0).random((10, 3)), -1.0), "distance_threshold"),
+        ((np.random.default_rng(0).random((10, 3)), 0.01, 2), "ransac_n"),
+        ((np.random.default_rng(0).random((10, 3)), 0.01, 3, 0), "num_iterations"),
+    ],
+)
+def test_segment_plane_bad_input(args, match):
+    with pytest.raises(ValueError, match=match):
+        so3d.segment_plane(*args)
+
+
+def test_segment_planes_largest_first_and_disjoint():
+    rng = np.random.default_rng(3)
+    floor = np.column_stack([rng.uniform(0, 2, (3000, 2)), rng.normal(0, 0.002, 3000)])
+    wall = np.column_stack([rng.uniform(0, 2, 1500), rng.normal(0, 0.002, 1500) + 2.0,
+                            rng.uniform(0, 1, 1500)])
+    noise = rng.uniform(0, 2, (500, 3))
+    pts = np.vstack([floor, wall, noise])
+    planes = so3d.segment_planes(cloud(pts), 0.01, max_planes=4, min_inliers=200, seed=0)
+    assert len(planes) == 2
+    sizes = [len(p[1]) for p in planes]
+    assert sizes == sorted(sizes, reverse=True)
+    assert not set(planes[0][1]) & set(planes[1][1])
+    assert angle_deg(planes[0][0][:3], [0, 0, 1]) < 1 and angle_deg(planes[1][0][:3], [0, 1, 0]) < 1
+    assert set(range(3000)) <= set(planes[0][1])
+
+
+# --------------------------------------------------------------------------
+# registration
+# --------------------------------------------------------------------------
+
+
+def registration_problem(k=500, outliers=0.0, seed=0, noise=0.0):
+    rng = np.random.default_rng(seed)
+    src = rng.uniform(0, 1, (k, 3))
+    R = Rotation.random(random_state=seed).as_matrix()
+    t = rng.normal(0, 0.3, 3)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    tgt = src @ R.T + t + rng.normal(0, noise, (k, 3))
+    corres = np.column_stack([np.arange(k), np.arange(k)])
+    n_out = int(outliers * k)
+    corres[:n_out, 1] = rng.permutation(k)[:n_out]
+    return src, tgt, corres, T
+
+
+def test_registration_contract_and_agreement_with_open3d():
+    src, tgt, corres, T = registration_problem(k=300)
+    s, t = cloud(src), cloud(tgt)
+    cv = o3d.utility.Vector2iVector(corres.astype(np.int32))
+    ref = reg.registration_ransac_based_on_correspondence(
+        s, t, cv, 0.01, reg.TransformationEstimationPointToPoint(False), 3, [],
+        reg.RANSACConvergenceCriteria(1000, 0.999),
+    )
+    res = so3d.registration_based_on_correspondence(s, t, cv, 0.01)
+    assert type(res) is type(ref)
+    assert res.transformation.shape == (4, 4) and res.transformation.dtype == np.float64
+    assert np.allclose(res.transformation, T, atol=1e-9)
+    assert np.allclose(res.transformation, ref.transformation, atol=1e-6)
+    assert res.fitness == pytest.approx(ref.fitness) == pytest.approx(1.0)
+    assert res.inlier_rmse < 1e-9
+    got = np.asarray(res.correspondence_set)
+    assert got.shape == (300, 2) and got.dtype == np.int32
+    assert sorted(map(tuple, got)) == sorted(map(tuple, np.asarray(ref.correspondence_set)))
+    # The "nearest" convention is Open3D's final evaluation exactly.
+    near = so3d.registration_based_on_correspondence(
+        s, t, cv, 0.01, result_correspondences="nearest"
+    )
+    ev = reg.evaluate_registration(s, t, 0.01, near.transformation)
+    assert near.fitness == ev.fitness and len(near.correspondence_set) == len(ev.correspondence_set)
+
+
+def test_registration_with_outliers_arrays_and_vectors_agree():
+    src, tgt, corres, T = registration_problem(k=1000, outliers=0.95, noise=0.001, seed=1)
+    res_a = so3d.registration_based_on_correspondence(src, tgt, corres, 0.005, seed=0)
+    res_v = so3d.registration_based_on_correspondence(
+        cloud(src), cloud(tgt), o3d.utility.Vector2iVector(corres.astype(np.int32)), 0.005, seed=0
+    )
+    assert np.array_equal(res_a.transformation, res_v.transformation)
+    assert np.allclose(res_a.transformation, T, atol=5e-3)
+    assert res_a.fitness == pytest.approx(len(res_a.correspondence_set) / 1000)
+    inl = np.asarray(res_a.correspondence_set)
+    assert np.all(inl[:, 0] == inl[:, 1])  # only the right ones
+
+
+def test_registration_no_mutation():
+    src, tgt, corres, _ = registration_problem(k=200, outliers=0.5)
+    s, t = cloud(src), cloud(tgt)
+    cv = o3d.utility.Vector2iVector(corres.astype(np.int32))
+    before = (np.asarray(s.points).copy(), np.asarray(t.points).copy(), np.asarray(cv).copy())
+    corres_copy = corres.copy()
+    so3d.registration_based_on_correspondence(s, t, cv, 0.01)
+    so3d.registration_based_on_correspondence(src, tgt, corres, 0.01)
+    assert np.array_equal(np.asarray(s.points), before[0])
+    assert np.array_equal(np.asarray(t.points), before[1])
+    assert np.array_equal(np.asarray(cv), before[2]) and np.array_equal(corres, corres_copy)
+
+
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        (lambda c: c[:, :1], r"\(K, 2\)"),
+        (lambda c: c + [0, 10_000], "target index"),
+        (lambda c: c - [1, 0], "source index"),
+        (lambda c: c[:2], "at least 3"),
+        (lambda c: c + 0.5, "integer"),
+    ],
+)
+def test_registration_bad_correspondences(bad, match):
+    src, tgt, corres, _ = registration_problem(k=50)
+    with pytest.raises(ValueError, match=match):
+        so3d.registration_based_on_correspondence(src, tgt, bad(corres), 0.01)
+
+
+def test_registration_bad_parameters():
+    src, tgt, corres, _ = registration_problem(k=50)
+    with pytest.raises(ValueError, match="max_correspondence_distance"):
+        so3d.registration_based_on_correspondence(src, tgt, corres, 0.0)
+    with pytest.raises(ValueError, match="NaN"):
+        so3d.registration_based_on_correspondence(np.full((50, 3), np.nan), tgt, corres, 0.01)
+    with pytest.raises(ValueError, match="with_scaling"):
+        so3d.registration_based_on_correspondence(
+            src, tgt, corres, 0.01, reg.TransformationEstimationPointToPoint(True)
+        )
+    with pytest.raises(ValueError, match="ransac_n"):
+        so3d.registration_based_on_correspondence(src, tgt, corres, 0.01, None, 2)
+
+
+def test_registration_failure_returns_empty_result():
+    line = np.outer(np.linspace(0, 1, 30), [1.0, 1.0, 1.0])
+    corres = np.column_stack([np.arange(30), np.arange(30)])
+    res = so3d.registration_based_on_correspondence(line, line, corres, 0.01)
+    assert res.fitness == 0.0 and np.array_equal(res.transformation, np.eye(4))
+
+
+def test_feature_matching_with_fpfh():
+    from scgp_robust.datasets import motorcycle_point_cloud
+
+    pts, _ = motorcycle_point_cloud(stride=8)
+    src = cloud(pts).voxel_down_sample(0.03)
+    rng = np.random.default_rng(0)
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_euler("xyz", [10, -20, 15], degrees=True).as_matrix()
+    T[:3, 3] = [0.3, -0.2, 0.1]
+    tgt_pts = np.asarray(src.points) @ T[:3, :3].T + T[:3, 3]
+    tgt_pts = tgt_pts + rng.normal(0, 0.002, tgt_pts.shape)
+    tgt = cloud(tgt_pts[rng.permutation(len(tgt_pts))])
+    feats = []
+    for pc in (src, tgt):
+        pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.1, max_nn=30))
+        feats.append(reg.compute_fpfh_feature(pc, o3d.geometry.KDTreeSearchParamHybrid(0.25, 100)))
+    res = so3d.registration_based_on_feature_matching(
+        src, tgt, feats[0], feats[1], True, 0.045, seed=0
+    )
+    assert isinstance(res, reg.RegistrationResult)
+    cos = (np.trace(res.transformation[:3, :3].T @ T[:3, :3]) - 1) / 2
+    R_err = np.degrees(np.arccos(np.clip(cos, -1, 1)))
+    assert R_err < 2.0
+    assert np.linalg.norm(res.transformation[:3, 3] - T[:3, 3]) < 0.05
+    # Arrays in Open3D's (dim, N) layout are accepted too.
+    res2 = so3d.registration_based_on_feature_matching(
+        src, tgt, np.asarray(feats[0].data), np.asarray(feats[1].data), True, 0.045, seed=0
+    )
+    assert np.array_equal(res.transformation, res2.transformation)
+
+
+def test_match_features_mutual():
+    F = np.eye(5)
+    G = np.eye(5)[[1, 0, 2, 4, 3]]
+    c = so3d.match_features(F, G, mutual_filter=False)
+    assert c.tolist() == [[0, 1], [1, 0], [2, 2], [3, 4], [4, 3]]
+
+
+# --------------------------------------------------------------------------
+# Missing Open3D
+# --------------------------------------------------------------------------
+
+
+def test_import_error_names_the_extra_when_open3d_is_missing():
+    code = textwrap.dedent(
+        """
+        import sys
+        sys.modules["open3d"] = None
+        import numpy as np
+        import scgp_robust.open3d as so3d  # importing the adapter module must work
+        pts = np.random.default_rng(0).random((10, 3))
+        try:
+            corres = np.c_[np.arange(10), np.arange(10)]
+            so3d.registration_based_on_correspondence(pts, pts, corres, 0.1)
+        except ImportError as exc:
+            print("IMPORT-ERROR:", exc)
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "IMPORT-ERROR:" in out.stdout
+    assert "pip install scgp_robust[open3d]" in out.stdout
