@@ -1,0 +1,723 @@
+"""The ``scgp-robust`` command-line tool.
+
+Subcommands::
+
+    scgp-robust demo [--out DIR] [--quick]           # built-in data, no arguments needed
+    scgp-robust homography IMG1 IMG2 [--threshold PX] [--out match.png]
+    scgp-robust fundamental IMG1 IMG2 [--threshold PX] [--out match.png]
+    scgp-robust plane CLOUD [--planes K] [--out labelled.ply]
+    scgp-robust register SRC DST [--voxel V] [--out aligned.ply]
+    scgp-robust batch PAIRS.csv --task homography|fundamental|plane|register
+                      [--n-jobs N] [--backend loky|threading|sequential|dask|ray]
+
+Every subcommand takes ``--seed`` and ``--json``. Exit codes: 0 on success,
+2 on bad usage (argparse's), 1 with a one-line message on stderr (no
+traceback) for an unreadable file, a missing optional dependency or input
+that admits no model.
+
+Running ``batch`` on a cluster
+------------------------------
+``batch`` runs its problems through joblib, so the same command scales from
+a laptop to a cluster through joblib's backends:
+
+* ``--backend loky`` (default) or ``threading``: local processes / threads,
+  ``--n-jobs`` of them; ``sequential`` runs in the calling process.
+* ``--backend dask``: ``pip install "dask[distributed]"``; the command opens
+  ``dask.distributed.Client(ADDRESS)`` for ``--scheduler ADDRESS`` (e.g.
+  ``tcp://10.0.0.5:8786``, the scheduler of ``dask scheduler`` /
+  ``dask worker`` or of dask-jobqueue), or a local cluster without it, and
+  runs inside ``joblib.parallel_config(backend="dask")``.
+* ``--backend ray``: ``pip install ray``; the command calls
+  ``ray.init(address=ADDRESS)`` (``--scheduler auto`` joins a running
+  ``ray start`` cluster) and ``ray.util.joblib.register_ray()``, then runs
+  inside ``joblib.parallel_config(backend="ray")``.
+
+Dask and Ray are imported only when asked for; without them the command
+exits with a one-line message naming the package to install. The input
+files must be readable at the same paths on every worker (a shared file
+system). Results are identical whatever the backend and ``--n-jobs``:
+problem ``i`` is always seeded with ``--seed + i``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ._validation import NoModelFoundError
+from .io import LoadError, load_image, load_point_cloud, save_point_cloud
+
+__all__ = ["main", "build_parser", "solve", "TASKS"]
+
+PROG = "scgp-robust"
+#: Problems the ``batch`` subcommand (and `solve`) knows.
+TASKS = ("homography", "fundamental", "plane", "register")
+
+
+class CLIError(Exception):
+    """An expected failure: reported as one line on stderr, exit code 1."""
+
+
+def _missing(package: str, extra: str) -> CLIError:
+    return CLIError(f"this command needs {package}: pip install 'scgp_robust[{extra}]'")
+
+
+# --------------------------------------------------------------------------- problems
+
+
+def _sift(img1: np.ndarray, img2: np.ndarray, ratio: float, n_features: int):
+    try:
+        import cv2  # noqa: F401 - only to report a missing OpenCV clearly
+    except ImportError:
+        raise _missing("OpenCV", "opencv") from None
+    from .demo import sift_matches
+
+    return sift_matches(img1, img2, ratio=ratio, n_features=n_features)
+
+
+def _image_problem(
+    kind: str,
+    paths: Sequence[str],
+    *,
+    threshold: float | None,
+    seed: int,
+    ratio: float = 0.9,
+    n_features: int = 4000,
+    keep: bool = False,
+) -> dict:
+    from .opencv import find_fundamental_mat, find_homography
+
+    img1, img2 = load_image(paths[0]), load_image(paths[1])
+    need = 4 if kind == "homography" else 7
+    thr = float(threshold if threshold is not None else (3.0 if kind == "homography" else 1.0))
+    p1, p2, scores = _sift(img1, img2, ratio, n_features)
+    if len(p1) < need:
+        raise NoModelFoundError(
+            f"only {len(p1)} feature matches between the images; a {kind} needs at least {need}"
+        )
+    fn = find_homography if kind == "homography" else find_fundamental_mat
+    t0 = time.perf_counter()
+    M, mask = fn(p1, p2, 0, thr, scores=scores, random_state=seed)
+    elapsed = time.perf_counter() - t0
+    if M is None:
+        raise NoModelFoundError(f"no {kind} found among {len(p1)} feature matches")
+    mask = mask.ravel().astype(bool)
+    out = {
+        "task": kind,
+        "inputs": [str(p) for p in paths],
+        "matrix": np.asarray(M).tolist(),
+        "matches": int(len(p1)),
+        "inliers": int(mask.sum()),
+        "threshold": thr,
+        "time_s": elapsed,
+    }
+    if keep:
+        out["_arrays"] = (img1, img2, p1, p2, mask)
+    return out
+
+
+def _auto_scale(points: np.ndarray, fraction: float) -> float:
+    diag = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
+    if not diag > 0:
+        raise NoModelFoundError("all points of the cloud coincide; no model can be fitted")
+    return fraction * diag
+
+
+def _plane_problem(
+    paths: Sequence[str], *, threshold: float | None, seed: int, planes: int = 1,
+    keep: bool = False,
+) -> dict:
+    from .open3d import segment_planes
+
+    points, colors = load_point_cloud(paths[0], return_colors=True)
+    if len(points) < 3:
+        raise NoModelFoundError(f"the cloud has {len(points)} point(s); a plane needs 3")
+    thr = float(threshold) if threshold is not None else _auto_scale(points, 0.005)
+    t0 = time.perf_counter()
+    found = segment_planes(points, thr, max_planes=planes, min_inliers=3, seed=seed)
+    elapsed = time.perf_counter() - t0
+    if not found:
+        raise NoModelFoundError("no plane with at least 3 inliers was found")
+    labels = np.full(len(points), -1, dtype=np.int64)
+    for k, (_model, idx) in enumerate(found):
+        labels[np.asarray(idx, dtype=np.int64)] = k
+    out = {
+        "task": "plane",
+        "inputs": [str(paths[0])],
+        "points": int(len(points)),
+        "threshold": thr,
+        "planes": [
+            {"model": [float(v) for v in model], "inliers": len(idx)} for model, idx in found
+        ],
+        "inliers": int(sum(len(idx) for _, idx in found)),
+        "time_s": elapsed,
+    }
+    if keep:
+        out["_arrays"] = (points, colors, labels)
+    return out
+
+
+def _register_problem(
+    paths: Sequence[str], *, voxel: float | None, seed: int, threshold: float | None = None,
+    keep: bool = False,
+) -> dict:
+    try:
+        import open3d as o3d
+    except ImportError:
+        raise _missing("Open3D", "open3d") from None
+    from .demo import fpfh
+    from .open3d import registration_based_on_feature_matching
+
+    src_pts = load_point_cloud(paths[0])
+    dst_pts = load_point_cloud(paths[1])
+    v = float(voxel) if voxel is not None else _auto_scale(dst_pts, 0.02)
+    dist = float(threshold) if threshold is not None else 1.5 * v
+    src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src_pts)).voxel_down_sample(v)
+    dst = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(dst_pts)).voxel_down_sample(v)
+    if len(src.points) < 3 or len(dst.points) < 3:
+        raise NoModelFoundError(
+            f"after voxel down-sampling ({v:g}) only {len(src.points)} / {len(dst.points)} "
+            "points are left; use a smaller --voxel"
+        )
+    f_src, f_dst = fpfh(src, v), fpfh(dst, v)
+    t0 = time.perf_counter()
+    res = registration_based_on_feature_matching(
+        src, dst, f_src, f_dst, True, dist, seed=seed, result_correspondences="nearest"
+    )
+    elapsed = time.perf_counter() - t0
+    T = np.asarray(res.transformation)
+    if res.fitness <= 0:
+        raise NoModelFoundError("no rigid motion is consistent with the FPFH feature matches")
+    out = {
+        "task": "register",
+        "inputs": [str(p) for p in paths],
+        "transformation": T.tolist(),
+        "fitness": float(res.fitness),
+        "inlier_rmse": float(res.inlier_rmse),
+        "inliers": int(len(res.correspondence_set)),
+        "voxel": v,
+        "max_correspondence_distance": dist,
+        "time_s": elapsed,
+    }
+    if keep:
+        out["_arrays"] = (src_pts, T)
+    return out
+
+
+def solve(task: str, paths: Sequence[str], *, seed: int = 0, **options: Any) -> dict:
+    """Solve one problem of ``task`` on files: what ``batch`` runs for each CSV row.
+
+    Parameters
+    ----------
+    task : {"homography", "fundamental", "plane", "register"}
+    paths : sequence of str
+        Two images, one cloud (plane) or two clouds (register).
+    seed : int
+    **options
+        ``threshold``; ``planes`` (plane); ``voxel`` (register).
+
+    Returns
+    -------
+    dict
+        JSON-serialisable result (matrix or planes, inlier counts, timing).
+
+    Raises
+    ------
+    LoadError, NoModelFoundError, CLIError
+    """
+    if task in ("homography", "fundamental"):
+        return _image_problem(task, paths, threshold=options.get("threshold"), seed=seed)
+    if task == "plane":
+        return _plane_problem(
+            paths, threshold=options.get("threshold"), seed=seed,
+            planes=int(options.get("planes") or 1),
+        )
+    if task == "register":
+        return _register_problem(
+            paths, voxel=options.get("voxel"), threshold=options.get("threshold"), seed=seed
+        )
+    raise ValueError(f"unknown task {task!r}; expected one of {', '.join(TASKS)}")
+
+
+def _batch_item(index: int, task: str, paths: list[str], seed: int, options: dict) -> dict:
+    """One batch problem; never raises, so one bad row does not stop the batch."""
+    head = {"index": index, "inputs": paths}
+    try:
+        result = solve(task, paths, seed=seed, **options)
+    except NoModelFoundError as exc:
+        return {**head, "status": "no_model", "error": _one_line(exc)}
+    except (LoadError, CLIError, ValueError, ImportError) as exc:
+        return {**head, "status": "error", "error": _one_line(exc)}
+    result.pop("inputs", None)
+    return {**head, "status": "ok", **result}
+
+
+# --------------------------------------------------------------------------- output helpers
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def _emit_json(obj: Any) -> None:
+    print(json.dumps(obj, default=_json_default))
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return str(obj)
+
+
+def _fmt_matrix(M: Any) -> str:
+    return "\n".join("  [" + "  ".join(f"{v: .6g}" for v in row) + "]" for row in np.asarray(M))
+
+
+# --------------------------------------------------------------------------- commands
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from .demo import format_summary, run_demo
+
+    tasks = args.tasks.split(",") if args.tasks else None
+    results = run_demo(
+        args.out, quick=args.quick, seed=args.seed, tasks=tasks,
+        progress=not args.no_progress and not args.json,
+    )
+    if args.json:
+        summary = json.loads((Path(args.out) / "summary.json").read_text())
+        summary["out"] = str(args.out)
+        _emit_json(summary)
+    else:
+        print(format_summary(results))
+        pictures = [f for r in results for f in r.figures]
+        print(f"\n{len(pictures)} pictures and summary.json written to {args.out}/")
+        for r in results:
+            if r.status == "failed":
+                print(f"failed: {r.task}: {r.note}", file=sys.stderr)
+    return 1 if any(r.status == "failed" for r in results) else 0
+
+
+def cmd_images(args: argparse.Namespace) -> int:
+    kind = args.command
+    res = _image_problem(
+        kind, [args.img1, args.img2], threshold=args.threshold, seed=args.seed,
+        ratio=args.ratio, keep=args.out is not None,
+    )
+    arrays = res.pop("_arrays", None)
+    if args.out is not None:
+        from .demo import plot_matches
+
+        img1, img2, p1, p2, mask = arrays
+        plot_matches(
+            img1, img2, p1, p2, mask, args.out,
+            title=f"{kind} by SCGP: {res['inliers']} of {res['matches']} matches are inliers "
+            f"(threshold {res['threshold']:g} px)",
+            seed=args.seed,
+        )
+        res["picture"] = str(args.out)
+    if args.json:
+        _emit_json(res)
+    else:
+        name = "H" if kind == "homography" else "F"
+        print(f"{name} =\n{_fmt_matrix(res['matrix'])}")
+        print(f"inliers: {res['inliers']} of {res['matches']} matches "
+              f"(threshold {res['threshold']:g} px, {1000 * res['time_s']:.0f} ms)")
+        if args.out is not None:
+            print(f"picture of the matches: {args.out}")
+    return 0
+
+
+def cmd_plane(args: argparse.Namespace) -> int:
+    res = _plane_problem(
+        [args.cloud], threshold=args.threshold, seed=args.seed, planes=args.planes,
+        keep=args.out is not None,
+    )
+    arrays = res.pop("_arrays", None)
+    if args.out is not None:
+        points, colors, labels = arrays
+        save_point_cloud(args.out, points, colors=colors, labels=labels)
+        res["output"] = str(args.out)
+    if args.json:
+        _emit_json(res)
+    else:
+        print(f"{res['points']} points, threshold {res['threshold']:.4g}")
+        for k, plane in enumerate(res["planes"]):
+            a, b, c, d = plane["model"]
+            print(f"plane {k}: {a:+.5f} x {b:+.5f} y {c:+.5f} z {d:+.5f} = 0, "
+                  f"{plane['inliers']} inliers")
+        if args.out is not None:
+            print(f"labelled cloud (property 'label': plane index, -1 for none): {args.out}")
+    return 0
+
+
+def cmd_register(args: argparse.Namespace) -> int:
+    res = _register_problem(
+        [args.src, args.dst], voxel=args.voxel, threshold=args.threshold, seed=args.seed,
+        keep=args.out is not None,
+    )
+    arrays = res.pop("_arrays", None)
+    if args.out is not None:
+        src_pts, T = arrays
+        save_point_cloud(args.out, src_pts @ T[:3, :3].T + T[:3, 3])
+        res["output"] = str(args.out)
+    if args.json:
+        _emit_json(res)
+    else:
+        print(f"T (source -> target) =\n{_fmt_matrix(res['transformation'])}")
+        print(f"fitness {res['fitness']:.3f}, inlier RMSE {res['inlier_rmse']:.4g}, "
+              f"voxel {res['voxel']:.4g}, {1000 * res['time_s']:.0f} ms")
+        if args.out is not None:
+            print(f"aligned source cloud: {args.out}")
+    return 0
+
+
+def _read_problems(path: str, task: str) -> list[list[str]]:
+    """Rows of file paths from the batch CSV, resolved against the CSV's folder."""
+    p = Path(path)
+    if not p.is_file():
+        raise LoadError(f"{p}: no such file")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (UnicodeDecodeError, OSError) as exc:
+        raise LoadError(f"{p}: not a readable CSV file ({_one_line(exc)})") from None
+    width = 1 if task == "plane" else 2
+    rows = [r for r in csv.reader(text.splitlines()) if r and any(c.strip() for c in r)]
+    rows = [r for r in rows if not r[0].lstrip().startswith("#")]
+    if rows and all(c.strip().lower() in {"img1", "img2", "src", "dst", "cloud", "image1",
+                                         "image2", "source", "target"} for c in rows[0][:width]):
+        rows = rows[1:]  # header line
+    if not rows:
+        raise LoadError(f"{p}: the CSV file lists no problems")
+    problems = []
+    for lineno, r in enumerate(rows, 1):
+        cells = [c.strip() for c in r[:width]]
+        if len(cells) < width or not all(cells):
+            raise LoadError(
+                f"{p}: row {lineno} has {len(cells)} path(s); --task {task} needs {width} per row"
+            )
+        problems.append([str(c if Path(c).is_absolute() else p.parent / c) for c in cells])
+    return problems
+
+
+def _backend_context(backend: str, scheduler: str | None, n_jobs: int):
+    """joblib configuration for ``backend`` (lazy imports of Dask and Ray)."""
+    import contextlib
+
+    import joblib
+
+    if backend == "dask":
+        try:
+            from dask.distributed import Client
+        except ImportError:
+            raise CLIError(
+                "--backend dask needs dask.distributed: pip install 'dask[distributed]'"
+            ) from None
+        stack = contextlib.ExitStack()
+        client = Client(scheduler) if scheduler else Client(n_workers=max(n_jobs, 1))
+        stack.callback(client.close)
+        stack.enter_context(joblib.parallel_config(backend="dask"))
+        return stack, -1
+    if backend == "ray":
+        try:
+            import ray
+            from ray.util.joblib import register_ray
+        except ImportError:
+            raise CLIError("--backend ray needs ray: pip install ray") from None
+        register_ray()
+        if not ray.is_initialized():
+            ray.init(address=scheduler)
+        stack = contextlib.ExitStack()
+        stack.enter_context(joblib.parallel_config(backend="ray"))
+        return stack, -1
+    return joblib.parallel_config(backend=backend), n_jobs
+
+
+def cmd_batch(args: argparse.Namespace) -> int:
+    try:
+        import joblib
+    except ImportError:
+        raise _missing("joblib", "demo") from None
+    problems = _read_problems(args.pairs, args.task)
+    options = {"threshold": args.threshold, "planes": args.planes, "voxel": args.voxel}
+    jobs = (
+        joblib.delayed(_batch_item)(i, args.task, paths, args.seed + i, options)
+        for i, paths in enumerate(problems)
+    )
+    ctx, n_jobs = _backend_context(args.backend, args.scheduler, args.n_jobs)
+    out = open(args.out, "w") if args.out else sys.stdout  # noqa: SIM115 - closed below
+    bar = None
+    if not args.no_progress:
+        try:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=len(problems), desc=f"batch {args.task}", unit="problem")
+        except ImportError:
+            bar = None
+    n_error = 0
+    try:
+        with ctx:
+            # return_as="generator" keeps the input order while results stream in.
+            results = joblib.Parallel(n_jobs=n_jobs, return_as="generator")(jobs)
+            for item in results:
+                n_error += item["status"] == "error"
+                out.write(json.dumps(item, default=_json_default) + "\n")
+                out.flush()
+                if bar is not None:
+                    bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+        if out is not sys.stdout:
+            out.close()
+    if n_error:
+        print(f"{PROG}: error: {n_error} of {len(problems)} problems could not be read "
+              "(see their 'error' field)", file=sys.stderr)
+        return 1
+    return 0
+
+
+# --------------------------------------------------------------------------- parser
+
+
+class _Formatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    pass
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seed", type=int, default=0, help="seed of the hypothesis sampling")
+    p.add_argument("--json", action="store_true", help="print machine-readable JSON on stdout")
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not (v > 0 and np.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return v
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return v
+
+
+def _n_jobs(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v == 0:
+        raise argparse.ArgumentTypeError("--n-jobs must not be 0 (use -1 for all cores)")
+    return v
+
+
+_BATCH_EPILOG = """\
+The CSV lists one problem per row: two paths (homography, fundamental,
+register: IMG1,IMG2 or SRC,DST) or one (plane: CLOUD); relative paths are
+relative to the CSV file; a header line (img1,img2 / src,dst / cloud) and
+lines starting with # are skipped. One JSON line is printed per problem,
+in input order, with "status": "ok", "no_model" or "error". Exit code 1 if
+some file could not be read, else 0.
+
+Parallel and distributed runs go through joblib:
+  --backend loky|threading|sequential   local, --n-jobs workers
+  --backend dask [--scheduler tcp://HOST:8786]
+        dask.distributed.Client(ADDRESS) (a local cluster without it) and
+        joblib.parallel_config(backend="dask"); needs dask[distributed]
+  --backend ray [--scheduler auto|ray://HOST:10001]
+        ray.init(address=ADDRESS), ray.util.joblib.register_ray() and
+        joblib.parallel_config(backend="ray"); needs ray
+Workers must see the files at the same paths. Problem i is seeded with
+--seed + i, so results do not depend on the backend or --n-jobs.
+
+examples:
+  scgp-robust batch pairs.csv --task homography --n-jobs 4 > results.jsonl
+  scgp-robust batch clouds.csv --task plane --planes 3 --out planes.jsonl
+  scgp-robust batch pairs.csv --task fundamental --backend dask --scheduler tcp://10.0.0.5:8786
+  scgp-robust batch pairs.csv --task homography --backend ray --scheduler auto
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argparse parser of ``scgp-robust`` (exposed for documentation tools).
+
+    Returns
+    -------
+    argparse.ArgumentParser
+    """
+    from . import __version__
+
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description="Robust model fitting with Single-Cluster Spectral Graph Partitioning "
+        "(SCGP, Olson et al. RSS 2005): a replacement for RANSAC.",
+        epilog="examples:\n  scgp-robust demo --out demo_out\n"
+        "  scgp-robust homography a.jpg b.jpg --out matches.png\n"
+        "  scgp-robust plane scan.ply --planes 3 --out labelled.ply\n"
+        "run 'scgp-robust COMMAND --help' for the options of a command.",
+        formatter_class=_Formatter,
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser(
+        "demo", help="run SCGP against RANSAC/MAGSAC/Open3D on built-in data",
+        description="Line fitting, homography, fundamental matrix, plane segmentation, "
+        "registration and the paper's two applications on built-in data (nothing is "
+        "downloaded). Prints a summary table, writes PNG pictures and summary.json.",
+        epilog="examples:\n  scgp-robust demo\n  scgp-robust demo --out results --quick\n"
+        "  scgp-robust demo --tasks line,homography --json",
+        formatter_class=_Formatter,
+    )
+    p.add_argument("--out", default="demo_out", help="output folder")
+    p.add_argument("--quick", action="store_true", help="smaller problems (about 15 s)")
+    p.add_argument("--tasks", help="comma-separated subset: line,homography,fundamental,"
+                   "plane,registration,range SLAM,data association")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _common(p)
+    p.set_defaults(func=cmd_demo)
+
+    for kind, thr, desc in (
+        ("homography", 3.0, "Homography between two images of a plane (or a rotating camera)"),
+        ("fundamental", 1.0, "Fundamental matrix of two views of a scene"),
+    ):
+        p = sub.add_parser(
+            kind, help=f"{kind} between two images (SIFT matches + SCGP)",
+            description=f"{desc}: SIFT features (OpenCV), Lowe's ratio test, then SCGP. "
+            "Prints the matrix and the inlier count.",
+            epilog=f"examples:\n  scgp-robust {kind} left.png right.png\n"
+            f"  scgp-robust {kind} a.jpg b.jpg --threshold {thr * 2:g} --out matches.png\n"
+            f"  scgp-robust {kind} a.jpg b.jpg --json | jq .inliers",
+            formatter_class=_Formatter,
+        )
+        p.add_argument("img1", help="first image (any format Pillow or OpenCV reads)")
+        p.add_argument("img2", help="second image")
+        p.add_argument("--threshold", type=_positive, default=thr,
+                       help="inlier threshold in pixels" + (
+                           " (forward reprojection error)" if kind == "homography"
+                           else " (Sampson distance)"))
+        p.add_argument("--ratio", type=_positive, default=0.9, help="Lowe's ratio test")
+        p.add_argument("--out", help="write a picture of the matches (PNG)")
+        _common(p)
+        p.set_defaults(func=cmd_images)
+
+    p = sub.add_parser(
+        "plane", help="segment planes of a point cloud",
+        description="Segment the K largest planes of a point cloud (.ply, .pcd, .xyz, .txt, "
+        ".csv), each removed before the next.",
+        epilog="examples:\n  scgp-robust plane scan.ply\n"
+        "  scgp-robust plane scan.xyz --planes 3 --threshold 0.01 --out labelled.ply",
+        formatter_class=_Formatter,
+    )
+    p.add_argument("cloud", help="point cloud file")
+    p.add_argument("--planes", type=_positive_int, default=1, help="number of planes K")
+    p.add_argument("--threshold", type=_positive, default=None,
+                   help="inlier distance in cloud units (default: 0.5%% of the bounding-box "
+                   "diagonal)")
+    p.add_argument("--out", help="write the cloud with a 'label' property (plane index, -1 "
+                   "for none) as binary PLY")
+    _common(p)
+    p.set_defaults(func=cmd_plane)
+
+    p = sub.add_parser(
+        "register", help="rigid registration of two point clouds (FPFH + SCGP)",
+        description="Global rigid registration: voxel down-sampling, FPFH features (Open3D), "
+        "mutual feature matches, then pairwise SCGP on their length consistency.",
+        epilog="examples:\n  scgp-robust register scan1.ply scan2.ply\n"
+        "  scgp-robust register src.pcd dst.pcd --voxel 0.05 --out aligned.ply --json",
+        formatter_class=_Formatter,
+    )
+    p.add_argument("src", help="source cloud (moved onto the target)")
+    p.add_argument("dst", help="target cloud")
+    p.add_argument("--voxel", type=_positive, default=None,
+                   help="voxel size (default: 2%% of the target's bounding-box diagonal)")
+    p.add_argument("--threshold", type=_positive, default=None,
+                   help="inlier distance (default: 1.5 voxels)")
+    p.add_argument("--out", help="write the aligned source cloud (PLY)")
+    _common(p)
+    p.set_defaults(func=cmd_register)
+
+    p = sub.add_parser(
+        "batch", help="many problems from a CSV, in parallel (joblib, Dask, Ray)",
+        description="Solve many problems listed in a CSV file (e.g. verifying thousands of "
+        "image pairs for structure from motion), one JSON line per problem.",
+        epilog=_BATCH_EPILOG,
+        formatter_class=_Formatter,
+    )
+    p.add_argument("pairs", help="CSV file of problems")
+    p.add_argument("--task", required=True, choices=TASKS)
+    p.add_argument("--n-jobs", type=_n_jobs, default=1, help="parallel workers (-1: all cores)")
+    p.add_argument("--backend", default="loky",
+                   choices=("loky", "threading", "sequential", "dask", "ray"),
+                   help="joblib backend")
+    p.add_argument("--scheduler", help="Dask scheduler or Ray cluster address")
+    p.add_argument("--threshold", type=_positive, default=None,
+                   help="inlier threshold (default: as in the single-problem command)")
+    p.add_argument("--planes", type=_positive_int, default=1, help="planes per cloud (plane)")
+    p.add_argument("--voxel", type=_positive, default=None, help="voxel size (register)")
+    p.add_argument("--out", help="write the JSON lines to this file instead of stdout")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _common(p)
+    p.set_defaults(func=cmd_batch)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``scgp-robust`` with ``argv`` (default ``sys.argv[1:]``).
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+
+    Returns
+    -------
+    int
+        Exit code: 0 success, 1 unreadable input / no model / missing
+        dependency, 2 bad usage.
+    """
+    parser = build_parser()
+    try:
+        args = parser.parse_args(None if argv is None else list(argv))
+    except SystemExit as exc:  # --help (0) and usage errors (2)
+        return int(exc.code) if isinstance(exc.code, int) else 2
+    try:
+        return int(args.func(args))
+    except (LoadError, NoModelFoundError, CLIError) as exc:
+        message = _one_line(exc)
+    except ImportError as exc:
+        message = f"missing optional dependency: {_one_line(exc)}"
+    except ValueError as exc:  # invalid input caught by the library's validators
+        message = _one_line(exc)
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:
+        if os.environ.get("SCGP_ROBUST_DEBUG"):
+            raise
+        message = (f"internal error: {type(exc).__name__}: {_one_line(exc)} "
+                   "(set SCGP_ROBUST_DEBUG=1 for the traceback)")
+    print(f"{PROG}: error: {message}", file=sys.stderr)
+    return 1
+
+
+if __name__ == "__main__":  # pragma: no cover - `python -m scgp_robust.cli`
+    sys.exit(main())
