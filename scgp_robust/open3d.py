@@ -443,6 +443,26 @@ def _feature_matrix(feature: Any, n_points: int, name: str) -> np.ndarray:
     return F
 
 
+def _nearest(queries: np.ndarray, base: np.ndarray, block_bytes: int = 32 * 2**20) -> np.ndarray:
+    """Index of the nearest row of ``base`` for every row of ``queries`` (Euclidean).
+
+    Brute force by blocks of a float32 product (``‖b‖² − 2 q·b``; ``‖q‖²``
+    does not change the argmin): FPFH's 33 dimensions are too many for a
+    k-d tree to prune well, and a BLAS product is many times faster.
+    """
+    base32 = np.ascontiguousarray(base, dtype=np.float32)
+    bn = np.einsum("ij,ij->i", base32, base32)
+    out = np.empty(queries.shape[0], dtype=np.int64)
+    rows = max(1, block_bytes // (4 * max(1, base32.shape[0])))
+    for s in range(0, queries.shape[0], rows):
+        q = np.asarray(queries[s : s + rows], dtype=np.float32)
+        d = q @ base32.T
+        d *= -2.0
+        d += bn
+        out[s : s + rows] = np.argmin(d, axis=1)
+    return out
+
+
 def match_features(
     source_feature: np.ndarray, target_feature: np.ndarray, mutual_filter: bool
 ) -> np.ndarray:
@@ -462,12 +482,10 @@ def match_features(
     ndarray of shape (K, 2), int64
         ``(source index, target index)`` pairs.
     """
-    from scipy.spatial import cKDTree
-
-    src_to_tgt = cKDTree(target_feature).query(source_feature, k=1)[1]
+    src_to_tgt = _nearest(source_feature, target_feature)
     corres = np.column_stack([np.arange(source_feature.shape[0]), src_to_tgt])
     if mutual_filter:
-        tgt_to_src = cKDTree(source_feature).query(target_feature, k=1)[1]
+        tgt_to_src = _nearest(target_feature, source_feature)
         keep = tgt_to_src[src_to_tgt] == np.arange(source_feature.shape[0])
         if np.count_nonzero(keep) >= 9:
             corres = corres[keep]
