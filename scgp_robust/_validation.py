@@ -8,7 +8,10 @@ return new arrays.
 
 from __future__ import annotations
 
+import contextlib
 import numbers
+import re
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -23,6 +26,7 @@ __all__ = [
     "as_sample_scores",
     "make_rng",
     "check_numeric",
+    "naming_arguments",
     "NoModelFoundError",
     "InputTypeError",
 ]
@@ -83,6 +87,26 @@ def check_numeric(x: Any, name: str = "X") -> None:
         f"{name} must hold real numbers, got {what} ({_describe(arr if arr is not None else x)}); "
         "convert them to numbers first."
     )
+
+
+@contextlib.contextmanager
+def naming_arguments(*names: str) -> Iterator[None]:
+    """Make a plain ``ValueError`` raised inside name the argument(s) it is about.
+
+    For wrapping third-party validators (scikit-learn's ``validate_data``)
+    whose messages do not always say which argument was wrong, e.g.
+    "Expected 2D array, got 1D array instead". Messages that already name
+    one of ``names`` are left as they are.
+    """
+    try:
+        yield
+    except ValueError as exc:
+        if type(exc) is not ValueError:
+            raise
+        msg = str(exc)
+        if any(re.search(rf"\b{re.escape(n)}\b", msg) for n in names):
+            raise
+        raise ValueError(f"invalid {' or '.join(names)}: {msg}") from exc
 
 
 def _describe(x: Any) -> str:

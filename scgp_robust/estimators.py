@@ -10,7 +10,7 @@ from sklearn.base import BaseEstimator, OutlierMixin
 from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import check_is_fitted, validate_data
 
-from ._validation import check_numeric, make_rng
+from ._validation import check_numeric, make_rng, naming_arguments
 from .affinity import DEFAULT_MEMORY_BUDGET, KERNELS
 from .engine import DEFAULT_MAX_SPECTRAL_POINTS, estimate_threshold, fit_model
 from .models.base import GeometricModel
@@ -46,7 +46,7 @@ def _stack_pairs(model: GeometricModel, X: np.ndarray, Y: Any) -> np.ndarray:
         Y = Y[:, 0, :]
     if Y.ndim != 2 or Y.shape[0] != X.shape[0] or not np.all(np.isfinite(Y)):
         raise ValueError(
-            f"Y must be a finite array of shape ({X.shape[0]}, d) matching X, got shape {Y.shape}."
+            f"y must be a finite array of shape ({X.shape[0]}, d) matching X, got shape {Y.shape}."
         )
     return np.hstack([X, Y])
 
@@ -207,12 +207,12 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         self._validate_params()
         check_numeric(X, "X")
         model = get_model(self.model)
-        if model.paired and y is not None:
+        with naming_arguments("X"):
             X = validate_data(self, X, dtype=np.float64, reset=True)
+        if model.paired and y is not None:
             data = _stack_pairs(model, X, y)
             self.n_features_in_ = data.shape[1]
         else:
-            X = validate_data(self, X, dtype=np.float64, reset=True)
             data = X
         model = resolve_model(self.model, data.shape[1])
         model.validate_data(data)
@@ -267,8 +267,10 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
             if X.ndim == 3 and X.shape[1] == 1:
                 X = X[:, 0, :]
             data = _stack_pairs(model, X, y)
-            return validate_data(self, data, dtype=np.float64, reset=False)
-        return validate_data(self, X, dtype=np.float64, reset=False)
+            with naming_arguments("X", "y"):
+                return validate_data(self, data, dtype=np.float64, reset=False)
+        with naming_arguments("X"):
+            return validate_data(self, X, dtype=np.float64, reset=False)
 
     def residuals(self, X: Any, y: Any = None) -> np.ndarray:
         """Residuals of ``X`` (and ``y`` for paired models) under the fitted model.

@@ -17,7 +17,7 @@ from sklearn.utils.metadata_routing import _raise_for_params, _routing_enabled, 
 from sklearn.utils.random import sample_without_replacement
 from sklearn.utils.validation import _check_sample_weight, has_fit_parameter, validate_data
 
-from ._validation import check_numeric
+from ._validation import check_numeric, naming_arguments
 from .affinity import KERNELS, chance_level, kernel_values, remove_chance_level
 from .spectral import scgp_rectangular
 
@@ -41,6 +41,18 @@ def _mad_threshold(y: np.ndarray) -> float:
     if mean_dev > 0:
         return mean_dev
     return float(1e-12 * max(1.0, float(np.max(np.abs(y)))))
+
+
+def _rounding_threshold(y: np.ndarray, loss_function) -> float:
+    """The loss of a floating-point rounding error: ``residual_threshold=0`` means exact fits.
+
+    A least-squares refit reproduces exact data only up to rounding, so a
+    literal ``loss <= 0`` would call nearly every exact point an outlier.
+    """
+    scale = max(1.0, float(np.max(np.abs(y)))) if y.size else 1.0
+    delta = 1024 * np.finfo(np.float64).eps * scale
+    floor = float(np.max(np.asarray(loss_function(y, y + delta), dtype=np.float64)))
+    return floor if np.isfinite(floor) and floor > 0 else delta
 
 
 def _loss_function(loss: Any, y: np.ndarray):
@@ -100,6 +112,8 @@ class SCGPRegressor(RANSACRegressor):
     residual_threshold : float, default=None
         Largest loss of an inlier. None uses the median absolute deviation
         of ``y`` (kept positive when that is 0, unlike RANSACRegressor).
+        0 means exact fits, up to floating-point rounding (the loss of an
+        error of ``1024 eps max|y|``).
     is_data_valid : callable, default=None
         ``is_data_valid(X_subset, y_subset) -> bool``; False skips a sample.
     is_model_valid : callable, default=None
@@ -243,16 +257,17 @@ class SCGPRegressor(RANSACRegressor):
         check_numeric(X, "X")
         check_numeric(y, "y")
         _raise_for_params(fit_params, self, "fit")
-        X, y = validate_data(
-            self,
-            X,
-            y,
-            validate_separately=(
-                dict(accept_sparse="csr", ensure_all_finite=False),
-                dict(ensure_2d=False),
-            ),
-        )
-        check_consistent_length(X, y)
+        with naming_arguments("X", "y"):
+            X, y = validate_data(
+                self,
+                X,
+                y,
+                validate_separately=(
+                    dict(accept_sparse="csr", ensure_all_finite=False),
+                    dict(ensure_2d=False),
+                ),
+            )
+            check_consistent_length(X, y)
         estimator = clone(self.estimator) if self.estimator is not None else LinearRegression()
         n_samples = X.shape[0]
         if self.min_samples is None:
@@ -274,6 +289,8 @@ class SCGPRegressor(RANSACRegressor):
             _mad_threshold(y) if self.residual_threshold is None else float(self.residual_threshold)
         )
         loss_function = _loss_function(self.loss, y)
+        if threshold == 0:
+            threshold = _rounding_threshold(y, loss_function)
         random_state = check_random_state(self.random_state)
         try:
             estimator.set_params(random_state=random_state)

@@ -39,6 +39,7 @@ Conventions shared by both functions
 
 from __future__ import annotations
 
+import math
 import numbers
 from dataclasses import dataclass
 from typing import Any
@@ -200,22 +201,29 @@ def _check_symmetric(A: Any, scale: float, name: str = "A") -> None:
 
 
 def _rescale_if_huge(A: Any, scale: float) -> tuple[Any, float]:
-    """Divide ``A`` by a power of two when its products could overflow.
+    """Scale ``A`` by a power of two when its products could overflow or underflow.
 
     Products and norms of the iteration grow like ``max|A| * size``; past
     about the square root of the largest float they overflow (to inf, with
-    warnings). Such a matrix is replaced by a copy scaled by an exact power
-    of two, which leaves every set and indicator unchanged; the returned
-    factor scales the score and eigen/singular value back. Ordinary
-    matrices are returned as they are (no copy).
+    warnings), and below the square root of the smallest normal float the
+    squared norms underflow to 0. Such a matrix is replaced by a copy scaled
+    by an exact power of two (``ldexp``, no rounding), which leaves every
+    set and indicator unchanged; the returned factor scales the score and
+    eigen/singular value back. Ordinary matrices are returned as they are
+    (no copy).
     """
-    limit = float(np.sqrt(np.finfo(A.dtype).max)) / (4.0 * max(A.shape))
-    if scale <= limit:
+    info = np.finfo(A.dtype)
+    high = float(np.sqrt(info.max)) / (4.0 * max(A.shape))
+    low = float(np.sqrt(info.tiny)) * 4.0 * max(A.shape)
+    if scale == 0.0 or low <= scale <= high:
         return A, 1.0
-    factor = float(np.ldexp(1.0, int(np.frexp(scale)[1]) - 1))
+    exponent = int(np.frexp(scale)[1]) - 1
     if sp.issparse(A):
-        return (A * A.dtype.type(1.0 / factor)).tocsr(), factor
-    return A * A.dtype.type(1.0 / factor), factor
+        M = A.tocsr(copy=True)
+        M.data = np.ldexp(M.data, -exponent).astype(A.dtype, copy=False)
+    else:
+        M = np.ldexp(A, -exponent).astype(A.dtype, copy=False)
+    return M, math.ldexp(1.0, exponent)
 
 
 # --------------------------------------------------------------------------
@@ -289,12 +297,10 @@ def _matmul(A: Any, Q: np.ndarray, dtype: np.dtype) -> np.ndarray:
     return np.column_stack([A @ q for q in Qt]).astype(np.float64)
 
 
-def _second_settled(vals: np.ndarray, prev: np.ndarray | None, tol: float) -> bool:
-    if vals.size < 2:
-        return True
-    if prev is None:
-        return False
-    return abs(abs(vals[1]) - abs(prev[1])) <= np.sqrt(tol) * abs(vals[0])
+# With a block of two, stop no earlier than this: when the all-ones start is
+# itself an eigenvector (a regular graph, two equal cliques) the leading pair
+# is converged at once, before the second vector has seen any product.
+_MIN_BLOCK_ITER = 3
 
 
 def _sym_iteration(
@@ -307,17 +313,17 @@ def _sym_iteration(
     Converged means the leading vector changed by less than ``tol`` (up to
     sign) or its relative residual ``|Au - θu| / |θ|`` is below ``tol``; the
     latter also stops the iteration inside an exactly repeated eigenvalue,
-    where the leading vector is free to rotate. With a block of two, the
-    second Ritz value must also have settled (to ``sqrt(tol) |θ₁|`` between
-    iterations): it is the ambiguity, and when the start vector happens to be
-    an exact eigenvector the leading pair is converged before the second
-    vector has seen a single product.
+    where the leading vector is free to rotate. A block of two runs at least
+    ``_MIN_BLOCK_ITER`` iterations. The second Ritz value is a lower bound on
+    ``|λ₂|`` that converges quickly when λ₂ is isolated (a competing cluster);
+    inside a continuous bulk of eigenvalues it converges slowly and is not
+    waited for.
     """
     n = A.shape[0]
     dtype = A.dtype
     tie_rtol = 1e3 * float(np.finfo(dtype).eps)
     Q, fallback = _start_block(n, b)
-    prev = prev_theta = None
+    prev = None
     theta = np.zeros(b)
     u = Q[:, 0]
     converged = False
@@ -336,8 +342,8 @@ def _sym_iteration(
         u = U[:, 0]
         resid = float(np.linalg.norm(AU[:, 0] - theta[0] * u))
         change = _vec_change(u, prev)
-        settled = _second_settled(theta, prev_theta, tol)
-        prev, prev_theta = u, theta
+        settled = b == 1 or it >= _MIN_BLOCK_ITER
+        prev = u
         # theta == 0 means the start lies in the null space (A @ ones == 0),
         # not that it is converged: A itself is nonzero here.
         if (change < tol or resid <= tol * abs(theta[0]) != 0.0) and settled:
@@ -360,7 +366,7 @@ def _rect_iteration(
     At = A.T
     Qu, fb_u = _start_block(m, b)
     fb_v = np.random.default_rng(1).standard_normal((n, 2))
-    prev_u = prev_v = prev_s = None
+    prev_u = prev_v = None
     s = np.zeros(b)
     u = Qu[:, 0]
     v = np.zeros(n)
@@ -383,8 +389,8 @@ def _rect_iteration(
             sgn = 1.0 if u @ prev_u + v @ prev_v >= 0 else -1.0
             change = float(max(np.linalg.norm(u - sgn * prev_u),
                                np.linalg.norm(v - sgn * prev_v)))
-        settled = _second_settled(s, prev_s, tol)
-        prev_u, prev_v, prev_s = u, v, s
+        settled = b == 1 or it >= _MIN_BLOCK_ITER
+        prev_u, prev_v = u, v
         if (change < tol or resid <= tol * s[0]) and settled:
             converged = True
             break
@@ -427,8 +433,8 @@ def _coo_parts(A: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 # square discretization
 
 
-def _square_curve(A: Any, order: np.ndarray) -> np.ndarray:
-    """``r`` of every prefix of ``order`` in O(N²) (dense) or O(nnz) (sparse).
+def _square_numerators(A: Any, order: np.ndarray) -> np.ndarray:
+    """``vᵀAv`` of every prefix of ``order`` in O(N²) (dense) or O(nnz) (sparse).
 
     Eqn. 7: adding item j to the prefix raises the numerator by
     ``2 A[j, prefix].sum() + A[j, j]``.
@@ -454,7 +460,7 @@ def _square_curve(A: Any, order: np.ndarray) -> np.ndarray:
             lower = np.tril(inner, -1).sum(axis=1)
             incr[a0 : a0 + idx.size] = 2.0 * (before + lower) + np.diag(inner)
             in_prefix[idx] = 1
-    return np.cumsum(incr) / np.arange(1, n + 1)
+    return np.cumsum(incr)
 
 
 def _square_score(A: Any, mask: np.ndarray) -> float:
@@ -468,16 +474,32 @@ def _square_score(A: Any, mask: np.ndarray) -> float:
     return float(np.dot((A @ v).astype(np.float64), mask)) / k
 
 
+def _square_optimal(
+    A: Any, u: np.ndarray, both: bool, prefer_flip: bool
+) -> tuple[np.ndarray, float, bool]:
+    """Best prefix of ``u`` (and, if ``both``, of ``-u``): mask, score, flipped."""
+    n = u.size
+    order = _descending(u)
+    num = _square_numerators(A, order)
+    curve = num / np.arange(1, n + 1)
+    k = _best_prefix(curve) + 1
+    chosen, score, flipped = order[:k], float(curve[k - 1]), False
+    if both:
+        comp = _complement_curve(num, _row_sums(A)[order], float(num[-1]), double=False)
+        s = _best_prefix(comp) + 1
+        score_c = float(comp[s - 1])
+        if score_c > score or (score_c == score and prefer_flip):
+            chosen, score, flipped = order[n - s :], score_c, True
+    mask = np.zeros(n, dtype=bool)
+    mask[chosen] = True
+    return mask, score, flipped
+
+
 def _square_select(A: Any, x: np.ndarray, mode: str | int) -> tuple[np.ndarray, float]:
-    """Mask and score of one orientation ``x`` of the indicator."""
+    """Mask and score of one orientation ``x`` for ``"fast"`` or an integer k."""
     n = x.size
     order = _descending(x)
     mask = np.zeros(n, dtype=bool)
-    if mode == "optimal":
-        curve = _square_curve(A, order)
-        k = _best_prefix(curve) + 1
-        mask[order[:k]] = True
-        return mask, float(curve[k - 1])
     if mode == "fast":
         # Section IV-B: r with A replaced by its rank-1 approximation u uᵀ,
         # i.e. (uᵀv)² / vᵀv; a negative overlap is clipped since it only
@@ -494,8 +516,8 @@ def _square_select(A: Any, x: np.ndarray, mode: str | int) -> tuple[np.ndarray, 
 # rectangular discretization
 
 
-def _rect_curve(A: Any, order: np.ndarray, m: int, n: int) -> np.ndarray:
-    """``2 uᵀAv / (|u| + |v|)`` of every prefix of ``order`` over the M + N items.
+def _rect_numerators(A: Any, order: np.ndarray, m: int, n: int) -> np.ndarray:
+    """``2 uᵀAv`` of every prefix of ``order`` over the M + N items.
 
     Item ``t < m`` is row ``t``, item ``m + j`` is column ``j``. An entry
     ``A[i, j]`` enters the numerator (twice) at the step where the later of
@@ -548,7 +570,36 @@ def _rect_curve(A: Any, order: np.ndarray, m: int, n: int) -> np.ndarray:
         incr = np.empty(total)
         incr[pr] = 2.0 * s_row
         incr[pc] = 2.0 * s_col
-    return np.cumsum(incr) / np.arange(1, total + 1)
+    return np.cumsum(incr)
+
+
+def _complement_curve(num: np.ndarray, mass: np.ndarray, total: float, double: bool) -> np.ndarray:
+    """Objective of the complements of all prefixes, indexed by complement size.
+
+    Removing the first ``j`` items (prefix numerator ``num[j-1]``, summed item
+    masses ``R_j``) leaves ``T - 2 R_j + num[j-1]`` (square, item mass = row
+    sum) or ``2 (T - R_j) + num[j-1]`` (rectangular, mass = row or column
+    sum). The complements are the prefixes of the flipped indicator, so both
+    signs cost a single O(N²) pass plus O(N) here. Entry ``s - 1`` is the
+    complement of size ``s``.
+    """
+    n = num.size
+    removed = np.concatenate([[0.0], np.cumsum(mass)[:-1]])
+    kept = np.concatenate([[0.0], num[:-1]])
+    body = 2.0 * (total - removed) if double else total - 2.0 * removed
+    return ((body + kept) / (n - np.arange(n)))[::-1]
+
+
+def _row_sums(A: Any) -> np.ndarray:
+    if sp.issparse(A):
+        return np.asarray(A.sum(axis=1, dtype=np.float64)).ravel()
+    return (A @ np.ones(A.shape[1], dtype=A.dtype)).astype(np.float64)
+
+
+def _col_sums(A: Any) -> np.ndarray:
+    if sp.issparse(A):
+        return np.asarray(A.sum(axis=0, dtype=np.float64)).ravel()
+    return (np.ones(A.shape[0], dtype=A.dtype) @ A).astype(np.float64)
 
 
 def _col_sums_of_rows(A: Any, col_mask: np.ndarray) -> np.ndarray:
@@ -564,10 +615,33 @@ def _rect_score(A: Any, row_mask: np.ndarray, col_mask: np.ndarray) -> float:
     return 2.0 * float(_col_sums_of_rows(A, col_mask)[row_mask].sum()) / denom
 
 
+def _rect_optimal(
+    A: Any, x: np.ndarray, y: np.ndarray, both: bool
+) -> tuple[np.ndarray, np.ndarray, float, bool]:
+    """Best joint prefix of ``[x; y]`` (and of ``-[x; y]`` if ``both``)."""
+    m, n = x.size, y.size
+    order = _descending(np.concatenate([x, y]))
+    num = _rect_numerators(A, order, m, n)
+    curve = num / np.arange(1, m + n + 1)
+    k = _best_prefix(curve) + 1
+    chosen, score, flipped = order[:k], float(curve[k - 1]), False
+    if both:
+        mass = np.concatenate([_row_sums(A), _col_sums(A)])[order]
+        comp = _complement_curve(num, mass, 0.5 * float(num[-1]), double=True)
+        s = _best_prefix(comp) + 1
+        if comp[s - 1] > score:
+            chosen, score, flipped = order[m + n - s :], float(comp[s - 1]), True
+    row_mask = np.zeros(m, dtype=bool)
+    col_mask = np.zeros(n, dtype=bool)
+    row_mask[chosen[chosen < m]] = True
+    col_mask[chosen[chosen >= m] - m] = True
+    return row_mask, col_mask, score, flipped
+
+
 def _rect_select(
     A: Any, x: np.ndarray, y: np.ndarray, mode: str | int
 ) -> tuple[np.ndarray, np.ndarray, float]:
-    """Row mask, column mask and score of one joint orientation ``(x, y)``."""
+    """Masks and score of one joint orientation for ``"fast"`` or an integer k."""
     m, n = x.size, y.size
     if isinstance(mode, int):
         col_mask = np.zeros(n, dtype=bool)
@@ -585,27 +659,19 @@ def _rect_select(
         return row_mask, col_mask, float(curve[j])
     w = np.concatenate([x, y])
     order = _descending(w)
-    if mode == "optimal":
-        curve = _rect_curve(A, order, m, n)
-        k = _best_prefix(curve) + 1
-        score = float(curve[k - 1])
-    else:
-        # Rank-1 approximation A ≈ σ u vᵀ in the joint objective:
-        # 2σ (uᵀa)(vᵀb) / (|a| + |b|), with negative overlaps clipped.
-        is_row = order < m
-        ws = w[order]
-        cu = np.maximum(np.cumsum(np.where(is_row, ws, 0.0)), 0.0)
-        cv = np.maximum(np.cumsum(np.where(is_row, 0.0, ws)), 0.0)
-        k = _best_prefix(cu * cv / np.arange(1, m + n + 1)) + 1
-        score = None
+    # Rank-1 approximation A ≈ σ u vᵀ in the joint objective:
+    # 2σ (uᵀa)(vᵀb) / (|a| + |b|), with negative overlaps clipped.
+    is_row = order < m
+    ws = w[order]
+    cu = np.maximum(np.cumsum(np.where(is_row, ws, 0.0)), 0.0)
+    cv = np.maximum(np.cumsum(np.where(is_row, 0.0, ws)), 0.0)
+    k = _best_prefix(cu * cv / np.arange(1, m + n + 1)) + 1
     chosen = order[:k]
     row_mask = np.zeros(m, dtype=bool)
     col_mask = np.zeros(n, dtype=bool)
     row_mask[chosen[chosen < m]] = True
     col_mask[chosen[chosen >= m] - m] = True
-    if score is None:
-        score = _rect_score(A, row_mask, col_mask)
-    return row_mask, col_mask, score
+    return row_mask, col_mask, _rect_score(A, row_mask, col_mask)
 
 
 # --------------------------------------------------------------------------
@@ -656,10 +722,14 @@ def scgp(
         below ``tol``.
     compute_ambiguity : bool, default True
         Iterate on a block of two vectors (orthogonalized at every step, with
-        a Rayleigh-Ritz projection) and report ``|λ₂| / |λ₁|``. This also
-        converges where the two leading eigenvalues are (nearly) equal in
-        magnitude. ``False`` runs the single-vector power method, at about
-        half the cost per iteration, and reports NaN.
+        a Rayleigh-Ritz projection) and report ``|λ₂| / |λ₁|`` (Section IV-C).
+        This also converges where the two leading eigenvalues are (nearly)
+        equal in magnitude. ``λ₂`` is the second Ritz value when the leading
+        vector has converged: accurate when λ₂ is isolated (a second cluster
+        competing with the first), an underestimate when it lies inside a
+        continuous bulk of eigenvalues (noise), where the ambiguity is low
+        anyway. ``False`` runs the single-vector power method, at about half
+        the cost per iteration, and reports NaN.
 
     Returns
     -------
@@ -721,13 +791,17 @@ def scgp(
     lam1 = float(lam[0])
 
     signed = lo < 0 or lam1 < 0
-    best_mask, best_score = _square_select(M, u, mode)
-    indicator = u
-    if signed:
-        mask2, score2 = _square_select(M, -u, mode)
-        # Equal scores: follow the eigenvalue sign (negative means u marks outliers).
-        if score2 > best_score or (score2 == best_score and lam1 < 0):
-            best_mask, best_score, indicator = mask2, score2, -u
+    # Equal scores follow the eigenvalue sign (negative: u marks the outliers).
+    if mode == "optimal":
+        best_mask, best_score, flipped = _square_optimal(M, u, signed, lam1 < 0)
+        indicator = -u if flipped else u
+    else:
+        best_mask, best_score = _square_select(M, u, mode)
+        indicator = u
+        if signed:
+            mask2, score2 = _square_select(M, -u, mode)
+            if score2 > best_score or (score2 == best_score and lam1 < 0):
+                best_mask, best_score, indicator = mask2, score2, -u
 
     if not compute_ambiguity:
         ambiguity = float("nan")
@@ -784,8 +858,9 @@ def scgp_rectangular(
         Stop when both normalized vectors change by less than ``tol`` (up to
         a joint sign) or the relative residual ``|Av - σu| / σ`` is below ``tol``.
     compute_ambiguity : bool, default True
-        Iterate on a block of two vector pairs and report ``σ₂ / σ₁``;
-        ``False`` iterates one pair (about half the cost) and reports NaN.
+        Iterate on a block of two vector pairs and report ``σ₂ / σ₁`` (the
+        second Ritz value; see :func:`scgp` for its accuracy). ``False``
+        iterates one pair (about half the cost) and reports NaN.
 
     Returns
     -------
@@ -836,12 +911,16 @@ def scgp_rectangular(
         u, v = _orient(_normalize(u), _normalize(v))
     s1 = float(s[0])
 
-    row_mask, col_mask, score = _rect_select(M, u, v, mode)
-    row_ind, col_ind = u, v
-    if lo < 0:
-        r2, c2, score2 = _rect_select(M, -u, -v, mode)
-        if score2 > score:
-            row_mask, col_mask, score, row_ind, col_ind = r2, c2, score2, -u, -v
+    if mode == "optimal":
+        row_mask, col_mask, score, flipped = _rect_optimal(M, u, v, lo < 0)
+        row_ind, col_ind = (-u, -v) if flipped else (u, v)
+    else:
+        row_mask, col_mask, score = _rect_select(M, u, v, mode)
+        row_ind, col_ind = u, v
+        if lo < 0:
+            r2, c2, score2 = _rect_select(M, -u, -v, mode)
+            if score2 > score:
+                row_mask, col_mask, score, row_ind, col_ind = r2, c2, score2, -u, -v
 
     if not compute_ambiguity:
         ambiguity = float("nan")
