@@ -746,18 +746,135 @@ def _plot_range_slam(survey, lab_s, lab_c, est_s, est_c, r_s, r_c, path: Path) -
     plt.close(fig)
 
 
+def _one_point_ransac(da: Any, problem: Any, position_tol: float = 0.3) -> tuple:
+    """Baseline: every single correspondence proposes a pose (exhaustive 1-point RANSAC).
+
+    The pose with the most scan corners landing within ``position_tol`` of
+    a map corner of the same type wins; its nearest pairs are the matches.
+    """
+    scan, cmap = problem.scan, problem.map
+    hyps = da.corner_hypotheses(scan, cmap)
+    if hyps.shape[0] == 0:
+        return np.zeros((0, 2), np.int64), None
+    poses = da.hypothesis_transforms(scan, cmap, hyps)
+    best = (-1, None, None)
+    for pose in poses:
+        moved = da.transform_corners(scan, pose)
+        d = np.linalg.norm(moved.positions[:, None] - cmap.positions[None], axis=2)
+        d[moved.types[:, None] != cmap.types[None]] = np.inf
+        nearest = np.argmin(d, axis=1)
+        ok = d[np.arange(len(scan)), nearest] <= position_tol
+        if ok.sum() > best[0]:
+            best = (int(ok.sum()), np.c_[np.flatnonzero(ok), nearest[ok]], pose)
+    return best[1], best[2]
+
+
 def task_data_association(out: Path, quick: bool, seed: int) -> TaskResult:
     """Corner data association with its ambiguity (paper, Section V-C)."""
     try:
         from .applications import data_association as da
-    except ImportError:
-        raise _Skip("data_association application not available yet") from None
-    runner = getattr(da, "run_demo", None) or getattr(da, "demo", None)
-    if runner is None:
-        raise _Skip("data_association has no demo entry point")
-    result = runner(out_dir=out, quick=quick, seed=seed)
-    return result if isinstance(result, TaskResult) else TaskResult(
-        task="data association", status="ok", note=str(result)
+    except ImportError as exc:
+        raise _Skip(f"data_association application not available ({exc})") from None
+    n = 20 if quick else 60
+    problems = [da.random_corner_problem(seed + k) for k in range(n)]
+
+    def evaluate(name: str, solver: Callable[[Any], tuple]) -> MethodResult:
+        t0 = time.perf_counter()
+        outs = [solver(p) for p in problems]
+        elapsed = (time.perf_counter() - t0) / n
+        errs, prec, rec, n_matches = [], [], [], 0
+        for p, (matches, pose) in zip(problems, outs, strict=True):
+            sc = da.match_scores(matches, p.true_matches)
+            prec.append(sc.precision)
+            rec.append(sc.recall)
+            n_matches += sc.n_matches
+            errs.append(np.inf if pose is None else float(np.hypot(*(pose[1:] - p.true_pose[1:]))))
+        errs = np.asarray(errs)
+        return MethodResult(
+            name, float(np.median(errs)), n_matches, elapsed,
+            {"problems": n, "mean_precision": float(np.mean(prec)),
+             "mean_recall": float(np.mean(rec)),
+             "wrong_poses": int(np.count_nonzero(errs > 0.5)),
+             "note": "error: median pose position error (m); time per problem"},
+        )
+
+    def scgp_solver(p: Any) -> tuple:
+        r = da.associate_corners(p)
+        return r.matches, r.pose
+
+    r_s = evaluate("SCGP associate_corners", scgp_solver)
+    r_c = evaluate("1-point RANSAC", lambda p: _one_point_ransac(da, p))
+
+    full = da.associate_corners(da.paper_corner_problem())
+    amb_problem = da.paper_corner_problem(remove_corner=4)
+    amb = da.associate_corners(amb_problem)
+    r_s.detail.update({
+        "paper_matches": full.matched_labels,
+        "paper_ambiguity": full.ambiguity,
+        "paper_without_corner_4_matches": amb.matched_labels,
+        "paper_without_corner_4_ambiguity": amb.ambiguity,
+    })
+
+    plt = _plt()
+    fig, axes = plt.subplots(1, 3, figsize=(16, 5), width_ratios=[1.1, 1, 1])
+    problem = da.paper_corner_problem()
+    ax = axes[0]
+    cm = problem.map
+    kinds = ((da.CORNER_90, "s", "90° corner"), (da.CORNER_270, "^", "270° corner"))
+    for ctype, marker, name in kinds:
+        sel = cm.types == ctype
+        ax.scatter(*cm.positions[sel].T, marker=marker, s=80, c="0.4", label=f"map {name}")
+    for k, lab in enumerate(cm.labels):
+        ax.annotate(lab, cm.positions[k], xytext=(6, 6), textcoords="offset points", fontsize=11)
+    if full.pose is not None:
+        moved = da.transform_corners(problem.scan, full.pose)
+        ax.scatter(*moved.positions.T, s=160, facecolors="none", edgecolors="tab:green", lw=2,
+                   label="scan placed by SCGP")
+        for k, lab in enumerate(moved.labels):
+            ax.annotate(lab, moved.positions[k], xytext=(-14, -14), textcoords="offset points",
+                        color="tab:green", fontsize=11, weight="bold")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"Paper's example: SCGP picks {'/'.join(full.matched_labels)}")
+    ax.legend(fontsize=8, loc="best")
+    bx = axes[1]
+    x = np.arange(len(full.labels))
+    bx.bar(x, full.indicator, color=np.where(full.mask, "tab:green", "0.6"))
+    bx.set_xticks(x, full.labels, rotation=90)
+    bx.set_ylabel("SCGP indicator")
+    bx.set_xlabel("hypothesis (map corner, scan corner)")
+    bx.set_title(f"All 4 scan corners: ambiguity λ₂/λ₁ = {full.ambiguity:.2f}\n"
+                 "(green: selected hypotheses)")
+    cx = axes[2]
+    vals, vecs = da.leading_eigenvectors(amb.affinity, 2)
+    xa = np.arange(len(amb.labels))
+    cx.bar(xa - 0.2, vecs[:, 0], 0.4, color="tab:blue", label=f"1st eigenvector (λ₁={vals[0]:.2f})")
+    cx.bar(xa + 0.2, vecs[:, 1], 0.4, color="tab:orange",
+           label=f"2nd eigenvector (λ₂={vals[1]:.2f})")
+    cx.set_xticks(xa, amb.labels, rotation=90)
+    cx.set_xlabel("hypothesis (map corner, scan corner)")
+    cx.set_title(f"Corner 4 removed: ambiguity λ₂/λ₁ = {amb.ambiguity:.2f}\n"
+                 "(two equally good explanations)")
+    cx.set_ylim(0, 1.3 * max(float(np.max(vecs[:, :2])), 1e-9))
+    cx.set_ylabel("eigenvector entry")
+    cx.legend(fontsize=8, loc="upper left")
+    fig.suptitle(
+        f"Data association (Olson et al. 2005, Sec. V-C); {n} random scans: SCGP precision "
+        f"{r_s.detail['mean_precision']:.2f}, 1-point RANSAC {r_c.detail['mean_precision']:.2f}"
+    )
+    fig.tight_layout()
+    fig.savefig(out / "data_association.png", dpi=100)
+    plt.close(fig)
+    return TaskResult(
+        task="data association",
+        status="ok",
+        metric=f"median pose error over {n} scans (m)",
+        scgp=r_s,
+        baseline=r_c,
+        note=f"paper example: {'/'.join(full.matched_labels)} (ambiguity "
+        f"{full.ambiguity:.2f}); without corner 4: ambiguity {amb.ambiguity:.2f}",
+        figures=["data_association.png"],
     )
 
 

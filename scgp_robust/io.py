@@ -278,7 +278,9 @@ def _read_ply_numpy(p: Path, want_colors: bool) -> tuple[np.ndarray, np.ndarray 
         lines = raw[offset:].split(b"\n")
         skip = sum(e[1] for e in before)
         rows = [ln for ln in lines[skip : skip + count]]
-        if len(rows) < count or (count and not rows[-1].strip()):
+        # Every vertex line must be complete: a line cut short (with no newline
+        # after it) may still parse, with a digit missing, so it is an error.
+        if len(rows) < count or len(lines) <= skip + count or (count and not rows[-1].strip()):
             raise LoadError(f"{p}: PLY file is truncated (expected {count} vertices)")
         try:
             table = np.array(
