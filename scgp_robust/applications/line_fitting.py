@@ -34,6 +34,7 @@ __all__ = [
     "scgp_line",
     "run_line_experiment",
     "plot_line_run",
+    "format_line_table",
 ]
 
 _LINE = Line2D()
