@@ -54,6 +54,7 @@ __all__ = [
     "registration_based_on_correspondence",
     "registration_based_on_feature_matching",
     "match_features",
+    "voxel_density",
 ]
 
 _EXTRA_HINT = "install it with `pip install scgp_robust[open3d]`"
@@ -106,6 +107,30 @@ def _check_ransac_n(ransac_n: Any) -> int:
     return check_int(ransac_n, "ransac_n", minimum=3)
 
 
+#: Cell size of the density prior, in distance thresholds.
+DENSITY_CELL = 3.0
+
+
+def voxel_density(points: np.ndarray, cell: float) -> np.ndarray:
+    """Number of points in each point's voxel of side ``cell`` (a sampling prior).
+
+    Points on a surface are denser than scattered outliers: a voxel that a
+    plane crosses holds the plane's points on top of the background. Drawing
+    plane hypotheses from dense voxels first (progressive sampling, as
+    PROSAC orders by quality) makes clean samples common even at 90 %
+    outliers, for the price of one sort of the voxel keys.
+    """
+    q = np.floor((points - points.min(axis=0)) / cell).astype(np.int64)
+    q -= q.min(axis=0)
+    dims = q.max(axis=0) + 1
+    if float(np.prod(dims.astype(np.float64))) < 2.0**62:
+        key = (q[:, 0] * dims[1] + q[:, 1]) * dims[2] + q[:, 2]
+        _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    else:  # a huge extent in cells: unique rows instead of one integer key
+        _, inverse, counts = np.unique(q, axis=0, return_inverse=True, return_counts=True)
+    return counts[inverse.ravel()].astype(np.float64)
+
+
 def _segment_plane_array(
     points: np.ndarray,
     distance_threshold: float,
@@ -129,7 +154,10 @@ def _segment_plane_array(
         "max_spectral_points": PLANE_SPECTRAL_POINTS,
         "spectral_max_iter": 5,
     }
+    density_prior = options.pop("density_prior", True)
     opts.update(options)
+    if density_prior and "sample_scores" not in opts:
+        opts["sample_scores"] = voxel_density(engine_points, DENSITY_CELL * distance_threshold)
     try:
         result = fit_model(
             model,
@@ -189,8 +217,11 @@ def segment_plane(
     seed : int or numpy Generator, optional
         Makes the result deterministic (bit-identical for the same seed).
     **options
-        Passed to `scgp_robust.engine.fit_model` (e.g. ``kernel``,
-        ``n_hypotheses``, ``max_spectral_points``).
+        ``density_prior`` (default True): draw the first hypotheses from
+        points in dense voxels (`voxel_density`, cell = 3 thresholds);
+        everything else is passed to `scgp_robust.engine.fit_model` (e.g.
+        ``kernel``, ``n_hypotheses``, ``max_spectral_points``,
+        ``sample_scores``).
 
     Returns
     -------
