@@ -24,9 +24,9 @@ Conventions shared by both functions
   (ties keep index order). Among prefixes with equal objective the *larger*
   one is returned; in particular an all-zero matrix selects everything
   (full mask, score 0, uniform indicator, eigen/singular value 0, ambiguity 0).
-  Apart from that case the selected set is never empty, except that the row
-  set of :func:`scgp_rectangular` may be empty when no row supports the chosen
-  columns.
+  The selected set is never empty; in :func:`scgp_rectangular` this holds for
+  rows and columns together, while either part alone may be empty (e.g. when
+  no row supports the chosen columns, whose objective is then 0).
 * For a matrix with negative entries (typical after removing the chance level
   of consistency, Section IV-D) both signs of the indicator are discretized
   and the one whose set scores higher is kept. When the dominant eigenvalue is
@@ -697,9 +697,10 @@ def scgp(
     Parameters
     ----------
     A : array-like or scipy.sparse matrix, shape (N, N)
-        Symmetric pairwise affinity. float32 stays float32; other dense
-        numeric input becomes float64; sparse input is used in CSR form.
-        ``A`` is never modified. The diagonal is used as given (it adds
+        Symmetric pairwise affinity (to within ``sqrt(eps) * max|A|`` of the
+        matrix dtype). float32 stays float32; other dense numeric input
+        becomes float64; sparse input is used in CSR form. ``A`` is never
+        modified. The diagonal is used as given (it adds
         ``A[j, j]`` to the numerator of every set containing ``j``; a zero
         diagonal reproduces the paper's ``r(u) = C (n - 1)`` for a clique of
         weight C).
