@@ -110,17 +110,26 @@ def single_threaded_blas() -> contextlib.AbstractContextManager:
         return contextlib.nullcontext()
 
 
+_POOL: ThreadPoolExecutor | None = None
+# Below this many matrix entries in a call, threads cost more than they save.
+_THREAD_MIN_ENTRIES = 1 << 22
+
+
 def _map_blocks(fn: Callable[[int, int], object], n_rows: int, block: int) -> list:
-    """Apply ``fn(start, stop)`` to row blocks, in threads, results in block order."""
+    """Apply ``fn(start, stop)`` to row blocks, results in block order.
+
+    Large calls (by rows x rows entries) run in a persistent thread pool:
+    numpy's ufuncs and BLAS release the GIL, so the blocks overlap;
+    collecting results in block order keeps every reduction deterministic.
+    """
+    global _POOL
     bounds = [(s, min(n_rows, s + block)) for s in range(0, n_rows, block)]
     n_threads = _n_threads()
-    if n_threads == 1 or len(bounds) == 1:
+    if n_threads == 1 or len(bounds) == 1 or n_rows * n_rows < _THREAD_MIN_ENTRIES:
         return [fn(s, e) for s, e in bounds]
-    # numpy's ufuncs and BLAS release the GIL, so threads overlap the
-    # per-block work; results are collected in block order, which keeps
-    # every reduction deterministic.
-    with ThreadPoolExecutor(max_workers=n_threads) as pool:
-        return list(pool.map(lambda se: fn(*se), bounds))
+    if _POOL is None:
+        _POOL = ThreadPoolExecutor(max_workers=n_threads, thread_name_prefix="scgp-pairwise")
+    return list(_POOL.map(lambda se: fn(*se), bounds))
 
 
 class _KernelRows:

@@ -12,11 +12,12 @@ The pipeline is the paper's data-association use of SCGP (Section V-C):
    repeated until the inlier set stops changing.
 
 Large inputs are handled progressively: the spectral step first runs on a
-seeded subsample of ``initial_size`` correspondences, and the result is kept
+seeded subsample of ``initial_size`` correspondences (then 4x, 16x, ...
+that many, up to all of them), and a stage's result is kept
 when its refit motion has at least ``confident_inliers`` inliers among *all*
 correspondences (wrong correspondences agree with a wrong motion only by
 rare chance, so that much support does not arise by accident); otherwise
-the spectral step is re-run on all correspondences. Easy
+the next, larger stage runs. Easy
 problems (many inliers) therefore cost ``O(initial_size²)``, hard ones
 (few inliers, where every correspondence counts) ``O(K²)`` in time, and
 always a bounded amount of memory.
@@ -121,7 +122,7 @@ def register_correspondences(
     discretization: str = "optimal",
     max_iter: int = 8,
     max_refits: int = 20,
-    initial_size: int = 1000,
+    initial_size: int = 500,
     confident_inliers: int = 20,
     memory_budget: int = DEFAULT_MEMORY_BUDGET,
     random_state: int | np.random.Generator | None = None,
@@ -149,9 +150,10 @@ def register_correspondences(
         Power iterations (a few already fix the ranking).
     max_refits : int, default 20
         Bound on the reselect-and-refit rounds.
-    initial_size : int, default 1000
-        Size of the first spectral subsample (all correspondences when
-        ``K ≤ 1.5 · initial_size``).
+    initial_size : int, default 500
+        Size of the first spectral subsample; later stages are four times
+        larger, up to all correspondences (a stage within 1.5x of ``K``
+        uses all of them).
     confident_inliers : int, default 20
         Inliers (among all correspondences) the subsample's motion must have
         to be accepted without a spectral step on all correspondences.
@@ -185,7 +187,13 @@ def register_correspondences(
     data = np.hstack([P, Q])
     n = data.shape[0]
 
-    sizes = [n] if n <= 1.5 * initial_size else [initial_size, n]
+    # Geometric stages (x4) up to all correspondences.
+    sizes = []
+    size = initial_size
+    while size * 1.5 < n:
+        sizes.append(size)
+        size *= 4
+    sizes.append(n)
     best = None
     for size in sizes:
         if size < n:
