@@ -280,7 +280,9 @@ def fit_model(
             candidates.append(strongest)
         for params in candidates:
             if refine:
-                params, mask = _refit_and_reselect(model, data, params, t, max_refine_iter, True)
+                # The nonlinear polish is the costliest step and rarely changes
+                # which candidate wins: it runs once, on the winner, below.
+                params, mask = _refit_and_reselect(model, data, params, t, max_refine_iter, False)
             elif n_spec == n_points:
                 mask = np.zeros(n_points, dtype=bool)
                 mask[spectral_idx[selected]] = True
@@ -306,6 +308,14 @@ def fit_model(
 
     assert best is not None and best_spectral is not None
     score, params, mask = best
+    if refine and np.count_nonzero(mask) >= m:
+        polished = model.refine(params, data[mask])
+        if polished is not None and np.all(np.isfinite(polished)):
+            residuals = model.residuals(polished, data)
+            polished_mask = residuals <= t
+            if np.count_nonzero(polished_mask) >= np.count_nonzero(mask):
+                params, mask = polished, polished_mask
+                score = float(kernel_values(residuals, t, kernel).sum(dtype=np.float64))
     if np.count_nonzero(mask) < m:
         raise NoModelFoundError(
             f"no {model.name} model has at least {m} inliers within the residual threshold "
