@@ -180,9 +180,10 @@ def plot_matches(
     path: str | Path,
     *,
     title: str,
-    max_lines: int = 250,
+    max_lines: int = 150,
     seed: int = 0,
     polygons: list | None = None,
+    xlabel: str = "x (px): first image | second image",
 ) -> Path:
     """Side-by-side picture of matches: inliers green, rejected matches red.
 
@@ -193,6 +194,8 @@ def plot_matches(
     inliers : ndarray of shape (N,), bool
     path : str or Path
     title : str
+    xlabel : str
+        Label of the x axis.
     max_lines : int
         At most this many lines of each kind are drawn (a random subset), so
         that the picture stays readable.
@@ -228,7 +231,7 @@ def plot_matches(
         ax.plot(closed[:, 0] + w1, closed[:, 1], **style)
     ax.set_xlim(0, w1 + w2)
     ax.set_ylim(canvas.shape[0], 0)
-    ax.set_xlabel("x (px): left image | right image")
+    ax.set_xlabel(xlabel)
     ax.set_ylabel("y (px)")
     ax.set_title(title)
     ax.legend(loc="lower right", fontsize=9, framealpha=0.9)
@@ -326,7 +329,7 @@ def task_homography(out: Path, quick: bool, seed: int) -> TaskResult:
             if e_s is not None and e_c is not None
             else "Homography by SCGP"
         ),
-        polygons=polys, seed=seed,
+        polygons=polys, seed=seed, xlabel="x (px): original photo | warped, noisy copy",
     )
     return TaskResult(
         task="homography",
