@@ -23,9 +23,21 @@ Differences from cv2, all deliberate:
 * ``method`` is accepted for compatibility and ignored: the estimator is
   always SCGP (``cv2``'s ``0`` / least squares on all points included).
 * The optional keyword ``scores`` (one quality per match, higher is
-  better, e.g. the third output of `points_from_matches`) turns on
-  progressive sampling from the best matches, which is what keeps SCGP
-  reliable below ~30 % inliers.
+  better, e.g. the third output of `points_from_matches`) feeds the
+  progressive sampler, which is what keeps SCGP reliable below ~30 %
+  inliers.
+
+Default schedule (`DEFAULT_SCHEDULE`): every match gets the quality
+``neighbourhood_consistency(src, dst)`` (share of its 8 nearest neighbours
+that are neighbours in both images; inliers ~0.5, outliers ~0.05) plus the
+caller's ``scores`` (rescaled to [0, 1] when they span more than 1). The
+first half of the hypothesis budget is drawn progressively (PROSAC-like:
+from the best few points, the pool opening to all points), then SCGP runs;
+the rest is drawn in two rounds guided by SCGP's point indicator
+(iterative spectral resampling), stopping as soon as the inlier set no
+longer changes. Every round's spectral selection and its strongest
+hypothesis are refit and reselected by residual; the winner (greatest
+kernel consensus) is polished once by Levenberg-Marquardt.
 * Malformed input (NaN, wrong shapes, mismatched lengths, non-positive
   threshold) raises ``ValueError`` instead of ``cv2.error``; too few points
   or hard data give ``(None, zero mask)`` instead of an exception.
@@ -52,6 +64,7 @@ from ._validation import (
     check_threshold,
 )
 from .engine import fit_model
+from .hypotheses import neighbourhood_consistency
 from .models.affine import Affine2D, PartialAffine2D
 from .models.base import GeometricModel
 from .models.fundamental import FundamentalMatrix
@@ -116,6 +129,7 @@ def _fit(
     random_state: Any,
     n_hypotheses: int | None,
     names: tuple[str, str],
+    spatial_prior: bool = True,
 ) -> tuple[np.ndarray | None, np.ndarray]:
     """Validate, run the engine, and map failure to OpenCV's ``(None, zeros)``."""
     a, b = as_point_pairs(src, dst, dim=2, min_points=0, names=names)
@@ -129,6 +143,13 @@ def _fit(
     schedule = DEFAULT_SCHEDULE[model.name]
     budget = schedule["n_hypotheses"] if n_hypotheses is None else n_hypotheses
     budget = check_int(min(budget, iters), "n_hypotheses", minimum=1)
+    # Quality for progressive sampling: neighbourhood consistency (needs no
+    # descriptor, strong where ratio scores are weak), plus the caller's
+    # match scores brought to the same [0, 1] range when they exceed it.
+    quality = neighbourhood_consistency(a, b) if spatial_prior else np.zeros(n)
+    if s is not None:
+        span = float(np.ptp(s)) if n else 0.0
+        quality = quality + ((s - s.min()) / span if span > 1.0 else s)
     data = np.hstack([a, b])
     try:
         result = fit_model(
@@ -137,7 +158,7 @@ def _fit(
             residual_threshold=t,
             n_hypotheses=budget,
             resample_rounds=schedule["resample_rounds"],
-            sample_scores=s,
+            sample_scores=quality if (s is not None or spatial_prior) else None,
             random_state=random_state,
         )
     except NoModelFoundError:

@@ -1,0 +1,368 @@
+"""scgp_robust.opencv: the cv2 calling and return contract, adapter by adapter."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from scgp_robust import opencv as so
+from scgp_robust.models.fundamental import FundamentalMatrix
+
+cv2 = pytest.importorskip("cv2")
+
+H_TRUE = np.array([[1.05, 0.08, 20.0], [-0.05, 0.97, -10.0], [2e-4, -1e-4, 1.0]])
+A_TRUE = np.array([[0.9, -0.2, 15.0], [0.25, 1.1, -8.0]])
+S_TRUE = np.array([[0.95, -0.3, 12.0], [0.3, 0.95, 4.0]])  # similarity
+
+
+def project(H, pts):
+    q = np.c_[pts, np.ones(len(pts))] @ H.T
+    return q[:, :2] / q[:, 2:3]
+
+
+def paired(seed, n=120, outliers=0.3, kind="homography", noise=0.3):
+    """Synthetic matches: transformed inliers with noise, uniform outliers far off."""
+    rng = np.random.default_rng(seed)
+    src = rng.uniform(0, 640, (n, 2))
+    if kind == "homography":
+        dst = project(H_TRUE, src)
+    elif kind == "affine":
+        dst = src @ A_TRUE[:, :2].T + A_TRUE[:, 2]
+    else:
+        dst = src @ S_TRUE[:, :2].T + S_TRUE[:, 2]
+    dst = dst + rng.normal(0, noise, dst.shape)
+    n_out = int(outliers * n)
+    out = rng.choice(n, n_out, replace=False)
+    # Outliers moved by at least 30 px so that "true inlier" is unambiguous.
+    shift = rng.uniform(30, 200, (n_out, 2)) * rng.choice([-1, 1], (n_out, 2))
+    dst[out] += shift
+    truth = np.ones(n, bool)
+    truth[out] = False
+    return src, dst, truth
+
+
+def stereo(seed, n=150, outliers=0.3, noise=0.3):
+    """Two-view matches of a random 3D scene (general motion), with outliers."""
+    rng = np.random.default_rng(seed)
+    X = np.c_[rng.uniform(-2, 2, (n, 2)), rng.uniform(4, 8, n)]
+    K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+    a = 0.15
+    R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    t = np.array([-1.0, 0.1, 0.2])
+    x1 = X @ K.T
+    x1 = x1[:, :2] / x1[:, 2:]
+    x2 = (X @ R.T + t) @ K.T
+    x2 = x2[:, :2] / x2[:, 2:]
+    x1 = x1 + rng.normal(0, noise, x1.shape)
+    x2 = x2 + rng.normal(0, noise, x2.shape)
+    n_out = int(outliers * n)
+    out = rng.choice(n, n_out, replace=False)
+    x2[out] = rng.uniform(0, 640, (n_out, 2))
+    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    Ki = np.linalg.inv(K)
+    F = Ki.T @ tx @ R @ Ki
+    truth = np.ones(n, bool)
+    truth[out] = False
+    return x1, x2, F, truth
+
+
+ADAPTERS = {
+    "homography": (so.find_homography, lambda s, d: cv2.findHomography(s, d, cv2.RANSAC, 3.0)),
+    "affine": (so.estimate_affine_2d, lambda s, d: cv2.estimateAffine2D(s, d)),
+    "similarity": (so.estimate_affine_partial_2d, lambda s, d: cv2.estimateAffinePartial2D(s, d)),
+}
+SHAPES = {"homography": (3, 3), "affine": (2, 3), "similarity": (2, 3), "fundamental": (3, 3)}
+
+
+def check_mask(mask, n):
+    assert isinstance(mask, np.ndarray)
+    assert mask.shape == (n, 1) and mask.dtype == np.uint8
+    assert set(np.unique(mask)) <= {0, 1}
+
+
+# ------------------------------------------------------------ cv2 agreement
+
+
+@pytest.mark.parametrize("kind", ["homography", "affine", "similarity"])
+def test_same_outputs_as_cv2_and_true_inliers(kind):
+    src, dst, truth = paired(1, kind=kind)
+    ours, theirs = ADAPTERS[kind]
+    M, mask = ours(src, dst, cv2.RANSAC, 3.0)
+    Mc, maskc = theirs(src, dst)
+    assert type(M) is type(Mc) is np.ndarray
+    assert M.shape == Mc.shape == SHAPES[kind] and M.dtype == Mc.dtype == np.float64
+    check_mask(mask, len(src))
+    assert mask.dtype == maskc.dtype and mask.shape == maskc.shape
+    np.testing.assert_array_equal(mask.ravel().astype(bool), truth)
+    if kind == "homography":
+        assert M[2, 2] == 1.0
+        corners = np.array([[0.0, 0], [640, 0], [640, 640], [0, 640]])
+        assert np.abs(project(M, corners) - project(H_TRUE, corners)).max() < 1.0
+    else:
+        ref = A_TRUE if kind == "affine" else S_TRUE
+        np.testing.assert_allclose(M, ref, atol=0.3)
+
+
+def test_fundamental_same_outputs_as_cv2():
+    x1, x2, F_true, truth = stereo(2)
+    F, mask = so.find_fundamental_mat(x1, x2, cv2.FM_RANSAC, 1.0, 0.99, 1000)
+    Fc, maskc = cv2.findFundamentalMat(x1, x2, cv2.FM_RANSAC, 1.0, 0.99, 1000)
+    assert F.shape == Fc.shape == (3, 3) and F.dtype == Fc.dtype == np.float64
+    assert abs(F[2, 2] - 1.0) < 1e-12 and abs(Fc[2, 2] - 1.0) < 1e-12
+    check_mask(mask, len(x1))
+    assert np.linalg.svd(F, compute_uv=False)[2] < 1e-9 * np.linalg.norm(F)
+    # the true inliers (a random outlier may fall within 1 px of its epipolar
+    # line by chance), at least as well as cv2, and F agrees with the truth
+    agree = np.mean(mask.ravel().astype(bool) == truth)
+    assert agree > 0.95 and agree >= np.mean(maskc.ravel().astype(bool) == truth) - 0.02
+    inl = mask.ravel().astype(bool)
+    sampson = FundamentalMatrix().residuals(F_true.ravel(), np.hstack([x1, x2]))
+    assert np.median(sampson[inl]) < 0.5
+
+
+def test_cv2_spellings_and_method_ignored():
+    assert so.findHomography is so.find_homography
+    assert so.estimateAffine2D is so.estimate_affine_2d
+    assert so.estimateAffinePartial2D is so.estimate_affine_partial_2d
+    assert so.findFundamentalMat is so.find_fundamental_mat
+    src, dst, _ = paired(3)
+    a = so.findHomography(src, dst, cv2.RANSAC, 3.0)
+    for method in (0, cv2.LMEDS, cv2.RHO, cv2.USAC_MAGSAC):
+        b = so.findHomography(src, dst, method, 3.0)
+        np.testing.assert_array_equal(a[0], b[0])
+        np.testing.assert_array_equal(a[1], b[1])
+    # keyword spelling of cv2
+    H, mask = so.findHomography(
+        srcPoints=src,
+        dstPoints=dst,
+        method=cv2.RANSAC,
+        ransacReprojThreshold=3.0,
+        maxIters=2000,
+        confidence=0.995,
+    )
+    np.testing.assert_array_equal(H, a[0])
+    M, inl = so.estimateAffine2D(src, dst, None, cv2.RANSAC, 3.0, 2000, 0.99, 10)
+    assert M.shape == (2, 3) and inl.shape == (len(src), 1)
+
+
+# ---------------------------------------------------- None-on-failure
+
+
+@pytest.mark.parametrize("kind,minimal", [("homography", 4), ("affine", 3), ("similarity", 2)])
+def test_too_few_points_gives_none_and_zero_mask(kind, minimal):
+    ours, theirs = ADAPTERS[kind]
+    src, dst, _ = paired(4, n=20, outliers=0.0, kind=kind)
+    for n in range(0, minimal):
+        M, mask = ours(src[:n], dst[:n])
+        assert M is None
+        check_mask(mask, n)
+        assert not mask.any()
+    M, mask = ours(src[:minimal], dst[:minimal])
+    Mc, _ = theirs(src[:minimal].astype(np.float32), dst[:minimal].astype(np.float32))
+    assert (M is None) == (Mc is None)
+
+
+def test_fundamental_too_few_points():
+    x1, x2, _, _ = stereo(5, n=20, outliers=0.0)
+    for n in (0, 3, 6):
+        F, mask = so.find_fundamental_mat(x1[:n], x2[:n])
+        Fc, _ = cv2.findFundamentalMat(x1[:n], x2[:n], cv2.FM_RANSAC, 3.0, 0.99)
+        assert F is None and Fc is None
+        check_mask(mask, n)
+
+
+@pytest.mark.parametrize("kind", ["homography", "affine"])
+def test_degenerate_data_like_cv2(kind):
+    ours, theirs = ADAPTERS[kind]
+    line = np.c_[np.arange(20.0), 2 * np.arange(20.0)]
+    for src in (line, np.ones((12, 2))):
+        M, mask = ours(src, src)
+        Mc, maskc = theirs(src, src)
+        assert M is None and Mc is None
+        check_mask(mask, len(src))
+        np.testing.assert_array_equal(mask, maskc)
+
+
+def test_fundamental_degenerate_like_cv2():
+    pts = np.ones((12, 2))
+    F, mask = so.find_fundamental_mat(pts, pts)
+    Fc, maskc = cv2.findFundamentalMat(pts, pts, cv2.FM_RANSAC, 3.0, 0.99)
+    assert F is None and Fc is None
+    np.testing.assert_array_equal(mask, maskc)
+
+
+def test_hard_random_data_never_raises():
+    rng = np.random.default_rng(6)
+    a, b = rng.uniform(0, 500, (40, 2)), rng.uniform(0, 500, (40, 2))
+    for fn in (
+        so.find_homography,
+        so.estimate_affine_2d,
+        so.estimate_affine_partial_2d,
+        so.find_fundamental_mat,
+    ):
+        M, mask = fn(a, b, ransacReprojThreshold=0.5)
+        check_mask(mask, 40)
+        if M is None:
+            assert not mask.any()
+
+
+# ---------------------------------------------------------------- bad input
+
+
+@pytest.mark.parametrize(
+    "fn",
+    [
+        so.find_homography,
+        so.estimate_affine_2d,
+        so.estimate_affine_partial_2d,
+        so.find_fundamental_mat,
+    ],
+)
+def test_bad_input_is_value_error(fn):
+    src, dst, _ = paired(7, n=30)
+    nan = src.copy()
+    nan[3, 1] = np.nan
+    inf = dst.copy()
+    inf[0, 0] = np.inf
+    cases = [
+        (nan, dst, {}),
+        (src, inf, {}),
+        (src, dst[:-1], {}),  # mismatched lengths
+        (np.c_[src, src[:, :1]], np.c_[dst, dst[:, :1]], {}),  # (N, 3)
+        (src.ravel(), dst.ravel(), {}),  # 1-D
+        (src[None], dst[None], {}),  # (1, N, 2)
+        (src, dst, {"ransacReprojThreshold": 0.0}),
+        (src, dst, {"ransacReprojThreshold": -1.0}),
+        (src, dst, {"ransacReprojThreshold": float("nan")}),
+        (src, dst, {"scores": np.ones(5)}),
+        (src, dst, {"scores": np.full(30, np.nan)}),
+        (src, dst, {"confidence": 1.5}),
+        (src, dst, {"maxIters": 0}),
+        ([["a", "b"]] * 30, dst, {}),
+    ]
+    for a, b, kw in cases:
+        with pytest.raises(ValueError):
+            fn(a, b, **kw)
+
+
+# ------------------------------------------------------------- input forms
+
+
+@pytest.mark.parametrize("kind", ["homography", "affine", "similarity"])
+def test_input_layouts_give_the_same_result(kind):
+    ours, _ = ADAPTERS[kind]
+    src, dst, _ = paired(8, kind=kind)
+    src32, dst32 = src.astype(np.float32), dst.astype(np.float32)
+    ref = ours(src32, dst32)
+    for a, b in [
+        (src32.reshape(-1, 1, 2), dst32.reshape(-1, 1, 2)),
+        (src32.tolist(), dst32.tolist()),
+        (src32.astype(np.float64), dst32.astype(np.float64)),
+    ]:
+        M, mask = ours(a, b)
+        np.testing.assert_allclose(M, ref[0], rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(mask, ref[1])
+    # integer pixel coordinates are accepted too
+    M, mask = ours(np.round(src).astype(np.int32), np.round(dst).astype(np.int32))
+    assert M is not None and M.dtype == np.float64
+
+
+def test_read_only_inputs_unchanged_and_deterministic():
+    src, dst, _ = paired(9)
+    scores = np.linspace(1, 0, len(src))
+    for arr in (src, dst, scores):
+        arr.flags.writeable = False
+    copies = (src.copy(), dst.copy(), scores.copy())
+    for fn in (
+        so.find_homography,
+        so.estimate_affine_2d,
+        so.estimate_affine_partial_2d,
+        so.find_fundamental_mat,
+    ):
+        r1 = fn(src, dst, scores=scores)
+        r2 = fn(src, dst, scores=scores)
+        np.testing.assert_array_equal(r1[0], r2[0])
+        np.testing.assert_array_equal(r1[1], r2[1])
+    for arr, ref in zip((src, dst, scores), copies, strict=True):
+        np.testing.assert_array_equal(arr, ref)
+
+
+def test_scores_help_at_low_inlier_ratio():
+    """15 % inliers: the best-scored matches are mostly inliers, the rest random."""
+    rng = np.random.default_rng(10)
+    src, dst, truth = paired(10, n=400, outliers=0.85)
+    scores = np.where(truth, rng.uniform(0.3, 1.0, 400), rng.uniform(0.0, 0.5, 400))
+    H, mask = so.find_homography(src, dst, cv2.RANSAC, 3.0, scores=scores)
+    assert H is not None
+    assert np.mean(mask.ravel().astype(bool) == truth) > 0.98
+
+
+# ------------------------------------------------------------------ matches
+
+
+def keypoints_and_matches(src, dst):
+    kp1 = [cv2.KeyPoint(float(x), float(y), 3.0) for x, y in src]
+    kp2 = [cv2.KeyPoint(float(x), float(y), 3.0) for x, y in dst]
+    n = len(src)
+    knn = [
+        [cv2.DMatch(i, i, 0, 1.0 + i % 5), cv2.DMatch(i, (i + 1) % n, 0, 10.0)] for i in range(n)
+    ]
+    return kp1, kp2, knn
+
+
+def test_points_from_matches_and_ratio():
+    src, dst, _ = paired(11, n=50)
+    kp1, kp2, knn = keypoints_and_matches(src, dst)
+    p1, p2, s = so.points_from_matches(kp1, kp2, knn)
+    assert p1.shape == p2.shape == (50, 2) and p1.dtype == np.float64
+    np.testing.assert_allclose(p1, src, atol=1e-3)
+    np.testing.assert_allclose(s, 1 - np.array([(1.0 + i % 5) / 10 for i in range(50)]))
+    p1, p2, s = so.points_from_matches(kp1, kp2, knn, ratio=0.25)
+    assert len(p1) == 20  # distances 1.0 and 2.0 over 10.0
+    plain = [m[0] for m in knn]
+    p1, p2, s = so.points_from_matches(kp1, kp2, plain)
+    np.testing.assert_allclose(s, [-m.distance for m in plain])
+    p1, _, _ = so.points_from_matches(src, dst, plain)  # arrays as keypoints
+    np.testing.assert_array_equal(p1, src)
+    with pytest.raises(ValueError):
+        so.points_from_matches(kp1, kp2[:10], plain)  # index out of range
+    with pytest.raises(ValueError):
+        so.points_from_matches(kp1, kp2, knn, ratio=0.0)
+
+
+def test_filter_matches_returns_inlier_dmatches():
+    src, dst, truth = paired(12, n=80)
+    kp1, kp2, knn = keypoints_and_matches(src, dst)
+    inl, H = so.filter_matches(kp1, kp2, knn, "homography")
+    assert H.shape == (3, 3)
+    assert all(isinstance(m, cv2.DMatch) for m in inl)
+    assert sorted(m.queryIdx for m in inl) == np.flatnonzero(truth).tolist()
+    inl, A = so.filter_matches(kp1, kp2, np.c_[np.arange(80), np.arange(80)], "affine")
+    assert A.shape == (2, 3) and len(inl) > 0
+    with pytest.raises(ValueError):
+        so.filter_matches(kp1, kp2, knn, "circle")
+
+
+def test_works_without_cv2():
+    code = textwrap.dedent(
+        """
+        import sys
+        sys.modules["cv2"] = None  # import cv2 now raises ImportError
+        import numpy as np
+        from scgp_robust.opencv import find_homography, filter_matches
+        src = np.random.default_rng(0).uniform(0, 100, (30, 2))
+        H, mask = find_homography(src, src + 3.0)
+        assert H is not None and mask.all()
+        try:
+            filter_matches(src, src, np.c_[np.arange(30), np.arange(30)])
+        except ImportError as exc:
+            assert "scgp_robust[opencv]" in str(exc)
+        else:
+            raise AssertionError("no ImportError")
+        """
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
