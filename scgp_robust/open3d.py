@@ -64,9 +64,9 @@ _EXTRA_HINT = "install it with `pip install scgp_robust[open3d]`"
 PLANE_ENGINE_POINTS = 20_000
 #: Default plane-hypothesis budget (``num_iterations`` larger than this is
 #: capped: every SCGP hypothesis votes for every point, so few suffice).
-PLANE_HYPOTHESES = 60
+PLANE_HYPOTHESES = 100
 #: Subsample for the spectral step of plane fitting.
-PLANE_SPECTRAL_POINTS = 500
+PLANE_SPECTRAL_POINTS = 1000
 
 
 def _open3d() -> Any:
@@ -210,7 +210,7 @@ def segment_plane(
         Accepted for compatibility (must be ≥ 3, as in Open3D); hypotheses
         are minimal 3-point samples.
     num_iterations : int, default 1000
-        Upper bound on the number of plane hypotheses (at most 60 are
+        Upper bound on the number of plane hypotheses (at most 100 are
         drawn by default).
     probability : float, default 0.99999999
         Accepted for compatibility; SCGP has no RANSAC stopping rule.
@@ -240,7 +240,7 @@ def segment_plane(
     Notes
     -----
     Clouds larger than 20 000 points are handled in bounded memory: the
-    engine runs on a seeded subsample (its spectral step on 500 points),
+    engine runs on a seeded subsample (its spectral step on 1000 points),
     and every point is classified by the refit plane.
     """
     points = _points_of(pcd, "pcd")
