@@ -50,6 +50,7 @@ extra to install (``pip install scgp_robust[opencv]``).
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Sequence
 from typing import Any
 
@@ -103,6 +104,30 @@ DEFAULT_SCHEDULE: dict[str, dict[str, int]] = {
 }
 
 
+_THREADPOOLS: Any = None
+
+
+def _single_threaded_blas() -> Any:
+    """Context manager limiting BLAS to one thread (a no-op without threadpoolctl).
+
+    The products here are small (hypotheses x matches): threads cost more to
+    wake than they save, and on a busy machine a multi-threaded BLAS made a
+    50 ms call take 0.7 s. The controller is built once (about 0.3 ms); each
+    limit costs a few microseconds.
+    """
+    global _THREADPOOLS
+    if _THREADPOOLS is None:
+        try:
+            from threadpoolctl import ThreadpoolController
+
+            _THREADPOOLS = ThreadpoolController()
+        except ImportError:  # pragma: no cover - ships with scikit-learn
+            _THREADPOOLS = False
+    if _THREADPOOLS is False:
+        return contextlib.nullcontext()
+    return _THREADPOOLS.limit(limits=1, user_api="blas")
+
+
 def _require_cv2() -> Any:
     """Import cv2, or raise an ImportError that says how to get it."""
     try:
@@ -146,23 +171,24 @@ def _fit(
     # Quality for progressive sampling: neighbourhood consistency (needs no
     # descriptor, strong where ratio scores are weak), plus the caller's
     # match scores brought to the same [0, 1] range when they exceed it.
-    quality = neighbourhood_consistency(a, b) if spatial_prior else np.zeros(n)
-    if s is not None:
-        span = float(np.ptp(s)) if n else 0.0
-        quality = quality + ((s - s.min()) / span if span > 1.0 else s)
     data = np.hstack([a, b])
-    try:
-        result = fit_model(
-            model,
-            data,
-            residual_threshold=t,
-            n_hypotheses=budget,
-            resample_rounds=schedule["resample_rounds"],
-            sample_scores=quality if (s is not None or spatial_prior) else None,
-            random_state=random_state,
-        )
-    except NoModelFoundError:
-        return None, _zeros_mask(n)
+    with _single_threaded_blas():
+        quality = neighbourhood_consistency(a, b) if spatial_prior else np.zeros(n)
+        if s is not None:
+            span = float(np.ptp(s)) if n else 0.0
+            quality = quality + ((s - s.min()) / span if span > 1.0 else s)
+        try:
+            result = fit_model(
+                model,
+                data,
+                residual_threshold=t,
+                n_hypotheses=budget,
+                resample_rounds=schedule["resample_rounds"],
+                sample_scores=quality if (s is not None or spatial_prior) else None,
+                random_state=random_state,
+            )
+        except NoModelFoundError:
+            return None, _zeros_mask(n)
     params = np.asarray(result.params, dtype=np.float64)
     if not np.all(np.isfinite(params)):
         return None, _zeros_mask(n)
