@@ -258,9 +258,9 @@ def _orthonormalize(Z: np.ndarray, fallback: np.ndarray) -> np.ndarray:
 
 def _start_block(n: int, b: int) -> tuple[np.ndarray, np.ndarray]:
     rng = np.random.default_rng(0)
-    fallback = rng.standard_normal((n, 3))
-    start = np.column_stack([np.ones(n), fallback[:, 0]])[:, :b]
-    return _orthonormalize(start, fallback[:, 1:]), fallback
+    fallback = rng.standard_normal((n, max(3, b + 1)))
+    start = np.column_stack([np.ones(n), fallback[:, : max(1, b - 1)]])[:, :b]
+    return _orthonormalize(start, fallback[:, b - 1 :]), fallback
 
 
 def _order_by_magnitude(values: np.ndarray, rtol: float) -> np.ndarray:
@@ -297,6 +297,10 @@ def _matmul(A: Any, Q: np.ndarray, dtype: np.dtype) -> np.ndarray:
     return np.column_stack([A @ q for q in Qt]).astype(np.float64)
 
 
+# Relative change of the second Ritz value (against the first) below which
+# the ambiguity estimate counts as settled.
+_SECOND_RTOL = 1e-4
+
 # With a block of two, stop no earlier than this: when the all-ones start is
 # itself an eigenvector (a regular graph, two equal cliques) the leading pair
 # is converged at once, before the second vector has seen any product.
@@ -313,7 +317,7 @@ def _sym_iteration(
     Converged means the leading vector changed by less than ``tol`` (up to
     sign) or its relative residual ``|Au - θu| / |θ|`` is below ``tol``; the
     latter also stops the iteration inside an exactly repeated eigenvalue,
-    where the leading vector is free to rotate. A block of two runs at least
+    where the leading vector is free to rotate. A block runs at least
     ``_MIN_BLOCK_ITER`` iterations. The second Ritz value is a lower bound on
     ``|λ₂|`` that converges quickly when λ₂ is isolated (a competing cluster);
     inside a continuous bulk of eigenvalues it converges slowly and is not
@@ -328,6 +332,7 @@ def _sym_iteration(
     u = Q[:, 0]
     converged = False
     it = 0
+    prev_second = np.inf
     for it in range(1, max_iter + 1):  # noqa: B007 - the count is returned
         Z = _matmul(A, Q, dtype)
         if shift:
@@ -342,8 +347,12 @@ def _sym_iteration(
         u = U[:, 0]
         resid = float(np.linalg.norm(AU[:, 0] - theta[0] * u))
         change = _vec_change(u, prev)
-        settled = b == 1 or it >= _MIN_BLOCK_ITER
+        # The leading vector can settle long before the second Ritz value
+        # (repeated or sign-mirrored second eigenvalues): wait for both.
+        second_settled = b == 1 or abs(theta[1] - prev_second) <= _SECOND_RTOL * abs(theta[0])
+        settled = b == 1 or (it >= _MIN_BLOCK_ITER and second_settled)
         prev = u
+        prev_second = theta[1] if b > 1 else 0.0
         # theta == 0 means the start lies in the null space (A @ ones == 0),
         # not that it is converged: A itself is nonzero here.
         if (change < tol or resid <= tol * abs(theta[0]) != 0.0) and settled:
@@ -722,12 +731,13 @@ def scgp(
         (up to sign), or its relative residual ``|Au - λu| / |λ|`` drops
         below ``tol``.
     compute_ambiguity : bool, default True
-        Iterate on a block of two vectors (orthogonalized at every step, with
+        Iterate on a block of four vectors (orthogonalized at every step, with
         a Rayleigh-Ritz projection) and report ``|λ₂| / |λ₁|`` (Section IV-C).
         This also converges where the two leading eigenvalues are (nearly)
-        equal in magnitude. ``λ₂`` is the second Ritz value when the leading
-        vector has converged: accurate when λ₂ is isolated (a second cluster
-        competing with the first), an underestimate when it lies inside a
+        equal in magnitude, or where λ₂ comes with a mirror ``-λ₂``. ``λ₂`` is
+        the second Ritz value once both it and the leading vector settle:
+        accurate when λ₂ is isolated (a second cluster competing with the
+        first), an underestimate when it lies inside a
         continuous bulk of eigenvalues (noise), where the ambiguity is low
         anyway. ``False`` runs the single-vector power method, at about half
         the cost per iteration, and reports NaN.
@@ -780,7 +790,10 @@ def scgp(
     if factor != 1.0:
         lo, hi, scale, shift = lo / factor, hi / factor, scale / factor, shift / factor
 
-    b = min(2 if compute_ambiguity else 1, n)
+    # Four vectors rather than two: a second eigenvalue mirrored by one of the
+    # opposite sign (+λ₂ and -λ₂, common in consistency graphs) needs both in
+    # the block, or the second Ritz value averages them towards zero.
+    b = min(4 if compute_ambiguity else 1, n)
     if scale == 0.0:
         lam = np.zeros(b)
         u = np.full(n, 1.0 / np.sqrt(n))
