@@ -685,3 +685,14 @@ def test_symmetry_tolerance_is_relative():
     assert scgp(A32).mask.all()
     with pytest.raises(ValueError, match="symmetric"):
         scgp(np.array([[0.0, 1.0], [1.01, 0.0]]))
+
+
+def test_ambiguity_with_mirrored_second_eigenvalue():
+    """λ₂ = +1 and -1 together (as in the corner problem) must not average to 0."""
+    rng = np.random.default_rng(5)
+    Q, _ = np.linalg.qr(rng.standard_normal((20, 20)))
+    values = np.zeros(20)
+    values[:4] = [3.0, 1.0, -1.0, -1.0]
+    A = (Q * values) @ Q.T
+    A = 0.5 * (A + A.T)
+    assert scgp(A).ambiguity == pytest.approx(1 / 3, abs=1e-3)
