@@ -12,7 +12,7 @@ Ground truth: the pair is rectified, so the true fundamental matrix is
 ``F = [[0, 0, 0], [0, 0, -1], [0, 1, 0]]`` (matching points share their
 row), and the disparity map says where each left pixel lands
 (``x_right = x_left - d``). A match is a true inlier when it is within 1 px
-of its row and 2 px of its disparity.
+of its row and, where the disparity is known, 2 px of it.
 
 Metrics, medians over runs: the median Sampson error of each method's
 inliers under the true (rectified) geometry — the bar — and under the
@@ -67,8 +67,11 @@ def stereo_matches(nfeatures: int, ratio: float | None):
     col = np.clip(np.round(p1[:, 0]).astype(int), 0, disp.shape[1] - 1)
     row = np.clip(np.round(p1[:, 1]).astype(int), 0, disp.shape[0] - 1)
     d = disp[row, col]
-    truth = (np.abs(p1[:, 1] - p2[:, 1]) <= 1.0) & np.isfinite(d)
-    truth &= np.abs(p1[:, 0] - np.where(np.isfinite(d), d, 0.0) - p2[:, 0]) <= 2.0
+    # Where the disparity is unknown (occlusions, about 7 % of the matches)
+    # only the row is checked.
+    known = np.isfinite(d)
+    dx_ok = np.abs(p1[:, 0] - np.where(known, d, 0.0) - p2[:, 0]) <= 2.0
+    truth = (np.abs(p1[:, 1] - p2[:, 1]) <= 1.0) & (~known | dx_ok)
     return p1, p2, 1.0 - r[idx], truth
 
 
@@ -136,15 +139,15 @@ def main(argv: list[str] | None = None) -> None:
                 ratio_txt = f"{np.nanmedian(r[:, 5]):.2f}" if method == SCGP else ""
                 lines.append(
                     f"| {budget} | {int(0.8 * len(p1))} ({100 * truth.mean():.0f} %) | {method} "
-                    f"| {np.median(r[:, 0]):.3f} | {np.median(r[:, 1]):.3f} "
+                    f"| {np.median(r[:, 0]):.4f} | {np.median(r[:, 1]):.4f} "
                     f"| {np.median(r[:, 2]):.0f} | {np.median(r[:, 3]):.3f} "
                     f"| {1e3 * np.median(r[:, 4]):.1f} | {ratio_txt} |"
                 )
             mine = np.median(np.array(rec[SCGP])[:, 0])
             mag = np.median(np.array(rec["USAC_MAGSAC"])[:, 0])
             verdict.append(
-                f"{budget} features: scgp inlier Sampson error {mine:.3f} px vs USAC_MAGSAC "
-                f"{mag:.3f} px [{'ok' if mine <= mag else 'MISS'}]"
+                f"{budget} features: scgp inlier Sampson error {mine:.4f} px vs USAC_MAGSAC "
+                f"{mag:.4f} px [{'ok' if mine <= mag else 'MISS'}]"
             )
     print("\n".join(lines))
     print()

@@ -264,7 +264,7 @@ def check_bar(summary: dict, methods: list[str]) -> list[str]:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="2 warps per image, 1 repeat")
-    parser.add_argument("--warps", type=int, default=6, help="seeded warps per image")
+    parser.add_argument("--warps", type=int, default=10, help="seeded warps per image")
     parser.add_argument("--repeat", type=int, default=3, help="timed calls per method")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--nfeatures", type=int, default=2000, help="SIFT feature budget")
