@@ -27,6 +27,8 @@ __all__ = [
     "make_rng",
     "check_numeric",
     "naming_arguments",
+    "check_magnitude",
+    "MAX_COORDINATE",
     "NoModelFoundError",
     "InputTypeError",
 ]
@@ -89,6 +91,20 @@ def check_numeric(x: Any, name: str = "X") -> None:
     )
 
 
+#: Largest coordinate magnitude the geometric models accept: they square
+#: coordinates (norms, normal equations), and squares of larger values overflow.
+MAX_COORDINATE = 1e150
+
+
+def check_magnitude(arr: np.ndarray, name: str = "X", limit: float = MAX_COORDINATE) -> None:
+    """Raise ``ValueError`` if a (finite) value of ``arr`` exceeds ``limit`` in magnitude."""
+    if arr.size and float(np.max(np.abs(arr))) > limit:
+        raise ValueError(
+            f"{name} must have coordinates of magnitude at most {limit:g} (their squares must "
+            f"be finite), got {float(np.max(np.abs(arr))):g}; rescale the data."
+        )
+
+
 @contextlib.contextmanager
 def naming_arguments(*names: str) -> Iterator[None]:
     """Make a plain ``ValueError`` raised inside name the argument(s) it is about.
@@ -96,10 +112,13 @@ def naming_arguments(*names: str) -> Iterator[None]:
     For wrapping third-party validators (scikit-learn's ``validate_data``)
     whose messages do not always say which argument was wrong, e.g.
     "Expected 2D array, got 1D array instead". Messages that already name
-    one of ``names`` are left as they are.
+    one of ``names`` are left as they are. numpy's floating-point warnings
+    are silenced inside (the finiteness check sums the input).
     """
     try:
-        yield
+        # inf + -inf in scikit-learn's finiteness check must not warn.
+        with np.errstate(invalid="ignore", over="ignore"):
+            yield
     except ValueError as exc:
         if type(exc) is not ValueError:
             raise

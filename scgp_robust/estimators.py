@@ -10,7 +10,7 @@ from sklearn.base import BaseEstimator, OutlierMixin
 from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import check_is_fitted, validate_data
 
-from ._validation import check_numeric, make_rng, naming_arguments
+from ._validation import check_magnitude, check_numeric, make_rng, naming_arguments
 from .affinity import DEFAULT_MEMORY_BUDGET, KERNELS
 from .engine import DEFAULT_MAX_SPECTRAL_POINTS, estimate_threshold, fit_model
 from .models.base import GeometricModel
@@ -216,6 +216,7 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
             data = X
         model = resolve_model(self.model, data.shape[1])
         model.validate_data(data)
+        check_magnitude(data, "X" if data is X else "X and y")
         n = data.shape[0]
         if n < model.min_samples:
             raise ValueError(

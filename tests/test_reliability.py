@@ -278,6 +278,34 @@ def test_bad_random_state_is_a_value_error(rs) -> None:
         register_correspondences(P, Q, max_correspondence_distance=0.05, random_state=rs)
 
 
+@pytest.mark.skipif(not HAVE_O3D, reason="Open3D not installed")
+@pytest.mark.xfail(
+    strict=True,
+    reason="open3d.voxel_density casts (points - min) / cell to int64 without a range check: "
+    "a point at 1e300 gives 'invalid value encountered in cast' (and wrapped voxel keys)",
+)
+def test_segment_plane_far_point_does_not_warn() -> None:
+    from scgp_robust.open3d import segment_plane
+
+    P, truth = _gap_plane(np.random.default_rng(0))
+    P = np.vstack([P, [1e300, 0.0, 0.0]])
+    plane, inliers = segment_plane(P, 0.05, seed=0)
+    assert sorted(inliers) == np.flatnonzero(np.r_[truth, False]).tolist()
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="models/homography.py: the fit depends on the scale of the destination image; "
+    "shrinking dst by 0.03 (threshold scaled with it) loses inliers of exact data",
+)
+def test_homography_fit_does_not_depend_on_dst_scale() -> None:
+    src, dst, truth = _gap_homography(np.random.default_rng(0), 20, 0)
+    s = 10**-1.5
+    est = SCGPEstimator("homography", residual_threshold=2 * s, n_hypotheses=60,
+                        random_state=0).fit(src, dst * s)
+    assert est.inlier_mask_.all()
+
+
 # --------------------------------------------------------------------------
 # no mutation
 
