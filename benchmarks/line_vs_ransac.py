@@ -29,49 +29,22 @@ import numpy as np
 from sklearn.linear_model import RANSACRegressor
 
 from scgp_robust import SCGPEstimator
+from scgp_robust.applications.line_fitting import ERROR_CAP, make_line_problem, ransac_line
 from scgp_robust.models.line import Line2D
 
 SIGMA = 0.1
 THRESHOLD = 2.5 * SIGMA
-N_POINTS = 200
-ERROR_CAP = 10.0
 LINE = Line2D()
 
 
 def make_problem(rng: np.random.Generator, outlier_ratio: float):
-    """Points on a random line (slope in [-1, 1], intercept in [-0.5, 0.5]) plus outliers."""
-    slope = rng.uniform(-1, 1)
-    intercept = rng.uniform(-0.5, 0.5)
-    n_out = int(round(outlier_ratio * N_POINTS))
-    n_in = N_POINTS - n_out
-    x = rng.uniform(-1, 1, n_in)
-    direction = np.array([1.0, slope]) / np.hypot(1.0, slope)
-    normal = np.array([-direction[1], direction[0]])
-    pts = np.c_[x, slope * x + intercept]
-    pts = (
-        pts + rng.normal(0, SIGMA, (n_in, 1)) * normal + rng.normal(0, SIGMA, (n_in, 1)) * direction
-    )
-    outliers = rng.uniform(-1, 1, (n_out, 2))
-    X = np.vstack([pts, outliers])
-    perm = rng.permutation(N_POINTS)
-    return X[perm], slope, intercept
+    problem = make_line_problem(rng, outlier_ratio, n_points=200, sigma=SIGMA)
+    return problem.points, problem.slope, problem.intercept
 
 
-def ransac_line(X: np.ndarray, n_hypotheses: int, rng: np.random.Generator, refit: bool):
-    """Plain RANSAC over ``n_hypotheses`` minimal samples (vectorized)."""
-    idx = rng.integers(0, len(X), size=(n_hypotheses, 2))
-    idx = idx[idx[:, 0] != idx[:, 1]]
-    samples = X[idx]
-    samples = samples[~LINE.is_degenerate(samples)]
-    params = LINE.solve_minimal(samples)
-    counts = (LINE.residuals(params, X) <= THRESHOLD).sum(axis=1)
-    best = params[int(np.argmax(counts))]
-    if refit:
-        inliers = LINE.residuals(best, X) <= THRESHOLD
-        fitted = LINE.fit(X[inliers])
-        if fitted is not None:
-            best = fitted
-    return LINE.slope_intercept(best)
+def ransac_slope_intercept(X: np.ndarray, n_hypotheses: int, seed: int, refit: bool):
+    params = ransac_line(X, n_hypotheses, THRESHOLD, np.random.default_rng(seed), refit=refit)
+    return LINE.slope_intercept(params)
 
 
 def sklearn_line(X: np.ndarray, n_hypotheses: int, seed: int):
@@ -99,8 +72,8 @@ def scgp_line(X: np.ndarray, n_hypotheses: int, seed: int, **options):
 
 
 METHODS = {
-    "RANSAC (paper)": lambda X, m, seed: ransac_line(X, m, np.random.default_rng(seed), False),
-    "RANSAC + refit": lambda X, m, seed: ransac_line(X, m, np.random.default_rng(seed), True),
+    "RANSAC (paper)": lambda X, m, seed: ransac_slope_intercept(X, m, seed, False),
+    "RANSAC + refit": lambda X, m, seed: ransac_slope_intercept(X, m, seed, True),
     "sklearn RANSACRegressor": sklearn_line,
     "SCGP": scgp_line,
     # Ablations: what each lever of the engine is worth.
