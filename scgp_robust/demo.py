@@ -31,8 +31,9 @@ Errors are measured against the known truth wherever there is one:
 * plane: RMS distance (mm) of the inliers to the plane (no ground truth);
 * registration: rotation error (degrees) of the estimated motion (the
   translation error is in ``summary.json``);
-* range SLAM: mean beacon position error (m) after locating the beacons
-  from the accepted ranges.
+* range SLAM: labelling error of the ranges (1 - F1 against the simulated
+  truth); the mean beacon position error after locating the beacons from
+  the accepted ranges is in ``summary.json``.
 """
 
 from __future__ import annotations
@@ -669,11 +670,15 @@ def task_range_slam(out: Path, quick: bool, seed: int) -> TaskResult:
         scores = rs.label_scores(labels, truth)
         est = rs.locate_beacons(survey, labels)
         errs = est.errors(survey.beacons)
+        mean_err = float(np.nanmean(errs)) if np.isfinite(errs).any() else None
+        # The filter's job is labelling ranges; beacon error is dominated by the
+        # dead-reckoning drift, so it goes in the details, not the headline.
+        f1 = 2 * scores.precision * scores.recall / max(scores.precision + scores.recall, 1e-12)
         return (
             MethodResult(
-                name, float(np.nanmean(errs)) if np.isfinite(errs).any() else None,
-                scores.n_accepted, t,
+                name, 1.0 - f1, scores.n_accepted, t,
                 {"precision": scores.precision, "recall": scores.recall,
+                 "mean_beacon_error_m": mean_err,
                  "genuine": scores.n_true, "measurements": int(survey.n_measurements),
                  "beacon_errors_m": [float(e) for e in errs]},
             ),
@@ -701,7 +706,7 @@ def task_range_slam(out: Path, quick: bool, seed: int) -> TaskResult:
     return TaskResult(
         task="range SLAM",
         status="ok",
-        metric="mean beacon position error (m)",
+        metric="range labelling error, 1 - F1",
         scgp=r_s,
         baseline=r_c,
         figures=[figure],
@@ -715,9 +720,9 @@ def _plot_range_slam(survey, lab_s, lab_c, est_s, est_c, r_s, r_c, path: Path) -
     ax.plot(*survey.dr_trajectory.T, color="tab:orange", lw=0.8, ls="--", label="dead reckoning")
     ax.scatter(*survey.beacons.T, marker="*", s=250, c="k", label="beacons (truth)", zorder=5)
     ax.scatter(*est_s.positions.T, marker="x", s=120, c="tab:green", lw=3, zorder=6,
-               label=f"SCGP estimate ({r_s.error:.1f} m)")
+               label=f"SCGP estimate ({r_s.detail['mean_beacon_error_m']:.1f} m)")
     ax.scatter(*est_c.positions.T, marker="+", s=140, c="tab:red", lw=2.5, zorder=6,
-               label=f"median-window estimate ({r_c.error:.1f} m)")
+               label=f"median-window estimate ({r_c.detail['mean_beacon_error_m']:.1f} m)")
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
