@@ -166,6 +166,7 @@ def fit_model(
     spectral_max_iter: int = 30,
     memory_budget: int = DEFAULT_MEMORY_BUDGET,
     random_state: object = None,
+    stop_on_agreement: bool = False,
 ) -> EngineResult:
     """Fit ``model`` to ``data`` with SCGP.
 
@@ -202,6 +203,13 @@ def fit_model(
     memory_budget : int
         Bytes allowed for affinity temporaries.
     random_state : None, int or numpy Generator
+    stop_on_agreement : bool
+        Skip the resampling rounds when, after a pass, the spectral
+        selection and the hypothesis of greatest consensus refine to the
+        same inlier set (needs ``refine``): two independent routes to one
+        fixed point leave the guided rounds nothing to correct. Off by
+        default; adapters where the answer is refined again downstream
+        turn it on for speed.
 
     Returns
     -------
@@ -278,6 +286,7 @@ def fit_model(
             # The hypothesis of greatest consensus competes too, so that an
             # unlucky first pass is never worse than RANSAC with a refit.
             candidates.append(strongest)
+        candidate_masks = []
         for params in candidates:
             if refine:
                 # The nonlinear polish is the costliest step and rarely changes
@@ -290,11 +299,18 @@ def fit_model(
                 mask = model.residuals(params, data) <= t
             residuals = model.residuals(params, data)
             score = float(kernel_values(residuals, t, kernel).sum(dtype=np.float64))
+            candidate_masks.append(mask)
             if best is None or score > best[0]:
                 best = (score, params, mask)
                 best_spectral = (spectral, params_all, chance)
         mask = best[2]
         if last_mask is not None and np.array_equal(mask, last_mask):
+            break
+        if (
+            stop_on_agreement
+            and len(candidate_masks) == 2
+            and np.array_equal(candidate_masks[0], candidate_masks[1])
+        ):
             break
         last_mask = mask
         v = np.maximum(spectral.col_indicator, 0.0)

@@ -104,3 +104,20 @@ def test_estimated_threshold_tracks_the_noise():
         data = np.vstack([data, rng.uniform(-10, 10, (100, 2))])
         t = estimate_threshold(get_model("line"), data, random_state=0)
         assert 1.0 * sigma < t < 5 * sigma
+
+
+def test_stop_on_agreement_skips_the_guided_rounds_of_an_easy_fit():
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, 300)
+    data = np.vstack([np.c_[x, 0.5 * x + 0.1 + rng.normal(0, 0.01, 300)],
+                      rng.uniform(-1, 1, (100, 2))])
+    kw = dict(residual_threshold=0.03, n_hypotheses=100, random_state=0)
+    full = fit_model(get_model("line"), data, **kw)  # default: off, behaviour unchanged
+    off = fit_model(get_model("line"), data, stop_on_agreement=False, **kw)
+    assert np.array_equal(full.params, off.params) and full.n_rounds == off.n_rounds
+    fast = fit_model(get_model("line"), data, stop_on_agreement=True, **kw)
+    # Both candidates refine to the same set after the first pass: one round,
+    # half the hypotheses, the same inliers.
+    assert full.n_rounds >= 2 and fast.n_rounds == 1
+    assert fast.n_hypotheses == 50 < full.n_hypotheses
+    assert np.array_equal(fast.inlier_mask, full.inlier_mask)
