@@ -18,7 +18,11 @@ Differences from Open3D, on purpose
   RANSAC stopping rule); ``ransac_n`` must be at least 3 like Open3D's, and
   hypotheses are always minimal 3-point samples. ``seed`` makes the result
   deterministic (Open3D 0.20 uses its global seed,
-  ``open3d.utility.random.seed``).
+  ``open3d.utility.random.seed``). The returned inliers are exactly the
+  points within ``distance_threshold`` of the returned plane; Open3D 0.20
+  returns the inliers of its best 3-point plane together with a
+  least-squares refit of them, so some of its inliers lie beyond the
+  threshold of its returned plane.
 * Registration: ``fitness``, ``inlier_rmse`` and ``correspondence_set``
   refer to the *input* correspondences with residual below
   ``max_correspondence_distance`` (as Open3D's RANSAC scores its
@@ -46,6 +50,7 @@ from ._validation import (
     check_threshold,
     make_rng,
 )
+from .models._linalg import canonical_signs
 from .registration import register_correspondences
 
 __all__ = [
@@ -59,14 +64,39 @@ __all__ = [
 
 _EXTRA_HINT = "install it with `pip install scgp_robust[open3d]`"
 
-#: Points given to the plane engine; larger clouds are subsampled (seeded)
-#: for it, and every point is then classified by the refit plane.
-PLANE_ENGINE_POINTS = 20_000
+#: Points of the seeded subsample that gives the density prior (and, of
+#: those, `PLANE_SPECTRAL_POINTS` go to the engine); every point is then
+#: classified, and the plane refit, at full resolution.
+PLANE_PRIOR_POINTS = 20_000
 #: Default plane-hypothesis budget (``num_iterations`` larger than this is
 #: capped: every SCGP hypothesis votes for every point, so few suffice).
 PLANE_HYPOTHESES = 100
-#: Subsample for the spectral step of plane fitting.
+#: Points the plane engine (and its spectral step) works on.
 PLANE_SPECTRAL_POINTS = 1000
+#: Bound on full-resolution reweighted least-squares steps.
+PLANE_REFIT_ITER = 20
+#: Points within this many thresholds take part in the kernel refit (the
+#: Gaussian weight there is exp(-2 * 3**2) ~ 1.5e-8: nothing is lost).
+_KERNEL_REACH = 3.0
+#: The kernel refit has converged when the plane moves by less than this many
+#: thresholds over its band (the error left is of that order, a hundredth of
+#: the statistical error of a normal from thousands of points).
+_KERNEL_TOL = 1e-3
+#: A weighted point set spans a plane when its second principal variance
+#: exceeds this fraction of the first.
+_PLANE_SPAN_TOL = 1e-20
+#: Points farther than this from the cloud's median on some axis take no part in
+#: sampling or fitting: the plane model squares coordinates (and the norm of a
+#: cross product squares them again), so 1e75 keeps every product finite.
+_FAR_COORDINATE = 1e75
+#: The consensus search looks at points within this many thresholds.
+_CONSENSUS_BAND = 3.0
+#: A plane must hold this many sqrt(count) more points within the threshold
+#: than the kernel refit's to replace it (the search's gain on symmetric noise
+#: stays below 0.7; on the Motorcycle floor it is 11.6 at 1 cm, 2.4 at 2 cm).
+_CONSENSUS_GAIN = 3.0
+#: Bound on the steps of the consensus (compass) search.
+_CONSENSUS_MAX_STEPS = 200
 
 
 def _open3d() -> Any:
@@ -109,6 +139,8 @@ def _check_ransac_n(ransac_n: Any) -> int:
 
 #: Cell size of the density prior, in distance thresholds.
 DENSITY_CELL = 3.0
+#: Voxel indices below this are exact float64 integers and safe to cast to int64.
+_EXACT_CELLS = 2.0**52
 
 
 def voxel_density(points: np.ndarray, cell: float) -> np.ndarray:
@@ -119,16 +151,223 @@ def voxel_density(points: np.ndarray, cell: float) -> np.ndarray:
     plane hypotheses from dense voxels first (progressive sampling, as
     PROSAC orders by quality) makes clean samples common even at 90 %
     outliers, for the price of one sort of the voxel keys.
+
+    Parameters
+    ----------
+    points : ndarray of shape (N, 3)
+        Finite coordinates (any magnitude).
+    cell : float
+        Voxel side, > 0.
+
+    Returns
+    -------
+    ndarray of shape (N,), float64
+        Points sharing each point's voxel (itself included).
+
+    Notes
+    -----
+    Voxel indices are counted from the cloud's minimum corner. Points whose
+    index does not fit exactly in a float64 integer (beyond 2**52 cells,
+    e.g. one stray point at 1e300) or overflows to infinity are "far": they
+    are grouped among themselves by their (rounded) float index, never cast
+    to int64, so no key wraps around and nothing warns.
     """
-    q = np.floor((points - points.min(axis=0)) / cell).astype(np.int64)
-    q -= q.min(axis=0)
-    dims = q.max(axis=0) + 1
-    if float(np.prod(dims.astype(np.float64))) < 2.0**62:
-        key = (q[:, 0] * dims[1] + q[:, 1]) * dims[2] + q[:, 2]
-        _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
-    else:  # a huge extent in cells: unique rows instead of one integer key
-        _, inverse, counts = np.unique(q, axis=0, return_inverse=True, return_counts=True)
-    return counts[inverse.ravel()].astype(np.float64)
+    n = points.shape[0]
+    if n == 0:
+        return np.zeros(0)
+    # Overflow (a cloud spanning more than ~1e308) only makes an index
+    # infinite, which the far branch handles; it is not an error here.
+    with np.errstate(over="ignore", invalid="ignore"):
+        qf = np.floor((points - points.min(axis=0)) / cell)
+    near = np.all(qf < _EXACT_CELLS, axis=1)  # False for inf too
+    counts = np.empty(n, dtype=np.float64)
+    if np.any(near):
+        q = qf[near].astype(np.int64)
+        dims = q.max(axis=0) + 1
+        # Near indices are < 2**52 per axis, but their product may not fit one key.
+        cells = float(np.prod(dims.astype(np.float64)))
+        if cells <= max(8.0 * q.shape[0], 2.0**20):
+            # A grid this small is counted directly: no sort.
+            key = (q[:, 0] * dims[1] + q[:, 1]) * dims[2] + q[:, 2]
+            counts[near] = np.bincount(key, minlength=int(cells))[key]
+        elif cells < 2.0**62:
+            key = (q[:, 0] * dims[1] + q[:, 1]) * dims[2] + q[:, 2]
+            _, inverse, c = np.unique(key, return_inverse=True, return_counts=True)
+            counts[near] = c[inverse.ravel()]
+        else:  # a huge extent in cells: unique rows instead of one integer key
+            _, inverse, c = np.unique(q, axis=0, return_inverse=True, return_counts=True)
+            counts[near] = c[inverse.ravel()]
+    if not np.all(near):
+        _, inverse, c = np.unique(qf[~near], axis=0, return_inverse=True, return_counts=True)
+        counts[~near] = c[inverse.ravel()]
+    return counts
+
+
+def _distances(params: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Point-plane distances; a far point's may overflow to inf, never a warning."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        return np.abs(points @ params[:3] + params[3])
+
+
+def _near_mask(points: np.ndarray, center: np.ndarray) -> np.ndarray | None:
+    """Points within `_FAR_COORDINATE` of ``center`` on every axis; None if all are."""
+    # The usual case is decided by two flat reductions, without an (N, 3) temporary.
+    if float(points.max()) - float(center.min()) <= _FAR_COORDINATE and (
+        float(center.max()) - float(points.min()) <= _FAR_COORDINATE
+    ):
+        return None
+    with np.errstate(over="ignore", invalid="ignore"):
+        return np.all(np.abs(points - center) <= _FAR_COORDINATE, axis=1)
+
+
+def _weighted_plane(XT: np.ndarray, w: np.ndarray) -> np.ndarray | None:
+    """Weighted total-least-squares plane of the columns of ``XT`` (3, n), or None.
+
+    The same estimate as ``Plane3D.fit(XT.T, w)`` for well-spread points,
+    with less bookkeeping (it runs once per reweighting step on the whole
+    band; the (3, n) layout keeps every product a BLAS call). None when the
+    weighted points do not span a plane.
+    """
+    total = float(w.sum())
+    if not total > 0:
+        return None
+    centroid = (XT @ w) / total
+    YT = XT - centroid[:, None]
+    scatter = (YT * w) @ YT.T
+    evals, evecs = np.linalg.eigh(scatter)
+    if not evals[1] > _PLANE_SPAN_TOL * evals[2]:
+        return None  # collinear or coincident: no plane
+    normal = evecs[:, 0] * canonical_signs(evecs[:, 0])
+    return np.r_[normal, -(normal @ centroid)] + 0.0
+
+
+def _kernel_refit(
+    points: np.ndarray,
+    near: np.ndarray | None,
+    params: np.ndarray,
+    threshold: float,
+) -> np.ndarray:
+    """Plane of greatest kernel consensus near ``params``, over all (near) points.
+
+    Iteratively reweighted least squares with the engine's Gaussian kernel
+    (``σ = threshold / 2``): each step is the weighted least-squares plane
+    with weights ``exp(-2 r² / t²)`` under the previous plane, so it climbs
+    the engine's own score, ``Σ exp(-2 r² / t²)``, at full resolution. The
+    weights fade out before the threshold instead of cutting there, which
+    keeps the uniform background inside the slab from tilting the plane:
+    on 10k-point clouds with 30-90 % outliers this gives a third less
+    normal error than least squares on the hard inliers.
+    """
+    for _ in range(2):  # a second band, in case the plane moved out of the first
+        band = _distances(params, points) < _KERNEL_REACH * threshold
+        if near is not None:
+            band &= near
+        XT = np.ascontiguousarray(points[band].T)
+        if XT.shape[1] < 3:
+            break
+        center = XT.mean(axis=1)
+        # Steps are measured as the largest move of the plane over the band:
+        # offset at its centre plus tilt times its RMS radius.
+        radius = float(np.sqrt(np.sum(XT.var(axis=1))))
+        start = params
+        w = np.empty(XT.shape[1])
+        for _ in range(PLANE_REFIT_ITER):
+            np.dot(params[:3], XT, out=w)  # in place: large bands pay per allocation
+            w += params[3]
+            w *= np.sqrt(2.0) / threshold
+            np.square(w, out=w)
+            np.negative(w, out=w)
+            np.exp(w, out=w)
+            refit = _weighted_plane(XT, w)
+            if refit is None:
+                break
+            dn = float(np.linalg.norm(refit[:3] - params[:3]))
+            move = abs((refit[:3] - params[:3]) @ center + refit[3] - params[3]) + radius * dn
+            params = refit
+            if move < _KERNEL_TOL * threshold:
+                break
+        dn = float(np.linalg.norm(params[:3] - start[:3]))
+        move = abs((params[:3] - start[:3]) @ center + params[3] - start[3]) + radius * dn
+        if move < 0.5 * threshold:
+            break  # the band (3 thresholds) still covers the kernel's reach (about 2.6)
+    return params
+
+
+def _maximize_consensus(
+    band: np.ndarray, params: np.ndarray, threshold: float
+) -> tuple[np.ndarray, int]:
+    """Compass search for the plane with the most points within ``threshold``.
+
+    The search moves the plane's tilt (two slopes about the inliers'
+    centroid) and offset, keeping a step that raises the count and halving
+    the steps otherwise. ``band`` holds the points near ``params``: a plane
+    this close cannot reach the others.
+
+    Returns
+    -------
+    plane : ndarray of shape (4,)
+        Unit normal, canonical sign.
+    count : int
+        Points of ``band`` within ``threshold`` of it, as counted by the
+        search (float32; the caller recounts exactly).
+    """
+    normal = params[:3]
+    dist = band @ normal + params[3]
+    inliers = np.abs(dist) < threshold
+    if np.count_nonzero(inliers) < 3:
+        return params, int(np.count_nonzero(inliers))
+    centroid = band[inliers].mean(axis=0)
+    helper = np.eye(3)[int(np.argmin(np.abs(normal)))]
+    u = np.cross(normal, helper)
+    u /= np.linalg.norm(u)
+    v = np.cross(normal, u)
+    # In the frame (u, v, normal) at the centroid, the plane with slopes
+    # (a, b) and shift s is h = a x + b y + s, and a point's distance to it
+    # is |h - a x - b y - s| / sqrt(1 + a² + b²): one small float32 product
+    # per step for all trial planes.
+    frame = np.column_stack([u, v, normal])
+    # Coordinates in thresholds, (3, N) so that each trial plane's distances
+    # are one contiguous row, in float32 for speed. A coordinate beyond 1e30
+    # thresholds is clipped (still no plane through the band comes near it),
+    # so the cast never overflows.
+    with np.errstate(over="ignore", invalid="ignore"):
+        local = ((band - centroid) @ frame).T / threshold
+    local = np.clip(local, -1e30, 1e30).astype(np.float32)
+    xy = local[:2, inliers].astype(np.float64)
+    radius = max(float(np.sqrt(np.mean(np.sum(xy**2, axis=0)))), 1.0)
+    # A slope step moves the plane by half a threshold at the inliers' RMS
+    # distance from their centroid; steps are halved down to 1/8 of that.
+    steps = np.array([1.0 / radius, 1.0 / radius, 1.0]) * 0.5
+    moves = np.vstack([np.diag(steps), -np.diag(steps)])
+
+    def counts(x: np.ndarray) -> np.ndarray:
+        # x: (K, 3) rows of (slope along u, slope along v, shift in thresholds)
+        coef = np.column_stack([-x[:, 0], -x[:, 1], np.ones(len(x))]).astype(np.float32)
+        d = coef @ local
+        d -= x[:, 2:].astype(np.float32)
+        np.abs(d, out=d)
+        limit = np.sqrt(1.0 + x[:, 0] ** 2 + x[:, 1] ** 2)
+        return np.count_nonzero(d < limit[:, None].astype(np.float32), axis=1)
+
+    x = np.zeros(3)
+    best = int(counts(x[None])[0])
+    scale = 1.0
+    for _ in range(_CONSENSUS_MAX_STEPS):
+        if scale < 1.0 / 8:
+            break
+        trial = x + scale * moves
+        c = counts(trial)
+        k = int(np.argmax(c))
+        if c[k] > best:
+            best, x = int(c[k]), trial[k]
+        else:
+            scale /= 2
+    n = frame @ np.array([-x[0], -x[1], 1.0])
+    norm = float(np.linalg.norm(n))
+    n /= norm
+    plane = np.r_[n, -(n @ centroid) - x[2] * threshold / norm]
+    plane *= canonical_signs(plane[:3])
+    return plane + 0.0, best
 
 
 def _segment_plane_array(
@@ -138,53 +377,97 @@ def _segment_plane_array(
     rng: np.random.Generator,
     options: dict[str, Any],
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Plane and strict-inlier mask of ``points``; zeros and an empty mask if none."""
+    """Plane and strict-inlier mask of ``points``; zeros and an empty mask if none.
+
+    Stages (see `segment_plane`'s Notes): density prior on a seeded, median-
+    centred subsample of at most `PLANE_PRIOR_POINTS`; the SCGP engine on
+    `PLANE_SPECTRAL_POINTS` of them; the kernel refit over all points; the
+    consensus search; classification of all points.
+    """
     from .engine import fit_model
     from .models import get_model
 
     model = get_model("plane")
     n = points.shape[0]
-    if n > PLANE_ENGINE_POINTS:
-        sub = np.sort(rng.choice(n, size=PLANE_ENGINE_POINTS, replace=False))
-        engine_points = points[sub]
+    t = distance_threshold
+    none = np.zeros(4), np.zeros(n, dtype=bool)
+    if n > PLANE_PRIOR_POINTS:
+        sub = np.sort(rng.choice(n, size=PLANE_PRIOR_POINTS, replace=False))
+        prior_points = points[sub]
     else:
-        engine_points = points
+        prior_points = points
+    # The engine works on coordinates centred on a robust centre (a few stray
+    # points cannot move a median); points beyond `_FAR_COORDINATE` of it are
+    # left out of sampling and fitting (their squares would overflow) and
+    # only classified by distance at the end.
+    center = np.median(prior_points, axis=0)
+    with np.errstate(over="ignore", invalid="ignore"):
+        local = prior_points - center
+    keep = np.all(np.abs(local) <= _FAR_COORDINATE, axis=1)
+    if not np.all(keep):
+        local = local[keep]
+    if local.shape[0] < 3:
+        return none
     opts = {
         "n_hypotheses": n_hypotheses,
         "max_spectral_points": PLANE_SPECTRAL_POINTS,
         "spectral_max_iter": 5,
+        # The plane is refit at full resolution below, so when the first
+        # pass is unambiguous the guided rounds would only repeat it.
+        "stop_on_agreement": True,
     }
     density_prior = options.pop("density_prior", True)
+    maximize = options.pop("maximize_consensus", True)
     opts.update(options)
-    if density_prior and "sample_scores" not in opts:
-        opts["sample_scores"] = voxel_density(engine_points, DENSITY_CELL * distance_threshold)
+    scores = opts.pop("sample_scores", None)
+    if scores is not None:
+        scores = np.asarray(scores, dtype=np.float64).ravel()
+        if scores.shape[0] != n:
+            raise ValueError(f"sample_scores must have one value per point ({n}), "
+                             f"got {scores.shape[0]}.")
+        scores = (scores if n <= PLANE_PRIOR_POINTS else scores[sub])[keep]
+    elif density_prior:
+        scores = voxel_density(local, DENSITY_CELL * t)
+    # The engine sees only its spectral set: its own full-resolution stages
+    # (reselection over all points, the indicator of every point) are done
+    # once below, or not needed by this contract.
+    n_engine = min(local.shape[0], int(opts["max_spectral_points"]))
+    if n_engine < local.shape[0]:
+        pick = np.sort(rng.choice(local.shape[0], size=n_engine, replace=False))
+        local = local[pick]
+        scores = None if scores is None else scores[pick]
     try:
         result = fit_model(
-            model,
-            engine_points,
-            residual_threshold=distance_threshold,
-            random_state=rng,
-            **opts,
+            model, local, residual_threshold=t, random_state=rng, sample_scores=scores, **opts
         )
     except NoModelFoundError:
-        return np.zeros(4), np.zeros(n, dtype=bool)
-    params = np.asarray(result.params, dtype=np.float64)
-    # Classify every point by the refit plane, refit on them, once more
-    # (on a subsample the plane is already right; this only uses all points).
-    mask = model.residuals(params, points) < distance_threshold
-    for _ in range(2):
-        if np.count_nonzero(mask) < 3:
-            break
-        refit = model.fit(points[mask])
-        if refit is None:
-            break
-        new_mask = model.residuals(refit, points) < distance_threshold
-        if np.count_nonzero(new_mask) < np.count_nonzero(mask):
-            break
-        params, changed = refit, not np.array_equal(new_mask, mask)
-        mask = new_mask
-        if not changed:
-            break
+        return none
+    params = np.asarray(result.params, dtype=np.float64).copy()
+    params[3] -= params[:3] @ center  # back to the caller's coordinates
+
+    near = _near_mask(points, center)
+    params = _kernel_refit(points, near, params, t)
+    mask = _distances(params, points) < t
+    if not maximize or np.count_nonzero(mask) < 3:
+        return params, mask
+    # The kernel refit is the efficient estimate when the inliers' noise is
+    # symmetric; then no nearby plane holds significantly more points within
+    # the threshold (on the synthetic clouds of benchmarks/planes.py the
+    # search below gains at most 0.7 sqrt(count)). When one does, as on the
+    # floor of the Motorcycle cloud at a 1 cm threshold (stereo depth is
+    # quantized, and the noise is not symmetric), follow the consensus, as
+    # Open3D's count-maximizing RANSAC does. "Significantly" is
+    # `_CONSENSUS_GAIN` standard deviations of a Poisson count.
+    in_band = _distances(params, points) < _CONSENSUS_BAND * t
+    if near is not None:
+        in_band &= near
+    count = int(np.count_nonzero(mask))
+    margin = count + _CONSENSUS_GAIN * np.sqrt(count)
+    plane, best = _maximize_consensus(points[in_band], params, t)
+    if best > margin:
+        new_mask = _distances(plane, points) < t
+        if np.count_nonzero(new_mask) > margin:
+            params, mask = plane, new_mask
     return params, mask
 
 
@@ -219,17 +502,19 @@ def segment_plane(
     **options
         ``density_prior`` (default True): draw the first hypotheses from
         points in dense voxels (`voxel_density`, cell = 3 thresholds);
-        everything else is passed to `scgp_robust.engine.fit_model` (e.g.
-        ``kernel``, ``n_hypotheses``, ``max_spectral_points``,
-        ``sample_scores``).
+        ``maximize_consensus`` (default True): the consensus stage below;
+        ``sample_scores``: one quality per point, replacing the density
+        prior; everything else is passed to `scgp_robust.engine.fit_model`
+        (e.g. ``kernel``, ``n_hypotheses``, ``max_spectral_points``).
 
     Returns
     -------
     plane_model : ndarray of shape (4,)
-        ``[a, b, c, d]`` with unit normal: ``a x + b y + c z + d = 0``,
-        least-squares refit on the inliers. All zeros when no plane exists.
+        ``[a, b, c, d]`` with unit normal: ``a x + b y + c z + d = 0``.
+        All zeros when no plane exists.
     inliers : list of int
-        Indices of the points closer than ``distance_threshold``, increasing.
+        Indices of the points closer than ``distance_threshold`` to
+        ``plane_model``, increasing.
 
     Raises
     ------
@@ -239,9 +524,27 @@ def segment_plane(
 
     Notes
     -----
-    Clouds larger than 20 000 points are handled in bounded memory: the
-    engine runs on a seeded subsample (its spectral step on 1000 points),
-    and every point is classified by the refit plane.
+    1. A seeded subsample of at most 20 000 points, centred on its median,
+       gives the density prior; SCGP (`fit_model`, 100 hypotheses, fewer
+       when its two candidates agree after the first pass) runs on 1000 of
+       them.
+    2. At full resolution, the plane is refit by iteratively reweighted
+       least squares with the engine's Gaussian kernel (weights
+       ``exp(-2 r² / t²)``): the plane of greatest kernel consensus, which
+       fades out the background inside the slab instead of fitting it.
+    3. A compass search over tilt and offset looks for a nearby plane with
+       more points strictly within the threshold (the count Open3D's
+       RANSAC maximizes). It replaces the kernel plane only if it holds
+       more than ``3 sqrt(count)`` more points: with symmetric noise the
+       kernel plane is the more accurate one and nothing that large is
+       found; on real scans at a threshold near the noise (stereo depth is
+       quantized) the inlier set of greatest consensus can differ.
+    4. Every point is classified by the returned plane.
+
+    Memory is bounded for any cloud size (temporaries of a few arrays of
+    the points within 3 thresholds of the plane). Points farther than 1e75
+    from the median on some axis take no part in sampling or fitting; they
+    are classified like every other point.
     """
     points = _points_of(pcd, "pcd")
     if points.shape[0] < 3:
@@ -302,11 +605,20 @@ def segment_planes(
     min_inliers = check_int(min_inliers, "min_inliers", minimum=3)
     rng = make_rng(seed)
     n_hyp = options.pop("n_hypotheses", min(num_iterations, PLANE_HYPOTHESES))
+    scores = options.pop("sample_scores", None)
+    if scores is not None:
+        scores = np.asarray(scores, dtype=np.float64).ravel()
+        if scores.shape[0] != n:
+            raise ValueError(f"sample_scores must have one value per point ({n}), "
+                             f"got {scores.shape[0]}.")
     remaining = np.arange(n)
     planes: list[tuple[np.ndarray, list[int]]] = []
     while len(planes) < max_planes and remaining.size >= max(3, min_inliers):
+        opts = dict(options)
+        if scores is not None:  # each plane's call sees the scores of the points left
+            opts["sample_scores"] = scores[remaining]
         params, mask = _segment_plane_array(
-            points[remaining], distance_threshold, n_hyp, rng, dict(options)
+            points[remaining], distance_threshold, n_hyp, rng, opts
         )
         if np.count_nonzero(mask) < min_inliers:
             break

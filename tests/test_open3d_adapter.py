@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import textwrap
+import warnings
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from scipy.spatial.transform import Rotation
 o3d = pytest.importorskip("open3d")
 
 from scgp_robust import open3d as so3d  # noqa: E402
+from scgp_robust.models import get_model  # noqa: E402
 
 reg = o3d.pipelines.registration
 
@@ -116,6 +118,118 @@ def test_segment_planes_largest_first_and_disjoint():
     assert not set(planes[0][1]) & set(planes[1][1])
     assert angle_deg(planes[0][0][:3], [0, 0, 1]) < 1 and angle_deg(planes[1][0][:3], [0, 1, 0]) < 1
     assert set(range(3000)) <= set(planes[0][1])
+
+
+def _brute_density(points, cell):
+    q = np.floor((points - points.min(axis=0)) / cell)
+    _, inverse, counts = np.unique(q, axis=0, return_inverse=True, return_counts=True)
+    return counts[inverse.ravel()].astype(float)
+
+
+@pytest.mark.parametrize(
+    "points, cell",
+    [
+        (np.random.default_rng(0).random((4000, 3)), 0.05),  # small grid: bincount
+        (np.random.default_rng(1).random((4000, 3)) * [1e5, 1, 1], 0.05),  # sparse: sort
+        (np.random.default_rng(2).random((300, 3)) * 1e15, 1.0),  # product beyond int64
+        (np.vstack([np.random.default_rng(3).random((300, 3)),
+                    [[1e300, 0, 0], [1e300, 0, 0], [-1e300, 5, 5], [1e20, 0, 0]]]), 0.1),
+    ],
+)
+def test_voxel_density_counts_every_voxel_and_never_warns(points, cell):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        density = so3d.voxel_density(points, cell)
+    assert density.dtype == np.float64
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the reference itself overflows on 1e300
+        expected = _brute_density(points, cell)
+    near = np.all(np.abs(points) < 1e100, axis=1)
+    assert np.array_equal(density[near], expected[near])
+    assert np.array_equal(density[~near], [2, 2, 1][: int((~near).sum())])
+
+
+def test_segment_plane_far_points_take_no_part_in_the_fit():
+    pts, normal, n_in = plane_cloud(n=2000, outliers=0.3, seed=4)
+    far = np.array([[1e300, 0, 0], [-1e200, 1e200, 3], [0, 0, 1e80], [1.7e308, -1.7e308, 0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        m_far, i_far = so3d.segment_plane(np.vstack([pts, far]), 0.01, seed=0)
+    m, i = so3d.segment_plane(pts, 0.01, seed=0)
+    assert np.allclose(m_far, m, atol=1e-9) and i_far == i
+
+
+def _ls_refit(model, points, threshold):
+    """Open3D's plane refit by least squares, reselected, until the inliers stop changing."""
+    plane = get_model("plane")
+    mask = np.abs(points @ model[:3] + model[3]) < threshold
+    for _ in range(20):
+        new = plane.fit(points[mask])
+        new_mask = plane.residuals(new, points) < threshold
+        if new_mask.sum() < mask.sum():
+            break
+        model, done, mask = new, np.array_equal(new_mask, mask), new_mask
+        if done:
+            break
+    return model
+
+
+def test_segment_plane_normal_is_at_least_as_accurate_as_open3d_with_refit():
+    errors = {"open3d+refit": [], "scgp": []}
+    for seed in range(6):
+        pts, normal, _ = plane_cloud(n=5000, outliers=0.6, noise=0.01, seed=10 + seed)
+        o3d.utility.random.seed(seed)
+        ref, _ = cloud(pts).segment_plane(0.025, 3, 1000)
+        errors["open3d+refit"].append(angle_deg(_ls_refit(np.asarray(ref), pts, 0.025)[:3], normal))
+        model, _ = so3d.segment_plane(pts, 0.025, seed=seed)
+        errors["scgp"].append(angle_deg(model[:3], normal))
+    assert np.mean(errors["scgp"]) <= np.mean(errors["open3d+refit"])
+
+
+def two_layer_cloud(seed=0, n=6000):
+    """A plane scanned as two close parallel layers (60 % at 0, 40 % at +1.5 cm)."""
+    rng = np.random.default_rng(seed)
+    n_in = int(0.7 * n)
+    xy = rng.uniform(-1, 1, (n_in, 2))
+    layer = np.where(rng.random(n_in) < 0.6, 0.0, 0.015) + rng.normal(0, 0.002, n_in)
+    pts = np.vstack([np.c_[xy, 0.2 + layer], rng.uniform(-1, 1, (n - n_in, 3))])
+    return pts, n_in
+
+
+def test_segment_plane_follows_the_consensus_when_it_is_significant():
+    pts, n_in = two_layer_cloud()
+    kernel_plane, kernel_inliers = so3d.segment_plane(pts, 0.01, seed=0, maximize_consensus=False)
+    model, inliers = so3d.segment_plane(pts, 0.01, seed=0)
+    o3d.utility.random.seed(0)
+    ref, ref_inliers = cloud(pts).segment_plane(0.01, 3, 1000)
+    # The kernel plane holds the dominant layer; the plane of greatest count
+    # (Open3D's objective) lies between the layers and holds both, and is
+    # found more completely than by Open3D's 1000 iterations.
+    assert len(kernel_inliers) < 0.7 * n_in
+    assert len(inliers) > 0.85 * n_in and len(inliers) > len(ref_inliers)
+    assert len(set(inliers) & set(kernel_inliers)) > 0.9 * len(kernel_inliers)
+    assert angle_deg(model[:3], [0, 0, 1]) < 0.5 and 0.205 < abs(model[3]) < 0.21
+    dist = np.abs(pts @ model[:3] + model[3])
+    assert np.array_equal(np.flatnonzero(dist < 0.01), np.array(inliers))
+
+
+def test_sample_scores_are_per_point_of_the_whole_cloud():
+    pts, normal, n_in = plane_cloud(n=30_000, outliers=0.5, seed=5)  # above the prior subsample
+    scores = np.r_[np.ones(n_in), np.zeros(len(pts) - n_in)]
+    model, inliers = so3d.segment_plane(pts, 0.01, seed=0, sample_scores=scores)
+    assert angle_deg(model[:3], normal) < 0.2
+    planes = so3d.segment_planes(pts, 0.01, max_planes=2, seed=0, sample_scores=scores)
+    assert angle_deg(planes[0][0][:3], normal) < 0.2
+    with pytest.raises(ValueError, match="sample_scores"):
+        so3d.segment_plane(pts, 0.01, seed=0, sample_scores=scores[:-1])
+
+
+@pytest.mark.parametrize("outliers", [0.3, 0.9])
+def test_consensus_search_leaves_symmetric_noise_alone(outliers):
+    pts, *_ = plane_cloud(n=4000, outliers=outliers, noise=0.004, seed=7)
+    m0, i0 = so3d.segment_plane(pts, 0.01, seed=1, maximize_consensus=False)
+    m1, i1 = so3d.segment_plane(pts, 0.01, seed=1)
+    assert np.array_equal(m0, m1) and i0 == i1
 
 
 # --------------------------------------------------------------------------

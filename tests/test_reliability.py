@@ -279,11 +279,6 @@ def test_bad_random_state_is_a_value_error(rs) -> None:
 
 
 @pytest.mark.skipif(not HAVE_O3D, reason="Open3D not installed")
-@pytest.mark.xfail(
-    strict=True,
-    reason="open3d.voxel_density casts (points - min) / cell to int64 without a range check: "
-    "a point at 1e300 gives 'invalid value encountered in cast' (and wrapped voxel keys)",
-)
 def test_segment_plane_far_point_does_not_warn() -> None:
     from scgp_robust.open3d import segment_plane
 
