@@ -27,17 +27,24 @@ Differences from cv2, all deliberate:
   progressive sampler, which is what keeps SCGP reliable below ~30 %
   inliers.
 
-Default schedule (`DEFAULT_SCHEDULE`): every match gets the quality
-``neighbourhood_consistency(src, dst)`` (share of its 8 nearest neighbours
-that are neighbours in both images; inliers ~0.5, outliers ~0.05) plus the
-caller's ``scores`` (rescaled to [0, 1] when they span more than 1). The
-first half of the hypothesis budget is drawn progressively (PROSAC-like:
-from the best few points, the pool opening to all points), then SCGP runs;
-the rest is drawn in two rounds guided by SCGP's point indicator
-(iterative spectral resampling), stopping as soon as the inlier set no
-longer changes. Every round's spectral selection and its strongest
-hypothesis are refit and reselected by residual; the winner (greatest
-kernel consensus) is polished once by Levenberg-Marquardt.
+Default schedule (`DEFAULT_SCHEDULE`): the adapters run a lean SCGP loop
+of their own (the engine's steps, sized for sub-millisecond calls). A
+first round of minimal samples (16 for a homography) is drawn
+progressively along the caller's ``scores`` (PROSAC-like: from the best few
+matches, the pool opening to all), every hypothesis is scored against every
+match (Gaussian kernel, chance level removed), SCGP's dominant singular
+pair selects the consistent matches, and the selection is refit and
+reselected by residual (the strongest hypothesis competes as a second
+start). The loop stops after that one pass when the inlier set holds at
+least half the matches (or a fifth, with at least 8 clean samples behind
+it). Otherwise further rounds are drawn guided by SCGP's point indicator
+until the inlier set is stable; below a quarter inliers the matches are
+first re-ranked by ``neighbourhood_consistency(src, dst)`` (share of the 8
+nearest neighbours that are neighbours in both images) plus the scores,
+and later rounds are twice as large. The fundamental matrix's winner is
+polished by iteratively reweighted 8-point fits (Sampson error). Without
+``scores`` the first round is drawn uniformly.
+
 * Malformed input (NaN, wrong shapes, mismatched lengths, non-positive
   threshold) raises ``ValueError`` instead of ``cv2.error``; too few points
   or hard data give ``(None, zero mask)`` instead of an exception.
@@ -51,25 +58,24 @@ extra to install (``pip install scgp_robust[opencv]``).
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Sequence
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from ._validation import (
-    NoModelFoundError,
     as_point_pairs,
     as_sample_scores,
     check_fraction,
     check_int,
     check_threshold,
+    make_rng,
 )
-from .engine import fit_model
-from .hypotheses import neighbourhood_consistency
-from .models.affine import Affine2D, PartialAffine2D
-from .models.base import GeometricModel
-from .models.fundamental import FundamentalMatrix
-from .models.homography import Homography
+from .hypotheses import neighbourhood_consistency, progressive_pool_sizes
+from .models import _projective as pj
+from .models.fundamental import _seven_point_roots
 
 __all__ = [
     "find_homography",
@@ -92,15 +98,18 @@ _LMEDS = 4
 
 _EXTRA_HINT = "pip install scgp_robust[opencv]"
 
-#: Hypothesis schedule of the adapters: ``n_hypotheses`` over all rounds
-#: (half in the first, progressive pass; the rest in ``resample_rounds``
-#: rounds guided by SCGP's point indicator, stopping early once the inlier
-#: set is stable). ``maxIters`` only caps it.
+#: Hypothesis schedule of the adapters (minimal samples drawn): ``first``
+#: in the first round (progressive along the match scores when given),
+#: then rounds of ``stage`` guided by SCGP's point indicator, at most
+#: ``max_stages`` rounds and ``n_hypotheses`` samples in all (``maxIters``
+#: caps it too). The loop stops as soon as the inlier set is the dominant
+#: structure (at least half the matches) or stable between two rounds, with
+#: at least three clean samples behind it.
 DEFAULT_SCHEDULE: dict[str, dict[str, int]] = {
-    "homography": {"n_hypotheses": 200, "resample_rounds": 2},
-    "affine": {"n_hypotheses": 150, "resample_rounds": 2},
-    "partial_affine": {"n_hypotheses": 100, "resample_rounds": 2},
-    "fundamental": {"n_hypotheses": 300, "resample_rounds": 2},
+    "homography": {"n_hypotheses": 200, "first": 16, "stage": 16, "max_stages": 8},
+    "affine": {"n_hypotheses": 150, "first": 16, "stage": 16, "max_stages": 8},
+    "partial_affine": {"n_hypotheses": 100, "first": 12, "stage": 12, "max_stages": 8},
+    "fundamental": {"n_hypotheses": 300, "first": 12, "stage": 12, "max_stages": 8},
 }
 
 
@@ -144,7 +153,7 @@ def _zeros_mask(n: int) -> np.ndarray:
 
 
 def _fit(
-    model: GeometricModel,
+    model: str,
     src: Any,
     dst: Any,
     threshold: Any,
@@ -156,43 +165,30 @@ def _fit(
     names: tuple[str, str],
     spatial_prior: bool = True,
 ) -> tuple[np.ndarray | None, np.ndarray]:
-    """Validate, run the engine, and map failure to OpenCV's ``(None, zeros)``."""
+    """Validate, run the lean SCGP loop, and map failure to OpenCV's ``(None, zeros)``."""
     a, b = as_point_pairs(src, dst, dim=2, min_points=0, names=names)
     t = check_threshold(threshold, "ransacReprojThreshold")
     iters = check_int(max_iters, "maxIters", minimum=1)
     check_fraction(confidence, "confidence")
     n = a.shape[0]
     s = None if scores is None else as_sample_scores(scores, n, "scores")
-    if n < model.min_samples:
+    rng = make_rng(random_state)
+    lm = _LEAN_MODELS[model]
+    if n < lm.min_samples:
         return None, _zeros_mask(n)
-    schedule = DEFAULT_SCHEDULE[model.name]
+    schedule = DEFAULT_SCHEDULE[model]
     budget = schedule["n_hypotheses"] if n_hypotheses is None else n_hypotheses
     budget = check_int(min(budget, iters), "n_hypotheses", minimum=1)
-    # Quality for progressive sampling: neighbourhood consistency (needs no
-    # descriptor, strong where ratio scores are weak), plus the caller's
-    # match scores brought to the same [0, 1] range when they exceed it.
-    data = np.hstack([a, b])
-    with _single_threaded_blas():
-        quality = neighbourhood_consistency(a, b) if spatial_prior else np.zeros(n)
-        if s is not None:
-            span = float(np.ptp(s)) if n else 0.0
-            quality = quality + ((s - s.min()) / span if span > 1.0 else s)
-        try:
-            result = fit_model(
-                model,
-                data,
-                residual_threshold=t,
-                n_hypotheses=budget,
-                resample_rounds=schedule["resample_rounds"],
-                sample_scores=quality if (s is not None or spatial_prior) else None,
-                random_state=random_state,
-            )
-        except NoModelFoundError:
-            return None, _zeros_mask(n)
-    params = np.asarray(result.params, dtype=np.float64)
-    if not np.all(np.isfinite(params)):
+    if s is not None:
+        # Bring the caller's scores to the [0, 1] range of the neighbourhood
+        # prior they may be added to.
+        span = float(np.ptp(s)) if n else 0.0
+        s = (s - s.min()) / span if span > 1.0 else s
+    with _single_threaded_blas(), np.errstate(all="ignore"):
+        params, mask = _lean_scgp(lm, a, b, t, budget, s, rng, spatial_prior)
+    if params is None:
         return None, _zeros_mask(n)
-    return params, result.inlier_mask.astype(np.uint8).reshape(n, 1)
+    return params, mask.astype(np.uint8).reshape(n, 1)
 
 
 def _normalize_3x3(M: np.ndarray) -> np.ndarray | None:
@@ -204,6 +200,887 @@ def _normalize_3x3(M: np.ndarray) -> np.ndarray | None:
     if abs(M[2, 2]) > 1e-12 * scale:
         return M / M[2, 2]
     return M / scale
+
+
+# ------------------------------------------------------------------ lean SCGP
+# The adapters run their own compact SCGP loop instead of the generic engine:
+# a cv2 call costs well under a millisecond, so every numpy call counts. The
+# steps are the engine's (progressive/guided minimal samples, kernel
+# affinity with the chance level removed, dominant singular pair, threshold
+# to the set of greatest consensus, refit and reselect by residual, the
+# strongest hypothesis as a second start, one final polish), written for
+# small batches: float32 affinities, the singular pair from the Gram matrix
+# of the few hypotheses, moment-matrix least squares, and a stopping rule
+# that ends the easy problems after one spectral pass.
+
+_F32 = np.float32
+_SQRT2 = float(np.sqrt(2.0))
+# The four triangles of a 4-point sample (cv2's checkSubset uses the same).
+_TRIPLES4 = np.array([[0, 1, 2], [1, 2, 3], [0, 2, 3], [0, 1, 3]])
+# Smallest normalized triangle area of a sample (the models' default).
+_DEGENERACY_TOL = 1e-2
+# Points kept for the spectral step; the rest are classified by residual.
+_MAX_SPECTRAL_POINTS = 2048
+# Share of a guided draw that stays uniform, so a wrong pass can be corrected.
+_GUIDED_UNIFORM_SHARE = 0.1
+# Refit/reselect steps per candidate (the set is usually stable after two).
+_MAX_REFITS = 6
+# An inlier set holding this share of the points is the dominant structure
+# (no disjoint larger one can exist): with enough clean samples behind it,
+# one spectral pass is enough.
+_DOMINANT_SHARE = 0.5
+# A set this well sampled (clean samples) and at least ``_SUPPORTED_SHARE``
+# of the points is accepted after one pass too: a larger structure would
+# have had to escape every progressive draw.
+_SUPPORTED_CLEAN_SAMPLES = 8
+_SUPPORTED_SHARE = 0.2
+# Below this share of inliers the problem is hard: the neighbourhood prior
+# (two KD-trees, the costliest step) is computed for a second ranking.
+_HARD_SHARE = 0.25
+_MIN_CLEAN_SAMPLES = 3
+# Bound on the samples drawn per round, as a multiple of the hypotheses wanted.
+_MAX_DRAW_FACTOR = 4
+
+
+def _similarity(s: float, c: np.ndarray) -> np.ndarray:
+    """``T`` with ``T [p, 1] = [s (p - c), 1]``."""
+    return np.array([[s, 0.0, -s * c[0]], [0.0, s, -s * c[1]], [0.0, 0.0, 1.0]])
+
+
+def _coincident(p: np.ndarray, tol: float) -> np.ndarray:
+    """``(M, m, 2)`` normalized samples with two points closer than ``tol``."""
+    i, j = np.triu_indices(p.shape[1], 1)
+    d = p[:, i] - p[:, j]
+    return (np.einsum("mki,mki->mk", d, d) < tol * tol).any(axis=1)
+
+
+class _Points:
+    """Working-frame correspondences and the arrays the residuals need."""
+
+    __slots__ = ("data", "src", "dst", "sh", "dh", "sh32", "dh32", "n")
+
+    def __init__(self, data: np.ndarray) -> None:
+        # data = [src | dst], (N, 4): one gather serves both images.
+        self.data = data
+        self.src = data[:, 0:2]
+        self.dst = data[:, 2:4]
+        self.n = data.shape[0]
+        self.sh = np.empty((self.n, 3))
+        self.sh[:, :2] = self.src
+        self.sh[:, 2] = 1.0
+        self.dh = np.empty((self.n, 3))
+        self.dh[:, :2] = self.dst
+        self.dh[:, 2] = 1.0
+        # (3, N) float32 copies for the batched hypothesis-by-point products.
+        self.sh32 = np.ascontiguousarray(self.sh.T, dtype=_F32)
+        self.dh32 = np.ascontiguousarray(self.dh.T, dtype=_F32)
+
+
+# ---------------------------------------------------------------- homography
+def _h_minimal(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """Homographies of ``(M, 4, 2)`` samples (plausible ones only), ``(K, 9)``.
+
+    The tests of `Homography.is_degenerate`: no triple of either image has
+    a triangle area below ``_DEGENERACY_TOL`` (areas relative to the
+    sample's mean squared spread, so the test is unit free), and the four
+    triangles keep or all flip their orientation. The solve is the closed
+    form through projective bases, as three batched 3x3 solves
+    (``P = B diag(B⁻¹ p₃)`` for each image, then ``H = Q P⁻¹``); the working
+    frame is already centred and scaled, so no per-sample normalization is
+    needed for its conditioning.
+    """
+    # Both images at once: (2, K, 4, 2).
+    p = np.stack([src, dst])
+    d = p - p.sum(axis=2, keepdims=True) * 0.25
+    spread = np.einsum("ikjl,ikjl->ik", d, d) * 0.25  # (2, K) mean squared spread
+    a = pj.triangle_areas(d, _TRIPLES4)  # (2, K, 4)
+    rel = np.abs(a).min(axis=2) * 2.0 / np.where(spread > 0, spread, np.inf)
+    flips = np.count_nonzero(a[0] * a[1] < 0, axis=1)
+    keep = (rel >= _DEGENERACY_TOL).all(axis=0) & ((flips == 0) | (flips == 4))
+    if not keep.any():
+        return np.empty((0, 9))
+    p = p[:, keep]
+    K = p.shape[1]
+    # B = [[p0 p1 p2], [1 1 1]] (points as columns), r = [p3, 1].
+    B = np.ones((2, K, 3, 3))
+    B[:, :, :2, :] = np.swapaxes(p[:, :, :3], 2, 3)
+    r = np.ones((2, K, 3, 1))
+    r[:, :, :2, 0] = p[:, :, 3]
+    try:
+        lam = np.linalg.solve(B, r)  # (2, K, 3, 1)
+        P = B * np.swapaxes(lam, 2, 3)
+        # H P = Q  <=>  Pᵀ Hᵀ = Qᵀ
+        Ht = np.linalg.solve(np.swapaxes(P[0], 1, 2), np.swapaxes(P[1], 1, 2))
+    except np.linalg.LinAlgError:
+        return np.empty((0, 9))  # a singular sample slipped through: skip the batch
+    H = np.swapaxes(Ht, 1, 2).reshape(K, 9)
+    h22 = H[:, 8]
+    good = np.abs(h22) > 1e-12 * np.abs(H).max(axis=1)
+    H = H[good] / h22[good, None]
+    return H[np.all(np.isfinite(H), axis=1)]
+
+
+def _h_score_sq(H: np.ndarray, pts: _Points) -> np.ndarray:
+    """Squared forward errors ``(K, S)`` in float32; inf behind the camera."""
+    K = H.shape[0]
+    q = (H.astype(_F32).reshape(3 * K, 3) @ pts.sh32).reshape(K, 3, pts.n)
+    w = q[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        iw = np.reciprocal(w)
+        dx = q[:, 0] * iw
+        dx -= pts.dh32[0]
+        dy = q[:, 1] * iw
+        dy -= pts.dh32[1]
+        dx *= dx
+        dy *= dy
+        dx += dy
+    dx[~(w > 0)] = np.inf
+    return dx
+
+
+def _h_sq(h: np.ndarray, pts: _Points) -> np.ndarray:
+    """Squared forward errors ``(N,)`` of one homography, float64; inf behind."""
+    q = pts.sh @ h.reshape(3, 3).T
+    w = q[:, 2]
+    if 2 * np.count_nonzero(w > 0) < w.shape[0]:
+        # H is defined up to sign: the majority side of its line at infinity
+        # is the front (as in the models' residuals).
+        q = -q
+        w = q[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        e = q[:, :2] / w[:, None] - pts.dst
+        r2 = np.einsum("ij,ij->i", e, e)
+    r2[~(w > 0) | ~np.isfinite(r2)] = np.inf
+    return r2
+
+
+def _smallest_eigvec(G: np.ndarray) -> np.ndarray | None:
+    """Eigenvector of the smallest eigenvalue of a 9x9 moment matrix, or None.
+
+    Two steps of inverse iteration (the smallest eigenvalue of a DLT moment
+    matrix is the noise level, orders of magnitude below the next one, so
+    two steps reach rounding level); about ten times cheaper than ``eigh``
+    on a 9x9 matrix. None when ``G`` is singular (exactly degenerate data).
+    """
+    try:
+        x = np.linalg.solve(G, np.ones(G.shape[0]))
+        x = np.linalg.solve(G, x * (1.0 / math.sqrt(float(x @ x))))
+    except np.linalg.LinAlgError:
+        return None
+    nrm = math.sqrt(float(x @ x))
+    if not (nrm > 0 and math.isfinite(nrm)):
+        return None
+    return x * (1.0 / nrm)
+
+
+def _rank_deficient(p: np.ndarray, tol: float = 1e-6) -> bool:
+    """Points (in the unit-spread working frame) on one line or at one spot."""
+    d = p - p.sum(axis=0) * (1.0 / p.shape[0])
+    sxx = float(d[:, 0] @ d[:, 0])
+    syy = float(d[:, 1] @ d[:, 1])
+    sxy = float(d[:, 0] @ d[:, 1])
+    half = 0.5 * (sxx + syy)
+    root = math.sqrt(max(0.25 * (sxx - syy) ** 2 + sxy * sxy, 0.0))
+    big = half + root
+    return not big > 0 or max(half - root, 0.0) < tol * tol * big
+
+
+def _h_fit(src: np.ndarray, dst: np.ndarray) -> np.ndarray | None:
+    """DLT on ``n >= 4`` correspondences from the 9x9 moment matrix.
+
+    ``AᵀA`` of the DLT system is assembled from one ``(3, n) @ (n, 12)``
+    product (the blocks are ``PᵀP``, ``Pᵀ diag(u) P``, ``Pᵀ diag(v) P`` and
+    ``Pᵀ diag(u² + v²) P`` for ``P = [x, y, 1]``): far cheaper than an SVD of
+    the ``2n x 9`` system, with the same minimizer. The working frame is
+    centred and scaled (Hartley's normalization for the whole set). None
+    when the points do not determine ``H`` (the second-smallest eigenvalue
+    at rounding level: collinear or too few distinct points).
+    """
+    n = src.shape[0]
+    if n < 4:
+        return None
+    X = np.empty((n, 12))
+    X[:, 0:2] = src
+    X[:, 2] = 1.0
+    u = dst[:, 0:1]
+    v = dst[:, 1:2]
+    np.multiply(X[:, 0:3], u, out=X[:, 3:6])
+    np.multiply(X[:, 0:3], v, out=X[:, 6:9])
+    np.multiply(X[:, 0:3], u * u + v * v, out=X[:, 9:12])
+    Z = X[:, 0:3].T @ X
+    G = np.zeros((9, 9))
+    G[0:3, 0:3] = G[3:6, 3:6] = Z[:, 0:3]
+    G[0:3, 6:9] = -Z[:, 3:6]
+    G[3:6, 6:9] = -Z[:, 6:9]
+    G[6:9, 6:9] = Z[:, 9:12]
+    G[6:9, 0:3] = G[0:3, 6:9].T
+    G[6:9, 3:6] = G[3:6, 6:9].T
+    if n < 8:
+        # Nearly minimal: the exact eigen test of a one-dimensional null space.
+        ev, V = np.linalg.eigh(G)
+        if not ev[1] > 1e-12 * ev[-1]:
+            return None
+        return _unit_h22(V[:, 0])
+    if _rank_deficient(src) or _rank_deficient(dst):
+        return None
+    h = _smallest_eigvec(G)
+    return None if h is None else _unit_h22(h)
+
+
+def _unit_h22(h: np.ndarray) -> np.ndarray | None:
+    """Flat ``H`` scaled to ``H[2, 2] = 1`` (unit norm when ``H[2, 2]`` is ~0), or None."""
+    h = h.reshape(9)
+    nrm = math.sqrt(float(h @ h))
+    if not (nrm > 0 and math.isfinite(nrm)):
+        return None
+    return h * (1.0 / h[8]) if abs(h[8]) > 1e-12 * nrm else h * (1.0 / nrm)
+
+
+def _h_to_pixels(h: np.ndarray, ta: np.ndarray, tb: np.ndarray) -> np.ndarray | None:
+    """Working-frame homography to pixels: ``Tb⁻¹ H Ta`` (``T`` maps pixels to the frame)."""
+    return _normalize_3x3(np.linalg.solve(tb, h.reshape(3, 3) @ ta))
+
+
+# --------------------------------------------------------------- fundamental
+def _f_minimal(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """7-point fundamental matrices of ``(M, 7, 2)`` samples, up to 3 each, ``(K, 9)``.
+
+    The 2-D null space of each ``7 x 9`` system (working frame: centred and
+    scaled, so well conditioned) comes from one batched ``7 x 7`` solve (the
+    last two entries of ``f`` set to ``(1, 0)`` and ``(0, 1)``), cheaper
+    than a batched SVD; the real roots of the cubic are those of
+    `scgp_robust.models.fundamental`. Samples with coincident points (one
+    keypoint matched twice) are skipped: their system is singular.
+    """
+    keep = ~_coincident(src, 1e-9) & ~_coincident(dst, 1e-9)
+    if not keep.any():
+        return np.empty((0, 9))
+    A = pj.fundamental_rows(src[keep], dst[keep])  # (M, 7, 9)
+    try:
+        X = np.linalg.solve(A[:, :, :7], -A[:, :, 7:])  # (M, 7, 2)
+    except np.linalg.LinAlgError:
+        # An exactly singular sample (rare): the batched SVD copes.
+        V, _ = pj.null_vectors(A, 2)
+        F1, F2 = V[:, 0], V[:, 1]
+    else:
+        M = A.shape[0]
+        F1 = np.zeros((M, 9))
+        F2 = np.zeros((M, 9))
+        F1[:, :7] = X[:, :, 0]
+        F1[:, 7] = 1.0
+        F2[:, :7] = X[:, :, 1]
+        F2[:, 8] = 1.0
+    F, _ = _seven_point_roots(F1.reshape(-1, 3, 3), F2.reshape(-1, 3, 3))
+    if F.shape[0] == 0:
+        return np.empty((0, 9))
+    F = F.reshape(-1, 9)
+    F /= np.linalg.norm(F, axis=1, keepdims=True)
+    return F[np.all(np.isfinite(F), axis=1)]
+
+
+def _f_score_sq(F: np.ndarray, pts: _Points) -> np.ndarray:
+    """Squared Sampson distances ``(K, S)`` in float32."""
+    K = F.shape[0]
+    Ff = F.astype(_F32).reshape(K, 3, 3)
+    l = (Ff.reshape(3 * K, 3) @ pts.sh32).reshape(K, 3, pts.n)  # noqa: E741 - epipolar lines
+    lt = (np.swapaxes(Ff, 1, 2).reshape(3 * K, 3) @ pts.dh32).reshape(K, 3, pts.n)
+    e = l[:, 0] * pts.dh32[0]
+    e += l[:, 1] * pts.dh32[1]
+    e += l[:, 2]
+    den = l[:, 0] * l[:, 0]
+    den += l[:, 1] * l[:, 1]
+    den += lt[:, 0] * lt[:, 0]
+    den += lt[:, 1] * lt[:, 1]
+    e *= e
+    with np.errstate(divide="ignore", invalid="ignore"):
+        e /= den
+    e[~(den > 0)] = np.inf
+    return e
+
+
+def _f_sampson_parts(f: np.ndarray, pts: _Points) -> tuple[np.ndarray, np.ndarray]:
+    """Algebraic error ``x'ᵀ F x`` and Sampson denominator of every point, float64."""
+    F = f.reshape(3, 3)
+    l = pts.sh @ F.T  # noqa: E741 - epipolar lines in the second image
+    lt = pts.dh @ F
+    e = np.einsum("ij,ij->i", l, pts.dh)
+    den = l[:, 0] ** 2 + l[:, 1] ** 2 + lt[:, 0] ** 2 + lt[:, 1] ** 2
+    return e, den
+
+
+def _f_sq(f: np.ndarray, pts: _Points) -> np.ndarray:
+    """Squared Sampson distances ``(N,)`` of one F, float64."""
+    e, den = _f_sampson_parts(f, pts)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r2 = e * e / den
+    r2[~(den > 0)] = np.inf
+    return r2
+
+
+def _f_fit(
+    src: np.ndarray, dst: np.ndarray, weights: np.ndarray | None = None
+) -> np.ndarray | None:
+    """Weighted 8-point algorithm from the 9x9 moment matrix, rank 2, unit norm.
+
+    The working frame is centred and scaled, i.e. Hartley-normalized for
+    the whole set.
+    """
+    n = src.shape[0]
+    if n < 8:
+        return None
+    R = pj.fundamental_rows(src, dst)
+    G = (R.T * weights) @ R if weights is not None else R.T @ R
+    ev, V = np.linalg.eigh(G)
+    if not ev[1] > 1e-12 * ev[-1]:
+        return None
+    u, s, vh = np.linalg.svd(V[:, 0].reshape(3, 3))
+    F = ((u * np.array([s[0], s[1], 0.0])) @ vh).reshape(9)
+    nrm = float(np.linalg.norm(F))
+    if not np.isfinite(nrm) or nrm == 0:
+        return None
+    return F / nrm
+
+
+def _f_polish(f: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray | None:
+    """Minimize the Sampson error of the inliers by iteratively reweighted 8-point fits.
+
+    With the Sampson denominators frozen, the squared Sampson error is a
+    weighted algebraic error, which the 8-point fit minimizes exactly;
+    reweighting by the new denominators converges to the Sampson optimum in
+    a few steps (each kept only if the error drops).
+    """
+    if src.shape[0] < 9:
+        return None
+    pts = _Points(np.hstack([src, dst]))
+    e, den = _f_sampson_parts(f, pts)
+    if not np.all(den > 0):
+        return None
+    cost0 = cost = float(np.sum(e * e / den))
+    best = None
+    for _ in range(4):
+        new = _f_fit(src, dst, 1.0 / den)
+        if new is None:
+            break
+        e, den = _f_sampson_parts(new, pts)
+        if not np.all(den > 0):
+            break
+        c = float(np.sum(e * e / den))
+        if not c < cost:
+            break
+        improved = (cost - c) / max(cost, 1e-300)
+        best, cost = new, c
+        if improved < 1e-4:
+            break
+    return best if best is not None and cost < cost0 else None
+
+
+def _f_to_pixels(f: np.ndarray, ta: np.ndarray, tb: np.ndarray) -> np.ndarray | None:
+    """Working-frame F to pixels: ``Tbᵀ F Ta`` (rank 2 restored after the products)."""
+    return _normalize_3x3(_rank2_3x3(tb.T @ f.reshape(3, 3) @ ta))
+
+
+def _rank2_3x3(F: np.ndarray) -> np.ndarray:
+    u, s, vh = np.linalg.svd(F)
+    return (u * np.array([s[0], s[1], 0.0])) @ vh
+
+
+# ------------------------------------------------------------------- affine
+def _a_minimal(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """Affine maps of ``(M, 3, 2)`` samples (non-collinear in both images), ``(K, 6)``.
+
+    A triangle is degenerate when its area is below ``_DEGENERACY_TOL``
+    relative to its mean squared spread (unit free).
+    """
+    p = np.stack([src, dst])
+    d = p - p.mean(axis=2, keepdims=True)
+    spread = np.einsum("ikjl,ikjl->ik", d, d) * (1.0 / 3.0)
+    a = np.abs(pj.triangle_areas(d, np.array([[0, 1, 2]]))[..., 0])
+    keep = (a * 2.0 >= _DEGENERACY_TOL * spread).all(axis=0) & (spread > 0).all(axis=0)
+    if not keep.any():
+        return np.empty((0, 6))
+    X = np.ones((int(keep.sum()), 3, 3))
+    X[:, :, :2] = src[keep]
+    try:
+        At = np.linalg.solve(X, dst[keep])  # (K, 3, 2): dst = X @ At
+    except np.linalg.LinAlgError:
+        return np.empty((0, 6))
+    A = np.swapaxes(At, 1, 2).reshape(-1, 6)
+    return A[np.all(np.isfinite(A), axis=1)]
+
+
+def _a_score_sq(A: np.ndarray, pts: _Points) -> np.ndarray:
+    """Squared forward errors ``(K, S)`` of affine maps, float32."""
+    K = A.shape[0]
+    q = (A.astype(_F32).reshape(2 * K, 3) @ pts.sh32).reshape(K, 2, pts.n)
+    dx = q[:, 0] - pts.dh32[0]
+    dy = q[:, 1] - pts.dh32[1]
+    dx *= dx
+    dy *= dy
+    dx += dy
+    return dx
+
+
+def _a_sq(a: np.ndarray, pts: _Points) -> np.ndarray:
+    """Squared forward errors ``(N,)`` of one affine map, float64."""
+    e = pts.sh @ a.reshape(2, 3).T - pts.dst
+    return np.einsum("ij,ij->i", e, e)
+
+
+def _a_fit(src: np.ndarray, dst: np.ndarray) -> np.ndarray | None:
+    """Least-squares affine map (centred normal equations); None for collinear sources."""
+    if src.shape[0] < 3:
+        return None
+    ms = src.mean(axis=0)
+    md = dst.mean(axis=0)
+    d = src - ms
+    C = d.T @ d
+    ev = np.linalg.eigvalsh(C)
+    if not ev[1] > 0 or ev[0] < 1e-12 * ev[1]:
+        return None
+    L = np.linalg.solve(C, d.T @ (dst - md)).T  # (2, 2)
+    A = np.empty((2, 3))
+    A[:, :2] = L
+    A[:, 2] = md - L @ ms
+    return A.reshape(6) if np.all(np.isfinite(A)) else None
+
+
+def _a_to_pixels(a: np.ndarray, ta: np.ndarray, tb: np.ndarray) -> np.ndarray:
+    """Working-frame affine map to pixels: the top rows of ``Tb⁻¹ [A; 0 0 1] Ta``."""
+    A = np.eye(3)
+    A[:2] = a.reshape(2, 3)
+    return np.linalg.solve(tb, A @ ta)[:2].copy()
+
+
+def _s_minimal(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """Similarities ``w = alpha z + beta`` (complex form) of ``(M, 2, 2)`` samples, ``(K, 6)``."""
+    z = src[:, :, 0] + 1j * src[:, :, 1]
+    w = dst[:, :, 0] + 1j * dst[:, :, 1]
+    dz = z[:, 1] - z[:, 0]
+    dw = w[:, 1] - w[:, 0]
+    scale = np.abs(z).max(axis=1) + np.abs(w).max(axis=1) + 1e-300
+    keep = (np.abs(dz) > 1e-9 * scale) & (np.abs(dw) > 1e-9 * scale)
+    if not keep.any():
+        return np.empty((0, 6))
+    alpha = dw[keep] / dz[keep]
+    beta = w[keep, 0] - alpha * z[keep, 0]
+    return _similarity_params(alpha, beta)
+
+
+def _similarity_params(alpha: np.ndarray, beta: np.ndarray) -> np.ndarray:
+    """``[[a, -b, tx], [b, a, ty]]`` rows for complex ``alpha = a + ib`` and ``beta``."""
+    a, b = alpha.real, alpha.imag
+    P = np.stack([a, -b, beta.real, b, a, beta.imag], axis=-1)
+    return P[np.all(np.isfinite(P), axis=-1)]
+
+
+def _s_fit(src: np.ndarray, dst: np.ndarray) -> np.ndarray | None:
+    """Least-squares similarity (closed form in complex numbers)."""
+    if src.shape[0] < 2:
+        return None
+    z = src[:, 0] + 1j * src[:, 1]
+    w = dst[:, 0] + 1j * dst[:, 1]
+    mz, mw = z.mean(), w.mean()
+    dz = z - mz
+    den = float(np.real(np.vdot(dz, dz)))
+    if not den > 1e-24 * (abs(mz) ** 2 + 1e-300) * z.shape[0]:
+        return None
+    alpha = np.vdot(dz, w - mw) / den
+    p = _similarity_params(np.array([alpha]), np.array([mw - alpha * mz]))
+    return p[0] if p.shape[0] else None
+
+
+# --------------------------------------------------------------------- loop
+@dataclass(frozen=True)
+class _LeanModel:
+    """The pieces of one model that the lean SCGP loop needs (working frame)."""
+
+    name: str
+    min_samples: int
+    minimal: Callable[[np.ndarray, np.ndarray], np.ndarray]
+    score_sq: Callable[[np.ndarray, _Points], np.ndarray]
+    sq: Callable[[np.ndarray, _Points], np.ndarray]
+    fit: Callable[[np.ndarray, np.ndarray], np.ndarray | None]
+    polish: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray | None] | None
+    to_pixels: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray | None]
+    #: One scale for both images (the Sampson error mixes them); otherwise
+    #: each image gets its own and the residual is in destination units.
+    common_scale: bool = False
+
+
+_LEAN_MODELS: dict[str, _LeanModel] = {
+    "homography": _LeanModel(
+        "homography", 4, _h_minimal, _h_score_sq, _h_sq, _h_fit, None, _h_to_pixels
+    ),
+    "fundamental": _LeanModel(
+        "fundamental", 7, _f_minimal, _f_score_sq, _f_sq, _f_fit, _f_polish, _f_to_pixels, True
+    ),
+    "affine": _LeanModel("affine", 3, _a_minimal, _a_score_sq, _a_sq, _a_fit, None, _a_to_pixels),
+    "partial_affine": _LeanModel(
+        "partial_affine", 2, _s_minimal, _a_score_sq, _a_sq, _s_fit, None, _a_to_pixels
+    ),
+}
+
+
+def _dominant_pair(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Dominant singular pair ``(u, v, σ)`` of a ``(M, S)`` affinity with few rows.
+
+    Power iteration on the fourth power of the ``M x M`` Gram matrix
+    ``A Aᵀ`` (deterministic all-ones start): each step costs microseconds
+    and multiplies the error by ``(σ₂ / σ₁)⁸``; ``v = Aᵀu / σ``.
+    """
+    G = (A @ A.T).astype(np.float64)
+    top = float(np.abs(G).max())
+    M = G.shape[0]
+    if not top > 0:
+        return np.full(M, 1.0 / math.sqrt(M)), np.zeros(A.shape[1]), 0.0
+    G *= 1.0 / top
+    G4 = G @ G
+    G4 = G4 @ G4
+    x = np.full(M, 1.0 / math.sqrt(M))
+    for _ in range(50):
+        y = G4 @ x
+        nrm = math.sqrt(float(y @ y))
+        if nrm == 0.0:
+            break
+        y *= 1.0 / nrm
+        diff = y - x
+        x = y
+        if float(diff @ diff) < 1e-12:
+            break
+    sigma = math.sqrt(max(float(x @ G @ x) * top, 0.0))
+    v = (x.astype(A.dtype) @ A).astype(np.float64)
+    if sigma > 0:
+        v *= 1.0 / sigma
+    return x, v, sigma
+
+
+def _spectral_selection(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Points of the joint prefix of ``[u; v]`` with the greatest average consensus.
+
+    The rank-1 form of SCGP's discretization (``discretization="fast"`` of
+    `scgp_robust.spectral.scgp_rectangular`): with ``A ≈ σ u vᵀ`` the
+    consensus of a prefix with row part ``a`` and column part ``b`` is
+    ``2σ (uᵀa)(vᵀb) / (|a| + |b|)``. Both signs of the pair are tried (the
+    prefixes of ``-[u; v]`` are the suffixes of the same order). Returns a
+    boolean mask over the columns.
+    """
+    m = u.shape[0]
+    w = np.concatenate([u, v])
+    total = w.shape[0]
+    order = np.argsort(-w)
+    ws = w[order]
+    is_row = order < m
+    ru = np.where(is_row, ws, 0.0)
+    rv = ws - ru
+    sizes = np.arange(1, total + 1)
+    pos = np.maximum(np.cumsum(ru), 0.0) * np.maximum(np.cumsum(rv), 0.0) / sizes
+    neg = np.maximum(-np.cumsum(ru[::-1]), 0.0) * np.maximum(-np.cumsum(rv[::-1]), 0.0) / sizes
+    k_pos = int(total - 1 - np.argmax(pos[::-1]))
+    k_neg = int(total - 1 - np.argmax(neg[::-1]))
+    if neg[k_neg] > pos[k_pos]:
+        chosen = order[total - 1 - k_neg :]
+    else:
+        chosen = order[: k_pos + 1]
+    mask = np.zeros(v.shape[0], dtype=bool)
+    mask[chosen[chosen >= m] - m] = True
+    return mask
+
+
+def _refit_reselect(
+    lm: _LeanModel, pts: _Points, params: np.ndarray, t2: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Alternate 'inliers by residual' and 'least squares on the inliers' to a fixed point.
+
+    Returns the params, their squared residuals over all points and the mask.
+    """
+    r2 = lm.sq(params, pts)
+    mask = r2 <= t2
+    count = int(np.count_nonzero(mask))
+    for _ in range(_MAX_REFITS):
+        if count < lm.min_samples:
+            break
+        sel = pts.data[mask]
+        new = lm.fit(sel[:, 0:2], sel[:, 2:4])
+        if new is None:
+            break
+        r2_new = lm.sq(new, pts)
+        new_mask = r2_new <= t2
+        new_count = int(np.count_nonzero(new_mask))
+        if new_count < count // 2:
+            break  # the refit ran away from its support: keep the last good model
+        params, r2 = new, r2_new
+        if new_count == count and np.array_equal(new_mask, mask):
+            break
+        mask, count = new_mask, new_count
+    return params, r2, r2 <= t2
+
+
+def _consensus(r2: np.ndarray, t2: float) -> float:
+    """Kernel consensus ``Σ exp(-2 r² / t²)`` (the Gaussian kernel of the affinity)."""
+    return float(np.exp(r2 * (-2.0 / t2)).sum())
+
+
+def _distinct_in_pools(rng: np.random.Generator, pools: np.ndarray, m: int) -> np.ndarray:
+    """Row ``i``: ``m`` distinct indices drawn uniformly from ``0 .. pools[i] - 1``.
+
+    Sequential draws without replacement: the ``k``-th index is drawn from
+    ``pools - k`` values and shifted past the ones already taken (in
+    ascending order), so no row is wasted on a repeat even in the tiny
+    first pools of progressive sampling.
+    """
+    rows = pools.shape[0]
+    u = rng.random((rows, m))
+    idx = np.empty((rows, m), dtype=np.int64)
+    for k in range(m):
+        x = (u[:, k] * (pools - k)).astype(np.int64)
+        if k:
+            taken = np.sort(idx[:, :k], axis=1)
+            for j in range(k):
+                x += x >= taken[:, j]
+        idx[:, k] = x
+    return idx
+
+
+def _hypotheses(
+    lm: _LeanModel,
+    spec: _Points,
+    count: int,
+    rng: np.random.Generator,
+    order: np.ndarray | None,
+    probabilities: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """About ``count`` hypotheses from non-degenerate samples, and all the samples drawn.
+
+    Samples are drawn in batches until ``count`` hypotheses are found or
+    ``_MAX_DRAW_FACTOR * count`` samples are spent (degenerate data end in
+    an empty result, not a hang). Progressive draws follow one schedule of
+    pool sizes across batches, so a redraw does not restart at the top.
+    """
+    m = lm.min_samples
+    n = spec.n
+    # The first batch (half as many again as wanted, see below) follows the
+    # whole progressive schedule; redraws continue from the full pool.
+    total = count + count // 2 + 8
+    pools = progressive_pool_sizes(n, m, total) if order is not None else None
+    found: list[np.ndarray] = []
+    drawn: list[np.ndarray] = []
+    n_found = 0
+    spent = 0
+    while n_found < count and spent < _MAX_DRAW_FACTOR * count:
+        want = count - n_found
+        # Overdraw: some samples are degenerate; the surplus hypotheses are
+        # kept (one batch is cheaper than a second round).
+        rows = want + want // 2 + 8
+        if pools is not None:
+            sizes = pools[np.minimum(np.arange(spent, spent + rows), total - 1)]
+            idx = _distinct_in_pools(rng, sizes, m)
+        else:
+            u = rng.random((rows, m))
+            if probabilities is not None:
+                cdf = np.cumsum(probabilities)
+                idx = np.searchsorted(cdf, u * cdf[-1], side="right")
+                np.minimum(idx, n - 1, out=idx)
+                # Rows that picked a point twice are dropped, not redrawn
+                # (cheaper, and the kept rows stay uniform over distinct sets).
+                srt = np.sort(idx, axis=1)
+                idx = idx[np.all(srt[:, 1:] != srt[:, :-1], axis=1)]
+            else:
+                idx = _distinct_in_pools(rng, np.full(rows, n), m)
+        spent += rows
+        if pools is not None:
+            idx = order[idx]
+        if idx.shape[0] == 0:
+            continue
+        drawn.append(idx)
+        sample = spec.data[idx]
+        new = lm.minimal(sample[:, :, 0:2], sample[:, :, 2:4])
+        if new.shape[0]:
+            found.append(new)
+            n_found += new.shape[0]
+    hyp = np.concatenate(found) if found else np.empty((0, 9))
+    samples = np.concatenate(drawn) if drawn else np.empty((0, m), dtype=np.int64)
+    return hyp, samples
+
+
+def _lean_scgp(
+    lm: _LeanModel,
+    a: np.ndarray,
+    b: np.ndarray,
+    threshold: float,
+    budget: int,
+    scores: np.ndarray | None,
+    rng: np.random.Generator,
+    spatial_prior: bool,
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """SCGP of one model on correspondences ``a -> b``: ``(pixel params or None, bool mask)``.
+
+    Rounds of: draw minimal samples (progressive along the scores first,
+    then guided by the point indicator), score every hypothesis against
+    every point of the spectral set (Gaussian kernel, chance level
+    removed), take the dominant singular pair, select the points of greatest
+    consensus, refit and reselect over all points; the strongest hypothesis
+    competes as a second start. The loop ends once the inlier set is the
+    dominant structure or stable, with at least ``_MIN_CLEAN_SAMPLES`` drawn
+    samples inside it; a hard problem (under half inliers) first gets the
+    neighbourhood prior as a second ranking.
+    """
+    n = a.shape[0]
+    m = lm.min_samples
+    none = (None, np.zeros(n, dtype=bool))
+    # Working frame: each image centred and scaled to unit RMS spread
+    # (Hartley's normalization of the whole set). The minimal solvers and
+    # least-squares fits then need no normalization of their own, and the
+    # float32 products lose nothing. Residuals scale with the destination
+    # scale, and so does the threshold.
+    ca = a.sum(axis=0) * (1.0 / n)
+    cb = b.sum(axis=0) * (1.0 / n)
+    data = np.empty((n, 4))
+    np.subtract(a, ca, out=data[:, 0:2])
+    np.subtract(b, cb, out=data[:, 2:4])
+    sq = data * data
+    ra = math.sqrt(float(sq[:, 0:2].sum()) / n)
+    rb = math.sqrt(float(sq[:, 2:4].sum()) / n)
+    if not (ra > 0 and rb > 0):
+        return none  # every point coincides in one image
+    sa, sb = 1.0 / ra, 1.0 / rb
+    if lm.common_scale:
+        sa = sb = 1.0 / max(ra, rb)
+    data[:, 0:2] *= sa
+    data[:, 2:4] *= sb
+    ta = _similarity(sa, ca)
+    tb = _similarity(sb, cb)
+    threshold = threshold * sb
+    pts = _Points(data)
+    if n > _MAX_SPECTRAL_POINTS:
+        spec_idx = np.sort(rng.choice(n, size=_MAX_SPECTRAL_POINTS, replace=False))
+        spec = _Points(data[spec_idx])
+    else:
+        spec_idx = None
+        spec = pts
+    n_spec = spec.n
+    # A huge threshold (everything is an inlier) must not overflow: t² is
+    # capped, and the float32 kernel gain kept away from -0 (inf * -0 = NaN
+    # for points behind the camera, whose kernel must be 0).
+    t2 = min(float(threshold) * float(threshold), 1e300)
+    gain = _F32(min(-2.0 / t2, -1e-30))
+    schedule = DEFAULT_SCHEDULE[lm.name]
+
+    def quality_order(q: np.ndarray) -> np.ndarray:
+        return np.argsort(-(q if spec_idx is None else q[spec_idx]), kind="stable")
+
+    order = quality_order(scores) if scores is not None else None
+    prior_done = not spatial_prior
+    prior_used = False  # a hard problem: later rounds draw twice as many samples
+    samples: list[np.ndarray] = []
+    A_raw: np.ndarray | None = None
+    H_all: np.ndarray | None = None
+    chance = _F32(0.0)
+    best: tuple[float, np.ndarray, np.ndarray] | None = None
+    prev_mask: np.ndarray | None = None
+    probabilities = None
+    used = 0
+    for stage in range(schedule["max_stages"]):
+        size = schedule["first"] if stage == 0 else schedule["stage"] * (2 if prior_used else 1)
+        size = min(size, budget - used)
+        if size <= 0:
+            break
+        new, drawn_now = _hypotheses(lm, spec, size, rng, order, probabilities)
+        used += size
+        samples.append(drawn_now)
+        if new.shape[0] == 0:
+            continue
+        A_new = lm.score_sq(new, spec)
+        A_new *= gain
+        np.exp(A_new, out=A_new)
+        if A_raw is None or H_all is None:
+            # Only unguided hypotheses show what agreement by chance looks
+            # like (later ones are drawn towards the structure found): the
+            # median over hypotheses of each one's mean affinity.
+            means = np.sort(A_new.sum(axis=1)) * (1.0 / n_spec)
+            chance = _F32(0.5 * (means[(means.shape[0] - 1) // 2] + means[means.shape[0] // 2]))
+            A_raw, H_all = A_new, new
+        else:
+            A_raw = np.concatenate([A_raw, A_new])
+            H_all = np.concatenate([H_all, new])
+        A = A_raw - chance
+        u, v, _ = _dominant_pair(A)
+        if float(u.sum() + v.sum()) < 0:
+            u, v = -u, -v
+        selected = _spectral_selection(u, v)
+        if np.count_nonzero(selected) < m:
+            selected = np.zeros(n_spec, dtype=bool)
+            selected[np.argsort(-v, kind="stable")[:m]] = True
+        chosen = spec.data[selected]
+        seed = lm.fit(chosen[:, 0:2], chosen[:, 2:4])
+        # The hypothesis of greatest consensus competes too, so that an
+        # unlucky spectral pass is never worse than RANSAC with a refit.
+        support = A_raw.sum(axis=1)
+        k_strong = int(np.argmax(support))
+        strongest = H_all[k_strong]
+        for start in (seed, strongest):
+            if start is None:
+                continue
+            if start is strongest and best is not None:
+                # Its consensus over the spectral set is its row sum: when that
+                # set holds every point, no residual pass is needed to see
+                # that it cannot win (and skip its refits).
+                if spec_idx is None:
+                    strong_score = float(support[k_strong])
+                else:
+                    strong_score = _consensus(lm.sq(start, pts), t2)
+                if strong_score <= best[0]:
+                    continue
+            params, r2, mask = _refit_reselect(lm, pts, start, t2)
+            score = _consensus(r2, t2)
+            if best is None or score > best[0]:
+                best = (score, params, mask)
+        assert best is not None
+        mask = best[2]
+        share = np.count_nonzero(mask) / n
+        in_spec = mask if spec_idx is None else mask[spec_idx]
+        drawn = samples[0] if len(samples) == 1 else np.concatenate(samples)
+        clean = int(np.count_nonzero(in_spec[drawn].all(axis=1)))
+        if clean >= _MIN_CLEAN_SAMPLES and (
+            share >= _DOMINANT_SHARE
+            or (clean >= _SUPPORTED_CLEAN_SAMPLES and share >= _SUPPORTED_SHARE)
+            or (prev_mask is not None and np.array_equal(mask, prev_mask))
+        ):
+            break
+        prev_mask = mask
+        if not prior_done and share < _HARD_SHARE:
+            # A hard problem: rank the matches by neighbourhood consistency
+            # too (two KD-trees, so only computed when needed) and draw the
+            # next round progressively along the new ranking.
+            prior_done = prior_used = True
+            q = neighbourhood_consistency(a, b)
+            order = quality_order(q if scores is None else q + scores)
+            probabilities = None
+            continue
+        order = None
+        vp = np.maximum(v, 0.0)
+        total = float(vp.sum())
+        if total > 0:
+            probabilities = vp * ((1 - _GUIDED_UNIFORM_SHARE) / total)
+            probabilities += _GUIDED_UNIFORM_SHARE / n_spec
+        else:
+            probabilities = None
+
+    if best is None:
+        return none
+    _, params, mask = best
+    if np.count_nonzero(mask) < m:
+        return none
+    if lm.polish is not None:
+        sel = pts.data[mask]
+        polished = lm.polish(params, sel[:, 0:2], sel[:, 2:4])
+        if polished is not None and np.all(np.isfinite(polished)):
+            pmask = lm.sq(polished, pts) <= t2
+            if np.count_nonzero(pmask) >= np.count_nonzero(mask):
+                params, mask = polished, pmask
+    out = lm.to_pixels(params, ta, tb)
+    if out is None or not np.all(np.isfinite(out)):
+        return none
+    return out, mask
 
 
 def find_homography(
@@ -269,9 +1146,8 @@ def find_homography(
     ([5.0, -2.0], 30)
     """
     del method, mask  # compatibility only
-    model = Homography(residual="reprojection")
     params, m = _fit(
-        model,
+        "homography",
         srcPoints,
         dstPoints,
         ransacReprojThreshold,
@@ -284,12 +1160,11 @@ def find_homography(
     )
     if params is None:
         return None, m
-    H = _normalize_3x3(params)
-    return (None, np.zeros_like(m)) if H is None else (H, m)
+    return params, m
 
 
 def _estimate_affine(
-    model: GeometricModel,
+    model: str,
     from_: Any,
     to: Any,
     ransacReprojThreshold: float,
@@ -367,7 +1242,7 @@ def estimate_affine_2d(
     """
     del inliers, method
     return _estimate_affine(
-        Affine2D(),
+        "affine",
         from_,
         to,
         ransacReprojThreshold,
@@ -402,7 +1277,7 @@ def estimate_affine_partial_2d(
     """
     del inliers, method
     return _estimate_affine(
-        PartialAffine2D(),
+        "partial_affine",
         from_,
         to,
         ransacReprojThreshold,
@@ -468,7 +1343,7 @@ def find_fundamental_mat(
     if isinstance(maxIters, np.ndarray) or maxIters is None:
         maxIters = 1000  # cv2's overload with ``mask`` in sixth position
     params, m = _fit(
-        FundamentalMatrix(),
+        "fundamental",
         points1,
         points2,
         ransacReprojThreshold,
@@ -481,8 +1356,7 @@ def find_fundamental_mat(
     )
     if params is None:
         return None, m
-    F = _normalize_3x3(params)
-    return (None, np.zeros_like(m)) if F is None else (F, m)
+    return params, m
 
 
 # cv2 spellings.

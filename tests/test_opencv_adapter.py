@@ -366,3 +366,48 @@ def test_works_without_cv2():
         """
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+# ------------------------------------------------------------ lean SCGP loop
+
+
+def test_distinct_sampler_stays_in_its_pools():
+    rng = np.random.default_rng(0)
+    pools = np.array([4, 5, 8, 8, 20, 100] * 50)
+    for m in (2, 4, 7):
+        ok = pools >= m
+        idx = so._distinct_in_pools(rng, pools[ok], m)
+        srt = np.sort(idx, axis=1)
+        assert np.all(srt[:, 1:] != srt[:, :-1])
+        assert idx.min() >= 0 and np.all(idx.max(axis=1) < pools[ok])
+    # a pool of exactly m points gives that whole pool, in some order
+    whole = np.sort(so._distinct_in_pools(rng, np.full(9, 4), 4), axis=1)
+    np.testing.assert_array_equal(whole, [[0, 1, 2, 3]] * 9)
+
+
+def test_dominant_pair_is_the_top_singular_pair():
+    rng = np.random.default_rng(1)
+    A = (rng.random((20, 300)) + np.outer(rng.random(20), rng.random(300))).astype(np.float32)
+    A -= np.float32(0.3)
+    u, v, sigma = so._dominant_pair(A)
+    U, S, Vt = np.linalg.svd(A.astype(np.float64))
+    assert abs(sigma - S[0]) < 1e-4 * S[0]
+    sign = np.sign(u @ U[:, 0])
+    np.testing.assert_allclose(sign * u, U[:, 0], atol=1e-4)
+    np.testing.assert_allclose(sign * v, Vt[0], atol=1e-4)
+
+
+@pytest.mark.parametrize("scored", [False, True])
+def test_hard_problem_without_or_with_scores(scored):
+    """20 % inliers: the loop goes past its first round (prior, guided rounds)."""
+    src, dst, truth = paired(13, n=300, outliers=0.8)
+    scores = np.where(truth, 0.6, 0.4) + np.random.default_rng(13).uniform(-0.3, 0.3, 300)
+    H, mask = so.find_homography(src, dst, cv2.RANSAC, 3.0, scores=scores if scored else None)
+    assert H is not None
+    assert np.mean(mask.ravel().astype(bool) == truth) > 0.98
+
+
+def test_max_iters_caps_the_hypotheses():
+    src, dst, truth = paired(14, n=100, outliers=0.2)
+    H, mask = so.find_homography(src, dst, cv2.RANSAC, 3.0, maxIters=8)
+    assert H is not None and np.mean(mask.ravel().astype(bool) == truth) > 0.95
