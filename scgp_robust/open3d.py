@@ -426,27 +426,61 @@ def _segment_plane_array(
             raise ValueError(f"sample_scores must have one value per point ({n}), "
                              f"got {scores.shape[0]}.")
         scores = (scores if n <= PLANE_PRIOR_POINTS else scores[sub])[keep]
-    elif density_prior:
-        scores = voxel_density(local, DENSITY_CELL * t)
     # The engine sees only its spectral set: its own full-resolution stages
     # (reselection over all points, the indicator of every point) are done
     # once below, or not needed by this contract.
     n_engine = min(local.shape[0], int(opts["max_spectral_points"]))
-    if n_engine < local.shape[0]:
-        pick = np.sort(rng.choice(local.shape[0], size=n_engine, replace=False))
-        local = local[pick]
-        scores = None if scores is None else scores[pick]
-    try:
-        result = fit_model(
-            model, local, residual_threshold=t, random_state=rng, sample_scores=scores, **opts
-        )
-    except NoModelFoundError:
-        return none
-    params = np.asarray(result.params, dtype=np.float64).copy()
-    params[3] -= params[:3] @ center  # back to the caller's coordinates
-
+    pick = (
+        np.sort(rng.choice(local.shape[0], size=n_engine, replace=False))
+        if n_engine < local.shape[0]
+        else np.arange(local.shape[0])
+    )
+    engine_points = local[pick]
     near = _near_mask(points, center)
-    params = _kernel_refit(points, near, params, t)
+
+    def engine_plane(engine_scores: np.ndarray | None) -> np.ndarray | None:
+        """The engine's plane in the caller's coordinates, kernel-refit on all points."""
+        try:
+            result = fit_model(
+                model, engine_points, residual_threshold=t, random_state=rng,
+                sample_scores=engine_scores, **opts,
+            )
+        except NoModelFoundError:
+            return None
+        plane = np.asarray(result.params, dtype=np.float64).copy()
+        plane[3] -= plane[:3] @ center  # back to the caller's coordinates
+        return _kernel_refit(points, near, plane, t)
+
+    if scores is not None:
+        candidates = [engine_plane(scores[pick])]
+    else:
+        # Uniform samples first: on real scans point density follows the
+        # sensor (near surfaces are dense), and drawing from dense voxels
+        # first can bury the dominant plane under hypotheses of a small near
+        # object. Against a diffuse background, though, the density prior
+        # is what makes clean samples common. So when the plane found holds
+        # fewer points than uniform sampling can rely on -- a fraction f
+        # with f³ times the first round's hypotheses (half the budget) below
+        # one clean sample -- the density-ordered pass runs too, and the
+        # plane of greater kernel consensus over all points is kept.
+        candidates = [engine_plane(None)]
+        first = candidates[0]
+        cutoff = (2.0 / max(1, n_hypotheses)) ** (1.0 / 3.0)
+        if density_prior and (
+            first is None or np.count_nonzero(_distances(first, points) < t) < cutoff * n
+        ):
+            density = voxel_density(local, DENSITY_CELL * t)
+            candidates.append(engine_plane(density[pick]))
+    found = [c for c in candidates if c is not None]
+    if not found:
+        return none
+    if len(found) == 1:
+        params = found[0]
+    else:
+        consensus = [
+            float(np.exp(-2.0 * np.square(_distances(c, points) / t)).sum()) for c in found
+        ]
+        params = found[int(np.argmax(consensus))]
     mask = _distances(params, points) < t
     if not maximize or np.count_nonzero(mask) < 3:
         return params, mask

@@ -224,6 +224,22 @@ def test_sample_scores_are_per_point_of_the_whole_cloud():
         so3d.segment_plane(pts, 0.01, seed=0, sample_scores=scores[:-1])
 
 
+def test_segment_plane_finds_the_motorcycle_floor_for_every_seed():
+    # Regression: drawing the first hypotheses from dense voxels (the motorcycle
+    # is near the camera, so denser than the floor) lost the floor for 7 of 20
+    # seeds at 1 cm. The floor's normal is Open3D's with 10^4 iterations.
+    from scgp_robust.datasets import motorcycle_point_cloud
+
+    pts, _ = motorcycle_point_cloud(stride=2)
+    floor = np.array([0.0073, -0.9664, -0.2569])
+    sets = []
+    for seed in range(8):
+        model, inliers = so3d.segment_plane(pts, 0.01, seed=seed)
+        assert angle_deg(model[:3], floor) < 0.5, seed
+        sets.append(set(inliers))
+    assert min(len(a & sets[0]) / len(a | sets[0]) for a in sets) > 0.99
+
+
 @pytest.mark.parametrize("outliers", [0.3, 0.9])
 def test_consensus_search_leaves_symmetric_noise_alone(outliers):
     pts, *_ = plane_cloud(n=4000, outliers=outliers, noise=0.004, seed=7)
