@@ -454,15 +454,9 @@ EXPECTED: dict[str, dict[str, str]] = {
 }
 
 #: Cells that currently fail because of a bug in a module owned by someone
-#: else; the test is a strict xfail naming the bug.
-_HOMOGRAPHY_CAP = (
-    "models/homography.py caps residuals at the absolute LARGE_RESIDUAL = 1e12, so with "
-    "coordinates ~1e12 (threshold 2e12) every outlier's capped residual is below the "
-    "threshold: all points become inliers of a garbage model"
-)
+#: else: (entry point, class) -> the bug. The test is a strict xfail with
+#: that reason, and the README cell carries a "*" (none at present).
 KNOWN_BUGS: dict[tuple[str, str], str] = {
-    ("SCGPEstimator('homography')", "huge_coordinates"): _HOMOGRAPHY_CAP,
-    ("opencv.find_homography", "huge_coordinates"): _HOMOGRAPHY_CAP,
     ("register_correspondences", "threshold_huge"): (
         "pairwise.pairwise_scgp: when every pair is consistent (chance level = 1, signed "
         "affinity all zero) argmax breaks the tie towards a 1-element cluster instead of the "

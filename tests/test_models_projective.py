@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from scgp_robust.models import get_model
-from scgp_robust.models._projective import LARGE_RESIDUAL
+from scgp_robust.models._projective import residual_cap
 from scgp_robust.models.affine import Affine2D, PartialAffine2D
 from scgp_robust.models.fundamental import FundamentalMatrix
 from scgp_robust.models.homography import Homography
@@ -308,9 +308,15 @@ def test_residuals_match_direct_formulas(rng, hdata):
     r = Homography(residual="reprojection").residuals(H.ravel(), np.hstack([src, dst]))
     np.testing.assert_allclose(r, np.linalg.norm(dst - proj, axis=1), rtol=1e-9)
     back = cv2.perspectiveTransform(dst[:, None, :], np.linalg.inv(H))[:, 0]
-    sym = np.sqrt((np.sum((dst - proj) ** 2, 1) + np.sum((src - back) ** 2, 1)) / 2)
+    # The backward error in destination pixels: carried through the Jacobian
+    # of H at src (here by central differences).
+    h = 1e-3
+    J = np.stack([(project(H, src + [h, 0]) - project(H, src - [h, 0])) / (2 * h),
+                  (project(H, src + [0, h]) - project(H, src - [0, h])) / (2 * h)], axis=2)
+    back_dst = np.einsum("nij,nj->ni", J, src - back)
+    sym = np.sqrt((np.sum((dst - proj) ** 2, 1) + np.sum(back_dst**2, 1)) / 2)
     r = Homography().residuals(H.ravel(), np.hstack([src, dst]))
-    np.testing.assert_allclose(r, sym, rtol=1e-9)
+    np.testing.assert_allclose(r, sym, rtol=1e-7)
     r = Affine2D().residuals(A_TRUE.ravel(), np.hstack([src, dst]))
     np.testing.assert_allclose(r, np.linalg.norm(dst - cv2.transform(src[:, None], A_TRUE)[:, 0],
                                                  axis=1), rtol=1e-9)
@@ -357,6 +363,117 @@ def test_similarity_transform_scales_residuals(rng, s):
         r = model.residuals(model.fit(d), d)
         rt = model.residuals(model.fit(td), td)
         np.testing.assert_allclose(rt, s * r, rtol=1e-6)
+
+
+# Scale factors (source, destination): one image only, both alike, opposite.
+_IMAGE_SCALES = [(1.0, 1e12), (1.0, 1e-12), (1e12, 1.0), (1e12, 1e12), (1e-12, 1e-12),
+                 (1e6, 1e-6), (1e-6, 1e6), (3.0, 10**-1.5)]
+
+
+def _assert_covariant(r, rs, cap, cap_s, b, **tol):
+    """``rs == b * r`` wherever ``r`` is not the cap, and ``rs`` is capped where ``r`` is."""
+    capped = r == cap
+    np.testing.assert_array_equal(rs == cap_s, capped)
+    np.testing.assert_allclose(rs[~capped], b * r[~capped], **tol)
+
+
+def _homography_problem(rng, n_in=60, n_out=30):
+    """Correspondences with noise, gap outliers and a few sources behind the horizon."""
+    src = rng.uniform(0, 1000, (n_in + n_out, 2))
+    dst = project(H_TRUE, src)
+    dst[:n_in] += rng.uniform(-0.5, 0.5, (n_in, 2))
+    ang = rng.uniform(0, 2 * np.pi, n_out)
+    dst[n_in:] += rng.uniform(20, 80, (n_out, 1)) * np.c_[np.cos(ang), np.sin(ang)]
+    # H_TRUE's line at infinity: 1e-4 x - 2e-4 y + 1 = 0; push 5 outliers beyond it.
+    src[-5:] = np.c_[rng.uniform(0, 1000, 5), rng.uniform(6000, 9000, 5)]
+    return np.hstack([src, dst]), np.r_[np.ones(n_in, bool), np.zeros(n_out, bool)]
+
+
+@pytest.mark.parametrize(("a", "b"), _IMAGE_SCALES)
+@pytest.mark.parametrize("kind", ["symmetric", "reprojection"])
+@pytest.mark.filterwarnings("error")
+def test_homography_residuals_scale_with_the_destination_only(rng, a, b, kind):
+    """src * a, dst * b, H conjugated: every finite residual times b, caps stay caps."""
+    data, truth = _homography_problem(rng)
+    scaled = np.hstack([data[:, :2] * a, data[:, 2:] * b])
+    Hs = np.diag([b, b, 1.0]) @ H_TRUE @ np.diag([1 / a, 1 / a, 1.0])
+    model = Homography(residual=kind)
+    r = model.residuals(H_TRUE.ravel(), data)
+    rs = model.residuals(Hs.ravel(), scaled)
+    cap, cap_s = residual_cap(data[:, :2], data[:, 2:]), residual_cap(scaled[:, :2], scaled[:, 2:])
+    behind = r == cap
+    assert behind[-5:].all() and not behind[:-5].any()
+    _assert_covariant(r, rs, cap, cap_s, b, rtol=1e-9)
+    # Far above any threshold that means something for the scaled data.
+    assert cap_s >= 1e12 * np.abs(scaled[:, 2:]).max()
+    # The same inliers for the threshold scaled with the destination, from
+    # the fit and from minimal samples of the scaled data.
+    assert np.array_equal(r <= 2.0, truth)
+    assert np.array_equal(rs <= 2.0 * b, truth)
+    fit = model.fit(scaled[truth])
+    assert np.array_equal(model.residuals(fit, scaled) <= 2.0 * b, truth)
+    samples = random_samples(rng, 60, 4, 20)
+    sols = model.solve_minimal(scaled[samples])
+    base = model.solve_minimal(data[samples])
+    assert sols.shape == base.shape
+    # Some of these hypotheses put their line at infinity through the data.
+    _assert_covariant(model.residuals(base, data), model.residuals(sols, scaled), cap, cap_s, b,
+                      rtol=1e-6, atol=1e-9 * b)
+    refined = model.refine(fit, scaled[truth])
+    assert np.array_equal(model.residuals(refined, scaled) <= 2.0 * b, truth)
+
+
+@pytest.mark.parametrize(("a", "b"), _IMAGE_SCALES)
+def test_affine_residuals_scale_with_the_destination_only(rng, a, b):
+    src = rng.uniform(0, 1000, (80, 2))
+    truth = np.arange(80) < 60
+    for model, A in [(Affine2D(), A_TRUE), (PartialAffine2D(), S_TRUE)]:
+        dst = affine_map(A, src) + rng.uniform(-0.5, 0.5, (80, 2))
+        dst[60:] += 50.0
+        As = np.diag([b, b]) @ A @ np.diag([1 / a, 1 / a, 1.0])
+        scaled = np.hstack([src * a, dst * b])
+        r = model.residuals(A.ravel(), np.hstack([src, dst]))
+        np.testing.assert_allclose(model.residuals(As.ravel(), scaled), b * r, rtol=1e-9)
+        fit = model.fit(scaled[truth])
+        assert np.array_equal(model.residuals(fit, scaled) <= 2 * b, truth)
+
+
+@pytest.mark.parametrize("s", [1e-12, 1e12])
+@pytest.mark.filterwarnings("error")
+def test_fundamental_residuals_scale_with_both_images(rng, s):
+    """The Sampson distance is joint in both images: covariant with one common scale."""
+    x1, x2, F = two_view(rng, n=200)
+    x2 = x2 + rng.uniform(-0.5, 0.5, x2.shape)
+    x2[150:] += rng.choice([-1.0, 1.0], (50, 2)) * rng.uniform(20, 60, (50, 2))
+    truth = np.arange(200) < 150
+    data = np.hstack([x1, x2])
+    S = np.diag([1 / s, 1 / s, 1.0])
+    Fs = S @ F @ S
+    m = FundamentalMatrix()
+    r = m.residuals(F.ravel(), data)
+    rs = m.residuals(Fs.ravel(), data * s)
+    np.testing.assert_allclose(rs, s * r, rtol=1e-9)
+    assert np.array_equal(r <= 2.0, truth)
+    fit = m.fit(data[truth] * s)
+    assert np.array_equal(m.residuals(fit, data * s) <= 2.0 * s, truth)
+    # An epipole with x'^T F x != 0: the cap, relative to the data.
+    F0 = np.array([[0.0, 0, 0], [0, 0, 0], [0, 0, 1.0]])
+    cap = residual_cap(data[:, :2] * s, data[:, 2:] * s)
+    assert np.all(m.residuals(F0.ravel(), data * s) == cap)
+    np.testing.assert_allclose(cap, s * residual_cap(data[:, :2], data[:, 2:]), rtol=1e-15)
+
+
+@pytest.mark.filterwarnings("error")
+def test_residual_cap_is_relative_finite_and_squarable():
+    pts = np.array([[3.0, -4.0], [1.0, 2.0]])
+    assert residual_cap(pts, pts * 0.5) == 4e12
+    for s in (1e-300, 1e-12, 1e12, 1e140):
+        np.testing.assert_allclose(residual_cap(pts * s, pts), 1e12 * 4 * max(s, 1.0))
+    # Degenerate and extreme data: positive, finite, and its square is finite.
+    for src, dst in [(np.zeros((3, 2)), np.zeros((3, 2))), (pts * 1e150, pts),
+                     (np.full((2, 2), np.nan), pts), (pts[:0], pts[:0])]:
+        cap = residual_cap(src, dst)
+        assert 0 < cap and np.isfinite(cap * cap + cap * cap)
 
 
 # ---------------------------------------------------------------- degeneracy
@@ -484,14 +601,18 @@ def test_behind_camera_and_infinity_are_finite(rng):
     params = np.stack([H.ravel(), degenerate_H, singular_H, np.full(9, np.nan)])
     behind = src[:, 0] > 500
     ahead = src[:, 0] < 500
+    cap = residual_cap(src, dst)
+    assert cap == 1e12 * np.abs(data).max()
     for mode in ["symmetric", "reprojection"]:
         R = Homography(residual=mode).residuals(params, data)
         assert np.all(np.isfinite(R)) and np.all(R >= 0)
-        assert np.all(R[0, :5] == LARGE_RESIDUAL)
-        assert np.all(R[0, behind] == LARGE_RESIDUAL)
-        assert np.all(R[3] == LARGE_RESIDUAL)
+        assert np.all(R[0, :5] == cap)
+        assert np.all(R[0, behind] == cap)
+        assert np.all(R[3] == cap)
+    # no inverse, no backward transfer
+    assert np.all(Homography().residuals(singular_H, data) == cap)
     R = Homography(residual="reprojection").residuals(H.ravel(), data)
-    assert np.all(R[ahead] < LARGE_RESIDUAL)
+    assert np.all(R[ahead] < cap)
     # symmetric: valid when the point is in front both ways
     ok = np.hstack([src[ahead], project(H, src[ahead]) + 1.0])
     R = Homography().residuals(H.ravel(), ok)
@@ -505,7 +626,7 @@ def test_behind_camera_and_infinity_are_finite(rng):
     Rf = FundamentalMatrix().residuals(np.stack([np.full(9, np.inf), np.eye(3).ravel()]), data)
     assert np.all(np.isfinite(Rf))
     Ra = Affine2D().residuals(np.full(6, np.nan), data)
-    assert np.all(Ra == LARGE_RESIDUAL)
+    assert np.all(Ra == cap)
 
 
 def test_inputs_not_modified(rng, hdata):

@@ -358,14 +358,13 @@ def test_similarity_invariance_single_set(model, seed, size, sim) -> None:
 
 @given(seed=seeds, size=sizes, sim1=similarity, sim2=similarity)
 def test_similarity_invariance_homography(seed, size, sim1, sim2) -> None:
+    """A similarity of each image, with its own scale (1e-3 to 1e3): residuals are in
+    destination units, so the threshold scales with the destination image only."""
     src, dst, truth = _gap_homography(np.random.default_rng(seed), *size)
 
-    # One scale for both images: a different scale of src and dst breaks the
-    # homography model (test_reliability.py::test_homography_fit_does_not_depend_on_dst_scale).
-    scale = 10.0 ** (sim1[1] / 2)
-
     def move(p, sim):
-        angle, _, shift = sim
+        angle, log_s, shift = sim
+        scale = 10.0 ** (log_s / 2)
         return scale * (p @ _rot2(angle).T) + scale * shift, scale
 
     src2, _ = move(src, sim1)

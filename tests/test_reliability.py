@@ -42,6 +42,7 @@ from _reliability_cases import (
 from sklearn.base import clone
 
 from scgp_robust import SCGPEstimator, SCGPRegressor, scgp, scgp_rectangular
+from scgp_robust.models.homography import Homography
 from scgp_robust.registration import register_correspondences
 
 pytestmark = pytest.mark.filterwarnings("error")
@@ -288,17 +289,23 @@ def test_segment_plane_far_point_does_not_warn() -> None:
     assert sorted(inliers) == np.flatnonzero(np.r_[truth, False]).tolist()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="models/homography.py: the fit depends on the scale of the destination image; "
-    "shrinking dst by 0.03 (threshold scaled with it) loses inliers of exact data",
+@pytest.mark.parametrize(
+    ("src_scale", "dst_scale"),
+    [(1.0, 10**-1.5), (1.0, 1e6), (1e-6, 1e6), (1e6, 1e-6), (1e12, 1e-12)],
 )
-def test_homography_fit_does_not_depend_on_dst_scale() -> None:
+def test_homography_fit_does_not_depend_on_dst_scale(src_scale, dst_scale) -> None:
+    """Residuals are in destination units: scaling one image (threshold with dst) changes
+    nothing. The symmetric error's backward term used to stay in source pixels."""
     src, dst, truth = _gap_homography(np.random.default_rng(0), 20, 0)
-    s = 10**-1.5
-    est = SCGPEstimator("homography", residual_threshold=2 * s, n_hypotheses=60,
-                        random_state=0).fit(src, dst * s)
+    est = SCGPEstimator("homography", residual_threshold=2 * dst_scale, n_hypotheses=60,
+                        random_state=0).fit(src * src_scale, dst * dst_scale)
     assert est.inlier_mask_.all()
+    src, dst, truth = _gap_homography(np.random.default_rng(1))
+    for residual in ("symmetric", "reprojection"):
+        est = SCGPEstimator(Homography(residual=residual), residual_threshold=2 * dst_scale,
+                            n_hypotheses=60, random_state=0)
+        est.fit(src * src_scale, dst * dst_scale)
+        np.testing.assert_array_equal(est.inlier_mask_, truth)
 
 
 # --------------------------------------------------------------------------

@@ -6,7 +6,16 @@ hypotheses or samples, and nothing loops over points or samples in Python.
 The helpers cover Hartley normalization, batched null vectors of DLT
 systems, scale-invariant triangle areas for degeneracy tests, and the
 point-transfer arithmetic shared by the residual functions (which must stay
-finite: a point mapped to infinity gets ``LARGE_RESIDUAL``, never inf/NaN).
+finite: a point mapped to infinity gets the ``residual_cap`` of the data,
+never inf/NaN).
+
+Scale
+-----
+Residuals are covariant with the coordinates: scaling the data by ``s``
+(and the parameters with it) scales every residual by ``s``, so a threshold
+scaled by ``s`` selects the same inliers at 1e-12 as at 1e12. No tolerance
+here is absolute, and "no meaningful correspondence" is a multiple of the
+data's magnitude, not a fixed number of pixels.
 """
 
 from __future__ import annotations
@@ -14,7 +23,9 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
-    "LARGE_RESIDUAL",
+    "LARGE_RESIDUAL_RATIO",
+    "MAX_RESIDUAL",
+    "residual_cap",
     "split_pairs",
     "as_param_batch",
     "check_weights",
@@ -29,21 +40,56 @@ __all__ = [
     "affine_residuals",
     "normalize_homographies",
     "squared_transfer",
+    "symmetric_squared_transfer",
     "adjugates",
     "det3",
     "CHUNK_ELEMENTS",
 ]
 
-# A residual standing for "no meaningful correspondence" (point mapped to or
-# beyond the line at infinity). Finite so that kernels, sorts and means never
-# meet inf or NaN; its square (1e24) still fits in float32.
-LARGE_RESIDUAL = 1e12
+#: The residual standing for "no meaningful correspondence" (a point mapped
+#: onto or beyond the line at infinity, a failed hypothesis) is this many
+#: times the largest coordinate magnitude of the data (`residual_cap`). It
+#: must be relative: an absolute value (it once was 1e12) lies *below* a
+#: threshold of data at 1e12, which then accepts every such point.
+LARGE_RESIDUAL_RATIO = 1e12
+
+#: Ceiling of `residual_cap`, so that squares of residuals, and sums of a
+#: few of them (LMedS medians, costs), stay finite in float64. It binds only
+#: beyond coordinates of ~1e141, where the ratio to the data shrinks towards
+#: 1e3 at the estimators' 1e150 coordinate limit.
+MAX_RESIDUAL = 1e153
 
 _SQRT2 = np.sqrt(2.0)
 
 # Elements per (rows, N) temporary when residuals are computed block-wise
 # (256 KB of float64: the dozen temporaries of a block stay in L2 cache).
 CHUNK_ELEMENTS = 1 << 15
+
+
+def residual_cap(src: np.ndarray, dst: np.ndarray) -> float:
+    """The finite residual of "no meaningful correspondence" for ``src``/``dst`` data.
+
+    ``LARGE_RESIDUAL_RATIO`` times the largest finite coordinate magnitude
+    of either image (``MAX_RESIDUAL`` at most), so it scales with the data
+    and stays far above any threshold that means something for them. Both
+    images count: the destination alone can be degenerate (e.g. all at the
+    origin) while mapped sources are not.
+
+    Parameters
+    ----------
+    src, dst : ndarray of shape (N, 2)
+
+    Returns
+    -------
+    float
+        Positive and finite.
+    """
+    mag = 0.0
+    for a in (src, dst):
+        if a.size:
+            mag = max(mag, float(np.max(np.abs(a), initial=0.0, where=np.isfinite(a))))
+    mag = max(mag, np.finfo(np.float64).tiny)
+    return float(min(LARGE_RESIDUAL_RATIO * mag, MAX_RESIDUAL))
 
 
 def split_pairs(data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -263,7 +309,9 @@ def _row_sign(w: np.ndarray) -> np.ndarray:
     return np.where(2 * pos >= w.shape[1], 1.0, -1.0)[:, None]
 
 
-def apply_homographies(H: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def apply_homographies(
+    H: np.ndarray, pts: np.ndarray, return_iw: bool = False
+) -> tuple[np.ndarray, ...]:
     """Map ``(N, 2)`` points through ``(M, 3, 3)`` homographies.
 
     One BLAS product ``(3M, 3) @ (3, N)`` instead of an ``(M, N, 3)``
@@ -275,9 +323,12 @@ def apply_homographies(H: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.n
         Mapped coordinates. NaN for points mapped onto or beyond the line
         at infinity (the homogeneous scale is ~0 or has the minority sign,
         see ``_row_sign``): NaN propagates silently through the arithmetic
-        of the callers, which turn it into ``LARGE_RESIDUAL`` with
+        of the callers, which turn it into `residual_cap` with
         ``np.fmin``. May be +-inf (overflow, warning suppressed) next to
         the line at infinity, never NaN for a valid point.
+    iw : ndarray of shape (M, N)
+        Only with ``return_iw``: ``1 / (h3 . [p, 1])`` for the rows of ``H``
+        as given (not oriented), NaN where ``x`` and ``y`` are.
     """
     M = H.shape[0]
     N = pts.shape[0]
@@ -306,7 +357,11 @@ def apply_homographies(H: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.n
     with np.errstate(over="ignore"):
         x *= iw
         y *= iw
-    return x, y
+    if not return_iw:
+        return x, y
+    if neg.any():
+        iw[neg] *= -1.0  # back to the orientation of H itself
+    return x, y, iw
 
 
 def squared_transfer(H: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
@@ -318,6 +373,67 @@ def squared_transfer(H: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndar
         x *= x
         y *= y
         x += y
+    return x
+
+
+def symmetric_squared_transfer(
+    H: np.ndarray, Hb: np.ndarray, src: np.ndarray, dst: np.ndarray
+) -> np.ndarray:
+    """Squared symmetric transfer error in destination units, shape (M, N).
+
+    ``(||dst - H src||^2 + ||J (src - H^-1 dst)||^2) / 2``, where ``J`` is
+    the Jacobian of ``p -> H p`` at ``src``,
+    ``J = (A - H(src) h3^T) / (h3 . [src, 1])`` with ``A = H[:2, :2]``.
+    The backward error is measured in the source image and carried into
+    the destination image by ``J``, so both terms are in one unit and the
+    sum scales with the destination image only. Without ``J`` the backward
+    term stays in source pixels: shrinking the destination by 0.03 (the
+    threshold with it) leaves that term unchanged while the threshold
+    shrinks, and exact inliers are lost.
+
+    To first order ``J (src - H^-1 dst)`` equals ``-(dst - H src)``, so for
+    inliers this is about the forward error; the two terms differ for
+    outliers, and the backward one catches points whose destination maps
+    behind the source camera.
+
+    Parameters
+    ----------
+    H, Hb : ndarray of shape (M, 3, 3)
+        Homographies and their inverses (up to scale, e.g. adjugates).
+    src, dst : ndarray of shape (N, 2)
+
+    Returns
+    -------
+    ndarray of shape (M, N)
+        NaN (points behind or at infinity either way, singular ``H``) or
+        inf (overflow) where the caller must cap.
+    """
+    x, y, iw = apply_homographies(H, src, return_iw=True)
+    bx, by = apply_homographies(Hb, dst)
+    # Singular H has no inverse: no backward transfer.
+    singular = det3(H) == 0
+    if singular.any():
+        iw[singular] = np.nan
+    with np.errstate(over="ignore", invalid="ignore"):
+        # e_b = src - H^-1 dst, in source units (in place of bx, by).
+        np.subtract(src[:, 0], bx, out=bx)
+        np.subtract(src[:, 1], by, out=by)
+        h = H[:, :, :, None]  # (M, 3, 3, 1): entries broadcast over points
+        t = h[:, 2, 0] * bx + h[:, 2, 1] * by  # h3 . e_b
+        jx = h[:, 0, 0] * bx + h[:, 0, 1] * by - x * t
+        jy = h[:, 1, 0] * bx + h[:, 1, 1] * by - y * t
+        jx *= iw
+        jy *= iw
+        jx *= jx
+        jy *= jy
+        jx += jy
+        x -= dst[:, 0]
+        y -= dst[:, 1]
+        x *= x
+        y *= y
+        x += y
+        x += jx
+    x *= 0.5
     return x
 
 
@@ -347,7 +463,11 @@ def det3(a: np.ndarray) -> np.ndarray:
 
 
 def affine_residuals(A: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """Forward error ``||dst - A [src; 1]||`` of ``(M, 2, 3)`` maps, shape (M, N)."""
+    """Forward error ``||dst - A [src; 1]||`` of ``(M, 2, 3)`` maps, shape (M, N).
+
+    Capped at `residual_cap` of the data (also where a map's entries are
+    not finite), so it is covariant with the coordinates and never inf/NaN.
+    """
     M = A.shape[0]
     N = src.shape[0]
     ph = np.empty((3, N))
@@ -357,14 +477,14 @@ def affine_residuals(A: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndar
     q = (A.reshape(2 * M, 3) @ ph).reshape(M, 2, N)
     x = q[:, 0]
     y = q[:, 1]
-    x -= dst[:, 0]
-    y -= dst[:, 1]
-    x *= x
-    y *= y
-    x += y
+    with np.errstate(over="ignore", invalid="ignore"):
+        x -= dst[:, 0]
+        y -= dst[:, 1]
+        x *= x
+        y *= y
+        x += y
     np.sqrt(x, out=x)
     # Non-finite hypotheses (failed solves the caller forgot to drop) must
-    # not leak NaN into affinities.
-    np.nan_to_num(x, copy=False, nan=LARGE_RESIDUAL, posinf=LARGE_RESIDUAL)
-    np.minimum(x, LARGE_RESIDUAL, out=x)
+    # not leak NaN into affinities; fmin also turns NaN into the cap.
+    np.fmin(x, residual_cap(src, dst), out=x)
     return x

@@ -46,6 +46,12 @@ class FundamentalMatrix(GeometricModel):
     correspondence must move to satisfy the epipolar constraint. It is the
     square root of the Sampson squared error, so a threshold is in pixels
     like the one of ``cv2.findFundamentalMat``.
+
+    It is covariant with a common scale of the two images (scaling both by
+    ``s`` scales every residual by ``s``; a capped residual is
+    ``_projective.residual_cap``, relative to the data too). Being a joint
+    displacement in both images, it is not covariant with a scale of one
+    image alone: give both images the same units.
     """
 
     name = "fundamental"
@@ -213,7 +219,8 @@ class FundamentalMatrix(GeometricModel):
 
         ``|x'^T F x| / sqrt(l1^2 + l2^2 + l1'^2 + l2'^2)`` with ``l = F x``
         and ``l' = F^T x'``. A zero denominator (the point is an epipole of
-        ``F``) gives 0 when ``x'^T F x = 0`` and ``LARGE_RESIDUAL`` otherwise.
+        ``F``) gives 0 when ``x'^T F x = 0`` and ``_projective.residual_cap``
+        of the data otherwise, as do non-finite ``F`` and overflow.
 
         Parameters
         ----------
@@ -240,21 +247,24 @@ class FundamentalMatrix(GeometricModel):
         xd[:2] = dst.T
         xd[2] = 1.0
         out = np.empty((F.shape[0], N))
+        cap = pj.residual_cap(src, dst)
         step = max(1, pj.CHUNK_ELEMENTS // max(1, N))
         for i in range(0, F.shape[0], step):
             Fc = F[i : i + step]
             k = Fc.shape[0]
             l = (Fc.reshape(3 * k, 3) @ xs).reshape(k, 3, N)  # epipolar lines in dst
             lt = (np.swapaxes(Fc, 1, 2).reshape(3 * k, 3) @ xd).reshape(k, 3, N)
-            e = l[:, 0] * dst[:, 0] + l[:, 1] * dst[:, 1] + l[:, 2]
-            den = l[:, 0] ** 2 + l[:, 1] ** 2 + lt[:, 0] ** 2 + lt[:, 1] ** 2
-            pos = den > 0
-            r = np.abs(e)
-            np.divide(r, np.sqrt(den), out=r, where=pos)
-            r[~pos & (e != 0)] = pj.LARGE_RESIDUAL
-            np.minimum(r, pj.LARGE_RESIDUAL, out=r)
+            # Overflow (coordinates beyond ~1e150) gives inf/NaN, capped below.
+            with np.errstate(over="ignore", invalid="ignore"):
+                e = l[:, 0] * dst[:, 0] + l[:, 1] * dst[:, 1] + l[:, 2]
+                den = l[:, 0] ** 2 + l[:, 1] ** 2 + lt[:, 0] ** 2 + lt[:, 1] ** 2
+                pos = den > 0
+                r = np.abs(e)
+                np.divide(r, np.sqrt(den), out=r, where=pos)
+            r[~pos & (e != 0)] = cap
+            np.fmin(r, cap, out=r)
             out[i : i + step] = r
-        out[~finite] = pj.LARGE_RESIDUAL
+        out[~finite] = cap
         return out[0] if single else out
 
     def refine(self, params: np.ndarray, data: np.ndarray) -> np.ndarray:

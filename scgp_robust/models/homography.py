@@ -26,11 +26,16 @@ class Homography(GeometricModel):
     ----------
     residual : {"symmetric", "reprojection"}
         ``"symmetric"`` (default): symmetric transfer error
-        ``sqrt((||dst - H src||^2 + ||src - H^-1 dst||^2) / 2)``, in pixels;
-        it equals the one-sided error when both images have the same scale
-        and is fair to both images otherwise. ``"reprojection"``: cv2's
-        forward error ``||dst - H src||`` (what ``cv2.findHomography``
-        thresholds with ``ransacReprojThreshold``).
+        ``sqrt((||dst - H src||^2 + ||J (src - H^-1 dst)||^2) / 2)`` in
+        destination pixels, where ``J`` is the Jacobian of ``H`` at ``src``:
+        the backward error is measured in the source image and carried into
+        destination pixels by ``H``'s local linear map, so both terms (and
+        the threshold) are in one unit whatever the relative scale of the
+        two images. For inliers it is about the forward error (the two
+        terms agree to first order); it differs for outliers and also
+        rejects destinations that map behind the source camera.
+        ``"reprojection"``: cv2's forward error ``||dst - H src||`` (what
+        ``cv2.findHomography`` thresholds with ``ransacReprojThreshold``).
     degeneracy_tol : float
         Smallest accepted triangle area among any three of the four sample
         points, measured after Hartley normalization of each image (mean
@@ -46,10 +51,18 @@ class Homography(GeometricModel):
 
     Notes
     -----
-    Points mapped onto or beyond the line at infinity get the residual
-    ``LARGE_RESIDUAL`` (1e12), never inf or NaN. Since ``H`` is only defined
-    up to a sign, "beyond" means on the other side of the hypothesis's line
-    at infinity than the majority of the points in ``data``.
+    Residuals scale with the destination image and nothing else: scaling
+    ``src`` by ``a`` and ``dst`` by ``b`` (``H`` conjugated accordingly)
+    multiplies every residual by ``b``, so a threshold scaled by ``b``
+    selects the same inliers; every tolerance of the solvers is relative
+    (Hartley normalization of each image).
+
+    Points mapped onto or beyond the line at infinity get the finite
+    residual ``_projective.residual_cap(src, dst)`` (1e12 times the largest
+    coordinate magnitude of ``data``), never inf or NaN. Since ``H`` is only
+    defined up to a sign, "beyond" means on the other side of the
+    hypothesis's line at infinity than the majority of the points in
+    ``data``.
     """
 
     name = "homography"
@@ -195,12 +208,15 @@ class Homography(GeometricModel):
 
     # -------------------------------------------------------------- residuals
     def residuals(self, params: np.ndarray, data: np.ndarray) -> np.ndarray:
-        """Transfer error of every correspondence under every homography, in pixels.
+        """Transfer error of every correspondence under every homography, destination pixels.
 
-        ``"symmetric"``: ``sqrt((||dst - H src||^2 + ||src - H^-1 dst||^2) / 2)``;
-        ``"reprojection"``: ``||dst - H src||``. Points mapped onto or beyond
-        the line at infinity (in either direction for the symmetric error)
-        get ``LARGE_RESIDUAL``.
+        ``"symmetric"``: ``sqrt((||dst - H src||^2 + ||J (src - H^-1 dst)||^2) / 2)``
+        with ``J`` the Jacobian of ``H`` at ``src`` (see
+        `_projective.symmetric_squared_transfer`); ``"reprojection"``:
+        ``||dst - H src||``. Points mapped
+        onto or beyond the line at infinity (in either direction for the
+        symmetric error), singular ``H`` for the symmetric error, and
+        non-finite ``H`` get ``_projective.residual_cap(src, dst)``.
 
         Parameters
         ----------
@@ -221,6 +237,7 @@ class Homography(GeometricModel):
         if not finite.all():
             H = np.where(finite[:, None, None], H, np.eye(3))
         out = np.empty((H.shape[0], data.shape[0]))
+        cap = pj.residual_cap(src, dst)
         symmetric = self.residual == "symmetric"
         Hb = pj.adjugates(H) if symmetric else None
         # Blocks of hypotheses sized so the temporaries stay in cache: the
@@ -228,25 +245,27 @@ class Homography(GeometricModel):
         step = max(1, pj.CHUNK_ELEMENTS // max(1, data.shape[0]))
         for i in range(0, H.shape[0], step):
             sl = slice(i, i + step)
-            err = pj.squared_transfer(H[sl], src, dst)
             if symmetric:
-                err += pj.squared_transfer(Hb[sl], dst, src)
-                err *= 0.5
+                err = pj.symmetric_squared_transfer(H[sl], Hb[sl], src, dst)
+            else:
+                err = pj.squared_transfer(H[sl], src, dst)
             np.sqrt(err, out=err)
-            # fmin, not minimum: NaN (behind / at infinity) becomes LARGE too.
-            np.fmin(err, pj.LARGE_RESIDUAL, out=err)
+            # fmin, not minimum: NaN (behind / at infinity) becomes the cap too.
+            np.fmin(err, cap, out=err)
             out[sl] = err
-        out[~finite] = pj.LARGE_RESIDUAL
-        err = out
-        return err[0] if single else err
+        out[~finite] = cap
+        return out[0] if single else out
 
     def refine(self, params: np.ndarray, data: np.ndarray) -> np.ndarray:
         """Levenberg-Marquardt polish of ``H`` on its inliers.
 
         Minimizes the sum of squared residuals of the configured kind
-        (``scipy.optimize.least_squares(method="lm")``), in Hartley-normalized
-        parametrization with the largest entry held fixed (8 free
-        parameters). The result is kept only if it lowers the cost.
+        (``scipy.optimize.least_squares(method="lm")`` for the symmetric
+        error, a closed-form-Jacobian LM for the forward one), in
+        Hartley-normalized parametrization with the largest entry held fixed
+        (8 free parameters) and residuals in normalized destination units,
+        so nothing depends on the units of either image. The result is kept
+        only if it lowers the cost.
 
         Parameters
         ----------
@@ -285,18 +304,26 @@ class Homography(GeometricModel):
             f[k] = fixed
             return Tdi @ f.reshape(3, 3) @ Ts
 
+        # The symmetric residuals, in units of the normalized destination
+        # (pixels times its Hartley scale): O(1) values whatever the units,
+        # so the cap for points pushed to infinity is a plain ratio.
+        unit = Td[0, 0]
+        big = pj.LARGE_RESIDUAL_RATIO
+
         def fun(x: np.ndarray) -> np.ndarray:
             H = to_H(x)
             q = src @ H[:, :2].T + H[:, 2]
             with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-                r = (q[:, :2] / q[:, 2:3] - dst).ravel()
-                if symmetric:
-                    Hi = pj.adjugates(H)
-                    qb = dst @ Hi[:, :2].T + Hi[:, 2]
-                    rb = (qb[:, :2] / qb[:, 2:3] - src).ravel()
-                    r = np.concatenate([r, rb]) * np.sqrt(0.5)
-            return np.nan_to_num(r, nan=pj.LARGE_RESIDUAL, posinf=pj.LARGE_RESIDUAL,
-                                 neginf=-pj.LARGE_RESIDUAL)
+                fx = q[:, :2] / q[:, 2:3]
+                r = fx - dst
+                Hi = pj.adjugates(H)
+                qb = dst @ Hi[:, :2].T + Hi[:, 2]
+                eb = src - qb[:, :2] / qb[:, 2:3]
+                # Backward error carried into destination units by the
+                # Jacobian (A - H(src) h3^T) / w at src, as in `residuals`.
+                rb = (eb @ H[:2, :2].T - fx * (eb @ H[2, :2])[:, None]) / q[:, 2:3]
+                r = np.concatenate([r.ravel(), rb.ravel()]) * (np.sqrt(0.5) * unit)
+            return np.nan_to_num(r, nan=big, posinf=big, neginf=-big)
 
         x0 = flat[free]
         if not symmetric:
