@@ -573,6 +573,18 @@ def _power(
     return x, lam, max_iter, False
 
 
+def _last_argmax(values: np.ndarray) -> int:
+    """Index of the maximum of ``values``; among equal maxima the last one.
+
+    Prefix scores tie when adding correspondences changes nothing, above
+    all when every pair is consistent: the kernel is then 1 everywhere,
+    the chance level 1, and the signed affinity identically 0. Every prefix
+    scores 0 and the right answer is the whole set (all correspondences
+    agree), not the first one. This is `spectral._best_prefix`'s rule too.
+    """
+    return int(values.size - 1 - np.argmax(values[::-1]))
+
+
 def pairwise_scgp(
     affinity: PairwiseAffinity,
     *,
@@ -600,7 +612,10 @@ def pairwise_scgp(
         entries, ``L = min(K, max(256, 4 k))`` with ``k`` the "fast" set
         size (larger sets are never better in practice, and reselection by
         residual follows anyway). ``"fast"``: the rank-one approximation
-        ``(Σ u_S)² / |S|`` (paper, Section IV-B), O(K log K).
+        ``(Σ u_S)² / |S|`` (paper, Section IV-B), O(K log K). Either way,
+        among equally good prefixes the largest wins, so correspondences
+        that are all mutually consistent (signed affinity identically 0)
+        form one cluster.
     max_iter : int, default 10
     tol : float, default 1e-4
         Stop when the unit iterate moves less than this.
@@ -632,11 +647,11 @@ def pairwise_scgp(
         order = np.argsort(-u, kind="stable")
         cs = np.cumsum(u[order])
         fast = cs * cs / np.arange(1, n + 1)
-        k = int(np.argmax(fast)) + 1
+        k = _last_argmax(fast) + 1
         if discretization == "optimal":
             L = min(n, max(256, 4 * k))
             scores = affinity.prefix_scores(order[:L])
-            k = int(np.argmax(scores)) + 1
+            k = _last_argmax(scores) + 1
             return float(scores[k - 1]), order[:k]
         return float(affinity.prefix_scores(order[:k])[-1]), order[:k]
 

@@ -456,10 +456,4 @@ EXPECTED: dict[str, dict[str, str]] = {
 #: Cells that currently fail because of a bug in a module owned by someone
 #: else: (entry point, class) -> the bug. The test is a strict xfail with
 #: that reason, and the README cell carries a "*" (none at present).
-KNOWN_BUGS: dict[tuple[str, str], str] = {
-    ("register_correspondences", "threshold_huge"): (
-        "pairwise.pairwise_scgp: when every pair is consistent (chance level = 1, signed "
-        "affinity all zero) argmax breaks the tie towards a 1-element cluster instead of the "
-        "largest set, so exact all-inlier data raise NoModelFoundError"
-    ),
-}
+KNOWN_BUGS: dict[tuple[str, str], str] = {}

@@ -308,6 +308,29 @@ def test_homography_fit_does_not_depend_on_dst_scale(src_scale, dst_scale) -> No
         np.testing.assert_array_equal(est.inlier_mask_, truth)
 
 
+@pytest.mark.parametrize("storage", ["dense", "sparse", "implicit"])
+@pytest.mark.parametrize("discretization", ["optimal", "fast"])
+def test_all_consistent_correspondences_are_one_cluster(storage, discretization) -> None:
+    """Every pair consistent: kernel 1, chance level 1, signed affinity identically 0.
+
+    All prefixes of the indicator tie at 0; the tie goes to the largest set
+    (not to a 1-element cluster, which made exact data raise NoModelFoundError).
+    """
+    from scgp_robust.pairwise import pairwise_scgp, rigid_length_affinity
+
+    P, Q, _ = _gap_rigid(np.random.default_rng(3), 40, 0)
+    aff = rigid_length_affinity(P, Q, 1e300, storage=storage)
+    assert aff.offset == 1.0
+    res = pairwise_scgp(aff, discretization=discretization)
+    assert res.mask.all() and res.score == 0.0
+    # Nothing consistent (kernel 0, offset 0): the same tie, and the refit by
+    # residual finds no rigid motion, as before.
+    rng = np.random.default_rng(4)
+    P, Q = rng.uniform(-1, 1, (30, 3)), rng.uniform(-1, 1, (30, 3))
+    with pytest.raises(ValueError, match="no rigid motion"):
+        register_correspondences(P, Q, max_correspondence_distance=1e-9, random_state=0)
+
+
 # --------------------------------------------------------------------------
 # no mutation
 
