@@ -73,15 +73,16 @@ PLANE_PRIOR_POINTS = 20_000
 PLANE_HYPOTHESES = 100
 #: Points the plane engine (and its spectral step) works on.
 PLANE_SPECTRAL_POINTS = 1000
-#: Bound on full-resolution reweighted least-squares steps.
-PLANE_REFIT_ITER = 20
-#: Points within this many thresholds take part in the kernel refit (the
-#: Gaussian weight there is exp(-2 * 3**2) ~ 1.5e-8: nothing is lost).
-_KERNEL_REACH = 3.0
-#: The kernel refit has converged when the plane moves by less than this many
+#: Bound on full-resolution EM (reweighted least-squares) steps.
+PLANE_REFIT_ITER = 30
+#: Points within this many thresholds of the plane enter the EM refit.
+_REFIT_REACH = 3.0
+#: The EM refit has converged when the plane moves by less than this many
 #: thresholds over its band (the error left is of that order, a hundredth of
 #: the statistical error of a normal from thousands of points).
-_KERNEL_TOL = 1e-3
+_REFIT_TOL = 1e-3
+#: Smallest inlier noise the EM refit estimates, in thresholds (exact data).
+_SIGMA_FLOOR = 1e-3
 #: A weighted point set spans a plane when its second principal variance
 #: exceeds this fraction of the first.
 _PLANE_SPAN_TOL = 1e-20
@@ -92,8 +93,8 @@ _FAR_COORDINATE = 1e75
 #: The consensus search looks at points within this many thresholds.
 _CONSENSUS_BAND = 3.0
 #: A plane must hold this many sqrt(count) more points within the threshold
-#: than the kernel refit's to replace it (the search's gain on symmetric noise
-#: stays below 0.7; on the Motorcycle floor it is 11.6 at 1 cm, 2.4 at 2 cm).
+#: than the EM refit's to replace it (the search's gain on symmetric noise
+#: stays below 0.8; on the Motorcycle floor it is 9.0 at 1 cm, 2.6 at 2 cm).
 _CONSENSUS_GAIN = 3.0
 #: Bound on the steps of the consensus (compass) search.
 _CONSENSUS_MAX_STEPS = 200
@@ -241,25 +242,28 @@ def _weighted_plane(XT: np.ndarray, w: np.ndarray) -> np.ndarray | None:
     return np.r_[normal, -(normal @ centroid)] + 0.0
 
 
-def _kernel_refit(
+def _mixture_refit(
     points: np.ndarray,
     near: np.ndarray | None,
     params: np.ndarray,
     threshold: float,
 ) -> np.ndarray:
-    """Plane of greatest kernel consensus near ``params``, over all (near) points.
+    """Maximum-likelihood plane near ``params`` under inliers-plus-background, over all points.
 
-    Iteratively reweighted least squares with the engine's Gaussian kernel
-    (``σ = threshold / 2``): each step is the weighted least-squares plane
-    with weights ``exp(-2 r² / t²)`` under the previous plane, so it climbs
-    the engine's own score, ``Σ exp(-2 r² / t²)``, at full resolution. The
-    weights fade out before the threshold instead of cutting there, which
-    keeps the uniform background inside the slab from tilting the plane:
-    on 10k-point clouds with 30-90 % outliers this gives a third less
-    normal error than least squares on the hard inliers.
+    The points within `_REFIT_REACH` thresholds of the plane are modelled as
+    MLESAC does (Torr & Zisserman 2000): a fraction ``π`` of inliers with
+    Gaussian distances ``N(0, σ²)`` and a background uniform across the
+    slab. EM alternates the posterior inlier probability of every point
+    with the weighted least-squares plane, ``σ`` and ``π``. The weights fade
+    out by the data's own noise and background level instead of cutting at
+    the threshold, so the background inside the slab does not tilt the
+    plane: on 10k-point clouds with 30-90 % outliers (20 seeds) the normal
+    error is 0.031 / 0.050 / 0.117° against 0.049 / 0.075 / 0.30° for least
+    squares on the hard inliers (Open3D + refit).
     """
+    width = 2.0 * _REFIT_REACH * threshold  # of the slab: the background's density is 1/width
     for _ in range(2):  # a second band, in case the plane moved out of the first
-        band = _distances(params, points) < _KERNEL_REACH * threshold
+        band = _distances(params, points) < _REFIT_REACH * threshold
         if near is not None:
             band &= near
         XT = np.ascontiguousarray(points[band].T)
@@ -270,26 +274,38 @@ def _kernel_refit(
         # offset at its centre plus tilt times its RMS radius.
         radius = float(np.sqrt(np.sum(XT.var(axis=1))))
         start = params
-        w = np.empty(XT.shape[1])
+        sigma, inlier_share = threshold / 2.0, 0.5  # the engine's kernel width; no prior share
+        r = np.empty(XT.shape[1])
+        g = np.empty(XT.shape[1])
         for _ in range(PLANE_REFIT_ITER):
-            np.dot(params[:3], XT, out=w)  # in place: large bands pay per allocation
-            w += params[3]
-            w *= np.sqrt(2.0) / threshold
-            np.square(w, out=w)
-            np.negative(w, out=w)
-            np.exp(w, out=w)
-            refit = _weighted_plane(XT, w)
+            np.dot(params[:3], XT, out=r)  # in place: large bands pay per allocation
+            r += params[3]
+            np.multiply(r, 1.0 / sigma, out=g)
+            np.square(g, out=g)
+            g *= -0.5
+            np.exp(g, out=g)
+            g *= inlier_share / (np.sqrt(2.0 * np.pi) * sigma)
+            g /= g + (1.0 - inlier_share) / width  # posterior inlier probability
+            refit = _weighted_plane(XT, g)
             if refit is None:
                 break
             dn = float(np.linalg.norm(refit[:3] - params[:3]))
             move = abs((refit[:3] - params[:3]) @ center + refit[3] - params[3]) + radius * dn
             params = refit
-            if move < _KERNEL_TOL * threshold:
+            total = float(g.sum())
+            np.dot(params[:3], XT, out=r)
+            r += params[3]
+            np.square(r, out=r)
+            # σ and π stay where the model stays defined: a floor on σ for
+            # exact data, π strictly inside (0, 1).
+            sigma = max(float(np.sqrt((g @ r) / total)), _SIGMA_FLOOR * threshold)
+            inlier_share = min(max(total / XT.shape[1], 1e-6), 1.0 - 1e-6)
+            if move < _REFIT_TOL * threshold:
                 break
         dn = float(np.linalg.norm(params[:3] - start[:3]))
         move = abs((params[:3] - start[:3]) @ center + params[3] - start[3]) + radius * dn
         if move < 0.5 * threshold:
-            break  # the band (3 thresholds) still covers the kernel's reach (about 2.6)
+            break  # the band still covers every point that matters to the fit
     return params
 
 
@@ -381,7 +397,7 @@ def _segment_plane_array(
 
     Stages (see `segment_plane`'s Notes): density prior on a seeded, median-
     centred subsample of at most `PLANE_PRIOR_POINTS`; the SCGP engine on
-    `PLANE_SPECTRAL_POINTS` of them; the kernel refit over all points; the
+    `PLANE_SPECTRAL_POINTS` of them; the EM refit over all points; the
     consensus search; classification of all points.
     """
     from .engine import fit_model
@@ -439,7 +455,7 @@ def _segment_plane_array(
     near = _near_mask(points, center)
 
     def engine_plane(engine_scores: np.ndarray | None) -> np.ndarray | None:
-        """The engine's plane in the caller's coordinates, kernel-refit on all points."""
+        """The engine's plane in the caller's coordinates, EM-refit on all points."""
         try:
             result = fit_model(
                 model, engine_points, residual_threshold=t, random_state=rng,
@@ -449,7 +465,7 @@ def _segment_plane_array(
             return None
         plane = np.asarray(result.params, dtype=np.float64).copy()
         plane[3] -= plane[:3] @ center  # back to the caller's coordinates
-        return _kernel_refit(points, near, plane, t)
+        return _mixture_refit(points, near, plane, t)
 
     if scores is not None:
         candidates = [engine_plane(scores[pick])]
@@ -484,10 +500,10 @@ def _segment_plane_array(
     mask = _distances(params, points) < t
     if not maximize or np.count_nonzero(mask) < 3:
         return params, mask
-    # The kernel refit is the efficient estimate when the inliers' noise is
+    # The EM refit is the efficient estimate when the inliers' noise is
     # symmetric; then no nearby plane holds significantly more points within
     # the threshold (on the synthetic clouds of benchmarks/planes.py the
-    # search below gains at most 0.7 sqrt(count)). When one does, as on the
+    # search below gains at most 0.8 sqrt(count)). When one does, as on the
     # floor of the Motorcycle cloud at a 1 cm threshold (stereo depth is
     # quantized, and the noise is not symmetric), follow the consensus, as
     # Open3D's count-maximizing RANSAC does. "Significantly" is
@@ -558,19 +574,22 @@ def segment_plane(
 
     Notes
     -----
-    1. A seeded subsample of at most 20 000 points, centred on its median,
-       gives the density prior; SCGP (`fit_model`, 100 hypotheses, fewer
-       when its two candidates agree after the first pass) runs on 1000 of
-       them.
-    2. At full resolution, the plane is refit by iteratively reweighted
-       least squares with the engine's Gaussian kernel (weights
-       ``exp(-2 r² / t²)``): the plane of greatest kernel consensus, which
-       fades out the background inside the slab instead of fitting it.
+    1. SCGP (`fit_model`, 100 hypotheses, fewer when its two candidates
+       agree after the first pass) runs on 1000 points of a seeded,
+       median-centred subsample of at most 20 000, with uniform samples.
+       If the plane it finds holds so few points that uniform samples are
+       rarely clean (a fraction f with 50 f³ < 1), a second pass draws its
+       first hypotheses from dense voxels (the density prior), and the
+       plane of greater kernel consensus over all points is kept.
+    2. At full resolution, the plane is refit by EM under MLESAC's model
+       (Gaussian inliers plus a uniform background, within 3 thresholds):
+       the weights fade out by the data's own noise and background level,
+       so the background inside the slab does not tilt the plane.
     3. A compass search over tilt and offset looks for a nearby plane with
        more points strictly within the threshold (the count Open3D's
-       RANSAC maximizes). It replaces the kernel plane only if it holds
+       RANSAC maximizes). It replaces the refit plane only if it holds
        more than ``3 sqrt(count)`` more points: with symmetric noise the
-       kernel plane is the more accurate one and nothing that large is
+       refit plane is the more accurate one and nothing that large is
        found; on real scans at a threshold near the noise (stereo depth is
        quantized) the inlier set of greatest consensus can differ.
     4. Every point is classified by the returned plane.

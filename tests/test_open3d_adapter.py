@@ -198,16 +198,16 @@ def two_layer_cloud(seed=0, n=6000):
 
 def test_segment_plane_follows_the_consensus_when_it_is_significant():
     pts, n_in = two_layer_cloud()
-    kernel_plane, kernel_inliers = so3d.segment_plane(pts, 0.01, seed=0, maximize_consensus=False)
+    refit_plane, refit_inliers = so3d.segment_plane(pts, 0.01, seed=0, maximize_consensus=False)
     model, inliers = so3d.segment_plane(pts, 0.01, seed=0)
     o3d.utility.random.seed(0)
     ref, ref_inliers = cloud(pts).segment_plane(0.01, 3, 1000)
-    # The kernel plane holds the dominant layer; the plane of greatest count
+    # The EM refit holds the dominant layer; the plane of greatest count
     # (Open3D's objective) lies between the layers and holds both, and is
     # found more completely than by Open3D's 1000 iterations.
-    assert len(kernel_inliers) < 0.7 * n_in
+    assert len(refit_inliers) < 0.7 * n_in
     assert len(inliers) > 0.85 * n_in and len(inliers) > len(ref_inliers)
-    assert len(set(inliers) & set(kernel_inliers)) > 0.9 * len(kernel_inliers)
+    assert len(set(inliers) & set(refit_inliers)) > 0.9 * len(refit_inliers)
     assert angle_deg(model[:3], [0, 0, 1]) < 0.5 and 0.205 < abs(model[3]) < 0.21
     dist = np.abs(pts @ model[:3] + model[3])
     assert np.array_equal(np.flatnonzero(dist < 0.01), np.array(inliers))
