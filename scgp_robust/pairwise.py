@@ -83,6 +83,13 @@ _BLOCK_BYTES = 4 * 2**20
 # coordinate differences instead (slower, exact to float32 rounding).
 _GEMM_MAX_EXTENT_RATIO = 2000.0
 
+# Largest scene extent, in thresholds, of the float32 kernel: coordinate
+# differences up to twice this, squared and summed over three axes, stay
+# below float32's maximum (3.4e38). Float32 resolves lengths to about 1e-7
+# of the extent, so far below this ratio the kernel can no longer tell one
+# threshold apart anyway; beyond it the coordinates would overflow.
+_MAX_EXTENT_RATIO = 1e18
+
 
 def _n_threads() -> int:
     return max(1, min(4, os.cpu_count() or 1))
@@ -146,6 +153,13 @@ class _KernelRows:
         Pc = P - P.mean(axis=0)
         Qc = Q - Q.mean(axis=0)
         extent = float(max(np.abs(Pc).max(initial=0.0), np.abs(Qc).max(initial=0.0)))
+        if extent > _MAX_EXTENT_RATIO * threshold:
+            raise ValueError(
+                f"threshold {threshold:g} is too small for points of extent {extent:g}: the "
+                f"consistency kernel works in float32 units of the threshold and holds at "
+                f"most {_MAX_EXTENT_RATIO:g} of them; use a threshold of at least "
+                f"{extent / _MAX_EXTENT_RATIO:g}."
+            )
         self.use_gemm = extent <= _GEMM_MAX_EXTENT_RATIO * threshold
         # Work in units of the threshold: the kernel then depends on r alone.
         self.P = (Pc / threshold).astype(np.float32)
@@ -417,7 +431,9 @@ def rigid_length_affinity(
     ------
     ValueError
         On NaN/inf, mismatched or wrongly shaped inputs, fewer than 2
-        correspondences, a non-positive threshold or an unknown option.
+        correspondences, a non-positive threshold, a threshold below
+        1e-18 of the points' extent (see ``_MAX_EXTENT_RATIO``) or an
+        unknown option.
     """
     P, Q = as_point_pairs(P, Q, dim=3, min_points=2, names=("P", "Q"))
     threshold = check_threshold(threshold, "threshold")

@@ -331,6 +331,17 @@ def test_all_consistent_correspondences_are_one_cluster(storage, discretization)
         register_correspondences(P, Q, max_correspondence_distance=1e-9, random_state=0)
 
 
+def test_registration_threshold_below_float32_resolution_is_a_value_error() -> None:
+    """The pairwise kernel holds coordinates in float32 units of the threshold: a threshold
+    of 1e-300 would overflow them (a RuntimeWarning, then inf/NaN affinities)."""
+    P, Q, _ = _gap_rigid(np.random.default_rng(5), 20, 0)
+    with pytest.raises(ValueError, match="threshold 1e-300 is too small"):
+        register_correspondences(P, Q, max_correspondence_distance=1e-300, random_state=0)
+    # 1e-15 of the extent still works (float32 cannot resolve it, but nothing overflows).
+    with pytest.raises(ValueError, match="no rigid motion"):
+        register_correspondences(P, Q, max_correspondence_distance=1e-15, random_state=0)
+
+
 # --------------------------------------------------------------------------
 # no mutation
 
