@@ -57,8 +57,8 @@ extra to install (``pip install scgp_robust[opencv]``).
 
 from __future__ import annotations
 
-import contextlib
 import math
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -73,7 +73,7 @@ from ._validation import (
     check_threshold,
     make_rng,
 )
-from .hypotheses import neighbourhood_consistency, progressive_pool_sizes
+from .hypotheses import neighbourhood_consistency
 from .models import _projective as pj
 from .models.fundamental import _seven_point_roots
 
@@ -113,28 +113,72 @@ DEFAULT_SCHEDULE: dict[str, dict[str, int]] = {
 }
 
 
-_THREADPOOLS: Any = None
+_BLAS_LIBS: Any = None
 
 
-def _single_threaded_blas() -> Any:
-    """Context manager limiting BLAS to one thread (a no-op without threadpoolctl).
+class _OneBlasThread:
+    """Limit BLAS to one thread inside a ``with`` block (a no-op without threadpoolctl).
 
     The products here are small (hypotheses x matches): threads cost more to
     wake than they save, and on a busy machine a multi-threaded BLAS made a
-    50 ms call take 0.7 s. The controller is built once (about 0.3 ms); each
-    limit costs a few microseconds.
+    50 ms call take 0.7 s. threadpoolctl's ``limit`` context costs ~20-50 us
+    per call (it re-reads every library's state), a large share of a
+    sub-millisecond call; the library controllers are found once instead and
+    each block costs one ``get``/``set`` per library (~1 us), none at all
+    when BLAS already runs one thread.
     """
-    global _THREADPOOLS
-    if _THREADPOOLS is None:
-        try:
-            from threadpoolctl import ThreadpoolController
 
-            _THREADPOOLS = ThreadpoolController()
-        except ImportError:  # pragma: no cover - ships with scikit-learn
-            _THREADPOOLS = False
-    if _THREADPOOLS is False:
-        return contextlib.nullcontext()
-    return _THREADPOOLS.limit(limits=1, user_api="blas")
+    __slots__ = ("_saved",)
+
+    def __init__(self) -> None:
+        self._saved: list[tuple[Any, int]] = []
+
+    def __enter__(self) -> _OneBlasThread:
+        global _BLAS_LIBS
+        if _BLAS_LIBS is None:
+            try:
+                from threadpoolctl import ThreadpoolController
+
+                _BLAS_LIBS = list(ThreadpoolController().select(user_api="blas").lib_controllers)
+            except Exception:  # pragma: no cover - threadpoolctl missing or too old
+                _BLAS_LIBS = []
+        for lib in _BLAS_LIBS:
+            try:
+                n = int(lib.get_num_threads())
+                if n != 1:
+                    lib.set_num_threads(1)
+                    self._saved.append((lib, n))
+            except Exception:  # pragma: no cover - a library that cannot say
+                continue
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for lib, n in self._saved:
+            lib.set_num_threads(n)
+        self._saved.clear()
+
+
+# Seeded generators: ``np.random.default_rng(seed)`` hashes the seed anew
+# each call (~10-40 us); the seeded PCG64 state is computed once per seed and
+# loaded into a per-thread generator (~2 us). Same stream as default_rng(seed).
+_SEED_STATES: dict[int, dict[str, Any]] = {}
+_THREAD_RNG = threading.local()
+
+
+def _seeded_rng(random_state: Any) -> np.random.Generator:
+    """``make_rng(random_state)``, fast for small non-negative int seeds."""
+    if type(random_state) is not int or not 0 <= random_state < 2**32:
+        return make_rng(random_state)
+    state = _SEED_STATES.get(random_state)
+    if state is None:
+        state = np.random.PCG64(random_state).state
+        if len(_SEED_STATES) < 64:
+            _SEED_STATES[random_state] = state
+    gen = getattr(_THREAD_RNG, "gen", None)
+    if gen is None:
+        gen = _THREAD_RNG.gen = np.random.Generator(np.random.PCG64(0))
+    gen.bit_generator.state = state
+    return gen
 
 
 def _require_cv2() -> Any:
@@ -152,6 +196,26 @@ def _zeros_mask(n: int) -> np.ndarray:
     return np.zeros((n, 1), dtype=np.uint8)
 
 
+def _as_xy(x: Any) -> np.ndarray | None:
+    """``x`` as an ``(N, 2)`` float array view, or None when it needs the full checks.
+
+    The fast path of the validation: float32/float64 arrays in cv2's
+    ``(N, 2)`` or ``(N, 1, 2)`` layouts (everything else, lists included, goes
+    through `as_point_pairs` and its error messages). Finiteness is checked
+    later on the working copy, in one reduction.
+    """
+    if type(x) is not np.ndarray or x.dtype not in _FAST_DTYPES:
+        return None
+    if x.ndim == 2 and x.shape[1] == 2:
+        return x
+    if x.ndim == 3 and x.shape[1] == 1 and x.shape[2] == 2:
+        return x.reshape(x.shape[0], 2)
+    return None
+
+
+_FAST_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
+
+
 def _fit(
     model: str,
     src: Any,
@@ -166,13 +230,47 @@ def _fit(
     spatial_prior: bool = True,
 ) -> tuple[np.ndarray | None, np.ndarray]:
     """Validate, run the lean SCGP loop, and map failure to OpenCV's ``(None, zeros)``."""
-    a, b = as_point_pairs(src, dst, dim=2, min_points=0, names=names)
-    t = check_threshold(threshold, "ransacReprojThreshold")
-    iters = check_int(max_iters, "maxIters", minimum=1)
-    check_fraction(confidence, "confidence")
+    a, b = _as_xy(src), _as_xy(dst)
+    if a is None or b is None or a.shape[0] != b.shape[0]:
+        a, b = as_point_pairs(src, dst, dim=2, min_points=0, names=names)
     n = a.shape[0]
-    s = None if scores is None else as_sample_scores(scores, n, "scores")
-    rng = make_rng(random_state)
+    # [src | dst] in float64: the working copy (the inputs are never written).
+    data = np.empty((n, 4))
+    data[:, 0:2] = a
+    data[:, 2:4] = b
+    # Column sums: the centroids, and a finiteness check of every coordinate
+    # in one product (a NaN or inf anywhere makes its column sum non-finite).
+    sums = np.ones(n) @ data
+    if not math.isfinite(float(sums.sum())):
+        bad = ~np.isfinite(data)
+        for name, cols in ((names[0], bad[:, 0:2]), (names[1], bad[:, 2:4])):
+            if cols.any():
+                raise ValueError(
+                    f"{name} contains {int(np.count_nonzero(cols))} NaN or infinite "
+                    "value(s); all values must be finite."
+                )
+        sums = data.sum(axis=0)  # finite values whose sum overflowed
+    if type(threshold) is float and 0.0 < threshold < math.inf:
+        t = threshold
+    else:
+        t = check_threshold(threshold, "ransacReprojThreshold")
+    iters = max_iters if type(max_iters) is int and max_iters >= 1 else None
+    if iters is None:
+        iters = check_int(max_iters, "maxIters", minimum=1)
+    if not (type(confidence) is float and 0.0 < confidence <= 1.0):
+        check_fraction(confidence, "confidence")
+    s = None
+    if scores is not None:
+        if (
+            type(scores) is np.ndarray
+            and scores.dtype == np.float64
+            and scores.shape == (n,)
+            and math.isfinite(float(scores.sum()))
+        ):
+            s = scores
+        else:
+            s = as_sample_scores(scores, n, "scores")
+    rng = _seeded_rng(random_state)
     lm = _LEAN_MODELS[model]
     if n < lm.min_samples:
         return None, _zeros_mask(n)
@@ -181,42 +279,49 @@ def _fit(
     budget = check_int(min(budget, iters), "n_hypotheses", minimum=1)
     if s is not None:
         # Bring the caller's scores to the [0, 1] range of the neighbourhood
-        # prior they may be added to.
-        span = float(np.ptp(s)) if n else 0.0
-        s = (s - s.min()) / span if span > 1.0 else s
-    with _single_threaded_blas(), np.errstate(all="ignore"):
-        params, mask = _lean_scgp(lm, a, b, t, budget, s, rng, spatial_prior)
+        # prior they may be added to (a new array: the caller's is not written).
+        lo = float(s.min())
+        span = float(s.max()) - lo
+        s = (s - lo) * (1.0 / span) if span > 1.0 else s
+    with _OneBlasThread(), np.errstate(all="ignore"):
+        params, mask = _lean_scgp(lm, data, sums, t, budget, s, rng, spatial_prior)
     if params is None:
         return None, _zeros_mask(n)
-    return params, mask.astype(np.uint8).reshape(n, 1)
+    return params, mask.view(np.uint8).reshape(n, 1)
 
 
 def _normalize_3x3(M: np.ndarray) -> np.ndarray | None:
     """Scale to ``M[2, 2] = 1`` as cv2 does (unit norm when ``M[2, 2]`` is ~0)."""
-    M = M.reshape(3, 3).astype(np.float64)
-    scale = np.linalg.norm(M)
-    if not np.isfinite(scale) or scale == 0:
+    m = M.reshape(9)
+    scale = math.sqrt(float(m @ m))
+    if not (scale > 0 and math.isfinite(scale)):
         return None
-    if abs(M[2, 2]) > 1e-12 * scale:
-        return M / M[2, 2]
-    return M / scale
+    m22 = float(m[8])
+    return (M * (1.0 / m22 if abs(m22) > 1e-12 * scale else 1.0 / scale)).reshape(3, 3)
 
 
 # ------------------------------------------------------------------ lean SCGP
 # The adapters run their own compact SCGP loop instead of the generic engine:
-# a cv2 call costs well under a millisecond, so every numpy call counts. The
+# a cv2 call costs well under a millisecond, so every numpy call counts (each
+# costs 1-5 us on a busy machine, whatever the size of its small array). The
 # steps are the engine's (progressive/guided minimal samples, kernel
 # affinity with the chance level removed, dominant singular pair, threshold
 # to the set of greatest consensus, refit and reselect by residual, the
 # strongest hypothesis as a second start, one final polish), written for
-# small batches: float32 affinities, the singular pair from the Gram matrix
-# of the few hypotheses, moment-matrix least squares, and a stopping rule
-# that ends the easy problems after one spectral pass.
+# small batches with as few numpy calls as possible: closed-form minimal
+# solvers, float32 affinities, the singular pair from the Gram matrix of the
+# few hypotheses, moment-matrix least squares from per-point rows computed
+# once per call, and a stopping rule that ends the easy problems after one
+# spectral pass.
 
 _F32 = np.float32
-_SQRT2 = float(np.sqrt(2.0))
 # The four triangles of a 4-point sample (cv2's checkSubset uses the same).
 _TRIPLES4 = np.array([[0, 1, 2], [1, 2, 3], [0, 2, 3], [0, 1, 3]])
+# Cyclic successors within a triangle: D(i, j, k) = sum_a x_a (y_a+1 - y_a+2).
+_NEXT1 = np.array([1, 2, 0])
+_NEXT2 = np.array([2, 0, 1])
+# For the adjugate of [x0 x1 x2]: row i is x_(i+1) x x_(i+2).
+_ADJ_PAIRS = np.array([[1, 2, 0], [2, 0, 1]])
 # Smallest normalized triangle area of a sample (the models' default).
 _DEGENERACY_TOL = 1e-2
 # Points kept for the spectral step; the rest are classified by residual.
@@ -241,83 +346,152 @@ _MIN_CLEAN_SAMPLES = 3
 # Bound on the samples drawn per round, as a multiple of the hypotheses wanted.
 _MAX_DRAW_FACTOR = 4
 
+# The 9x9 DLT moment matrix from the 12x12 Gram matrix of the per-point rows
+# X = [P, u P, v P, (u² + v²) P] (P = [x, y, 1]): G = [[Z, 0, -Zu], [0, Z, -Zv],
+# [-Zuᵀ, -Zvᵀ, Zr]] with Z = PᵀP, Zu = Pᵀ diag(u) P, ... One gather and one
+# sign product build it (index 3 of the flat Gram, X[:,0]·X[:,3], is a
+# placeholder for the zero blocks).
+_G_IDX = np.empty((9, 9), dtype=np.int64)
+_G_SIGN = np.zeros((9, 9))
+for _i in range(3):
+    for _j in range(3):
+        for _blk, _col, _sgn in (
+            ((0, 0), _j, 1.0),
+            ((1, 1), _j, 1.0),
+            ((0, 2), 3 + _j, -1.0),
+            ((1, 2), 6 + _j, -1.0),
+            ((2, 2), 9 + _j, 1.0),
+        ):
+            _G_IDX[3 * _blk[0] + _i, 3 * _blk[1] + _j] = 12 * _i + _col
+            _G_SIGN[3 * _blk[0] + _i, 3 * _blk[1] + _j] = _sgn
+        _G_IDX[6 + _j, _i] = 12 * _i + 3 + _j
+        _G_SIGN[6 + _j, _i] = -1.0
+        _G_IDX[6 + _j, 3 + _i] = 12 * _i + 6 + _j
+        _G_SIGN[6 + _j, 3 + _i] = -1.0
+        _G_IDX[3 * 0 + _i, 3 + _j] = _G_IDX[3 + _i, _j] = 3
+del _i, _j, _blk, _col, _sgn
+# Moments of the rank tests, from the flat Gram of the rows X above:
+# Σx², Σxy, Σy², Σx, Σy, n (source) and Σu², Σuv, Σv², Σu, Σv (destination;
+# column 5 of X is u, column 8 is v).
+_RANK_IDX = np.array([0, 1, 13, 2, 14, 26, 65, 68, 104, 29, 32])
+
 
 def _similarity(s: float, c: np.ndarray) -> np.ndarray:
     """``T`` with ``T [p, 1] = [s (p - c), 1]``."""
     return np.array([[s, 0.0, -s * c[0]], [0.0, s, -s * c[1]], [0.0, 0.0, 1.0]])
 
 
-def _coincident(p: np.ndarray, tol: float) -> np.ndarray:
-    """``(M, m, 2)`` normalized samples with two points closer than ``tol``."""
-    i, j = np.triu_indices(p.shape[1], 1)
-    d = p[:, i] - p[:, j]
-    return (np.einsum("mki,mki->mk", d, d) < tol * tol).any(axis=1)
-
-
 class _Points:
-    """Working-frame correspondences and the arrays the residuals need."""
+    """Working-frame correspondences and the arrays the residuals need.
 
-    __slots__ = ("data", "src", "dst", "sh", "dh", "sh32", "dh32", "n")
+    ``data`` is ``[src | dst]``, ``(N, 4)``; ``cols`` its transpose, so that
+    one gather ``cols[:, idx]`` gives every coordinate of a batch of samples
+    as contiguous ``(4, M, m)`` planes. ``sh`` and ``dh`` are the homogeneous
+    points as ``(3, N)`` rows (float64 for the single-model residuals, float32
+    copies for the hypothesis-by-point products). The least-squares rows of
+    each model are built on first use and reused by every refit.
+    """
+
+    __slots__ = ("data", "n", "cols", "sh", "dh", "sh32", "dh32", "_rows")
 
     def __init__(self, data: np.ndarray) -> None:
-        # data = [src | dst], (N, 4): one gather serves both images.
         self.data = data
-        self.src = data[:, 0:2]
-        self.dst = data[:, 2:4]
-        self.n = data.shape[0]
-        self.sh = np.empty((self.n, 3))
-        self.sh[:, :2] = self.src
-        self.sh[:, 2] = 1.0
-        self.dh = np.empty((self.n, 3))
-        self.dh[:, :2] = self.dst
-        self.dh[:, 2] = 1.0
-        # (3, N) float32 copies for the batched hypothesis-by-point products.
-        self.sh32 = np.ascontiguousarray(self.sh.T, dtype=_F32)
-        self.dh32 = np.ascontiguousarray(self.dh.T, dtype=_F32)
+        self.n = n = data.shape[0]
+        h = np.empty((6, n))
+        h[0:2] = data[:, 0:2].T
+        h[3:5] = data[:, 2:4].T
+        h[2] = 1.0
+        h[5] = 1.0
+        self.cols = h[[0, 1, 3, 4]]
+        self.sh = h[0:3]
+        self.dh = h[3:6]
+        h32 = h.astype(_F32)
+        self.sh32 = h32[0:3]
+        self.dh32 = h32[3:6]
+        self._rows: np.ndarray | None = None
+
+    def dlt_rows(self) -> np.ndarray:
+        """``(N, 12)`` rows ``[P, u P, v P, (u² + v²) P]`` of the homography moments."""
+        if self._rows is None:
+            d = self.data
+            X = np.empty((self.n, 12))
+            X[:, 0:2] = d[:, 0:2]
+            X[:, 2] = 1.0
+            u = d[:, 2:3]
+            v = d[:, 3:4]
+            np.multiply(X[:, 0:3], u, out=X[:, 3:6])
+            np.multiply(X[:, 0:3], v, out=X[:, 6:9])
+            np.multiply(
+                X[:, 0:3], np.einsum("ij,ij->i", d[:, 2:4], d[:, 2:4])[:, None], out=X[:, 9:12]
+            )
+            self._rows = X
+        return self._rows
+
+    def epipolar_rows(self) -> np.ndarray:
+        """``(N, 9)`` rows of ``dstᵀ F src = 0`` (row-major ``F``)."""
+        if self._rows is None:
+            d = self.data
+            R = np.empty((self.n, 9))
+            R[:, 6:8] = d[:, 0:2]
+            R[:, 8] = 1.0
+            np.multiply(R[:, 6:9], d[:, 2:3], out=R[:, 0:3])
+            np.multiply(R[:, 6:9], d[:, 3:4], out=R[:, 3:6])
+            self._rows = R
+        return self._rows
 
 
 # ---------------------------------------------------------------- homography
-def _h_minimal(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """Homographies of ``(M, 4, 2)`` samples (plausible ones only), ``(K, 9)``.
+def _h_minimal(c: np.ndarray) -> np.ndarray:
+    """Homographies of the samples ``c`` (``(4, M, 4)``: x, y, u, v planes), ``(K, 9)``.
 
-    The tests of `Homography.is_degenerate`: no triple of either image has
-    a triangle area below ``_DEGENERACY_TOL`` (areas relative to the
-    sample's mean squared spread, so the test is unit free), and the four
-    triangles keep or all flip their orientation. The solve is the closed
-    form through projective bases, as three batched 3x3 solves
-    (``P = B diag(B⁻¹ p₃)`` for each image, then ``H = Q P⁻¹``); the working
-    frame is already centred and scaled, so no per-sample normalization is
-    needed for its conditioning.
+    Plausible samples only, with the tests of `Homography.is_degenerate`: no
+    triple of either image has a triangle area below ``_DEGENERACY_TOL``
+    (relative to the sample's mean squared spread, so the test is unit
+    free), and the four triangles keep or all flip their orientation. The
+    solve is the closed form through projective bases from the same
+    triangle areas: with ``B = [x0 x1 x2]`` (homogeneous columns) and
+    ``B λ = x3``, Cramer's rule gives ``λ ∝ (D123, -D023, D013)``, and
+    ``H = Q P⁻¹ ∝ B' diag(λ'/λ) adj(B)`` with the rows of ``adj(B)`` the
+    cross products ``x1 × x2, x2 × x0, x0 × x1``. No linear solve at all, and
+    the working frame (centred, unit spread) keeps it well conditioned.
     """
-    # Both images at once: (2, K, 4, 2).
-    p = np.stack([src, dst])
-    d = p - p.sum(axis=2, keepdims=True) * 0.25
-    spread = np.einsum("ikjl,ikjl->ik", d, d) * 0.25  # (2, K) mean squared spread
-    a = pj.triangle_areas(d, _TRIPLES4)  # (2, K, 4)
-    rel = np.abs(a).min(axis=2) * 2.0 / np.where(spread > 0, spread, np.inf)
-    flips = np.count_nonzero(a[0] * a[1] < 0, axis=1)
-    keep = (rel >= _DEGENERACY_TOL).all(axis=0) & ((flips == 0) | (flips == 4))
-    if not keep.any():
-        return np.empty((0, 9))
-    p = p[:, keep]
-    K = p.shape[1]
-    # B = [[p0 p1 p2], [1 1 1]] (points as columns), r = [p3, 1].
-    B = np.ones((2, K, 3, 3))
-    B[:, :, :2, :] = np.swapaxes(p[:, :, :3], 2, 3)
-    r = np.ones((2, K, 3, 1))
-    r[:, :, :2, 0] = p[:, :, 3]
-    try:
-        lam = np.linalg.solve(B, r)  # (2, K, 3, 1)
-        P = B * np.swapaxes(lam, 2, 3)
-        # H P = Q  <=>  Pᵀ Hᵀ = Qᵀ
-        Ht = np.linalg.solve(np.swapaxes(P[0], 1, 2), np.swapaxes(P[1], 1, 2))
-    except np.linalg.LinAlgError:
-        return np.empty((0, 9))  # a singular sample slipped through: skip the batch
-    H = np.swapaxes(Ht, 1, 2).reshape(K, 9)
+    M = c.shape[1]
+    P = c.reshape(2, 2, M, 4)  # image, coordinate, sample, point
+    T = P[..., _TRIPLES4]  # (2, 2, M, 4, 3)
+    # Doubled signed areas D(i, j, k) of the four triangles, both images.
+    X = T[:, 0]
+    Y = T[:, 1]
+    D = np.einsum("imtk,imtk->imt", X, Y[..., _NEXT1] - Y[..., _NEXT2])
+    # 4x the mean squared spread of each sample about its centroid.
+    s = P.sum(axis=3)
+    spread4 = np.einsum("icmp,icmp->im", P, P) - 0.25 * np.einsum("icm,icm->im", s, s)
+    small = np.abs(D).min(axis=2)
+    # min |area| >= tol * spread  <=>  min |D| >= tol * spread4 / 2 (and > 0)
+    ok = small >= np.maximum((0.5 * _DEGENERACY_TOL) * spread4, 1e-300)
+    keep = ok[0] & ok[1]
+    flips = np.count_nonzero(D[0] * D[1] < 0, axis=1)
+    keep &= (flips & 3) == 0  # 0 or 4 flipped triangles
+    if not keep.all():
+        if not keep.any():
+            return np.empty((0, 9))
+        D = D[:, keep]
+        P = P[:, :, keep]
+    K = P.shape[2]
+    ratio = D[1, :, 1:] / D[0, :, 1:]  # λ'/λ (the signs of Cramer's rule cancel)
+    # adj(B) rows x_j × x_k = (y_j - y_k, x_k - x_j, x_j y_k - x_k y_j), scaled by λ'/λ.
+    J = P[0][:, :, _ADJ_PAIRS]  # (2, K, 2, 3): coordinate, sample, (j, k), row
+    xj, xk = J[0, :, 0], J[0, :, 1]
+    yj, yk = J[1, :, 0], J[1, :, 1]
+    C = np.stack([yj - yk, xk - xj, xj * yk - xk * yj])  # (3, K, 3): column, sample, row
+    C *= ratio
+    Bq = np.ones((3, K, 3))
+    Bq[0:2] = P[1, :, :, 0:3]
+    H = np.einsum("akr,bkr->kab", Bq, C).reshape(K, 9)
     h22 = H[:, 8]
     good = np.abs(h22) > 1e-12 * np.abs(H).max(axis=1)
-    H = H[good] / h22[good, None]
-    return H[np.all(np.isfinite(H), axis=1)]
+    if not good.all():
+        H, h22 = H[good], h22[good]
+    return H / h22[:, None]
 
 
 def _h_score_sq(H: np.ndarray, pts: _Points) -> np.ndarray:
@@ -325,106 +499,89 @@ def _h_score_sq(H: np.ndarray, pts: _Points) -> np.ndarray:
     K = H.shape[0]
     q = (H.astype(_F32).reshape(3 * K, 3) @ pts.sh32).reshape(K, 3, pts.n)
     w = q[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        iw = np.reciprocal(w)
-        dx = q[:, 0] * iw
-        dx -= pts.dh32[0]
-        dy = q[:, 1] * iw
-        dy -= pts.dh32[1]
-        dx *= dx
-        dy *= dy
-        dx += dy
-    dx[~(w > 0)] = np.inf
-    return dx
+    e = q[:, 0:2] / w[:, None]
+    e -= pts.dh32[0:2]
+    e *= e
+    r = e[:, 0]
+    r += e[:, 1]
+    r[w <= 0] = np.inf
+    return r
 
 
 def _h_sq(h: np.ndarray, pts: _Points) -> np.ndarray:
     """Squared forward errors ``(N,)`` of one homography, float64; inf behind."""
-    q = pts.sh @ h.reshape(3, 3).T
-    w = q[:, 2]
-    if 2 * np.count_nonzero(w > 0) < w.shape[0]:
+    q = h.reshape(3, 3) @ pts.sh
+    w = q[2]
+    front = w > 0
+    if 2 * np.count_nonzero(front) < pts.n:
         # H is defined up to sign: the majority side of its line at infinity
         # is the front (as in the models' residuals).
         q = -q
-        w = q[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        e = q[:, :2] / w[:, None] - pts.dst
-        r2 = np.einsum("ij,ij->i", e, e)
-    r2[~(w > 0) | ~np.isfinite(r2)] = np.inf
+        w = q[2]
+        front = w > 0
+    e = q[0:2] / w
+    e -= pts.dh[0:2]
+    e *= e
+    r2 = e[0]
+    r2 += e[1]
+    r2[~front] = np.inf
     return r2
 
 
-def _smallest_eigvec(G: np.ndarray) -> np.ndarray | None:
-    """Eigenvector of the smallest eigenvalue of a 9x9 moment matrix, or None.
+def _moments_rank_deficient(z: list[float], tol: float = 1e-6) -> bool:
+    """Source or destination points of a fit on one line or at one spot.
 
-    Two steps of inverse iteration (the smallest eigenvalue of a DLT moment
-    matrix is the noise level, orders of magnitude below the next one, so
-    two steps reach rounding level); about ten times cheaper than ``eigh``
-    on a 9x9 matrix. None when ``G`` is singular (exactly degenerate data).
+    ``z`` holds the moments ``_RANK_IDX`` (working frame, unit spread):
+    the smaller eigenvalue of each image's scatter matrix relative to the
+    larger.
     """
-    try:
-        x = np.linalg.solve(G, np.ones(G.shape[0]))
-        x = np.linalg.solve(G, x * (1.0 / math.sqrt(float(x @ x))))
-    except np.linalg.LinAlgError:
-        return None
-    nrm = math.sqrt(float(x @ x))
-    if not (nrm > 0 and math.isfinite(nrm)):
-        return None
-    return x * (1.0 / nrm)
+    sxx, sxy, syy, sx, sy, n, suu, suv, svv, su, sv = z
+    inv = 1.0 / n
+    for a, b, c in (
+        (sxx - sx * sx * inv, sxy - sx * sy * inv, syy - sy * sy * inv),
+        (suu - su * su * inv, suv - su * sv * inv, svv - sv * sv * inv),
+    ):
+        half = 0.5 * (a + c)
+        root = math.sqrt(max(0.25 * (a - c) ** 2 + b * b, 0.0))
+        big = half + root
+        if not big > 0 or max(half - root, 0.0) < tol * tol * big:
+            return True
+    return False
 
 
-def _rank_deficient(p: np.ndarray, tol: float = 1e-6) -> bool:
-    """Points (in the unit-spread working frame) on one line or at one spot."""
-    d = p - p.sum(axis=0) * (1.0 / p.shape[0])
-    sxx = float(d[:, 0] @ d[:, 0])
-    syy = float(d[:, 1] @ d[:, 1])
-    sxy = float(d[:, 0] @ d[:, 1])
-    half = 0.5 * (sxx + syy)
-    root = math.sqrt(max(0.25 * (sxx - syy) ** 2 + sxy * sxy, 0.0))
-    big = half + root
-    return not big > 0 or max(half - root, 0.0) < tol * tol * big
+def _h_fit(pts: _Points, mask: np.ndarray) -> np.ndarray | None:
+    """DLT on the ``n >= 4`` selected correspondences, from the 9x9 moment matrix.
 
-
-def _h_fit(src: np.ndarray, dst: np.ndarray) -> np.ndarray | None:
-    """DLT on ``n >= 4`` correspondences from the 9x9 moment matrix.
-
-    ``AᵀA`` of the DLT system is assembled from one ``(3, n) @ (n, 12)``
-    product (the blocks are ``PᵀP``, ``Pᵀ diag(u) P``, ``Pᵀ diag(v) P`` and
-    ``Pᵀ diag(u² + v²) P`` for ``P = [x, y, 1]``): far cheaper than an SVD of
-    the ``2n x 9`` system, with the same minimizer. The working frame is
-    centred and scaled (Hartley's normalization for the whole set). None
-    when the points do not determine ``H`` (the second-smallest eigenvalue
-    at rounding level: collinear or too few distinct points).
+    ``AᵀA`` of the DLT system is gathered from the Gram matrix of the
+    selected rows of `_Points.dlt_rows` (one product): far cheaper than an
+    SVD of the ``2n x 9`` system, with the same minimizer. The working frame
+    is centred and scaled (Hartley's normalization for the whole set). The
+    null vector comes from two steps of inverse iteration (the smallest
+    eigenvalue of a DLT moment matrix is the noise level, orders of
+    magnitude below the next one, so two steps reach rounding level), as
+    ``G⁻¹ G⁻¹ 1`` from one inverse. None when the points do not determine
+    ``H`` (collinear or coincident in either image, or a singular system).
     """
-    n = src.shape[0]
+    X = pts.dlt_rows()[mask]
+    n = X.shape[0]
     if n < 4:
         return None
-    X = np.empty((n, 12))
-    X[:, 0:2] = src
-    X[:, 2] = 1.0
-    u = dst[:, 0:1]
-    v = dst[:, 1:2]
-    np.multiply(X[:, 0:3], u, out=X[:, 3:6])
-    np.multiply(X[:, 0:3], v, out=X[:, 6:9])
-    np.multiply(X[:, 0:3], u * u + v * v, out=X[:, 9:12])
-    Z = X[:, 0:3].T @ X
-    G = np.zeros((9, 9))
-    G[0:3, 0:3] = G[3:6, 3:6] = Z[:, 0:3]
-    G[0:3, 6:9] = -Z[:, 3:6]
-    G[3:6, 6:9] = -Z[:, 6:9]
-    G[6:9, 6:9] = Z[:, 9:12]
-    G[6:9, 0:3] = G[0:3, 6:9].T
-    G[6:9, 3:6] = G[3:6, 6:9].T
+    Z = X.T @ X
+    G = Z.ravel()[_G_IDX]
+    G *= _G_SIGN
     if n < 8:
         # Nearly minimal: the exact eigen test of a one-dimensional null space.
         ev, V = np.linalg.eigh(G)
         if not ev[1] > 1e-12 * ev[-1]:
             return None
         return _unit_h22(V[:, 0])
-    if _rank_deficient(src) or _rank_deficient(dst):
+    if _moments_rank_deficient(Z.ravel()[_RANK_IDX].tolist()):
         return None
-    h = _smallest_eigvec(G)
-    return None if h is None else _unit_h22(h)
+    try:
+        Gi = np.linalg.inv(G)
+    except np.linalg.LinAlgError:
+        return None
+    return _unit_h22(Gi @ Gi.sum(axis=1))
 
 
 def _unit_h22(h: np.ndarray) -> np.ndarray | None:
@@ -433,17 +590,22 @@ def _unit_h22(h: np.ndarray) -> np.ndarray | None:
     nrm = math.sqrt(float(h @ h))
     if not (nrm > 0 and math.isfinite(nrm)):
         return None
-    return h * (1.0 / h[8]) if abs(h[8]) > 1e-12 * nrm else h * (1.0 / nrm)
+    h8 = float(h[8])
+    return h * (1.0 / h8) if abs(h8) > 1e-12 * nrm else h * (1.0 / nrm)
 
 
-def _h_to_pixels(h: np.ndarray, ta: np.ndarray, tb: np.ndarray) -> np.ndarray | None:
+def _h_to_pixels(h: np.ndarray, frame: tuple[np.ndarray, ...]) -> np.ndarray | None:
     """Working-frame homography to pixels: ``Tb⁻¹ H Ta`` (``T`` maps pixels to the frame)."""
-    return _normalize_3x3(np.linalg.solve(tb, h.reshape(3, 3) @ ta))
+    ta, _, tb_inv = frame
+    return _normalize_3x3(tb_inv @ (h.reshape(3, 3) @ ta))
 
 
 # --------------------------------------------------------------- fundamental
-def _f_minimal(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """7-point fundamental matrices of ``(M, 7, 2)`` samples, up to 3 each, ``(K, 9)``.
+_PAIRS7 = np.triu_indices(7, 1)
+
+
+def _f_minimal(c: np.ndarray) -> np.ndarray:
+    """7-point fundamental matrices of the samples ``c`` (``(4, M, 7)``), up to 3 each, ``(K, 9)``.
 
     The 2-D null space of each ``7 x 9`` system (working frame: centred and
     scaled, so well conditioned) comes from one batched ``7 x 7`` solve (the
@@ -452,30 +614,41 @@ def _f_minimal(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     `scgp_robust.models.fundamental`. Samples with coincident points (one
     keypoint matched twice) are skipped: their system is singular.
     """
-    keep = ~_coincident(src, 1e-9) & ~_coincident(dst, 1e-9)
-    if not keep.any():
-        return np.empty((0, 9))
-    A = pj.fundamental_rows(src[keep], dst[keep])  # (M, 7, 9)
+    M = c.shape[1]
+    P = c.reshape(2, 2, M, 7)
+    d = P[..., _PAIRS7[0]] - P[..., _PAIRS7[1]]  # (2, 2, M, 21)
+    keep = ~(np.einsum("icmk,icmk->imk", d, d) < 1e-18).any(axis=(0, 2))
+    if not keep.all():
+        if not keep.any():
+            return np.empty((0, 9))
+        c = c[:, keep]
+    x, y, u, v = c
+    A = np.empty(x.shape + (9,))  # (M, 7, 9) rows of dstᵀ F src = 0
+    A[..., 6] = x
+    A[..., 7] = y
+    A[..., 8] = 1.0
+    np.multiply(A[..., 6:9], u[..., None], out=A[..., 0:3])
+    np.multiply(A[..., 6:9], v[..., None], out=A[..., 3:6])
     try:
-        X = np.linalg.solve(A[:, :, :7], -A[:, :, 7:])  # (M, 7, 2)
+        Xs = np.linalg.solve(A[:, :, :7], -A[:, :, 7:])  # (M, 7, 2)
     except np.linalg.LinAlgError:
         # An exactly singular sample (rare): the batched SVD copes.
         V, _ = pj.null_vectors(A, 2)
         F1, F2 = V[:, 0], V[:, 1]
     else:
-        M = A.shape[0]
-        F1 = np.zeros((M, 9))
-        F2 = np.zeros((M, 9))
-        F1[:, :7] = X[:, :, 0]
+        Mk = A.shape[0]
+        F1 = np.zeros((Mk, 9))
+        F2 = np.zeros((Mk, 9))
+        F1[:, :7] = Xs[:, :, 0]
         F1[:, 7] = 1.0
-        F2[:, :7] = X[:, :, 1]
+        F2[:, :7] = Xs[:, :, 1]
         F2[:, 8] = 1.0
     F, _ = _seven_point_roots(F1.reshape(-1, 3, 3), F2.reshape(-1, 3, 3))
     if F.shape[0] == 0:
         return np.empty((0, 9))
     F = F.reshape(-1, 9)
-    F /= np.linalg.norm(F, axis=1, keepdims=True)
-    return F[np.all(np.isfinite(F), axis=1)]
+    F /= np.sqrt(np.einsum("ij,ij->i", F, F))[:, None]
+    return F[np.isfinite(F).all(axis=1)]
 
 
 def _f_score_sq(F: np.ndarray, pts: _Points) -> np.ndarray:
@@ -487,61 +660,68 @@ def _f_score_sq(F: np.ndarray, pts: _Points) -> np.ndarray:
     e = l[:, 0] * pts.dh32[0]
     e += l[:, 1] * pts.dh32[1]
     e += l[:, 2]
-    den = l[:, 0] * l[:, 0]
-    den += l[:, 1] * l[:, 1]
-    den += lt[:, 0] * lt[:, 0]
-    den += lt[:, 1] * lt[:, 1]
+    l = l[:, 0:2]  # noqa: E741
+    l *= l
+    lt = lt[:, 0:2]
+    lt *= lt
+    den = l[:, 0] + l[:, 1]
+    den += lt[:, 0]
+    den += lt[:, 1]
     e *= e
-    with np.errstate(divide="ignore", invalid="ignore"):
-        e /= den
+    e /= den
     e[~(den > 0)] = np.inf
     return e
 
 
-def _f_sampson_parts(f: np.ndarray, pts: _Points) -> tuple[np.ndarray, np.ndarray]:
-    """Algebraic error ``x'ᵀ F x`` and Sampson denominator of every point, float64."""
+def _f_sampson_parts(
+    f: np.ndarray, sh: np.ndarray, dh: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Algebraic error ``x'ᵀ F x`` and Sampson denominator of ``(3, N)`` points, float64."""
     F = f.reshape(3, 3)
-    l = pts.sh @ F.T  # noqa: E741 - epipolar lines in the second image
-    lt = pts.dh @ F
-    e = np.einsum("ij,ij->i", l, pts.dh)
-    den = l[:, 0] ** 2 + l[:, 1] ** 2 + lt[:, 0] ** 2 + lt[:, 1] ** 2
+    l = F @ sh  # noqa: E741 - epipolar lines in the second image
+    lt = F.T @ dh
+    e = np.einsum("ij,ij->j", l, dh)
+    den = np.einsum("ij,ij->j", l[0:2], l[0:2])
+    den += np.einsum("ij,ij->j", lt[0:2], lt[0:2])
     return e, den
 
 
 def _f_sq(f: np.ndarray, pts: _Points) -> np.ndarray:
     """Squared Sampson distances ``(N,)`` of one F, float64."""
-    e, den = _f_sampson_parts(f, pts)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r2 = e * e / den
-    r2[~(den > 0)] = np.inf
-    return r2
+    e, den = _f_sampson_parts(f, pts.sh, pts.dh)
+    e *= e
+    e /= den
+    e[~(den > 0)] = np.inf
+    return e
 
 
-def _f_fit(
-    src: np.ndarray, dst: np.ndarray, weights: np.ndarray | None = None
-) -> np.ndarray | None:
-    """Weighted 8-point algorithm from the 9x9 moment matrix, rank 2, unit norm.
-
-    The working frame is centred and scaled, i.e. Hartley-normalized for
-    the whole set.
-    """
-    n = src.shape[0]
-    if n < 8:
-        return None
-    R = pj.fundamental_rows(src, dst)
-    G = (R.T * weights) @ R if weights is not None else R.T @ R
+def _f_from_moments(G: np.ndarray) -> np.ndarray | None:
+    """Rank-2, unit-norm F minimizing ``fᵀ G f`` over unit ``f`` (8-point), or None."""
     ev, V = np.linalg.eigh(G)
     if not ev[1] > 1e-12 * ev[-1]:
         return None
     u, s, vh = np.linalg.svd(V[:, 0].reshape(3, 3))
-    F = ((u * np.array([s[0], s[1], 0.0])) @ vh).reshape(9)
-    nrm = float(np.linalg.norm(F))
-    if not np.isfinite(nrm) or nrm == 0:
+    s[2] = 0.0
+    F = ((u * s) @ vh).reshape(9)
+    nrm = math.sqrt(float(F @ F))
+    if not (nrm > 0 and math.isfinite(nrm)):
         return None
-    return F / nrm
+    return F * (1.0 / nrm)
 
 
-def _f_polish(f: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray | None:
+def _f_fit(pts: _Points, mask: np.ndarray) -> np.ndarray | None:
+    """8-point algorithm on the selected points, from the 9x9 moment matrix; rank 2, unit norm.
+
+    The working frame is centred and scaled, i.e. Hartley-normalized for
+    the whole set.
+    """
+    R = pts.epipolar_rows()[mask]
+    if R.shape[0] < 8:
+        return None
+    return _f_from_moments(R.T @ R)
+
+
+def _f_polish(f: np.ndarray, pts: _Points, mask: np.ndarray) -> np.ndarray | None:
     """Minimize the Sampson error of the inliers by iteratively reweighted 8-point fits.
 
     With the Sampson denominators frozen, the squared Sampson error is a
@@ -549,22 +729,24 @@ def _f_polish(f: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray | N
     reweighting by the new denominators converges to the Sampson optimum in
     a few steps (each kept only if the error drops).
     """
-    if src.shape[0] < 9:
+    R = pts.epipolar_rows()[mask]
+    if R.shape[0] < 9:
         return None
-    pts = _Points(np.hstack([src, dst]))
-    e, den = _f_sampson_parts(f, pts)
+    sh = pts.sh[:, mask]
+    dh = pts.dh[:, mask]
+    e, den = _f_sampson_parts(f, sh, dh)
     if not np.all(den > 0):
         return None
-    cost0 = cost = float(np.sum(e * e / den))
+    cost0 = cost = float(e @ (e / den))
     best = None
     for _ in range(4):
-        new = _f_fit(src, dst, 1.0 / den)
+        new = _f_from_moments((R.T * (1.0 / den)) @ R)
         if new is None:
             break
-        e, den = _f_sampson_parts(new, pts)
+        e, den = _f_sampson_parts(new, sh, dh)
         if not np.all(den > 0):
             break
-        c = float(np.sum(e * e / den))
+        c = float(e @ (e / den))
         if not c < cost:
             break
         improved = (cost - c) / max(cost, 1e-300)
@@ -574,8 +756,9 @@ def _f_polish(f: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray | N
     return best if best is not None and cost < cost0 else None
 
 
-def _f_to_pixels(f: np.ndarray, ta: np.ndarray, tb: np.ndarray) -> np.ndarray | None:
+def _f_to_pixels(f: np.ndarray, frame: tuple[np.ndarray, ...]) -> np.ndarray | None:
     """Working-frame F to pixels: ``Tbᵀ F Ta`` (rank 2 restored after the products)."""
+    ta, tb, _ = frame
     return _normalize_3x3(_rank2_3x3(tb.T @ f.reshape(3, 3) @ ta))
 
 
@@ -585,12 +768,14 @@ def _rank2_3x3(F: np.ndarray) -> np.ndarray:
 
 
 # ------------------------------------------------------------------- affine
-def _a_minimal(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """Affine maps of ``(M, 3, 2)`` samples (non-collinear in both images), ``(K, 6)``.
+def _a_minimal(c: np.ndarray) -> np.ndarray:
+    """Affine maps of the samples ``c`` (``(4, M, 3)``; non-collinear in both images), ``(K, 6)``.
 
     A triangle is degenerate when its area is below ``_DEGENERACY_TOL``
     relative to its mean squared spread (unit free).
     """
+    src = np.moveaxis(c[0:2], 0, -1)
+    dst = np.moveaxis(c[2:4], 0, -1)
     p = np.stack([src, dst])
     d = p - p.mean(axis=2, keepdims=True)
     spread = np.einsum("ikjl,ikjl->ik", d, d) * (1.0 / 3.0)
@@ -612,24 +797,29 @@ def _a_score_sq(A: np.ndarray, pts: _Points) -> np.ndarray:
     """Squared forward errors ``(K, S)`` of affine maps, float32."""
     K = A.shape[0]
     q = (A.astype(_F32).reshape(2 * K, 3) @ pts.sh32).reshape(K, 2, pts.n)
-    dx = q[:, 0] - pts.dh32[0]
-    dy = q[:, 1] - pts.dh32[1]
-    dx *= dx
-    dy *= dy
-    dx += dy
-    return dx
+    q -= pts.dh32[0:2]
+    q *= q
+    r = q[:, 0]
+    r += q[:, 1]
+    return r
 
 
 def _a_sq(a: np.ndarray, pts: _Points) -> np.ndarray:
     """Squared forward errors ``(N,)`` of one affine map, float64."""
-    e = pts.sh @ a.reshape(2, 3).T - pts.dst
-    return np.einsum("ij,ij->i", e, e)
+    e = a.reshape(2, 3) @ pts.sh
+    e -= pts.dh[0:2]
+    e *= e
+    r2 = e[0]
+    r2 += e[1]
+    return r2
 
 
-def _a_fit(src: np.ndarray, dst: np.ndarray) -> np.ndarray | None:
+def _a_fit(pts: _Points, mask: np.ndarray) -> np.ndarray | None:
     """Least-squares affine map (centred normal equations); None for collinear sources."""
-    if src.shape[0] < 3:
+    sel = pts.data[mask]
+    if sel.shape[0] < 3:
         return None
+    src, dst = sel[:, 0:2], sel[:, 2:4]
     ms = src.mean(axis=0)
     md = dst.mean(axis=0)
     d = src - ms
@@ -644,17 +834,18 @@ def _a_fit(src: np.ndarray, dst: np.ndarray) -> np.ndarray | None:
     return A.reshape(6) if np.all(np.isfinite(A)) else None
 
 
-def _a_to_pixels(a: np.ndarray, ta: np.ndarray, tb: np.ndarray) -> np.ndarray:
+def _a_to_pixels(a: np.ndarray, frame: tuple[np.ndarray, ...]) -> np.ndarray:
     """Working-frame affine map to pixels: the top rows of ``Tb⁻¹ [A; 0 0 1] Ta``."""
+    ta, _, tb_inv = frame
     A = np.eye(3)
     A[:2] = a.reshape(2, 3)
-    return np.linalg.solve(tb, A @ ta)[:2].copy()
+    return (tb_inv @ A @ ta)[:2].copy()
 
 
-def _s_minimal(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """Similarities ``w = alpha z + beta`` (complex form) of ``(M, 2, 2)`` samples, ``(K, 6)``."""
-    z = src[:, :, 0] + 1j * src[:, :, 1]
-    w = dst[:, :, 0] + 1j * dst[:, :, 1]
+def _s_minimal(c: np.ndarray) -> np.ndarray:
+    """Similarities ``w = alpha z + beta`` (complex) of samples ``c`` ``(4, M, 2)``, ``(K, 6)``."""
+    z = c[0] + 1j * c[1]
+    w = c[2] + 1j * c[3]
     dz = z[:, 1] - z[:, 0]
     dw = w[:, 1] - w[:, 0]
     scale = np.abs(z).max(axis=1) + np.abs(w).max(axis=1) + 1e-300
@@ -673,12 +864,13 @@ def _similarity_params(alpha: np.ndarray, beta: np.ndarray) -> np.ndarray:
     return P[np.all(np.isfinite(P), axis=-1)]
 
 
-def _s_fit(src: np.ndarray, dst: np.ndarray) -> np.ndarray | None:
+def _s_fit(pts: _Points, mask: np.ndarray) -> np.ndarray | None:
     """Least-squares similarity (closed form in complex numbers)."""
-    if src.shape[0] < 2:
+    sel = pts.data[mask]
+    if sel.shape[0] < 2:
         return None
-    z = src[:, 0] + 1j * src[:, 1]
-    w = dst[:, 0] + 1j * dst[:, 1]
+    z = sel[:, 0] + 1j * sel[:, 1]
+    w = sel[:, 2] + 1j * sel[:, 3]
     mz, mw = z.mean(), w.mean()
     dz = z - mz
     den = float(np.real(np.vdot(dz, dz)))
@@ -696,12 +888,12 @@ class _LeanModel:
 
     name: str
     min_samples: int
-    minimal: Callable[[np.ndarray, np.ndarray], np.ndarray]
+    minimal: Callable[[np.ndarray], np.ndarray]
     score_sq: Callable[[np.ndarray, _Points], np.ndarray]
     sq: Callable[[np.ndarray, _Points], np.ndarray]
-    fit: Callable[[np.ndarray, np.ndarray], np.ndarray | None]
-    polish: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray | None] | None
-    to_pixels: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray | None]
+    fit: Callable[[_Points, np.ndarray], np.ndarray | None]
+    polish: Callable[[np.ndarray, _Points, np.ndarray], np.ndarray | None] | None
+    to_pixels: Callable[[np.ndarray, tuple[np.ndarray, ...]], np.ndarray | None]
     #: One scale for both images (the Sampson error mixes them); otherwise
     #: each image gets its own and the residual is in destination units.
     common_scale: bool = False
@@ -724,29 +916,37 @@ _LEAN_MODELS: dict[str, _LeanModel] = {
 def _dominant_pair(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """Dominant singular pair ``(u, v, σ)`` of a ``(M, S)`` affinity with few rows.
 
-    Power iteration on the fourth power of the ``M x M`` Gram matrix
-    ``A Aᵀ`` (deterministic all-ones start): each step costs microseconds
-    and multiplies the error by ``(σ₂ / σ₁)⁸``; ``v = Aᵀu / σ``.
+    Power iteration on the eighth power of the ``M x M`` Gram matrix
+    ``A Aᵀ`` (three squarings; deterministic all-ones start): each step
+    costs microseconds and multiplies the error by ``(σ₂ / σ₁)¹⁶``, so the
+    easy problems converge in one or two steps; ``v = Aᵀu / σ``.
     """
     G = (A @ A.T).astype(np.float64)
-    top = float(np.abs(G).max())
     M = G.shape[0]
+    # A Gram matrix's largest entry is on its diagonal.
+    top = float(G.diagonal().max()) if M else 0.0
     if not top > 0:
-        return np.full(M, 1.0 / math.sqrt(M)), np.zeros(A.shape[1]), 0.0
+        return np.full(M, 1.0 / math.sqrt(max(M, 1))), np.zeros(A.shape[1]), 0.0
     G *= 1.0 / top
-    G4 = G @ G
-    G4 = G4 @ G4
-    x = np.full(M, 1.0 / math.sqrt(M))
-    for _ in range(50):
-        y = G4 @ x
-        nrm = math.sqrt(float(y @ y))
-        if nrm == 0.0:
-            break
-        y *= 1.0 / nrm
-        diff = y - x
-        x = y
-        if float(diff @ diff) < 1e-12:
-            break
+    G8 = G @ G
+    G8 = G8 @ G8
+    G8 = G8 @ G8
+    x = G8.sum(axis=1)
+    nrm = math.sqrt(float(x @ x))
+    if nrm > 0:
+        x *= 1.0 / nrm
+        for _ in range(50):
+            y = G8 @ x
+            nrm = math.sqrt(float(y @ y))
+            if nrm == 0.0:
+                break
+            y *= 1.0 / nrm
+            diff = y - x
+            x = y
+            if float(diff @ diff) < 1e-12:
+                break
+    else:  # pragma: no cover - a Gram matrix with a positive diagonal
+        x = np.full(M, 1.0 / math.sqrt(M))
     sigma = math.sqrt(max(float(x @ G @ x) * top, 0.0))
     v = (x.astype(A.dtype) @ A).astype(np.float64)
     if sigma > 0:
@@ -765,25 +965,29 @@ def _spectral_selection(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     boolean mask over the columns.
     """
     m = u.shape[0]
-    w = np.concatenate([u, v])
-    total = w.shape[0]
-    order = np.argsort(-w)
-    ws = w[order]
-    is_row = order < m
-    ru = np.where(is_row, ws, 0.0)
-    rv = ws - ru
-    sizes = np.arange(1, total + 1)
-    pos = np.maximum(np.cumsum(ru), 0.0) * np.maximum(np.cumsum(rv), 0.0) / sizes
-    neg = np.maximum(-np.cumsum(ru[::-1]), 0.0) * np.maximum(-np.cumsum(rv[::-1]), 0.0) / sizes
+    total = m + v.shape[0]
+    # Row part and column part of [u; v] as two planes, ordered together.
+    W = np.zeros((2, total))
+    W[0, :m] = u
+    W[1, m:] = v
+    order = np.argsort(-(W[0] + W[1]))
+    R = W[:, order]
+    inv_sizes = 1.0 / np.arange(1, total + 1)
+    cp = np.maximum(np.cumsum(R, axis=1), 0.0)
+    pos = cp[0] * cp[1]
+    pos *= inv_sizes
+    cn = np.minimum(np.cumsum(R[:, ::-1], axis=1), 0.0)
+    neg = cn[0] * cn[1]
+    neg *= inv_sizes
+    # The largest prefix among ties (argmax of the reversed array).
     k_pos = int(total - 1 - np.argmax(pos[::-1]))
     k_neg = int(total - 1 - np.argmax(neg[::-1]))
+    chosen = np.zeros(total, dtype=bool)
     if neg[k_neg] > pos[k_pos]:
-        chosen = order[total - 1 - k_neg :]
+        chosen[order[total - 1 - k_neg :]] = True
     else:
-        chosen = order[: k_pos + 1]
-    mask = np.zeros(v.shape[0], dtype=bool)
-    mask[chosen[chosen >= m] - m] = True
-    return mask
+        chosen[order[: k_pos + 1]] = True
+    return chosen[m:]
 
 
 def _refit_reselect(
@@ -799,8 +1003,7 @@ def _refit_reselect(
     for _ in range(_MAX_REFITS):
         if count < lm.min_samples:
             break
-        sel = pts.data[mask]
-        new = lm.fit(sel[:, 0:2], sel[:, 2:4])
+        new = lm.fit(pts, mask)
         if new is None:
             break
         r2_new = lm.sq(new, pts)
@@ -809,7 +1012,7 @@ def _refit_reselect(
         if new_count < count // 2:
             break  # the refit ran away from its support: keep the last good model
         params, r2 = new, r2_new
-        if new_count == count and np.array_equal(new_mask, mask):
+        if new_count == count and not (new_mask ^ mask).any():
             break
         mask, count = new_mask, new_count
     return params, r2, r2 <= t2
@@ -818,6 +1021,27 @@ def _refit_reselect(
 def _consensus(r2: np.ndarray, t2: float) -> float:
     """Kernel consensus ``Σ exp(-2 r² / t²)`` (the Gaussian kernel of the affinity)."""
     return float(np.exp(r2 * (-2.0 / t2)).sum())
+
+
+def _pool_sizes(n: int, m: int, total: int) -> np.ndarray:
+    """`scgp_robust.hypotheses.progressive_pool_sizes` in plain Python (the same numbers).
+
+    The schedule has a few dozen entries: scalar arithmetic is cheaper than
+    a chain of numpy calls on arrays that small.
+    """
+    start = min(n, max(2 * m, 8))
+    half = max(1, total // 2)
+    if n > start:
+        if half > 1:
+            step = 1.0 / (half - 1)
+            fracs = [(i * step) ** 2 for i in range(half - 1)] + [1.0]
+        else:
+            fracs = [0.0]
+        ratio = n / start
+        head = [min(max(math.ceil(start * ratio**f), m), n) for f in fracs[:total]]
+    else:
+        head = [min(max(start, m), n)] * min(half, total)
+    return np.array(head + [n] * (total - len(head)), dtype=np.int64)
 
 
 def _distinct_in_pools(rng: np.random.Generator, pools: np.ndarray, m: int) -> np.ndarray:
@@ -830,14 +1054,13 @@ def _distinct_in_pools(rng: np.random.Generator, pools: np.ndarray, m: int) -> n
     """
     rows = pools.shape[0]
     u = rng.random((rows, m))
-    idx = np.empty((rows, m), dtype=np.int64)
-    for k in range(m):
-        x = (u[:, k] * (pools - k)).astype(np.int64)
-        if k:
-            taken = np.sort(idx[:, :k], axis=1)
-            for j in range(k):
-                x += x >= taken[:, j]
-        idx[:, k] = x
+    u *= pools[:, None] - np.arange(m)
+    idx = u.astype(np.int64)
+    for k in range(1, m):
+        x = idx[:, k]
+        taken = idx[:, :1] if k == 1 else np.sort(idx[:, :k], axis=1)
+        for j in range(k):
+            x += x >= taken[:, j]
     return idx
 
 
@@ -861,7 +1084,7 @@ def _hypotheses(
     # The first batch (half as many again as wanted, see below) follows the
     # whole progressive schedule; redraws continue from the full pool.
     total = count + count // 2 + 8
-    pools = progressive_pool_sizes(n, m, total) if order is not None else None
+    pools = _pool_sizes(n, m, total) if order is not None else None
     found: list[np.ndarray] = []
     drawn: list[np.ndarray] = []
     n_found = 0
@@ -872,9 +1095,14 @@ def _hypotheses(
         # kept (one batch is cheaper than a second round).
         rows = want + want // 2 + 8
         if pools is not None:
-            sizes = pools[np.minimum(np.arange(spent, spent + rows), total - 1)]
+            if spent == 0 and rows == total:
+                sizes = pools
+            else:
+                sizes = pools[np.minimum(np.arange(spent, spent + rows), total - 1)]
             idx = _distinct_in_pools(rng, sizes, m)
         else:
+            # Drawn in both branches (unused by the uniform one): the uniform
+            # samples stay the stream that the tests and benchmarks were run on.
             u = rng.random((rows, m))
             if probabilities is not None:
                 cdf = np.cumsum(probabilities)
@@ -892,39 +1120,46 @@ def _hypotheses(
         if idx.shape[0] == 0:
             continue
         drawn.append(idx)
-        sample = spec.data[idx]
-        new = lm.minimal(sample[:, :, 0:2], sample[:, :, 2:4])
+        new = lm.minimal(spec.cols[:, idx])
         if new.shape[0]:
             found.append(new)
             n_found += new.shape[0]
-    hyp = np.concatenate(found) if found else np.empty((0, 9))
-    samples = np.concatenate(drawn) if drawn else np.empty((0, m), dtype=np.int64)
+    if len(found) == 1:
+        hyp = found[0]
+    else:
+        hyp = np.concatenate(found) if found else np.empty((0, 9))
+    if len(drawn) == 1:
+        samples = drawn[0]
+    else:
+        samples = np.concatenate(drawn) if drawn else np.empty((0, m), dtype=np.int64)
     return hyp, samples
 
 
 def _lean_scgp(
     lm: _LeanModel,
-    a: np.ndarray,
-    b: np.ndarray,
+    data: np.ndarray,
+    sums: np.ndarray,
     threshold: float,
     budget: int,
     scores: np.ndarray | None,
     rng: np.random.Generator,
     spatial_prior: bool,
 ) -> tuple[np.ndarray | None, np.ndarray]:
-    """SCGP of one model on correspondences ``a -> b``: ``(pixel params or None, bool mask)``.
+    """SCGP of one model on correspondences ``data = [a | b]``: ``(pixel params or None, mask)``.
 
-    Rounds of: draw minimal samples (progressive along the scores first,
-    then guided by the point indicator), score every hypothesis against
-    every point of the spectral set (Gaussian kernel, chance level
-    removed), take the dominant singular pair, select the points of greatest
-    consensus, refit and reselect over all points; the strongest hypothesis
-    competes as a second start. The loop ends once the inlier set is the
-    dominant structure or stable, with at least ``_MIN_CLEAN_SAMPLES`` drawn
-    samples inside it; a hard problem (under half inliers) first gets the
-    neighbourhood prior as a second ranking.
+    ``data`` is a private float64 copy (it becomes the working frame in
+    place) and ``sums`` its column sums. Rounds of: draw minimal samples
+    (progressive along the scores first, then guided by the point
+    indicator), score every hypothesis against every point of the spectral
+    set (Gaussian kernel, chance level removed), take the dominant singular
+    pair, select the points of greatest consensus, refit and reselect over
+    all points; the strongest hypothesis competes as a second start. The
+    loop ends once the inlier set is the dominant structure or stable, with
+    at least ``_MIN_CLEAN_SAMPLES`` drawn samples inside it; a hard problem
+    (under a quarter inliers) first gets the neighbourhood prior as a second
+    ranking.
     """
-    n = a.shape[0]
+    n = data.shape[0]
     m = lm.min_samples
     none = (None, np.zeros(n, dtype=bool))
     # Working frame: each image centred and scaled to unit RMS spread
@@ -932,23 +1167,21 @@ def _lean_scgp(
     # least-squares fits then need no normalization of their own, and the
     # float32 products lose nothing. Residuals scale with the destination
     # scale, and so does the threshold.
-    ca = a.sum(axis=0) * (1.0 / n)
-    cb = b.sum(axis=0) * (1.0 / n)
-    data = np.empty((n, 4))
-    np.subtract(a, ca, out=data[:, 0:2])
-    np.subtract(b, cb, out=data[:, 2:4])
-    sq = data * data
-    ra = math.sqrt(float(sq[:, 0:2].sum()) / n)
-    rb = math.sqrt(float(sq[:, 2:4].sum()) / n)
+    cx, cy, cu, cv = (sums * (1.0 / n)).tolist()
+    data -= sums * (1.0 / n)
+    sq = np.einsum("ij,ij->j", data, data).tolist()
+    ra = math.sqrt((sq[0] + sq[1]) / n)
+    rb = math.sqrt((sq[2] + sq[3]) / n)
     if not (ra > 0 and rb > 0):
         return none  # every point coincides in one image
     sa, sb = 1.0 / ra, 1.0 / rb
     if lm.common_scale:
         sa = sb = 1.0 / max(ra, rb)
-    data[:, 0:2] *= sa
-    data[:, 2:4] *= sb
-    ta = _similarity(sa, ca)
-    tb = _similarity(sb, cb)
+    data *= np.array([sa, sa, sb, sb])
+    ta = np.array([[sa, 0.0, -sa * cx], [0.0, sa, -sa * cy], [0.0, 0.0, 1.0]])
+    tb = np.array([[sb, 0.0, -sb * cu], [0.0, sb, -sb * cv], [0.0, 0.0, 1.0]])
+    tb_inv = np.array([[1.0 / sb, 0.0, cu], [0.0, 1.0 / sb, cv], [0.0, 0.0, 1.0]])
+    frame = (ta, tb, tb_inv)
     threshold = threshold * sb
     pts = _Points(data)
     if n > _MAX_SPECTRAL_POINTS:
@@ -996,22 +1229,22 @@ def _lean_scgp(
             # Only unguided hypotheses show what agreement by chance looks
             # like (later ones are drawn towards the structure found): the
             # median over hypotheses of each one's mean affinity.
-            means = np.sort(A_new.sum(axis=1)) * (1.0 / n_spec)
-            chance = _F32(0.5 * (means[(means.shape[0] - 1) // 2] + means[means.shape[0] // 2]))
+            sums_k = np.sort(A_new.sum(axis=1))
+            k = sums_k.shape[0]
+            chance = _F32((0.5 / n_spec) * (float(sums_k[(k - 1) // 2]) + float(sums_k[k // 2])))
             A_raw, H_all = A_new, new
         else:
             A_raw = np.concatenate([A_raw, A_new])
             H_all = np.concatenate([H_all, new])
         A = A_raw - chance
         u, v, _ = _dominant_pair(A)
-        if float(u.sum() + v.sum()) < 0:
+        if float(u.sum()) + float(v.sum()) < 0:
             u, v = -u, -v
         selected = _spectral_selection(u, v)
         if np.count_nonzero(selected) < m:
             selected = np.zeros(n_spec, dtype=bool)
             selected[np.argsort(-v, kind="stable")[:m]] = True
-        chosen = spec.data[selected]
-        seed = lm.fit(chosen[:, 0:2], chosen[:, 2:4])
+        seed = lm.fit(spec, selected)
         # The hypothesis of greatest consensus competes too, so that an
         # unlucky spectral pass is never worse than RANSAC with a refit.
         support = A_raw.sum(axis=1)
@@ -1043,16 +1276,17 @@ def _lean_scgp(
         if clean >= _MIN_CLEAN_SAMPLES and (
             share >= _DOMINANT_SHARE
             or (clean >= _SUPPORTED_CLEAN_SAMPLES and share >= _SUPPORTED_SHARE)
-            or (prev_mask is not None and np.array_equal(mask, prev_mask))
+            or (prev_mask is not None and not (mask ^ prev_mask).any())
         ):
             break
         prev_mask = mask
         if not prior_done and share < _HARD_SHARE:
             # A hard problem: rank the matches by neighbourhood consistency
             # too (two KD-trees, so only computed when needed) and draw the
-            # next round progressively along the new ranking.
+            # next round progressively along the new ranking. The prior is
+            # unit free, so it is computed in the working frame.
             prior_done = prior_used = True
-            q = neighbourhood_consistency(a, b)
+            q = neighbourhood_consistency(data[:, 0:2], data[:, 2:4])
             order = quality_order(q if scores is None else q + scores)
             probabilities = None
             continue
@@ -1071,13 +1305,12 @@ def _lean_scgp(
     if np.count_nonzero(mask) < m:
         return none
     if lm.polish is not None:
-        sel = pts.data[mask]
-        polished = lm.polish(params, sel[:, 0:2], sel[:, 2:4])
+        polished = lm.polish(params, pts, mask)
         if polished is not None and np.all(np.isfinite(polished)):
             pmask = lm.sq(polished, pts) <= t2
             if np.count_nonzero(pmask) >= np.count_nonzero(mask):
                 params, mask = polished, pmask
-    out = lm.to_pixels(params, ta, tb)
+    out = lm.to_pixels(params, frame)
     if out is None or not np.all(np.isfinite(out)):
         return none
     return out, mask

@@ -411,3 +411,43 @@ def test_max_iters_caps_the_hypotheses():
     src, dst, truth = paired(14, n=100, outliers=0.2)
     H, mask = so.find_homography(src, dst, cv2.RANSAC, 3.0, maxIters=8)
     assert H is not None and np.mean(mask.ravel().astype(bool) == truth) > 0.95
+
+
+def test_closed_form_minimal_homography_matches_cv2():
+    rng = np.random.default_rng(2)
+    src = rng.uniform(-1, 1, (40, 4, 2))
+    H = np.array([[1.1, 0.1, 0.2], [-0.05, 0.9, -0.1], [0.05, -0.03, 1.0]])
+    q = np.c_[src.reshape(-1, 2), np.ones(160)] @ H.T
+    dst = (q[:, :2] / q[:, 2:]).reshape(40, 4, 2)
+    c = np.concatenate([src, dst], axis=2).transpose(2, 0, 1)  # (4, M, 4) planes
+    Hs = so._h_minimal(np.ascontiguousarray(c))
+    assert Hs.shape[0] >= 35  # the few near-degenerate random samples are dropped
+    np.testing.assert_allclose(Hs, np.tile(H.ravel(), (Hs.shape[0], 1)), atol=1e-9)
+    # collinear samples are degenerate
+    line = np.zeros((4, 3, 4))
+    line[0] = line[2] = np.arange(4.0)
+    line[1] = line[3] = 2 * np.arange(4.0)
+    assert so._h_minimal(line).shape[0] == 0
+
+
+def test_seeded_generator_is_default_rng():
+    a = so._seeded_rng(7).random(5)
+    b = so._seeded_rng(7).random(5)
+    np.testing.assert_array_equal(a, np.random.default_rng(7).random(5))
+    np.testing.assert_array_equal(a, b)
+    g = np.random.default_rng(3)
+    assert so._seeded_rng(g) is g
+
+
+def test_blas_limit_is_restored():
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+
+    def blas_threads():
+        return [
+            i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"
+        ]
+
+    before = blas_threads()
+    with so._OneBlasThread():
+        assert all(t == 1 for t in blas_threads())
+    assert blas_threads() == before
