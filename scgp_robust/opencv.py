@@ -64,6 +64,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy.linalg import lapack as _lapack
 
 from ._validation import (
     as_point_pairs,
@@ -413,18 +414,15 @@ class _Points:
     def dlt_rows(self) -> np.ndarray:
         """``(N, 12)`` rows ``[P, u P, v P, (u² + v²) P]`` of the homography moments."""
         if self._rows is None:
+            # E = [x, y, 1, u, v, u² + v²]: P = E[:, 0:3] and [1, u, v, u² + v²] =
+            # E[:, 2:6], so every row is one outer product.
             d = self.data
-            X = np.empty((self.n, 12))
-            X[:, 0:2] = d[:, 0:2]
-            X[:, 2] = 1.0
-            u = d[:, 2:3]
-            v = d[:, 3:4]
-            np.multiply(X[:, 0:3], u, out=X[:, 3:6])
-            np.multiply(X[:, 0:3], v, out=X[:, 6:9])
-            np.multiply(
-                X[:, 0:3], np.einsum("ij,ij->i", d[:, 2:4], d[:, 2:4])[:, None], out=X[:, 9:12]
-            )
-            self._rows = X
+            E = np.empty((self.n, 6))
+            E[:, 0:2] = d[:, 0:2]
+            E[:, 2] = 1.0
+            E[:, 3:5] = d[:, 2:4]
+            E[:, 5] = np.einsum("ij,ij->i", d[:, 2:4], d[:, 2:4])
+            self._rows = (E[:, 2:6, None] * E[:, None, 0:3]).reshape(self.n, 12)
         return self._rows
 
     def epipolar_rows(self) -> np.ndarray:
@@ -499,7 +497,8 @@ def _h_score_sq(H: np.ndarray, pts: _Points) -> np.ndarray:
     K = H.shape[0]
     q = (H.astype(_F32).reshape(3 * K, 3) @ pts.sh32).reshape(K, 3, pts.n)
     w = q[:, 2]
-    e = q[:, 0:2] / w[:, None]
+    e = q[:, 0:2]
+    e *= np.reciprocal(w)[:, None]  # one reciprocal and a product: cheaper than two divisions
     e -= pts.dh32[0:2]
     e *= e
     r = e[:, 0]
@@ -558,9 +557,12 @@ def _h_fit(pts: _Points, mask: np.ndarray) -> np.ndarray | None:
     is centred and scaled (Hartley's normalization for the whole set). The
     null vector comes from two steps of inverse iteration (the smallest
     eigenvalue of a DLT moment matrix is the noise level, orders of
-    magnitude below the next one, so two steps reach rounding level), as
-    ``G⁻¹ G⁻¹ 1`` from one inverse. None when the points do not determine
-    ``H`` (collinear or coincident in either image, or a singular system).
+    magnitude below the next one, so two steps reach rounding level) on one
+    Cholesky factorization, called through LAPACK directly (numpy's
+    wrappers cost several times the 9x9 work). Exact data, whose moment
+    matrix is singular to rounding, take the eigendecomposition instead.
+    None when the points do not determine ``H`` (collinear or coincident in
+    either image).
     """
     X = pts.dlt_rows()[mask]
     n = X.shape[0]
@@ -569,19 +571,22 @@ def _h_fit(pts: _Points, mask: np.ndarray) -> np.ndarray | None:
     Z = X.T @ X
     G = Z.ravel()[_G_IDX]
     G *= _G_SIGN
-    if n < 8:
-        # Nearly minimal: the exact eigen test of a one-dimensional null space.
-        ev, V = np.linalg.eigh(G)
-        if not ev[1] > 1e-12 * ev[-1]:
+    if n >= 8:
+        if _moments_rank_deficient(Z.ravel()[_RANK_IDX].tolist()):
             return None
-        return _unit_h22(V[:, 0])
-    if _moments_rank_deficient(Z.ravel()[_RANK_IDX].tolist()):
+        c, x, info = _lapack.dposv(G, _ONES9)
+        if info == 0:
+            x, info = _lapack.dpotrs(c, x)
+            if info == 0:
+                return _unit_h22(x)
+    # Nearly minimal or exact: the eigen test of a one-dimensional null space.
+    ev, V = np.linalg.eigh(G)
+    if not ev[1] > 1e-12 * ev[-1]:
         return None
-    try:
-        Gi = np.linalg.inv(G)
-    except np.linalg.LinAlgError:
-        return None
-    return _unit_h22(Gi @ Gi.sum(axis=1))
+    return _unit_h22(V[:, 0])
+
+
+_ONES9 = np.ones(9)
 
 
 def _unit_h22(h: np.ndarray) -> np.ndarray | None:
@@ -696,11 +701,22 @@ def _f_sq(f: np.ndarray, pts: _Points) -> np.ndarray:
 
 
 def _f_from_moments(G: np.ndarray) -> np.ndarray | None:
-    """Rank-2, unit-norm F minimizing ``fᵀ G f`` over unit ``f`` (8-point), or None."""
-    ev, V = np.linalg.eigh(G)
-    if not ev[1] > 1e-12 * ev[-1]:
+    """Rank-2, unit-norm F minimizing ``fᵀ G f`` over unit ``f`` (8-point), or None.
+
+    LAPACK's symmetric eigensolver and 3x3 SVD are called directly: numpy's
+    wrappers cost more than the work on matrices this small.
+    """
+    ev, V, info = _lapack.dsyevd(G)
+    if info != 0 or not ev[1] > 1e-12 * ev[-1]:
         return None
-    u, s, vh = np.linalg.svd(V[:, 0].reshape(3, 3))
+    return _rank2_unit(V[:, 0].reshape(3, 3))
+
+
+def _rank2_unit(F: np.ndarray) -> np.ndarray | None:
+    """The nearest rank-2 matrix to ``F`` (zero smallest singular value), unit norm, flat."""
+    u, s, vh, info = _lapack.dgesdd(F)
+    if info != 0:
+        return None
     s[2] = 0.0
     F = ((u * s) @ vh).reshape(9)
     nrm = math.sqrt(float(F @ F))
