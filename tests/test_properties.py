@@ -223,13 +223,8 @@ def test_fuzz_find_homography(src, dst, threshold) -> None:
         assert H.shape == (3, 3) and np.all(np.isfinite(H)) and mask.sum() >= 4
 
 
-# Coordinates up to 1e12 only: beyond, segment_plane's voxel prior overflows
-# (test_reliability.py::test_segment_plane_far_point_does_not_warn, a known bug).
-_moderate = st.one_of(st.floats(-1e12, 1e12), st.sampled_from([np.nan, np.inf, 1e-12, 5e-324]))
-
-
 @pytest.mark.skipif(not HAVE_O3D, reason="Open3D not installed")
-@given(P=arrays(cols=st.sampled_from([3, 3, 2]), elements=_moderate), threshold=thresholds,
+@given(P=arrays(cols=st.sampled_from([3, 3, 2])), threshold=thresholds,
        iters=st.sampled_from([1, 10, 0, -1]))
 def test_fuzz_segment_plane(P, threshold, iters) -> None:
     from scgp_robust.open3d import segment_plane
