@@ -893,7 +893,10 @@ def scgp_rectangular(
     For ``A`` with negative entries both joint signs ``(u, v)`` and
     ``(-u, -v)`` are discretized and the better set is kept. Ties between
     prefixes go to the larger set, so an all-zero ``A`` selects every row
-    and column.
+    and column. A set without rows or without columns scores 0, so when no
+    joint set has positive consensus (an all-negative ``A``: no point above
+    the chance level) the result selects rows only or columns only, with
+    ``score`` 0.
 
     Examples
     --------

@@ -187,7 +187,9 @@ def test_fuzz_scgp_rectangular(A, discretization) -> None:
         r = scgp_rectangular(A, discretization=discretization)
     except ValueError:
         return
-    assert r.col_mask.shape == (A.shape[1],) and r.col_mask.any()
+    assert r.col_mask.shape == (A.shape[1],)
+    # No columns only when no joint set beats the empty one (score 0).
+    assert r.col_mask.any() or r.score == 0
     assert np.all(np.isfinite(r.row_indicator)) and np.all(np.isfinite(r.col_indicator))
     assert 0 <= r.ambiguity <= 1
 

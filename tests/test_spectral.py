@@ -696,3 +696,13 @@ def test_ambiguity_with_mirrored_second_eigenvalue():
     A = (Q * values) @ Q.T
     A = 0.5 * (A + A.T)
     assert scgp(A).ambiguity == pytest.approx(1 / 3, abs=1e-3)
+
+
+
+@pytest.mark.parametrize(
+    "A", [[[-1.0]], [[-1.0, -2.0]], [[-1.0], [-3.0]], [[-1.0, -1.0], [-1.0, -1.0]]]
+)
+def test_rectangular_all_negative_selects_no_joint_set(A) -> None:
+    # Nothing is above the chance level: no joint set beats a one-sided one.
+    r = scgp_rectangular(np.array(A))
+    assert r.score == 0.0 and not (r.row_mask.any() and r.col_mask.any())
