@@ -22,7 +22,8 @@ Differences from Open3D, on purpose
   points within ``distance_threshold`` of the returned plane; Open3D 0.20
   returns the inliers of its best 3-point plane together with a
   least-squares refit of them, so some of its inliers lie beyond the
-  threshold of its returned plane.
+  threshold of its returned plane (``maximize_consensus=True`` does the
+  same, see `segment_plane`).
 * Registration: ``fitness``, ``inlier_rmse`` and ``correspondence_set``
   refer to the *input* correspondences with residual below
   ``max_correspondence_distance`` (as Open3D's RANSAC scores its
@@ -433,7 +434,7 @@ def _segment_plane_array(
         "stop_on_agreement": True,
     }
     density_prior = options.pop("density_prior", True)
-    maximize = options.pop("maximize_consensus", True)
+    maximize = options.pop("maximize_consensus", False)
     opts.update(options)
     scores = opts.pop("sample_scores", None)
     if scores is not None:
@@ -500,14 +501,17 @@ def _segment_plane_array(
     mask = _distances(params, points) < t
     if not maximize or np.count_nonzero(mask) < 3:
         return params, mask
-    # The EM refit is the efficient estimate when the inliers' noise is
-    # symmetric; then no nearby plane holds significantly more points within
-    # the threshold (on the synthetic clouds of benchmarks/planes.py the
-    # search below gains at most 0.8 sqrt(count)). When one does, as on the
-    # floor of the Motorcycle cloud at a 1 cm threshold (stereo depth is
-    # quantized, and the noise is not symmetric), follow the consensus, as
-    # Open3D's count-maximizing RANSAC does. "Significantly" is
-    # `_CONSENSUS_GAIN` standard deviations of a Poisson count.
+    # Open3D's objective, on request. The EM refit is the efficient estimate
+    # when the inliers' noise is symmetric; then no nearby plane holds
+    # significantly more points within the threshold (on the synthetic
+    # clouds of benchmarks/planes.py the search below gains at most
+    # 0.8 sqrt(count)). When one does, as on the floor of the Motorcycle
+    # cloud at a 1 cm threshold (stereo depth is quantized, and the noise is
+    # not symmetric), take its inliers and, as Open3D does, their
+    # least-squares plane: the plane of greatest count itself sits off the
+    # centre of its inliers (RMS distance 5.9 mm there, against 4.7 mm for
+    # their least-squares plane). "Significantly" is `_CONSENSUS_GAIN`
+    # standard deviations of a Poisson count.
     in_band = _distances(params, points) < _CONSENSUS_BAND * t
     if near is not None:
         in_band &= near
@@ -517,7 +521,10 @@ def _segment_plane_array(
     if best > margin:
         new_mask = _distances(plane, points) < t
         if np.count_nonzero(new_mask) > margin:
-            params, mask = plane, new_mask
+            fit_mask = new_mask if near is None else new_mask & near
+            XT = np.ascontiguousarray(points[fit_mask].T)
+            refit = _weighted_plane(XT, np.ones(XT.shape[1]))
+            params, mask = (plane if refit is None else refit), new_mask
     return params, mask
 
 
@@ -552,7 +559,8 @@ def segment_plane(
     **options
         ``density_prior`` (default True): draw the first hypotheses from
         points in dense voxels (`voxel_density`, cell = 3 thresholds);
-        ``maximize_consensus`` (default True): the consensus stage below;
+        ``maximize_consensus`` (default False): Open3D's objective and
+        return convention, stage 3 below;
         ``sample_scores``: one quality per point, replacing the density
         prior; everything else is passed to `scgp_robust.engine.fit_model`
         (e.g. ``kernel``, ``n_hypotheses``, ``max_spectral_points``).
@@ -564,7 +572,9 @@ def segment_plane(
         All zeros when no plane exists.
     inliers : list of int
         Indices of the points closer than ``distance_threshold`` to
-        ``plane_model``, increasing.
+        ``plane_model``, increasing (with ``maximize_consensus=True``, to
+        the plane of greatest consensus, whose least-squares refit is
+        ``plane_model``: Open3D's convention).
 
     Raises
     ------
@@ -585,14 +595,20 @@ def segment_plane(
        (Gaussian inliers plus a uniform background, within 3 thresholds):
        the weights fade out by the data's own noise and background level,
        so the background inside the slab does not tilt the plane.
-    3. A compass search over tilt and offset looks for a nearby plane with
-       more points strictly within the threshold (the count Open3D's
-       RANSAC maximizes). It replaces the refit plane only if it holds
-       more than ``3 sqrt(count)`` more points: with symmetric noise the
-       refit plane is the more accurate one and nothing that large is
-       found; on real scans at a threshold near the noise (stereo depth is
-       quantized) the inlier set of greatest consensus can differ.
-    4. Every point is classified by the returned plane.
+    3. Only with ``maximize_consensus=True``: a compass search over tilt
+       and offset looks for a nearby plane with more points strictly within
+       the threshold (the count Open3D's RANSAC maximizes). If it holds
+       more than ``3 sqrt(count)`` more points than the refit plane, its
+       inliers are returned with their least-squares plane, as Open3D
+       returns them (some then lie beyond the threshold of that plane).
+       With symmetric noise nothing that large is found; on real scans at
+       a threshold near the noise (stereo depth is quantized) the set of
+       greatest consensus can differ: on the Motorcycle floor at 1 cm it
+       holds 5.6 % more points and agrees better with Open3D run to
+       convergence, worse with Open3D at 1000 iterations
+       (benchmarks/README.md).
+    4. Every point is classified by distance to the final plane (in 3, the
+       plane of greatest consensus).
 
     Memory is bounded for any cloud size (temporaries of a few arrays of
     the points within 3 thresholds of the plane). Points farther than 1e75

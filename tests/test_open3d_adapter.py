@@ -196,10 +196,10 @@ def two_layer_cloud(seed=0, n=6000):
     return pts, n_in
 
 
-def test_segment_plane_follows_the_consensus_when_it_is_significant():
+def test_maximize_consensus_follows_a_significant_consensus_like_open3d():
     pts, n_in = two_layer_cloud()
-    refit_plane, refit_inliers = so3d.segment_plane(pts, 0.01, seed=0, maximize_consensus=False)
-    model, inliers = so3d.segment_plane(pts, 0.01, seed=0)
+    refit_plane, refit_inliers = so3d.segment_plane(pts, 0.01, seed=0)  # default: EM plane
+    model, inliers = so3d.segment_plane(pts, 0.01, seed=0, maximize_consensus=True)
     o3d.utility.random.seed(0)
     ref, ref_inliers = cloud(pts).segment_plane(0.01, 3, 1000)
     # The EM refit holds the dominant layer; the plane of greatest count
@@ -208,9 +208,13 @@ def test_segment_plane_follows_the_consensus_when_it_is_significant():
     assert len(refit_inliers) < 0.7 * n_in
     assert len(inliers) > 0.85 * n_in and len(inliers) > len(ref_inliers)
     assert len(set(inliers) & set(refit_inliers)) > 0.9 * len(refit_inliers)
+    # Open3D's convention: the plane is the least-squares fit of the inliers.
+    lsq = get_model("plane").fit(pts[inliers])
+    assert np.allclose(model, lsq, atol=1e-9)
     assert angle_deg(model[:3], [0, 0, 1]) < 0.5 and 0.205 < abs(model[3]) < 0.21
-    dist = np.abs(pts @ model[:3] + model[3])
-    assert np.array_equal(np.flatnonzero(dist < 0.01), np.array(inliers))
+    # Default: the inliers are exactly the points within the threshold of the plane.
+    dist = np.abs(pts @ refit_plane[:3] + refit_plane[3])
+    assert np.array_equal(np.flatnonzero(dist < 0.01), np.array(refit_inliers))
 
 
 def test_sample_scores_are_per_point_of_the_whole_cloud():
@@ -243,8 +247,8 @@ def test_segment_plane_finds_the_motorcycle_floor_for_every_seed():
 @pytest.mark.parametrize("outliers", [0.3, 0.9])
 def test_consensus_search_leaves_symmetric_noise_alone(outliers):
     pts, *_ = plane_cloud(n=4000, outliers=outliers, noise=0.004, seed=7)
-    m0, i0 = so3d.segment_plane(pts, 0.01, seed=1, maximize_consensus=False)
-    m1, i1 = so3d.segment_plane(pts, 0.01, seed=1)
+    m0, i0 = so3d.segment_plane(pts, 0.01, seed=1)
+    m1, i1 = so3d.segment_plane(pts, 0.01, seed=1, maximize_consensus=True)
     assert np.array_equal(m0, m1) and i0 == i1
 
 
