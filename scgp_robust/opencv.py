@@ -42,8 +42,12 @@ until the inlier set is stable; below a quarter inliers the matches are
 first re-ranked by ``neighbourhood_consistency(src, dst)`` (share of the 8
 nearest neighbours that are neighbours in both images) plus the scores,
 and later rounds are twice as large. The fundamental matrix's winner is
-polished by iteratively reweighted 8-point fits (Sampson error). Without
-``scores`` the first round is drawn uniformly.
+polished by iteratively reweighted 8-point fits of the Sampson distances
+under a Gaussian kernel of width ``threshold / 3`` (a robust refinement
+that gives the barely-passing matches little weight), kept when SCGP's
+kernel consensus does not drop, and its inliers are reselected at the
+threshold under the polished matrix. Without ``scores`` the first round is
+drawn uniformly.
 
 * Malformed input (NaN, wrong shapes, mismatched lengths, non-positive
   threshold) raises ``ValueError`` instead of ``cv2.error``; too few points
@@ -76,7 +80,6 @@ from ._validation import (
 )
 from .hypotheses import neighbourhood_consistency
 from .models import _projective as pj
-from .models.fundamental import _seven_point_roots
 
 __all__ = [
     "find_homography",
@@ -606,6 +609,79 @@ def _h_to_pixels(h: np.ndarray, frame: tuple[np.ndarray, ...]) -> np.ndarray | N
 
 
 # --------------------------------------------------------------- fundamental
+_VINV4 = np.linalg.inv(np.vander(np.array([-1.0, 0.0, 1.0, 2.0]), 4, increasing=True))
+_T_EVAL4 = np.array([-1.0, 0.0, 1.0, 2.0])
+# Unit directions (λ, μ) for the leading term of the 7-point cubic (as in
+# scgp_robust.models.fundamental), and the scale of det(F1 ± F2) along them.
+_PENCIL_DIRS = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0], [1.0, -1.0]]) / np.array(
+    [[1.0], [1.0], [math.sqrt(2.0)], [math.sqrt(2.0)]]
+)
+_DIR_SCALE = np.array([1.0, 1.0, 0.5 / math.sqrt(2.0), 0.5 / math.sqrt(2.0)])
+
+
+def _det3_flat(F: np.ndarray) -> np.ndarray:
+    """Determinants of ``(..., 9)`` row-major 3x3 matrices."""
+    a, b, c, d, e, f, g, h, i = np.moveaxis(F, -1, 0)
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+
+
+def _cubic_real_roots(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Real roots of ``c0 + c1 t + c2 t² + c3 t³`` (rows of ``c``): ``(M, 3)`` and a validity mask.
+
+    The eigenvalues of the companion matrices, as in
+    `scgp_robust.models.fundamental` (a batched eigenvalue call is cheaper
+    here than a closed form's two dozen masked array operations): a complex
+    pair whose imaginary part is at rounding level (a double root) counts as
+    two real roots, and a cubic whose leading coefficient vanishes has none.
+    """
+    c3 = c[:, 3]
+    ok = np.abs(c3) > 1e-14 * np.abs(c).max(axis=1)
+    comp = np.zeros((c.shape[0], 3, 3))
+    comp[:, 0, :] = c[:, 2::-1] / -np.where(ok, c3, 1.0)[:, None]
+    comp[:, 1, 0] = 1.0
+    comp[:, 2, 1] = 1.0
+    roots = np.linalg.eigvals(comp)
+    t = roots.real
+    valid = np.abs(roots.imag) <= 1e-7 * np.maximum(1.0, np.abs(t))
+    valid &= ok[:, None]
+    return t, valid
+
+
+def _pencil_roots(F1: np.ndarray, F2: np.ndarray) -> np.ndarray:
+    """Rank-deficient members of the pencils ``λ F1 + μ F2`` (flat ``(M, 9)``), ``(K, 9)``.
+
+    The 7-point cubic of `scgp_robust.models.fundamental` (same direction
+    choice, same roots to rounding), with fewer numpy calls: the binary
+    cubic ``det(λ F1 + μ F2)`` comes from four determinants, its restriction
+    to the chosen direction from scalar evaluations, and its roots from the
+    closed form instead of batched eigenvalues.
+    """
+    D = _det3_flat(np.stack([F1, F2, F1 + F2, F1 - F2], axis=1))  # (M, 4)
+    k3, k0 = D[:, 0], D[:, 1]
+    s = D[:, 2] - k3 - k0  # k2 + k1
+    dm = D[:, 3] - k3 + k0  # k1 - k2
+    k1 = 0.5 * (s + dm)
+    k2 = 0.5 * (s - dm)
+    # Direction of the largest leading coefficient: no root at t = infinity.
+    best = np.argmax(np.abs(D * _DIR_SCALE), axis=1)
+    pq = _PENCIL_DIRS[best]
+    p, q = pq[:, 0:1], pq[:, 1:2]
+    # F(t) = (p t - q) F1 + (q t + p) F2; its determinant at four t, then the coefficients.
+    lam = p * _T_EVAL4 - q
+    mu = q * _T_EVAL4 + p
+    vals = ((k3[:, None] * lam + k2[:, None] * mu) * lam + k1[:, None] * (mu * mu)) * lam + k0[
+        :, None
+    ] * (mu * mu * mu)
+    t, valid = _cubic_real_roots(vals @ _VINV4.T)
+    owner, which = np.nonzero(valid)
+    if owner.shape[0] == 0:
+        return np.empty((0, 9))
+    tt = t[owner, which][:, None]
+    po, qo = p[owner], q[owner]
+    F1o, F2o = F1[owner], F2[owner]
+    return (tt * po - qo) * F1o + (tt * qo + po) * F2o
+
+
 _PAIRS7 = np.triu_indices(7, 1)
 
 
@@ -615,15 +691,20 @@ def _f_minimal(c: np.ndarray) -> np.ndarray:
     The 2-D null space of each ``7 x 9`` system (working frame: centred and
     scaled, so well conditioned) comes from one batched ``7 x 7`` solve (the
     last two entries of ``f`` set to ``(1, 0)`` and ``(0, 1)``), cheaper
-    than a batched SVD; the real roots of the cubic are those of
-    `scgp_robust.models.fundamental`. Samples with coincident points (one
-    keypoint matched twice) are skipped: their system is singular.
+    than a batched SVD; the real roots of the cubic are `_pencil_roots`.
+    Samples with coincident points (one keypoint matched twice) are
+    skipped: their system is singular.
     """
     M = c.shape[1]
-    P = c.reshape(2, 2, M, 7)
-    d = P[..., _PAIRS7[0]] - P[..., _PAIRS7[1]]  # (2, 2, M, 21)
-    keep = ~(np.einsum("icmk,icmk->imk", d, d) < 1e-18).any(axis=(0, 2))
-    if not keep.all():
+    # Coincident points have equal keys x + y / sqrt(2): sorting the keys of each
+    # sample finds candidates cheaply; only those get the exact pairwise test.
+    keys = np.sort(c[1::2] * _SQRT_HALF + c[0::2], axis=2)  # (2, M, 7)
+    close = (keys[:, :, 1:] - keys[:, :, :-1] < 1e-8).any(axis=2)
+    suspect = close[0] | close[1]
+    if suspect.any():
+        P = c.reshape(2, 2, M, 7)
+        d = P[..., _PAIRS7[0]] - P[..., _PAIRS7[1]]  # (2, 2, M, 21)
+        keep = ~(np.einsum("icmk,icmk->imk", d, d) < 1e-18).any(axis=(0, 2))
         if not keep.any():
             return np.empty((0, 9))
         c = c[:, keep]
@@ -648,12 +729,14 @@ def _f_minimal(c: np.ndarray) -> np.ndarray:
         F1[:, 7] = 1.0
         F2[:, :7] = Xs[:, :, 1]
         F2[:, 8] = 1.0
-    F, _ = _seven_point_roots(F1.reshape(-1, 3, 3), F2.reshape(-1, 3, 3))
+    F = _pencil_roots(F1, F2)
     if F.shape[0] == 0:
-        return np.empty((0, 9))
-    F = F.reshape(-1, 9)
+        return F
     F /= np.sqrt(np.einsum("ij,ij->i", F, F))[:, None]
     return F[np.isfinite(F).all(axis=1)]
+
+
+_SQRT_HALF = math.sqrt(0.5)
 
 
 def _f_score_sq(F: np.ndarray, pts: _Points) -> np.ndarray:
@@ -737,50 +820,55 @@ def _f_fit(pts: _Points, mask: np.ndarray) -> np.ndarray | None:
     return _f_from_moments(R.T @ R)
 
 
-def _f_polish(f: np.ndarray, pts: _Points, mask: np.ndarray) -> np.ndarray | None:
-    """Minimize the Sampson error of the inliers by iteratively reweighted 8-point fits.
+def _f_polish(f: np.ndarray, pts: _Points, mask: np.ndarray, t2: float) -> np.ndarray | None:
+    """Refine F on its inliers by iteratively reweighted 8-point fits of the Sampson error.
 
-    With the Sampson denominators frozen, the squared Sampson error is a
-    weighted algebraic error, which the 8-point fit minimizes exactly;
-    reweighting by the new denominators converges to the Sampson optimum in
-    a few steps (each kept only if the error drops).
+    The objective is robust, not least squares: the Gaussian-kernel
+    consensus ``Σ exp(-r² / 2σ²)`` of the inliers' Sampson distances ``r``
+    with ``σ = threshold / 3`` (the usual reading of an inlier threshold as
+    3σ of the noise), i.e. the Welsch M-estimator. Its IRLS weights are the
+    kernel values, and with the Sampson denominators frozen each step is a
+    weighted 8-point fit, solved exactly. Least squares would bend F
+    towards the inliers that barely pass (often slightly wrong matches) and
+    so keep them inside the threshold; the kernel gives them little weight,
+    as MAGSAC's σ-consensus does. Each step is kept only if the consensus
+    grows; None when no step improves it.
     """
     R = pts.epipolar_rows()[mask]
     if R.shape[0] < 9:
         return None
     sh = pts.sh[:, mask]
     dh = pts.dh[:, mask]
+    gain = -4.5 / t2  # -1 / (2 σ²) with σ = t / 3
     e, den = _f_sampson_parts(f, sh, dh)
     if not np.all(den > 0):
         return None
-    cost0 = cost = float(e @ (e / den))
+    k = np.exp((e * e / den) * gain)
+    score0 = score = float(k.sum())
     best = None
     for _ in range(4):
-        new = _f_from_moments((R.T * (1.0 / den)) @ R)
+        new = _f_from_moments((R.T * (k / den)) @ R)
         if new is None:
             break
         e, den = _f_sampson_parts(new, sh, dh)
         if not np.all(den > 0):
             break
-        c = float(e @ (e / den))
-        if not c < cost:
+        k = np.exp((e * e / den) * gain)
+        c = float(k.sum())
+        if not c > score:
             break
-        improved = (cost - c) / max(cost, 1e-300)
-        best, cost = new, c
+        improved = (c - score) / score
+        best, score = new, c
         if improved < 1e-4:
             break
-    return best if best is not None and cost < cost0 else None
+    return best if best is not None and score > score0 else None
 
 
 def _f_to_pixels(f: np.ndarray, frame: tuple[np.ndarray, ...]) -> np.ndarray | None:
     """Working-frame F to pixels: ``Tbᵀ F Ta`` (rank 2 restored after the products)."""
     ta, tb, _ = frame
-    return _normalize_3x3(_rank2_3x3(tb.T @ f.reshape(3, 3) @ ta))
-
-
-def _rank2_3x3(F: np.ndarray) -> np.ndarray:
-    u, s, vh = np.linalg.svd(F)
-    return (u * np.array([s[0], s[1], 0.0])) @ vh
+    F = _rank2_unit(tb.T @ f.reshape(3, 3) @ ta)
+    return None if F is None else _normalize_3x3(F)
 
 
 # ------------------------------------------------------------------- affine
@@ -908,7 +996,7 @@ class _LeanModel:
     score_sq: Callable[[np.ndarray, _Points], np.ndarray]
     sq: Callable[[np.ndarray, _Points], np.ndarray]
     fit: Callable[[_Points, np.ndarray], np.ndarray | None]
-    polish: Callable[[np.ndarray, _Points, np.ndarray], np.ndarray | None] | None
+    polish: Callable[[np.ndarray, _Points, np.ndarray, float], np.ndarray | None] | None
     to_pixels: Callable[[np.ndarray, tuple[np.ndarray, ...]], np.ndarray | None]
     #: One scale for both images (the Sampson error mixes them); otherwise
     #: each image gets its own and the residual is in destination units.
@@ -920,7 +1008,15 @@ _LEAN_MODELS: dict[str, _LeanModel] = {
         "homography", 4, _h_minimal, _h_score_sq, _h_sq, _h_fit, None, _h_to_pixels
     ),
     "fundamental": _LeanModel(
-        "fundamental", 7, _f_minimal, _f_score_sq, _f_sq, _f_fit, _f_polish, _f_to_pixels, True
+        "fundamental",
+        7,
+        _f_minimal,
+        _f_score_sq,
+        _f_sq,
+        _f_fit,
+        _f_polish,
+        _f_to_pixels,
+        common_scale=True,
     ),
     "affine": _LeanModel("affine", 3, _a_minimal, _a_score_sq, _a_sq, _a_fit, None, _a_to_pixels),
     "partial_affine": _LeanModel(
@@ -1321,11 +1417,14 @@ def _lean_scgp(
     if np.count_nonzero(mask) < m:
         return none
     if lm.polish is not None:
-        polished = lm.polish(params, pts, mask)
+        polished = lm.polish(params, pts, mask, t2)
         if polished is not None and np.all(np.isfinite(polished)):
-            pmask = lm.sq(polished, pts) <= t2
-            if np.count_nonzero(pmask) >= np.count_nonzero(mask):
-                params, mask = polished, pmask
+            pr2 = lm.sq(polished, pts)
+            # Kept when the loop's own criterion, the kernel consensus over all
+            # points, does not drop (the inlier count may: a point that only
+            # passed under the unpolished model is not a reason to keep it).
+            if _consensus(pr2, t2) >= best[0]:
+                params, mask = polished, pr2 <= t2
     out = lm.to_pixels(params, frame)
     if out is None or not np.all(np.isfinite(out)):
         return none

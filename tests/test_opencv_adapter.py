@@ -451,3 +451,23 @@ def test_blas_limit_is_restored():
     with so._OneBlasThread():
         assert all(t == 1 for t in blas_threads())
     assert blas_threads() == before
+
+
+def test_seven_point_solutions_hold_the_true_fundamental_matrix():
+    x1, x2, F_true, _ = stereo(3, n=70, outliers=0.0, noise=0.0)
+    # A working frame like the adapter's: centred, unit spread (F transforms accordingly).
+    T = np.array([[1 / 200, 0, -320 / 200], [0, 1 / 200, -240 / 200], [0, 0, 1]])
+    a = (x1 - [320, 240]) / 200
+    b = (x2 - [320, 240]) / 200
+    F_frame = np.linalg.inv(T).T @ F_true @ np.linalg.inv(T)
+    F_frame = (F_frame / np.linalg.norm(F_frame)).ravel()
+    idx = np.arange(70).reshape(10, 7)
+    c = np.concatenate([a, b], axis=1).T[:, idx]  # (4, M, 7) planes
+    F = so._f_minimal(np.ascontiguousarray(c))
+    assert F.shape[1] == 9 and F.shape[0] >= 10  # 1 to 3 per sample
+    np.testing.assert_allclose(np.linalg.norm(F, axis=1), 1.0)
+    dets = np.abs(np.linalg.det(F.reshape(-1, 3, 3)))
+    assert dets.max() < 1e-10
+    # every sample's solutions include the truth (up to sign)
+    close = np.minimum(np.abs(F - F_frame).max(axis=1), np.abs(F + F_frame).max(axis=1))
+    assert np.count_nonzero(close < 1e-6) >= 10
