@@ -74,8 +74,11 @@ PLANE_PRIOR_POINTS = 20_000
 PLANE_HYPOTHESES = 100
 #: Points the plane engine (and its spectral step) works on.
 PLANE_SPECTRAL_POINTS = 1000
-#: Bound on full-resolution EM (reweighted least-squares) steps.
-PLANE_REFIT_ITER = 30
+#: Bound on full-resolution EM (reweighted least-squares) steps per band. A
+#: true plane converges in 3-7 (10k synthetic clouds); on a wrong candidate or
+#: between overlapping structures EM crawls (σ and π shrinking together), and
+#: more steps cost time without changing which candidate wins.
+PLANE_REFIT_ITER = 12
 #: Points within this many thresholds of the plane enter the EM refit.
 _REFIT_REACH = 3.0
 #: The EM refit has converged when the plane moves by less than this many
