@@ -467,8 +467,8 @@ def _h_minimal(c: np.ndarray) -> np.ndarray:
     s = P.sum(axis=3)
     spread4 = np.einsum("icmp,icmp->im", P, P) - 0.25 * np.einsum("icm,icm->im", s, s)
     small = np.abs(D).min(axis=2)
-    # min |area| >= tol * spread  <=>  min |D| >= tol * spread4 / 2 (and > 0)
-    ok = small >= np.maximum((0.5 * _DEGENERACY_TOL) * spread4, 1e-300)
+    # 2 min |area| / spread >= tol  <=>  min |D| >= tol * spread4 / 4 (and > 0)
+    ok = small >= np.maximum((0.25 * _DEGENERACY_TOL) * spread4, 1e-300)
     keep = ok[0] & ok[1]
     flips = np.count_nonzero(D[0] * D[1] < 0, axis=1)
     keep &= (flips & 3) == 0  # 0 or 4 flipped triangles

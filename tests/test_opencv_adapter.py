@@ -471,3 +471,26 @@ def test_seven_point_solutions_hold_the_true_fundamental_matrix():
     # every sample's solutions include the truth (up to sign)
     close = np.minimum(np.abs(F - F_frame).max(axis=1), np.abs(F + F_frame).max(axis=1))
     assert np.count_nonzero(close < 1e-6) >= 10
+
+
+def test_minimal_homography_degeneracy_rule():
+    """A sample is kept iff 2 min|area| / mean squared spread >= tol in both images
+    and its four triangles keep (or all flip) their orientation."""
+    rng = np.random.default_rng(5)
+    s = rng.normal(size=(2000, 4, 4))
+    s[:, 3] = s[:, 0] + rng.normal(scale=0.05, size=(2000, 4))  # many thin triangles
+    kept = so._h_minimal(np.ascontiguousarray(s.transpose(2, 0, 1))).shape[0]
+    tri = np.array([[0, 1, 2], [1, 2, 3], [0, 2, 3], [0, 1, 3]])
+    oks, areas = [], []
+    for img in (s[..., 0:2], s[..., 2:4]):
+        d = img - img.mean(axis=1, keepdims=True)
+        spread = np.einsum("mjl,mjl->m", d, d) / 4
+        a, b, c = d[:, tri[:, 0]], d[:, tri[:, 1]], d[:, tri[:, 2]]
+        u, v = b - a, c - a
+        area = 0.5 * (u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0])
+        oks.append(2 * np.abs(area).min(axis=1) / spread >= so._DEGENERACY_TOL)
+        areas.append(area)
+    flips = np.count_nonzero(areas[0] * areas[1] < 0, axis=1)
+    expected = oks[0] & oks[1] & ((flips == 0) | (flips == 4))
+    assert 100 < expected.sum() < 1900
+    assert kept == int(expected.sum())
