@@ -321,11 +321,18 @@ def _normalize_3x3(M: np.ndarray) -> np.ndarray | None:
 _F32 = np.float32
 # The four triangles of a 4-point sample (cv2's checkSubset uses the same).
 _TRIPLES4 = np.array([[0, 1, 2], [1, 2, 3], [0, 2, 3], [0, 1, 3]])
-# Cyclic successors within a triangle: D(i, j, k) = sum_a x_a (y_a+1 - y_a+2).
-_NEXT1 = np.array([1, 2, 0])
-_NEXT2 = np.array([2, 0, 1])
 # For the adjugate of [x0 x1 x2]: row i is x_(i+1) x x_(i+2).
 _ADJ_PAIRS = np.array([[1, 2, 0], [2, 0, 1]])
+# D(i, j, k) = x_i (y_j - y_k) + x_j (y_k - y_i) + x_k (y_i - y_j) = xᵀ S y for the
+# triangles of _TRIPLES4, laid out as x @ _AREA_FORMS -> (triangle, q).
+_AREA_FORMS = np.zeros((4, 4, 4))  # p, triangle, q
+for _t, (_i, _j, _k) in enumerate(_TRIPLES4):
+    for _a, _b, _c in ((_i, _j, _k), (_j, _k, _i), (_k, _i, _j)):
+        _AREA_FORMS[_a, _t, _b] += 1.0
+        _AREA_FORMS[_a, _t, _c] -= 1.0
+_AREA_FORMS = _AREA_FORMS.reshape(4, 16)
+del _t, _i, _j, _k, _a, _b, _c
+_CENTRING4 = np.eye(4) - 0.25
 # Smallest normalized triangle area of a sample (the models' default).
 _DEGENERACY_TOL = 1e-2
 # Points kept for the spectral step; the rest are classified by residual.
@@ -458,17 +465,13 @@ def _h_minimal(c: np.ndarray) -> np.ndarray:
     """
     M = c.shape[1]
     P = c.reshape(2, 2, M, 4)  # image, coordinate, sample, point
-    T = P[..., _TRIPLES4]  # (2, 2, M, 4, 3)
-    # Doubled signed areas D(i, j, k) of the four triangles, both images.
-    X = T[:, 0]
-    Y = T[:, 1]
-    D = np.einsum("imtk,imtk->imt", X, Y[..., _NEXT1] - Y[..., _NEXT2])
-    # 4x the mean squared spread of each sample about its centroid.
-    s = P.sum(axis=3)
-    spread4 = np.einsum("icmp,icmp->im", P, P) - 0.25 * np.einsum("icm,icm->im", s, s)
-    small = np.abs(D).min(axis=2)
-    # 2 min |area| / spread >= tol  <=>  min |D| >= tol * spread4 / 4 (and > 0)
-    ok = small >= np.maximum((0.25 * _DEGENERACY_TOL) * spread4, 1e-300)
+    # Doubled signed areas D(i, j, k) of the four triangles, both images, as
+    # bilinear forms D_t = xᵀ S_t y (one product and one contraction).
+    D = np.einsum("imtq,imq->imt", (P[:, 0] @ _AREA_FORMS).reshape(2, M, 4, 4), P[:, 1])
+    # 4x the mean squared spread of each sample about its centroid: pᵀ (I - J/4) p.
+    spread4 = np.einsum("icmp,icmp->im", P @ _CENTRING4, P)
+    # 2 min|area| / spread >= tol  <=>  min |D| >= tol * spread4 / 4 (and > 0)
+    ok = np.abs(D).min(axis=2) >= np.maximum((0.25 * _DEGENERACY_TOL) * spread4, 1e-300)
     keep = ok[0] & ok[1]
     flips = np.count_nonzero(D[0] * D[1] < 0, axis=1)
     keep &= (flips & 3) == 0  # 0 or 4 flipped triangles
