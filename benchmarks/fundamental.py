@@ -25,6 +25,7 @@ USAC_MAGSAC's in the same run. Run ``python benchmarks/fundamental.py``
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import cv2
@@ -99,6 +100,7 @@ def main(argv: list[str] | None = None) -> None:
         ([500, 2000], 3, 1) if args.quick else (args.budgets, args.runs, args.repeat)
     )
     cv2.setNumThreads(1)
+    print("load average at the start (1/5/15 min):", " ".join(f"{x:.2f}" for x in os.getloadavg()))
     methods = [*CV2_METHODS, SCGP]
     lines = [
         "| features | matches (true inl. %) | method | inlier Sampson err vs truth, median "
@@ -146,13 +148,16 @@ def main(argv: list[str] | None = None) -> None:
             mine = np.median(np.array(rec[SCGP])[:, 0])
             mag = np.median(np.array(rec["USAC_MAGSAC"])[:, 0])
             verdict.append(
-                f"{budget} features: scgp inlier Sampson error {mine:.4f} px vs USAC_MAGSAC "
-                f"{mag:.4f} px [{'ok' if mine <= mag else 'MISS'}]"
+                f"{budget} features: scgp inlier Sampson error {mine:.5f} px vs USAC_MAGSAC "
+                f"{mag:.5f} px [{'ok' if mine <= mag else 'MISS'}]"
             )
     print("\n".join(lines))
     print()
     print("\n".join(verdict))
-    print(f"total {time.perf_counter() - t_start:.1f} s")
+    print(
+        f"total {time.perf_counter() - t_start:.1f} s; load average at the end (1/5/15 min): "
+        + " ".join(f"{x:.2f}" for x in os.getloadavg())
+    )
 
 
 if __name__ == "__main__":

@@ -32,6 +32,7 @@ shared). Run ``python benchmarks/homography.py`` (a few minutes) or with
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -271,6 +272,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     warps, repeat = (2, 1) if args.quick else (args.warps, args.repeat)
     cv2.setNumThreads(1)
+    print("load average at the start (1/5/15 min):", " ".join(f"{x:.2f}" for x in os.getloadavg()))
     methods = [*CV2_METHODS, SCGP]
     with threadpool_limits(1):
         t0 = time.perf_counter()
@@ -283,7 +285,10 @@ def main(argv: list[str] | None = None) -> None:
     print(text)
     print()
     print("\n".join(check_bar(summary, methods)))
-    print(f"total {time.perf_counter() - t0:.1f} s")
+    print(
+        f"total {time.perf_counter() - t0:.1f} s; load average at the end (1/5/15 min): "
+        + " ".join(f"{x:.2f}" for x in os.getloadavg())
+    )
 
 
 if __name__ == "__main__":

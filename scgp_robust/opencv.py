@@ -518,18 +518,21 @@ def _h_sq(h: np.ndarray, pts: _Points) -> np.ndarray:
     q = h.reshape(3, 3) @ pts.sh
     w = q[2]
     front = w > 0
-    if 2 * np.count_nonzero(front) < pts.n:
+    n_front = int(np.count_nonzero(front))
+    if 2 * n_front < pts.n:
         # H is defined up to sign: the majority side of its line at infinity
         # is the front (as in the models' residuals).
         q = -q
         w = q[2]
         front = w > 0
+        n_front = int(np.count_nonzero(front))
     e = q[0:2] / w
     e -= pts.dh[0:2]
     e *= e
     r2 = e[0]
     r2 += e[1]
-    r2[~front] = np.inf
+    if n_front < pts.n:
+        r2[~front] = np.inf
     return r2
 
 
