@@ -506,9 +506,7 @@ def _h_score_sq(H: np.ndarray, pts: _Points) -> np.ndarray:
     e = q[:, 0:2]
     e *= np.reciprocal(w)[:, None]  # one reciprocal and a product: cheaper than two divisions
     e -= pts.dh32[0:2]
-    e *= e
-    r = e[:, 0]
-    r += e[:, 1]
+    r = np.einsum("kan,kan->kn", e, e)
     r[w <= 0] = np.inf
     return r
 
@@ -746,21 +744,21 @@ _SQRT_HALF = math.sqrt(0.5)
 
 
 def _f_score_sq(F: np.ndarray, pts: _Points) -> np.ndarray:
-    """Squared Sampson distances ``(K, S)`` in float32."""
+    """Squared Sampson distances ``(K, S)`` in float32.
+
+    Both families of epipolar lines (``F x`` and ``Fᵀ x'``) go into one
+    buffer, so the denominator is a single contraction.
+    """
     K = F.shape[0]
-    Ff = F.astype(_F32).reshape(K, 3, 3)
-    l = (Ff.reshape(3 * K, 3) @ pts.sh32).reshape(K, 3, pts.n)  # noqa: E741 - epipolar lines
-    lt = (np.swapaxes(Ff, 1, 2).reshape(3 * K, 3) @ pts.dh32).reshape(K, 3, pts.n)
-    e = l[:, 0] * pts.dh32[0]
-    e += l[:, 1] * pts.dh32[1]
-    e += l[:, 2]
-    l = l[:, 0:2]  # noqa: E741
-    l *= l
-    lt = lt[:, 0:2]
-    lt *= lt
-    den = l[:, 0] + l[:, 1]
-    den += lt[:, 0]
-    den += lt[:, 1]
+    n = pts.n
+    Ff = F.astype(_F32)
+    L = np.empty((2, K, 3, n), dtype=_F32)
+    np.matmul(Ff.reshape(3 * K, 3), pts.sh32, out=L[0].reshape(3 * K, n))
+    Ft = Ff.reshape(K, 3, 3).transpose(0, 2, 1).reshape(3 * K, 3)
+    np.matmul(Ft, pts.dh32, out=L[1].reshape(3 * K, n))
+    e = np.einsum("kan,an->kn", L[0], pts.dh32)  # x'ᵀ F x
+    Q = L[:, :, 0:2]
+    den = np.einsum("ikan,ikan->kn", Q, Q)
     e *= e
     e /= den
     e[~(den > 0)] = np.inf
@@ -847,19 +845,24 @@ def _f_polish(f: np.ndarray, pts: _Points, mask: np.ndarray, t2: float) -> np.nd
     dh = pts.dh[:, mask]
     gain = -4.5 / t2  # -1 / (2 σ²) with σ = t / 3
     e, den = _f_sampson_parts(f, sh, dh)
-    if not np.all(den > 0):
+    if not den.min() > 0:
         return None
-    k = np.exp((e * e / den) * gain)
+    e *= e
+    e /= den
+    k = np.exp(e * gain)
     score0 = score = float(k.sum())
     best = None
     for _ in range(4):
-        new = _f_from_moments((R.T * (k / den)) @ R)
+        k /= den  # the IRLS weights: kernel over the frozen Sampson denominator
+        new = _f_from_moments((R.T * k) @ R)
         if new is None:
             break
         e, den = _f_sampson_parts(new, sh, dh)
-        if not np.all(den > 0):
+        if not den.min() > 0:
             break
-        k = np.exp((e * e / den) * gain)
+        e *= e
+        e /= den
+        k = np.exp(e * gain)
         c = float(k.sum())
         if not c > score:
             break
@@ -1177,9 +1180,17 @@ def _distinct_in_pools(rng: np.random.Generator, pools: np.ndarray, m: int) -> n
     for k in range(1, m):
         x = idx[:, k]
         taken = idx[:, :1] if k == 1 else np.sort(idx[:, :k], axis=1)
-        for j in range(k):
-            x += x >= taken[:, j]
+        if k < 3:
+            for j in range(k):
+                x += x >= taken[:, j]
+        else:
+            # The shifts past sorted distinct t_0 < t_1 < ... in one step: the
+            # result is x + #{j : t_j - j <= x} (t_j - j is non-decreasing).
+            x += np.count_nonzero(taken - _ARANGE[:k] <= x[:, None], axis=1)
     return idx
+
+
+_ARANGE = np.arange(64)
 
 
 def _hypotheses(
