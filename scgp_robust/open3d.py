@@ -98,7 +98,7 @@ _FAR_COORDINATE = 1e75
 _CONSENSUS_BAND = 3.0
 #: A plane must hold this many sqrt(count) more points within the threshold
 #: than the EM refit's to replace it (the search's gain on symmetric noise
-#: stays below 0.8; on the Motorcycle floor it is 9.0 at 1 cm, 2.6 at 2 cm).
+#: stays below 0.8; on the Motorcycle floor it is 8.2 at 1 cm, 2.6 at 2 cm).
 _CONSENSUS_GAIN = 3.0
 #: Bound on the steps of the consensus (compass) search.
 _CONSENSUS_MAX_STEPS = 200
@@ -517,7 +517,7 @@ def _segment_plane_array(
     # cloud at a 1 cm threshold (stereo depth is quantized, and the noise is
     # not symmetric), take its inliers and, as Open3D does, their
     # least-squares plane: the plane of greatest count itself sits off the
-    # centre of its inliers (RMS distance 5.9 mm there, against 4.7 mm for
+    # centre of its inliers (RMS distance 5.7 mm there, against 4.6 mm for
     # their least-squares plane). "Significantly" is `_CONSENSUS_GAIN`
     # standard deviations of a Poisson count.
     in_band = _distances(params, points) < _CONSENSUS_BAND * t
@@ -612,7 +612,7 @@ def segment_plane(
        With symmetric noise nothing that large is found; on real scans at
        a threshold near the noise (stereo depth is quantized) the set of
        greatest consensus can differ: on the Motorcycle floor at 1 cm it
-       holds 5.6 % more points and agrees better with Open3D run to
+       holds 5 % more points and agrees better with Open3D run to
        convergence, worse with Open3D at 1000 iterations
        (benchmarks/README.md).
     4. Every point is classified by distance to the final plane (in 3, the
