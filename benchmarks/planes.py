@@ -4,16 +4,20 @@
   the unit cube, uniform outliers (30 / 60 / 90 %) in the cube; threshold
   2.5 σ for every method.
 * Real: the Motorcycle cloud (Middlebury 2014 via scikit-image); the floor
-  found by each method and the IoU of the inlier sets.
+  found by each method and the IoU of the inlier sets with Open3D's, seed
+  by seed, with Open3D's own answers for other seeds (its row), and with a
+  converged Open3D (10⁴ iterations, no early stop).
 * Scaling: 10⁵ and 10⁶ synthetic points (time, and peak traced memory in
   a separate run so that tracing does not slow the timed one).
 
 Methods: ``open3d`` (``segment_plane(2.5σ, 3, 1000)``), ``open3d+refit``
 (its inliers refit by least squares, reselected by distance and refit until
 stable) and ``scgp_robust`` (`scgp_robust.open3d.segment_plane`). Success:
-normal error < 2°. Medians over seeded runs. Usage::
+normal error < 2°. Medians over seeded runs; each time is the fastest of
+`REPEATS` calls on the same input. Usage::
 
     python benchmarks/planes.py [--quick] [--trials N] [--out FILE]
+    python benchmarks/planes.py --stability   # Open3D's floor across seeds
 """
 
 from __future__ import annotations
@@ -36,6 +40,8 @@ from scgp_robust.models import get_model  # noqa: E402
 
 SIGMA = 0.01
 THRESHOLD = 2.5 * SIGMA
+#: Timed calls per method and trial; the fastest is kept.
+REPEATS = 3
 PLANE = get_model("plane")
 
 
@@ -79,18 +85,34 @@ def angle(a, b):
     return float(np.degrees(np.arccos(min(1.0, c))))
 
 
-def methods(pcd, points, threshold, seed):
-    """(name, plane, inlier indices, seconds) for the three methods."""
-    o3d.utility.random.seed(seed)
-    t0 = time.perf_counter()
-    m, inl = pcd.segment_plane(threshold, 3, 1000)
-    t_o3d = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    m_r, inl_r = ls_refit(np.asarray(m), points, threshold)
-    t_ref = t_o3d + time.perf_counter() - t0
-    t0 = time.perf_counter()
-    m_s, inl_s = so3d.segment_plane(pcd, threshold, 3, 1000, seed=seed)
-    t_s = time.perf_counter() - t0
+def _fastest(fn, repeats):
+    """(first result, fastest of ``repeats`` timed calls): the machine is shared."""
+    result, best = None, np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+        result = out if result is None else result
+    return result, best
+
+
+def methods(pcd, points, threshold, seed, repeats=REPEATS):
+    """(name, plane, inlier indices, seconds) for the three methods.
+
+    Each method is timed ``repeats`` times on the same input (Open3D
+    reseeded each time) and the fastest time is kept, for both libraries
+    alike; the answer is the first call's.
+    """
+    def run_o3d():
+        o3d.utility.random.seed(seed)
+        return pcd.segment_plane(threshold, 3, 1000)
+
+    (m, inl), t_o3d = _fastest(run_o3d, repeats)
+    (m_r, inl_r), t_fit = _fastest(lambda: ls_refit(np.asarray(m), points, threshold), repeats)
+    t_ref = t_o3d + t_fit
+    (m_s, inl_s), t_s = _fastest(
+        lambda: so3d.segment_plane(pcd, threshold, 3, 1000, seed=seed), repeats
+    )
     return [("open3d", np.asarray(m), np.asarray(inl), t_o3d),
             ("open3d+refit", m_r, inl_r, t_ref),
             ("scgp_robust", m_s, np.asarray(inl_s), t_s)]
@@ -123,28 +145,99 @@ def run_synthetic(trials):
     return rows
 
 
-def run_real(trials, thresholds=(0.01, 0.02)):
+def iou(a, b):
+    return len(a & b) / max(1, len(a | b))
+
+
+def run_real(trials, thresholds=(0.01, 0.02), ref_iterations=10_000, ref_seeds=2):
+    """The floor of the Motorcycle cloud: IoU with Open3D run by run, and with a converged Open3D.
+
+    Open3D's own answer varies with its seed at 1000 iterations; its row
+    reports the IoU between runs with different seeds (all pairs). The
+    reference "open3d 10⁴" is Open3D with ``ref_iterations`` iterations and
+    no early stop (``probability=1``), whose answers agree across seeds.
+    """
     points, _ = motorcycle_point_cloud(stride=2)
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     rows = []
     for thr in thresholds:
+        refs = []
+        for s in range(ref_seeds):
+            o3d.utility.random.seed(1000 + s)
+            m, inl = pcd.segment_plane(thr, 3, ref_iterations, 1.0)
+            refs.append(set(inl))
         acc = {}
-        for trial in range(trials):
-            res = methods(pcd, points, thr, seed=trial)
-            ref = set(res[0][2].tolist())
+        runs = [methods(pcd, points, thr, seed=trial) for trial in range(trials)]
+        o3d_sets = [set(r[0][2].tolist()) for r in runs]
+        for trial, res in enumerate(runs):
+            ref = o3d_sets[trial]
             for name, m, inl, dt in res:
                 s = set(inl.tolist())
-                a = acc.setdefault(name, {"iou": [], "n": [], "time": [], "err": []})
-                a["iou"].append(len(s & ref) / max(1, len(s | ref)))
+                a = acc.setdefault(name, {"iou": [], "n": [], "time": [], "err": [], "conv": []})
+                if name == "open3d":
+                    a["iou"] += [iou(s, o) for k, o in enumerate(o3d_sets) if k > trial]
+                else:
+                    a["iou"].append(iou(s, ref))
+                a["conv"] += [iou(s, r) for r in refs]
                 a["n"].append(len(s))
                 a["time"].append(dt)
                 a["err"].append(angle(m, res[0][1]))
         t_ref = np.median(acc["open3d"]["time"])
         for name, a in acc.items():
-            rows.append((thr, name, np.median(a["n"]), np.median(a["iou"]), np.median(a["err"]),
-                         np.median(a["time"]), np.median(a["time"]) / t_ref))
+            rows.append((thr, name, np.median(a["n"]), np.median(a["iou"]), np.min(a["iou"]),
+                         np.median(a["conv"]), np.median(a["err"]), np.median(a["time"]),
+                         np.median(a["time"]) / t_ref))
         print(f"  done real {thr}", file=sys.stderr)
     return rows, len(points)
+
+
+def run_stability(seeds=8, iterations=(1000, 10_000), thresholds=(0.01, 0.02)):
+    """How much Open3D's floor varies with its seed, and where scgp_robust's lies.
+
+    For each threshold and iteration count (no early stop beyond 1000:
+    ``probability=1``), Open3D runs with ``seeds`` seeds; the rows give the
+    pairwise IoU of its inlier sets and the IoU of scgp_robust's floor (by
+    default, and with Open3D's objective, ``maximize_consensus=True``) with
+    each of them.
+    """
+    points, _ = motorcycle_point_cloud(stride=2)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    rows = []
+    for thr in thresholds:
+        ours = {
+            "scgp_robust": set(so3d.segment_plane(points, thr, seed=0)[1]),
+            "scgp_robust, maximize_consensus=True": set(
+                so3d.segment_plane(points, thr, seed=0, maximize_consensus=True)[1]
+            ),
+        }
+        for iters in iterations:
+            sets = []
+            for s in range(seeds):
+                o3d.utility.random.seed(s)
+                _, inl = pcd.segment_plane(thr, 3, iters, 0.99999999 if iters <= 1000 else 1.0)
+                sets.append(set(inl))
+            pair = [iou(a, b) for k, a in enumerate(sets) for b in sets[k + 1:]]
+            counts = [len(a) for a in sets]
+            rows.append((thr, iters, "open3d (other seeds)", np.median(pair), np.min(pair),
+                         min(counts), max(counts)))
+            for name, s in ours.items():
+                v = [iou(s, a) for a in sets]
+                rows.append((thr, iters, name, np.median(v), np.min(v), len(s), len(s)))
+        print(f"  done stability {thr}", file=sys.stderr)
+    return rows
+
+
+def stability_markdown(rows, seeds):
+    out = [
+        f"### Open3D's floor across {seeds} seeds (Motorcycle cloud)",
+        "",
+        "| threshold (m) | open3d iterations | compared | IoU median | IoU min | inliers |",
+        "|---:|---:|---|---:|---:|---:|",
+    ]
+    for thr, iters, name, med, lo, n0, n1 in rows:
+        n = f"{n0}" if n0 == n1 else f"{n0}–{n1}"
+        out.append(f"| {thr} | {iters} | {name} | {med:.3f} | {lo:.3f} | {n} |")
+    return "\n".join(out)
 
 
 def run_scaling(sizes=(100_000, 1_000_000)):
@@ -181,15 +274,16 @@ def to_markdown(syn, real, n_real, scaling, trials):
                    f"| {t * 1000:.1f} | {ratio:.2f} |")
     out += [
         "",
-        f"### Motorcycle cloud ({n_real} points): the floor",
+        f"### Motorcycle cloud ({n_real} points): the floor, {trials} Open3D seeds",
         "",
-        "| threshold (m) | method | inliers | IoU with open3d | angle to open3d's normal (°) "
-        "| median time (ms) | time / open3d |",
-        "|---:|---|---:|---:|---:|---:|---:|",
+        "| threshold (m) | method | inliers | IoU with open3d (median) | IoU with open3d (min) "
+        "| IoU with open3d 10⁴ it. | angle to open3d's normal (°) | median time (ms) "
+        "| time / open3d |",
+        "|---:|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for thr, name, n, iou, err, t, ratio in real:
-        out.append(f"| {thr} | {name} | {n:.0f} | {iou:.3f} | {err:.3f} | {t * 1000:.1f} "
-                   f"| {ratio:.2f} |")
+    for thr, name, n, iou_med, iou_min, conv, err, t, ratio in real:
+        out.append(f"| {thr} | {name} | {n:.0f} | {iou_med:.3f} | {iou_min:.3f} | {conv:.3f} "
+                   f"| {err:.3f} | {t * 1000:.1f} | {ratio:.2f} |")
     out += [
         "",
         "### Scaling (60 % outliers)",
@@ -208,10 +302,19 @@ def main(argv=None):
     parser.add_argument("--trials", type=int, default=None, help="runs per setting (10)")
     parser.add_argument("--quick", action="store_true", help="3 runs per setting")
     parser.add_argument("--out", type=Path, default=None, help="also write the tables here")
+    parser.add_argument("--stability", action="store_true",
+                        help="only the Open3D seed-stability table (about 2 minutes)")
     args = parser.parse_args(argv)
     trials = args.trials or (3 if args.quick else 10)
+    if args.stability:
+        table = stability_markdown(run_stability(), 8)
+        print(table)
+        if args.out:
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            args.out.write_text(table + "\n")
+        return
     syn = run_synthetic(trials)
-    real, n_real = run_real(max(1, trials // 2))
+    real, n_real = run_real(trials)
     scaling = run_scaling()
     table = to_markdown(syn, real, n_real, scaling, trials)
     print(table)
