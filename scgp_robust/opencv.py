@@ -613,16 +613,6 @@ def _h_to_pixels(h: np.ndarray, frame: tuple[np.ndarray, ...]) -> np.ndarray | N
 
 
 # --------------------------------------------------------------- fundamental
-_VINV4 = np.linalg.inv(np.vander(np.array([-1.0, 0.0, 1.0, 2.0]), 4, increasing=True))
-_T_EVAL4 = np.array([-1.0, 0.0, 1.0, 2.0])
-# Unit directions (λ, μ) for the leading term of the 7-point cubic (as in
-# scgp_robust.models.fundamental), and the scale of det(F1 ± F2) along them.
-_PENCIL_DIRS = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0], [1.0, -1.0]]) / np.array(
-    [[1.0], [1.0], [math.sqrt(2.0)], [math.sqrt(2.0)]]
-)
-_DIR_SCALE = np.array([1.0, 1.0, 0.5 / math.sqrt(2.0), 0.5 / math.sqrt(2.0)])
-
-
 def _det3_flat(F: np.ndarray) -> np.ndarray:
     """Determinants of ``(..., 9)`` row-major 3x3 matrices."""
     a, b, c, d, e, f, g, h, i = np.moveaxis(F, -1, 0)
@@ -654,36 +644,30 @@ def _cubic_real_roots(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _pencil_roots(F1: np.ndarray, F2: np.ndarray) -> np.ndarray:
     """Rank-deficient members of the pencils ``λ F1 + μ F2`` (flat ``(M, 9)``), ``(K, 9)``.
 
-    The 7-point cubic of `scgp_robust.models.fundamental` (same direction
-    choice, same roots to rounding), with fewer numpy calls: the binary
-    cubic ``det(λ F1 + μ F2)`` comes from four determinants, its restriction
-    to the chosen direction from scalar evaluations, and its roots from the
-    closed form instead of batched eigenvalues.
+    The 7-point cubic, with few numpy calls: the binary cubic
+    ``det(λ F1 + μ F2) = k3 λ³ + k2 λ² μ + k1 λ μ² + k0 μ³`` from four
+    determinants (at ``(1, 0)``, ``(0, 1)``, ``(1, ±1)``), dehomogenized on
+    the side of its larger end coefficient (``t F1 + F2`` when
+    ``|k3| >= |k0|``, else ``F1 + t F2``) so that no root sits at infinity,
+    and the real roots of the companion matrices (the solutions of
+    `scgp_robust.models.fundamental`, to rounding).
     """
     D = _det3_flat(np.stack([F1, F2, F1 + F2, F1 - F2], axis=1))  # (M, 4)
-    k3, k0 = D[:, 0], D[:, 1]
+    k3 = D[:, 0]
+    k0 = D[:, 1]
     s = D[:, 2] - k3 - k0  # k2 + k1
     dm = D[:, 3] - k3 + k0  # k1 - k2
-    k1 = 0.5 * (s + dm)
-    k2 = 0.5 * (s - dm)
-    # Direction of the largest leading coefficient: no root at t = infinity.
-    best = np.argmax(np.abs(D * _DIR_SCALE), axis=1)
-    pq = _PENCIL_DIRS[best]
-    p, q = pq[:, 0:1], pq[:, 1:2]
-    # F(t) = (p t - q) F1 + (q t + p) F2; its determinant at four t, then the coefficients.
-    lam = p * _T_EVAL4 - q
-    mu = q * _T_EVAL4 + p
-    vals = ((k3[:, None] * lam + k2[:, None] * mu) * lam + k1[:, None] * (mu * mu)) * lam + k0[
-        :, None
-    ] * (mu * mu * mu)
-    t, valid = _cubic_real_roots(vals @ _VINV4.T)
+    C = np.stack([k0, 0.5 * (s + dm), 0.5 * (s - dm), k3], axis=1)  # increasing powers of t
+    flip = np.abs(k0) > np.abs(k3)
+    if flip.any():
+        C[flip] = C[flip, ::-1]
+    t, valid = _cubic_real_roots(C)
     owner, which = np.nonzero(valid)
     if owner.shape[0] == 0:
         return np.empty((0, 9))
     tt = t[owner, which][:, None]
-    po, qo = p[owner], q[owner]
-    F1o, F2o = F1[owner], F2[owner]
-    return (tt * po - qo) * F1o + (tt * qo + po) * F2o
+    fo = flip[owner][:, None]
+    return np.where(fo, 1.0, tt) * F1[owner] + np.where(fo, tt, 1.0) * F2[owner]
 
 
 _PAIRS7 = np.triu_indices(7, 1)
@@ -726,13 +710,11 @@ def _f_minimal(c: np.ndarray) -> np.ndarray:
         V, _ = pj.null_vectors(A, 2)
         F1, F2 = V[:, 0], V[:, 1]
     else:
-        Mk = A.shape[0]
-        F1 = np.zeros((Mk, 9))
-        F2 = np.zeros((Mk, 9))
-        F1[:, :7] = Xs[:, :, 0]
-        F1[:, 7] = 1.0
-        F2[:, :7] = Xs[:, :, 1]
-        F2[:, 8] = 1.0
+        FF = np.zeros((2, A.shape[0], 9))
+        FF[:, :, :7] = Xs.transpose(2, 0, 1)
+        FF[0, :, 7] = 1.0
+        FF[1, :, 8] = 1.0
+        F1, F2 = FF
     F = _pencil_roots(F1, F2)
     if F.shape[0] == 0:
         return F
