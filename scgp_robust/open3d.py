@@ -502,12 +502,19 @@ def _segment_plane_array(
     if len(found) == 1:
         params = found[0]
     else:
-        consensus = [
-            float(np.exp(-2.0 * np.square(_distances(c, points) / t)).sum()) for c in found
-        ]
+        # A far point's distance in thresholds may overflow: its kernel is 0.
+        with np.errstate(over="ignore"):
+            consensus = [
+                float(np.exp(-2.0 * np.square(_distances(c, points) / t)).sum()) for c in found
+            ]
         params = found[int(np.argmax(consensus))]
     mask = _distances(params, points) < t
-    if not maximize or np.count_nonzero(mask) < 3:
+    if np.count_nonzero(mask) < 3:
+        # Fewer points than a plane needs lie within the threshold (e.g. a
+        # threshold far below the coordinates' rounding): no plane, as when
+        # none is found.
+        return none
+    if not maximize:
         return params, mask
     # Open3D's objective, on request. The EM refit is the efficient estimate
     # when the inliers' noise is symmetric; then no nearby plane holds

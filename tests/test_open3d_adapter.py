@@ -159,6 +159,20 @@ def test_segment_plane_far_points_take_no_part_in_the_fit():
     assert np.allclose(m_far, m, atol=1e-9) and i_far == i
 
 
+@pytest.mark.parametrize("scale, threshold", [(1e12, 1e-300), (1.0, 1e-3), (1.0, 1e300)])
+def test_segment_plane_returns_a_plane_only_with_three_inliers_and_never_warns(scale, threshold):
+    # Found by the long hypothesis profile: a threshold far below the rounding
+    # of the coordinates left one inlier with a nonzero plane, and a far point
+    # overflowed the kernel score of the two passes.
+    rng = np.random.default_rng(0)
+    P = np.vstack([rng.random((30, 3)) * scale, [[1e300, 0.0, 0.0]]])
+    for maximize in (False, True):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            plane, inliers = so3d.segment_plane(P, threshold, seed=0, maximize_consensus=maximize)
+        assert (len(inliers) >= 3) == bool(plane.any())
+
+
 def _ls_refit(model, points, threshold):
     """Open3D's plane refit by least squares, reselected, until the inliers stop changing."""
     plane = get_model("plane")
