@@ -387,11 +387,6 @@ del _i, _j, _blk, _col, _sgn
 _RANK_IDX = np.array([0, 1, 13, 2, 14, 26, 65, 68, 104, 29, 32])
 
 
-def _similarity(s: float, c: np.ndarray) -> np.ndarray:
-    """``T`` with ``T [p, 1] = [s (p - c), 1]``."""
-    return np.array([[s, 0.0, -s * c[0]], [0.0, s, -s * c[1]], [0.0, 0.0, 1.0]])
-
-
 class _Points:
     """Working-frame correspondences and the arrays the residuals need.
 
