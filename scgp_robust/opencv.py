@@ -244,7 +244,9 @@ def _fit(
     data[:, 2:4] = b
     # Column sums: the centroids, and a finiteness check of every coordinate
     # in one product (a NaN or inf anywhere makes its column sum non-finite).
-    sums = np.ones(n) @ data
+    # (inf and -inf in one column give NaN: expected here, not a warning.)
+    with np.errstate(invalid="ignore", over="ignore"):
+        sums = np.ones(n) @ data
     if not math.isfinite(float(sums.sum())):
         bad = ~np.isfinite(data)
         for name, cols in ((names[0], bad[:, 0:2]), (names[1], bad[:, 2:4])):
@@ -1300,7 +1302,10 @@ def _lean_scgp(
     # A huge threshold (everything is an inlier) must not overflow: t² is
     # capped, and the float32 kernel gain kept away from -0 (inf * -0 = NaN
     # for points behind the camera, whose kernel must be 0).
-    t2 = min(float(threshold) * float(threshold), 1e300)
+    # A threshold far below float32 resolution (t² underflowing to 0) means
+    # exact fits: t² is floored so that the gain -2 / t² stays a finite
+    # float32 (an infinite gain times a zero residual would be NaN).
+    t2 = min(max(float(threshold) * float(threshold), 1e-38), 1e300)
     gain = _F32(min(-2.0 / t2, -1e-30))
     schedule = DEFAULT_SCHEDULE[lm.name]
 
