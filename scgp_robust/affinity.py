@@ -55,10 +55,10 @@ def kernel_values(residuals: np.ndarray, threshold: float, kernel: str = "gaussi
     # kernel value is exactly 0: that is the right answer, not a warning.
     with np.errstate(over="ignore"):
         z = np.square(r / threshold, dtype=np.float64)
-    if kernel == "gaussian":
-        # exp(-r²/(2 (t/2)²)) = exp(-2 r²/t²)
-        return np.exp(-2.0 * z).astype(np.float32)
-    return np.maximum(0.0, 1.0 - z).astype(np.float32)
+        if kernel == "gaussian":
+            # exp(-r²/(2 (t/2)²)) = exp(-2 r²/t²)
+            return np.exp(-2.0 * z).astype(np.float32)
+        return np.maximum(0.0, 1.0 - z).astype(np.float32)
 
 
 def build_affinity(

@@ -444,12 +444,8 @@ def _segment_plane_array(
     density_prior = options.pop("density_prior", True)
     maximize = options.pop("maximize_consensus", False)
     opts.update(options)
-    scores = opts.pop("sample_scores", None)
+    scores = _check_sample_scores(opts.pop("sample_scores", None), n)
     if scores is not None:
-        scores = np.asarray(scores, dtype=np.float64).ravel()
-        if scores.shape[0] != n:
-            raise ValueError(f"sample_scores must have one value per point ({n}), "
-                             f"got {scores.shape[0]}.")
         scores = (scores if n <= PLANE_PRIOR_POINTS else scores[sub])[keep]
     # The engine sees only its spectral set: its own full-resolution stages
     # (reselection over all points, the indicator of every point) are done
@@ -541,6 +537,19 @@ def _segment_plane_array(
             refit = _weighted_plane(XT, np.ones(XT.shape[1]))
             params, mask = (plane if refit is None else refit), new_mask
     return params, mask
+
+
+def _check_sample_scores(scores: Any, n: int) -> np.ndarray | None:
+    """``sample_scores`` as a float64 vector of one finite value per point."""
+    if scores is None:
+        return None
+    scores = np.asarray(scores, dtype=np.float64).ravel()
+    if scores.shape[0] != n:
+        raise ValueError(f"sample_scores must have one value per point ({n}), "
+                         f"got {scores.shape[0]}.")
+    if not np.isfinite(scores).all():
+        raise ValueError("sample_scores must be finite.")
+    return scores
 
 
 def segment_plane(
@@ -689,12 +698,7 @@ def segment_planes(
     min_inliers = check_int(min_inliers, "min_inliers", minimum=3)
     rng = make_rng(seed)
     n_hyp = options.pop("n_hypotheses", min(num_iterations, PLANE_HYPOTHESES))
-    scores = options.pop("sample_scores", None)
-    if scores is not None:
-        scores = np.asarray(scores, dtype=np.float64).ravel()
-        if scores.shape[0] != n:
-            raise ValueError(f"sample_scores must have one value per point ({n}), "
-                             f"got {scores.shape[0]}.")
+    scores = _check_sample_scores(options.pop("sample_scores", None), n)
     remaining = np.arange(n)
     planes: list[tuple[np.ndarray, list[int]]] = []
     while len(planes) < max_planes and remaining.size >= max(3, min_inliers):

@@ -644,6 +644,8 @@ def _rect_optimal(
     col_mask = np.zeros(n, dtype=bool)
     row_mask[chosen[chosen < m]] = True
     col_mask[chosen[chosen >= m] - m] = True
+    if not (row_mask.any() and col_mask.any()):
+        score = 0.0  # exactly, not the rounding left in a complement's curve
     return row_mask, col_mask, score, flipped
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pickle
+import warnings
 
 import numpy as np
 import pytest
@@ -258,3 +259,15 @@ def test_regressor_multioutput_sparse_and_weights():
         X, y, sample_weight=np.ones(len(y))
     )
     assert np.array_equal(weighted.inlier_mask_, sparse.inlier_mask_)
+
+
+def test_tiny_threshold_does_not_warn() -> None:
+    # Found by the long property run: -2 r²/t² overflowed with t = 2e-156.
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-1, 1, (40, 2))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        try:
+            SCGPEstimator("line", residual_threshold=2.29e-156, random_state=0).fit(X)
+        except ValueError:
+            pass  # no model within such a threshold is a valid answer

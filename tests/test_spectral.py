@@ -706,3 +706,11 @@ def test_rectangular_all_negative_selects_no_joint_set(A) -> None:
     # Nothing is above the chance level: no joint set beats a one-sided one.
     r = scgp_rectangular(np.array(A))
     assert r.score == 0.0 and not (r.row_mask.any() and r.col_mask.any())
+
+
+def test_rectangular_one_sided_set_scores_exactly_zero() -> None:
+    # Found by the long property run: a tiny negative constant matrix left
+    # rounding (6e-126) in the complement's score of a rows-only set.
+    r = scgp_rectangular(np.full((2, 6), -8.04495694e-112))
+    assert not (r.row_mask.any() and r.col_mask.any())
+    assert r.score == 0.0

@@ -364,15 +364,20 @@ def apply_homographies(
     return x, y, iw
 
 
-def squared_transfer(H: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """``||dst - H src||^2`` of shape (M, N); NaN for points behind, maybe inf (see above)."""
-    x, y = apply_homographies(H, src)
+def _squared_distance_to(x: np.ndarray, y: np.ndarray, dst: np.ndarray) -> None:
+    """``x <- (x - dst_x)^2 + (y - dst_y)^2`` in place (overflow gives inf)."""
     with np.errstate(over="ignore", invalid="ignore"):
         x -= dst[:, 0]
         y -= dst[:, 1]
         x *= x
         y *= y
         x += y
+
+
+def squared_transfer(H: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """``||dst - H src||^2`` of shape (M, N); NaN for points behind, maybe inf (see above)."""
+    x, y = apply_homographies(H, src)
+    _squared_distance_to(x, y, dst)
     return x
 
 
@@ -477,12 +482,7 @@ def affine_residuals(A: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndar
     q = (A.reshape(2 * M, 3) @ ph).reshape(M, 2, N)
     x = q[:, 0]
     y = q[:, 1]
-    with np.errstate(over="ignore", invalid="ignore"):
-        x -= dst[:, 0]
-        y -= dst[:, 1]
-        x *= x
-        y *= y
-        x += y
+    _squared_distance_to(x, y, dst)
     np.sqrt(x, out=x)
     # Non-finite hypotheses (failed solves the caller forgot to drop) must
     # not leak NaN into affinities; fmin also turns NaN into the cap.
