@@ -247,7 +247,8 @@ def _fit(
     # (inf and -inf in one column give NaN: expected here, not a warning.)
     with np.errstate(invalid="ignore", over="ignore"):
         sums = np.ones(n) @ data
-    if not math.isfinite(float(sums.sum())):
+        finite = math.isfinite(float(sums.sum()))
+    if not finite:
         bad = ~np.isfinite(data)
         for name, cols in ((names[0], bad[:, 0:2]), (names[1], bad[:, 2:4])):
             if cols.any():

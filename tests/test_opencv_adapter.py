@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import textwrap
+import warnings
 
 import numpy as np
 import pytest
@@ -494,3 +495,27 @@ def test_minimal_homography_degeneracy_rule():
     expected = oks[0] & oks[1] & ((flips == 0) | (flips == 4))
     assert 100 < expected.sum() < 1900
     assert kept == int(expected.sum())
+
+
+@pytest.mark.parametrize("fn", ["find_homography", "estimate_affine_2d", "find_fundamental_mat"])
+def test_inf_and_minus_inf_in_one_column_raise_without_warning(fn) -> None:
+    # Found by the long property run: inf + -inf in the finiteness check warned.
+    from scgp_robust import opencv as scgp_cv
+
+    src = np.zeros((9, 2))
+    dst = np.r_[np.zeros((8, 2)), [[np.inf, -np.inf]]]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ValueError, match="NaN or infinite"):
+            getattr(scgp_cv, fn)(src, dst)
+
+
+def test_threshold_whose_square_underflows_is_exact_fitting() -> None:
+    from scgp_robust import opencv as scgp_cv
+
+    src = np.random.default_rng(0).random((10, 2))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        H, mask = scgp_cv.find_homography(src, 2 * src + 1, 8, 1e-300)
+    assert mask.shape == (10, 1) and mask.dtype == np.uint8
+    assert H is None or H.shape == (3, 3)
