@@ -275,8 +275,11 @@ def test_permutation_invariance_single_set(model, seed, size, data) -> None:
 def test_permutation_invariance_homography(seed, size, data) -> None:
     src, dst, truth = _gap_homography(np.random.default_rng(seed), *size)
     perm = np.asarray(data.draw(st.permutations(range(len(src)))))
-    a = _fit("homography", (src, dst), 2.0)
-    b = _fit("homography", (src[perm], dst[perm]), 2.0)
+    # A 4-point model at 50 % inliers: 60 hypotheses fail about once in 800
+    # problems (no clean, well-spread sample; measured), which a property run
+    # of 1000 examples would hit. The property is invariance, not the budget.
+    a = _fit("homography", (src, dst), 2.0, n_hypotheses=200)
+    b = _fit("homography", (src[perm], dst[perm]), 2.0, n_hypotheses=200)
     assert np.array_equal(a.inlier_mask_, truth)
     assert np.array_equal(b.inlier_mask_, truth[perm])
     np.testing.assert_allclose(a.residuals(src, dst), b.residuals(src, dst), atol=1e-3)
@@ -366,8 +369,8 @@ def test_similarity_invariance_homography(seed, size, sim1, sim2) -> None:
 
     src2, _ = move(src, sim1)
     dst2, s2 = move(dst, sim2)
-    a = _fit("homography", (src, dst), 2.0)
-    b = _fit("homography", (src2, dst2), 2.0 * s2)
+    a = _fit("homography", (src, dst), 2.0, n_hypotheses=200)  # see the permutation test
+    b = _fit("homography", (src2, dst2), 2.0 * s2, n_hypotheses=200)
     assert np.array_equal(a.inlier_mask_, truth)
     assert np.array_equal(b.inlier_mask_, truth)
 
