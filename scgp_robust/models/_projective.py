@@ -32,6 +32,7 @@ __all__ = [
     "check_tol",
     "hartley_normalize",
     "inverse_normalization",
+    "pair_normalizations",
     "null_vectors",
     "triangle_areas",
     "homography_dlt_rows",
@@ -189,6 +190,23 @@ def inverse_normalization(T: np.ndarray) -> np.ndarray:
     Ti[..., 1, 2] = -T[..., 1, 2] / s
     Ti[..., 2, 2] = 1.0
     return Ti
+
+
+def pair_normalizations(
+    data: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """Hartley normalizations of both images of ``(n, 4)`` correspondences.
+
+    Returns ``(Ts, Td, Ts_inv, Td_inv)``, or None when either image is
+    degenerate (all points identical), for the nonlinear polishes, which
+    work in normalized coordinates so that nothing depends on image units.
+    """
+    src, dst = split_pairs(data)
+    _, Ts, ok_s = hartley_normalize(src)
+    _, Td, ok_d = hartley_normalize(dst)
+    if not (ok_s and ok_d):
+        return None
+    return Ts, Td, inverse_normalization(Ts), inverse_normalization(Td)
 
 
 def null_vectors(A: np.ndarray, k: int = 1) -> tuple[np.ndarray, np.ndarray]:

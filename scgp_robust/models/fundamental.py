@@ -289,15 +289,12 @@ class FundamentalMatrix(GeometricModel):
         data = np.asarray(data, dtype=np.float64)
         if data.shape[0] < 9 or not np.all(np.isfinite(params)):
             return params
-        src, dst = pj.split_pairs(data)
-        _, Ts, ok_s = pj.hartley_normalize(src)
-        _, Td, ok_d = pj.hartley_normalize(dst)
-        if not (ok_s and ok_d):
+        norms = pj.pair_normalizations(data)
+        if norms is None:
             return params
         # Work on the normalized F = Td^-T F Ts^-1 so that all entries have
         # comparable magnitude (LM's finite differences need it).
-        Tdi = pj.inverse_normalization(Td)
-        Tsi = pj.inverse_normalization(Ts)
+        Ts, Td, Tsi, Tdi = norms
 
         def to_F(x: np.ndarray) -> np.ndarray:
             return _finish((Td.T @ _rank2(x.reshape(1, 3, 3))[0] @ Ts)[None])[0]

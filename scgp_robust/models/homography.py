@@ -283,13 +283,11 @@ class Homography(GeometricModel):
         data = np.asarray(data, dtype=np.float64)
         if data.shape[0] < 5 or not np.all(np.isfinite(params)):
             return params
-        src, dst = pj.split_pairs(data)
-        _, Ts, ok_s = pj.hartley_normalize(src)
-        _, Td, ok_d = pj.hartley_normalize(dst)
-        if not (ok_s and ok_d):
+        norms = pj.pair_normalizations(data)
+        if norms is None:
             return params
-        Tdi = pj.inverse_normalization(Td)
-        Tsi = pj.inverse_normalization(Ts)
+        Ts, Td, Tsi, Tdi = norms
+        src, dst = pj.split_pairs(data)
         Hn = Td @ params.reshape(3, 3) @ Tsi
         Hn = Hn / np.linalg.norm(Hn)
         flat = Hn.reshape(9)
