@@ -80,6 +80,7 @@ from ._validation import (
 )
 from .hypotheses import neighbourhood_consistency
 from .models import _projective as pj
+from .models.fundamental import seven_point_roots
 
 __all__ = [
     "find_homography",
@@ -611,63 +612,6 @@ def _h_to_pixels(h: np.ndarray, frame: tuple[np.ndarray, ...]) -> np.ndarray | N
 
 
 # --------------------------------------------------------------- fundamental
-def _det3_flat(F: np.ndarray) -> np.ndarray:
-    """Determinants of ``(..., 9)`` row-major 3x3 matrices."""
-    a, b, c, d, e, f, g, h, i = np.moveaxis(F, -1, 0)
-    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
-
-
-def _cubic_real_roots(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Real roots of ``c0 + c1 t + c2 t² + c3 t³`` (rows of ``c``): ``(M, 3)`` and a validity mask.
-
-    The eigenvalues of the companion matrices, as in
-    `scgp_robust.models.fundamental` (a batched eigenvalue call is cheaper
-    here than a closed form's two dozen masked array operations): a complex
-    pair whose imaginary part is at rounding level (a double root) counts as
-    two real roots, and a cubic whose leading coefficient vanishes has none.
-    """
-    c3 = c[:, 3]
-    ok = np.abs(c3) > 1e-14 * np.abs(c).max(axis=1)
-    comp = np.zeros((c.shape[0], 3, 3))
-    comp[:, 0, :] = c[:, 2::-1] / -np.where(ok, c3, 1.0)[:, None]
-    comp[:, 1, 0] = 1.0
-    comp[:, 2, 1] = 1.0
-    roots = np.linalg.eigvals(comp)
-    t = roots.real
-    valid = np.abs(roots.imag) <= 1e-7 * np.maximum(1.0, np.abs(t))
-    valid &= ok[:, None]
-    return t, valid
-
-
-def _pencil_roots(F1: np.ndarray, F2: np.ndarray) -> np.ndarray:
-    """Rank-deficient members of the pencils ``λ F1 + μ F2`` (flat ``(M, 9)``), ``(K, 9)``.
-
-    The 7-point cubic, with few numpy calls: the binary cubic
-    ``det(λ F1 + μ F2) = k3 λ³ + k2 λ² μ + k1 λ μ² + k0 μ³`` from four
-    determinants (at ``(1, 0)``, ``(0, 1)``, ``(1, ±1)``), dehomogenized on
-    the side of its larger end coefficient (``t F1 + F2`` when
-    ``|k3| >= |k0|``, else ``F1 + t F2``) so that no root sits at infinity,
-    and the real roots of the companion matrices (the solutions of
-    `scgp_robust.models.fundamental`, to rounding).
-    """
-    D = _det3_flat(np.stack([F1, F2, F1 + F2, F1 - F2], axis=1))  # (M, 4)
-    k3 = D[:, 0]
-    k0 = D[:, 1]
-    s = D[:, 2] - k3 - k0  # k2 + k1
-    dm = D[:, 3] - k3 + k0  # k1 - k2
-    C = np.stack([k0, 0.5 * (s + dm), 0.5 * (s - dm), k3], axis=1)  # increasing powers of t
-    flip = np.abs(k0) > np.abs(k3)
-    if flip.any():
-        C[flip] = C[flip, ::-1]
-    t, valid = _cubic_real_roots(C)
-    owner, which = np.nonzero(valid)
-    if owner.shape[0] == 0:
-        return np.empty((0, 9))
-    tt = t[owner, which][:, None]
-    fo = flip[owner][:, None]
-    return np.where(fo, 1.0, tt) * F1[owner] + np.where(fo, tt, 1.0) * F2[owner]
-
-
 _PAIRS7 = np.triu_indices(7, 1)
 
 
@@ -677,7 +621,8 @@ def _f_minimal(c: np.ndarray) -> np.ndarray:
     The 2-D null space of each ``7 x 9`` system (working frame: centred and
     scaled, so well conditioned) comes from one batched ``7 x 7`` solve (the
     last two entries of ``f`` set to ``(1, 0)`` and ``(0, 1)``), cheaper
-    than a batched SVD; the real roots of the cubic are `_pencil_roots`.
+    than a batched SVD; the real roots of the cubic are those of
+    `scgp_robust.models.fundamental.seven_point_roots`.
     Samples with coincident points (one keypoint matched twice) are
     skipped: their system is singular.
     """
@@ -713,7 +658,7 @@ def _f_minimal(c: np.ndarray) -> np.ndarray:
         FF[0, :, 7] = 1.0
         FF[1, :, 8] = 1.0
         F1, F2 = FF
-    F = _pencil_roots(F1, F2)
+    F, _ = seven_point_roots(F1, F2)
     if F.shape[0] == 0:
         return F
     F /= np.sqrt(np.einsum("ij,ij->i", F, F))[:, None]

@@ -9,17 +9,6 @@ from .base import GeometricModel
 
 __all__ = ["FundamentalMatrix"]
 
-# Inverse Vandermonde matrix of t = -1, 0, 1, 2: turns four samples of a
-# cubic into its coefficients (c0, c1, c2, c3).
-_T_EVAL = np.array([-1.0, 0.0, 1.0, 2.0])
-_VINV = np.linalg.inv(np.vander(_T_EVAL, 4, increasing=True))
-
-# Candidate directions (lambda, mu) for the leading term of the 7-point cubic.
-_DIRS = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0], [1.0, -1.0]]) / np.array(
-    [[1.0], [1.0], [np.sqrt(2.0)], [np.sqrt(2.0)]]
-)
-
-
 class FundamentalMatrix(GeometricModel):
     """Fundamental matrix ``F`` with ``[dst, 1] F [src, 1]^T = 0``.
 
@@ -164,7 +153,8 @@ class FundamentalMatrix(GeometricModel):
             Tsr, Tdr = Ts, Td
         else:
             V, _ = pj.null_vectors(A, 2)
-            Fn, owner = _seven_point_roots(V[:, 0].reshape(-1, 3, 3), V[:, 1].reshape(-1, 3, 3))
+            Fn, owner = seven_point_roots(V[:, 0], V[:, 1])
+            Fn = Fn.reshape(-1, 3, 3)
             Tsr, Tdr = Ts[owner], Td[owner]
         # Rank 2 is enforced on the normalized F (the closest rank-2 matrix
         # in pixel units would weigh entries of wildly different scales);
@@ -316,46 +306,55 @@ class FundamentalMatrix(GeometricModel):
         return F if np.isfinite(cost1) and cost1 < cost0 else params
 
 
-def _seven_point_roots(F1: np.ndarray, F2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rank-deficient members of the pencils ``lam F1 + mu F2``.
+def seven_point_roots(F1: np.ndarray, F2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rank-deficient members of the pencils ``λ F1 + μ F2`` (the 7-point cubic).
+
+    ``det(λ F1 + μ F2) = k3 λ³ + k2 λ² μ + k1 λ μ² + k0 μ³`` comes from four
+    determinants (at ``(λ, μ) = (1, 0), (0, 1), (1, ±1)``) and is
+    dehomogenized on the side of its larger end coefficient (``t F1 + F2``
+    when ``|k3| >= |k0|``, else ``F1 + t F2``), so that no root sits at
+    infinity; its real roots are the eigenvalues of the companion matrices
+    (a batched eigenvalue call is cheaper than a closed form's masked array
+    operations). A complex pair whose imaginary part is at rounding level (a
+    double root) counts as two real roots.
+
+    Parameters
+    ----------
+    F1, F2 : ndarray of shape (M, 9)
+        Row-major bases of the pencils.
 
     Returns
     -------
-    F : ndarray of shape (K, 3, 3)
+    F : ndarray of shape (K, 9)
+        Up to three solutions per pencil, consecutive, pencils in order.
     owner : int ndarray of shape (K,)
-        Index of the sample (pencil) each solution belongs to.
+        Index of the pencil each solution belongs to.
     """
-    M = F1.shape[0]
-    # Leading coefficient along direction d is det(d0 F1 + d1 F2): choose the
-    # direction where it is largest so that no root sits at t = infinity.
-    cand = pj.det3(_DIRS[None, :, 0, None, None] * F1[:, None] + _DIRS[None, :, 1, None, None]
-                   * F2[:, None])  # (M, 4)
-    best = np.argmax(np.abs(cand), axis=1)
-    d0 = _DIRS[best]  # (M, 2)
-    d1 = np.stack([-d0[:, 1], d0[:, 0]], axis=1)
-    # F(t) = t * (d0 . [F1, F2]) + (d1 . [F1, F2]); det(F(t)) is the cubic.
-    G0 = d0[:, 0, None, None] * F1 + d0[:, 1, None, None] * F2
-    G1 = d1[:, 0, None, None] * F1 + d1[:, 1, None, None] * F2
-    vals = pj.det3(_T_EVAL[None, :, None, None] * G0[:, None] + G1[:, None])  # (M, 4)
-    c = vals @ _VINV.T  # (M, 4): c0 + c1 t + c2 t^2 + c3 t^3
-    c3 = c[:, 3]
-    ok = np.abs(c3) > 1e-14 * np.abs(c).max(axis=1)
-    c3s = np.where(ok, c3, 1.0)
-    comp = np.zeros((M, 3, 3))
-    comp[:, 0, 0] = -c[:, 2] / c3s
-    comp[:, 0, 1] = -c[:, 1] / c3s
-    comp[:, 0, 2] = -c[:, 0] / c3s
+    D = pj.det3(np.stack([F1, F2, F1 + F2, F1 - F2], axis=1).reshape(-1, 4, 3, 3))  # (M, 4)
+    k3 = D[:, 0]
+    k0 = D[:, 1]
+    s = D[:, 2] - k3 - k0  # k2 + k1
+    dm = D[:, 3] - k3 + k0  # k1 - k2
+    c = np.stack([k0, 0.5 * (s + dm), 0.5 * (s - dm), k3], axis=1)  # increasing powers of t
+    flip = np.abs(k0) > np.abs(k3)
+    if flip.any():
+        c[flip] = c[flip, ::-1]
+    lead = c[:, 3]
+    ok = np.abs(lead) > 1e-14 * np.abs(c).max(axis=1)
+    comp = np.zeros((c.shape[0], 3, 3))
+    comp[:, 0, :] = c[:, 2::-1] / -np.where(ok, lead, 1.0)[:, None]
     comp[:, 1, 0] = 1.0
     comp[:, 2, 1] = 1.0
-    roots = np.linalg.eigvals(comp)  # (M, 3) complex
-    # Double roots come out with imaginary parts ~sqrt(eps); keep them.
-    real = np.abs(roots.imag) <= 1e-7 * np.maximum(1.0, np.abs(roots.real))
-    real &= ok[:, None]
+    roots = np.linalg.eigvals(comp)
     t = roots.real
-    owner, which = np.nonzero(real)
-    tt = t[owner, which]
-    F = tt[:, None, None] * G0[owner] + G1[owner]
-    return F, owner
+    # Double roots come out with imaginary parts ~sqrt(eps); keep them.
+    valid = (np.abs(roots.imag) <= 1e-7 * np.maximum(1.0, np.abs(t))) & ok[:, None]
+    owner, which = np.nonzero(valid)
+    if owner.shape[0] == 0:
+        return np.empty((0, 9)), owner
+    tt = t[owner, which][:, None]
+    fo = flip[owner][:, None]
+    return np.where(fo, 1.0, tt) * F1[owner] + np.where(fo, tt, 1.0) * F2[owner], owner
 
 
 def _rank2(F: np.ndarray) -> np.ndarray:
