@@ -402,7 +402,7 @@ class _Points:
     each model are built on first use and reused by every refit.
     """
 
-    __slots__ = ("data", "n", "cols", "sh", "dh", "sh32", "dh32", "_rows")
+    __slots__ = ("data", "n", "cols", "sh", "dh", "sh32", "dh32", "_dlt", "_epipolar")
 
     def __init__(self, data: np.ndarray) -> None:
         self.data = data
@@ -418,11 +418,14 @@ class _Points:
         h32 = h.astype(_F32)
         self.sh32 = h32[0:3]
         self.dh32 = h32[3:6]
-        self._rows: np.ndarray | None = None
+        # Built on first use, one cache each (a point set serves one model,
+        # but a shared slot would hand one model the other's rows).
+        self._dlt: np.ndarray | None = None
+        self._epipolar: np.ndarray | None = None
 
     def dlt_rows(self) -> np.ndarray:
         """``(N, 12)`` rows ``[P, u P, v P, (u² + v²) P]`` of the homography moments."""
-        if self._rows is None:
+        if self._dlt is None:
             # E = [x, y, 1, u, v, u² + v²]: P = E[:, 0:3] and [1, u, v, u² + v²] =
             # E[:, 2:6], so every row is one outer product.
             d = self.data
@@ -431,20 +434,20 @@ class _Points:
             E[:, 2] = 1.0
             E[:, 3:5] = d[:, 2:4]
             E[:, 5] = np.einsum("ij,ij->i", d[:, 2:4], d[:, 2:4])
-            self._rows = (E[:, 2:6, None] * E[:, None, 0:3]).reshape(self.n, 12)
-        return self._rows
+            self._dlt = (E[:, 2:6, None] * E[:, None, 0:3]).reshape(self.n, 12)
+        return self._dlt
 
     def epipolar_rows(self) -> np.ndarray:
         """``(N, 9)`` rows of ``dstᵀ F src = 0`` (row-major ``F``)."""
-        if self._rows is None:
+        if self._epipolar is None:
             d = self.data
             R = np.empty((self.n, 9))
             R[:, 6:8] = d[:, 0:2]
             R[:, 8] = 1.0
             np.multiply(R[:, 6:9], d[:, 2:3], out=R[:, 0:3])
             np.multiply(R[:, 6:9], d[:, 3:4], out=R[:, 3:6])
-            self._rows = R
-        return self._rows
+            self._epipolar = R
+        return self._epipolar
 
 
 # ---------------------------------------------------------------- homography
