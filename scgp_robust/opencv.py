@@ -440,13 +440,7 @@ class _Points:
     def epipolar_rows(self) -> np.ndarray:
         """``(N, 9)`` rows of ``dstᵀ F src = 0`` (row-major ``F``)."""
         if self._epipolar is None:
-            d = self.data
-            R = np.empty((self.n, 9))
-            R[:, 6:8] = d[:, 0:2]
-            R[:, 8] = 1.0
-            np.multiply(R[:, 6:9], d[:, 2:3], out=R[:, 0:3])
-            np.multiply(R[:, 6:9], d[:, 3:4], out=R[:, 3:6])
-            self._epipolar = R
+            self._epipolar = pj.fundamental_rows(self.data[:, 0:2], self.data[:, 2:4])
         return self._epipolar
 
 
@@ -642,13 +636,8 @@ def _f_minimal(c: np.ndarray) -> np.ndarray:
         if not keep.any():
             return np.empty((0, 9))
         c = c[:, keep]
-    x, y, u, v = c
-    A = np.empty(x.shape + (9,))  # (M, 7, 9) rows of dstᵀ F src = 0
-    A[..., 6] = x
-    A[..., 7] = y
-    A[..., 8] = 1.0
-    np.multiply(A[..., 6:9], u[..., None], out=A[..., 0:3])
-    np.multiply(A[..., 6:9], v[..., None], out=A[..., 3:6])
+    xyuv = np.moveaxis(c, 0, -1)  # (M, 7, 4) view
+    A = pj.fundamental_rows(xyuv[..., 0:2], xyuv[..., 2:4])  # (M, 7, 9)
     try:
         Xs = np.linalg.solve(A[:, :, :7], -A[:, :, 7:])  # (M, 7, 2)
     except np.linalg.LinAlgError:

@@ -290,9 +290,14 @@ def fundamental_rows(src_n: np.ndarray, dst_n: np.ndarray) -> np.ndarray:
     -------
     ndarray of shape (..., n, 9)
     """
-    x, y = src_n[..., 0], src_n[..., 1]
-    u, v = dst_n[..., 0], dst_n[..., 1]
-    return np.stack([u * x, u * y, u, v * x, v * y, v, x, y, np.ones_like(x)], axis=-1)
+    # [u P, v P, P] with P = [x, y, 1]: two products into one buffer (this
+    # runs per round on the OpenCV adapter's hot path).
+    A = np.empty(src_n.shape[:-1] + (9,))
+    A[..., 6:8] = src_n
+    A[..., 8] = 1.0
+    np.multiply(A[..., 6:9], dst_n[..., 0:1], out=A[..., 0:3])
+    np.multiply(A[..., 6:9], dst_n[..., 1:2], out=A[..., 3:6])
+    return A
 
 
 def normalize_homographies(H: np.ndarray) -> np.ndarray:
