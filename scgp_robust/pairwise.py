@@ -50,6 +50,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ._validation import as_point_pairs, check_int, check_threshold
+from .spectral import _best_prefix
 
 __all__ = [
     "DEFAULT_MEMORY_BUDGET",
@@ -589,18 +590,6 @@ def _power(
     return x, lam, max_iter, False
 
 
-def _last_argmax(values: np.ndarray) -> int:
-    """Index of the maximum of ``values``; among equal maxima the last one.
-
-    Prefix scores tie when adding correspondences changes nothing, above
-    all when every pair is consistent: the kernel is then 1 everywhere,
-    the chance level 1, and the signed affinity identically 0. Every prefix
-    scores 0 and the right answer is the whole set (all correspondences
-    agree), not the first one. This is `spectral._best_prefix`'s rule too.
-    """
-    return int(values.size - 1 - np.argmax(values[::-1]))
-
-
 def pairwise_scgp(
     affinity: PairwiseAffinity,
     *,
@@ -663,11 +652,14 @@ def pairwise_scgp(
         order = np.argsort(-u, kind="stable")
         cs = np.cumsum(u[order])
         fast = cs * cs / np.arange(1, n + 1)
-        k = _last_argmax(fast) + 1
+        # Ties go to the larger set: when every pair is consistent (kernel 1
+        # everywhere, chance level 1, signed affinity 0) every prefix scores 0
+        # and the whole set is the answer.
+        k = _best_prefix(fast) + 1
         if discretization == "optimal":
             L = min(n, max(256, 4 * k))
             scores = affinity.prefix_scores(order[:L])
-            k = _last_argmax(scores) + 1
+            k = _best_prefix(scores) + 1
             return float(scores[k - 1]), order[:k]
         return float(affinity.prefix_scores(order[:k])[-1]), order[:k]
 
