@@ -298,16 +298,6 @@ def _fit(
     return params, mask.view(np.uint8).reshape(n, 1)
 
 
-def _normalize_3x3(M: np.ndarray) -> np.ndarray | None:
-    """Scale to ``M[2, 2] = 1`` as cv2 does (unit norm when ``M[2, 2]`` is ~0)."""
-    m = M.reshape(9)
-    scale = math.sqrt(float(m @ m))
-    if not (scale > 0 and math.isfinite(scale)):
-        return None
-    m22 = float(m[8])
-    return (M * (1.0 / m22 if abs(m22) > 1e-12 * scale else 1.0 / scale)).reshape(3, 3)
-
-
 # ------------------------------------------------------------------ lean SCGP
 # The adapters run their own compact SCGP loop instead of the generic engine:
 # a cv2 call costs well under a millisecond, so every numpy call counts (each
@@ -581,19 +571,22 @@ def _h_fit(pts: _Points, mask: np.ndarray) -> np.ndarray | None:
         if info == 0:
             x, info = _lapack.dpotrs(c, x)
             if info == 0:
-                return _unit_h22(x)
+                return _scale_like_cv2(x)
     # Nearly minimal or exact: the eigen test of a one-dimensional null space.
     ev, V = np.linalg.eigh(G)
     if not ev[1] > 1e-12 * ev[-1]:
         return None
-    return _unit_h22(V[:, 0])
+    return _scale_like_cv2(V[:, 0])
 
 
 _ONES9 = np.ones(9)
 
 
-def _unit_h22(h: np.ndarray) -> np.ndarray | None:
-    """Flat ``H`` scaled to ``H[2, 2] = 1`` (unit norm when ``H[2, 2]`` is ~0), or None."""
+def _scale_like_cv2(h: np.ndarray) -> np.ndarray | None:
+    """Flat ``H`` scaled to ``H[2, 2] = 1`` as cv2 does (unit norm when ``H[2, 2]`` is ~0).
+
+    None when ``H`` is zero or not finite.
+    """
     h = h.reshape(9)
     nrm = math.sqrt(float(h @ h))
     if not (nrm > 0 and math.isfinite(nrm)):
@@ -605,7 +598,8 @@ def _unit_h22(h: np.ndarray) -> np.ndarray | None:
 def _h_to_pixels(h: np.ndarray, frame: tuple[np.ndarray, ...]) -> np.ndarray | None:
     """Working-frame homography to pixels: ``Tb⁻¹ H Ta`` (``T`` maps pixels to the frame)."""
     ta, _, tb_inv = frame
-    return _normalize_3x3(tb_inv @ (h.reshape(3, 3) @ ta))
+    out = _scale_like_cv2(tb_inv @ (h.reshape(3, 3) @ ta))
+    return None if out is None else out.reshape(3, 3)
 
 
 # --------------------------------------------------------------- fundamental
@@ -794,7 +788,8 @@ def _f_to_pixels(f: np.ndarray, frame: tuple[np.ndarray, ...]) -> np.ndarray | N
     """Working-frame F to pixels: ``Tbᵀ F Ta`` (rank 2 restored after the products)."""
     ta, tb, _ = frame
     F = _rank2_unit(tb.T @ f.reshape(3, 3) @ ta)
-    return None if F is None else _normalize_3x3(F)
+    out = None if F is None else _scale_like_cv2(F)
+    return None if out is None else out.reshape(3, 3)
 
 
 # ------------------------------------------------------------------- affine
