@@ -17,13 +17,14 @@ Differences from Open3D, on purpose
   every point); ``probability`` is accepted and ignored (there is no
   RANSAC stopping rule); ``ransac_n`` must be at least 3 like Open3D's, and
   hypotheses are always minimal 3-point samples. ``seed`` makes the result
-  deterministic (Open3D 0.20 uses its global seed,
-  ``open3d.utility.random.seed``). The returned inliers are exactly the
-  points within ``distance_threshold`` of the returned plane; Open3D 0.20
-  returns the inliers of its best 3-point plane together with a
-  least-squares refit of them, so some of its inliers lie beyond the
-  threshold of its returned plane (``maximize_consensus=True`` does the
-  same, see `segment_plane`).
+  deterministic; with ``seed=None`` the result follows Open3D's global
+  seed, ``open3d.utility.random.seed``, as Open3D 0.20's does (see
+  `_open3d_rng`). The plane's sign is Open3D's (`_open3d_sign`). The
+  returned inliers are exactly the points within ``distance_threshold``
+  of the returned plane; Open3D 0.20 returns the inliers of its best
+  3-point plane together with a least-squares refit of them, so some of
+  its inliers lie beyond the threshold of its returned plane
+  (``maximize_consensus=True`` does the same, see `segment_plane`).
 * Registration: ``fitness``, ``inlier_rmse`` and ``correspondence_set``
   refer to the *input* correspondences with residual below
   ``max_correspondence_distance`` (as Open3D's RANSAC scores its
@@ -39,6 +40,7 @@ Differences from Open3D, on purpose
 from __future__ import annotations
 
 import numbers
+import sys
 from typing import Any
 
 import numpy as np
@@ -120,11 +122,113 @@ def _is_point_cloud(obj: Any) -> bool:
     return type(obj).__name__ == "PointCloud" and hasattr(obj, "points")
 
 
+def _is_tensor_cloud(obj: Any) -> bool:
+    """True for an ``open3d.t.geometry.PointCloud`` (positions in ``obj.point``)."""
+    return (
+        type(obj).__name__ == "PointCloud"
+        and hasattr(obj, "point")
+        and type(obj).__module__.endswith(".t.geometry")
+    )
+
+
 def _points_of(obj: Any, name: str) -> np.ndarray:
-    """(N, 3) float64 copy of a PointCloud's points or of an array."""
+    """(N, 3) float64 copy of a PointCloud's (legacy or tensor) points or of an array."""
     if _is_point_cloud(obj):
         return as_points(np.asarray(obj.points), name, dim=3, min_points=0)
+    if _is_tensor_cloud(obj):
+        # A cloud without points has no "positions" key; Open3D then has no
+        # plane either, and the "fewer than 3 points" error below applies.
+        if "positions" not in obj.point:
+            return np.zeros((0, 3))
+        return as_points(obj.point.positions.cpu().numpy(), name, dim=3, min_points=0)
     return as_points(obj, name, dim=3, min_points=0)
+
+
+def _tensor_result(pcd: Any, plane: np.ndarray, inliers: np.ndarray) -> tuple[Any, Any]:
+    """A plane and inlier indices as the tensor API returns them.
+
+    ``t.geometry.PointCloud.segment_plane`` returns a Float64 tensor of
+    shape (4,) and an Int64 tensor of indices, on the cloud's device.
+    """
+    o3d = _open3d()
+    device = pcd.device
+    model = o3d.core.Tensor(np.ascontiguousarray(plane, dtype=np.float64)).to(device)
+    idx = o3d.core.Tensor(np.ascontiguousarray(inliers, dtype=np.int64)).to(device)
+    return model, idx
+
+
+def _open3d_rng(seed: Any) -> np.random.Generator:
+    """The random generator for ``seed``, following Open3D's global seed when None.
+
+    Open3D 0.20 draws its RANSAC samples from one global engine, seeded by
+    ``open3d.utility.random.seed`` (its ``SegmentPlaneDeterministic`` test
+    seeds it and expects the same plane twice) and otherwise from
+    ``std::random_device``. Python sees no getter for that engine, so with
+    ``seed=None`` the generator is seeded from two points drawn by
+    ``TriangleMesh.sample_points_uniformly``, which draws from the same
+    engine: after ``o3d.utility.random.seed(s)`` the result depends only on
+    ``s`` and on the Open3D random calls made since, exactly as Open3D's
+    own, and each call advances the engine as Open3D's calls do. Open3D is
+    consulted only if the caller has already imported it (an array user
+    who never did cannot have seeded it); otherwise ``None`` gives fresh
+    entropy. An int or Generator ``seed`` is used as given.
+    """
+    if seed is not None:
+        return make_rng(seed)
+    o3d = sys.modules.get("open3d")
+    if o3d is None:
+        return make_rng(None)
+    try:
+        mesh = o3d.geometry.TriangleMesh(
+            o3d.utility.Vector3dVector(np.eye(3)),
+            o3d.utility.Vector3iVector(np.array([[0, 1, 2]], dtype=np.int32)),
+        )
+        draw = np.ascontiguousarray(np.asarray(mesh.sample_points_uniformly(2).points))
+    except Exception:  # a partial or very old Open3D: fresh entropy as before
+        return make_rng(None)
+    # Every bit of the six drawn doubles enters the seed.
+    return np.random.default_rng(np.random.SeedSequence(draw.view(np.uint64).ravel().tolist()))
+
+
+def _open3d_sign(points: np.ndarray, mask: np.ndarray, plane: np.ndarray) -> np.ndarray:
+    """``plane`` with the sign Open3D 0.20's ``SegmentPlane`` gives it.
+
+    Open3D returns ``GetPlaneFromPoints(final_inliers)``
+    (``cpp/open3d/geometry/PointCloudSegmentation.cpp``): from the
+    inliers' centred scatter it takes the three 2x2 principal minors
+    ``det_x = yy zz - yz²``, ``det_y = xx zz - xz²``, ``det_z = xx yy - xy²``
+    and returns the row of the adjugate of the axis whose minor is largest
+    (x if ``det_x`` beats both others, else y if ``det_y > det_z``, else z).
+    That row's own entry is the minor itself, which is >= 0, so the normal's
+    component along that axis is positive. For planar inliers the minors
+    are proportional to the squared normal components, so this is usually,
+    not always, the largest-magnitude component: the minors decide here too.
+    """
+    if not np.any(plane[:3]) or np.count_nonzero(mask) < 3:
+        return plane
+    P = points[mask]
+    # The choice of axis is invariant to a positive scale of the scatter:
+    # scaling to unit magnitude first keeps far clouds from overflowing.
+    scale = float(np.max(np.abs(P)))
+    if not np.isfinite(scale) or scale == 0.0:
+        return plane
+    Q = P / scale
+    Q -= Q.mean(axis=0)
+    S = Q.T @ Q
+    det = np.array([
+        S[1, 1] * S[2, 2] - S[1, 2] ** 2,
+        S[0, 0] * S[2, 2] - S[0, 2] ** 2,
+        S[0, 0] * S[1, 1] - S[0, 1] ** 2,
+    ])
+    if det[0] > det[1] and det[0] > det[2]:
+        axis = 0
+    elif det[1] > det[2]:
+        axis = 1
+    else:
+        axis = 2
+    if plane[axis] < 0:
+        return -plane + 0.0
+    return plane
 
 
 def _as_cloud(o3d: Any, obj: Any, points: np.ndarray) -> Any:
@@ -566,7 +670,7 @@ def segment_plane(
 
     Parameters
     ----------
-    pcd : open3d.geometry.PointCloud or array-like of shape (N, 3)
+    pcd : open3d.geometry.PointCloud, open3d.t.geometry.PointCloud or array-like of shape (N, 3)
         The cloud (not modified).
     distance_threshold : float
         A point is an inlier when its distance to the plane is below this.
@@ -580,6 +684,9 @@ def segment_plane(
         Accepted for compatibility; SCGP has no RANSAC stopping rule.
     seed : int or numpy Generator, optional
         Makes the result deterministic (bit-identical for the same seed).
+        None: follow Open3D's global seed (``open3d.utility.random.seed``)
+        if Open3D has been imported, as Open3D's own ``segment_plane``
+        does; fresh entropy otherwise.
     **options
         ``density_prior`` (default True): draw the first hypotheses from
         points in dense voxels (`voxel_density`, cell = 3 thresholds);
@@ -592,13 +699,19 @@ def segment_plane(
     Returns
     -------
     plane_model : ndarray of shape (4,)
-        ``[a, b, c, d]`` with unit normal: ``a x + b y + c z + d = 0``.
-        All zeros when no plane exists.
+        ``[a, b, c, d]`` with unit normal: ``a x + b y + c z + d = 0``,
+        signed as Open3D signs it: the component along the axis of the
+        largest 2x2 principal minor of the inliers' scatter is positive
+        (usually the largest-magnitude component; `_open3d_sign`).
+        All zeros when no plane exists. For a tensor cloud, an
+        ``open3d.core.Tensor`` (Float64, shape (4,)) on its device, as the
+        tensor API returns it.
     inliers : list of int
         Indices of the points closer than ``distance_threshold`` to
         ``plane_model``, increasing (with ``maximize_consensus=True``, to
         the plane of greatest consensus, whose least-squares refit is
-        ``plane_model``: Open3D's convention).
+        ``plane_model``: Open3D's convention). For a tensor cloud, an Int64
+        ``open3d.core.Tensor`` on its device.
 
     Raises
     ------
@@ -646,9 +759,12 @@ def segment_plane(
     _check_ransac_n(ransac_n)
     num_iterations = check_int(num_iterations, "num_iterations", minimum=1)
     check_fraction(probability, "probability")
-    rng = make_rng(seed)
+    rng = _open3d_rng(seed)
     n_hyp = options.pop("n_hypotheses", min(num_iterations, PLANE_HYPOTHESES))
     params, mask = _segment_plane_array(points, distance_threshold, n_hyp, rng, options)
+    params = _open3d_sign(points, mask, params)
+    if _is_tensor_cloud(pcd):
+        return _tensor_result(pcd, params, np.flatnonzero(mask))
     return params, np.flatnonzero(mask).tolist()
 
 
@@ -676,6 +792,7 @@ def segment_planes(
     ransac_n, num_iterations
         As in `segment_plane`.
     seed : int or numpy Generator, optional
+        As in `segment_plane` (None follows Open3D's global seed).
     **options
         Passed to `segment_plane`'s engine.
 
@@ -696,7 +813,7 @@ def segment_planes(
     if min_inliers is None:
         min_inliers = max(3, int(np.ceil(0.01 * n)))
     min_inliers = check_int(min_inliers, "min_inliers", minimum=3)
-    rng = make_rng(seed)
+    rng = _open3d_rng(seed)
     n_hyp = options.pop("n_hypotheses", min(num_iterations, PLANE_HYPOTHESES))
     scores = _check_sample_scores(options.pop("sample_scores", None), n)
     remaining = np.arange(n)
@@ -710,6 +827,7 @@ def segment_planes(
         )
         if np.count_nonzero(mask) < min_inliers:
             break
+        params = _open3d_sign(points[remaining], mask, params)
         planes.append((params, remaining[mask].tolist()))
         remaining = remaining[~mask]
     planes.sort(key=lambda p: -len(p[1]))
@@ -805,6 +923,8 @@ def registration_based_on_correspondence(
         Accepted for call compatibility; not needed.
     seed : int or numpy Generator, optional
         Seeds the spectral subsample (bit-identical results per seed).
+        None follows Open3D's global seed (``open3d.utility.random.seed``),
+        as Open3D's RANSAC registration does.
     result_correspondences : {"input", "nearest"}, default "input"
         ``"input"``: fitness, RMSE and ``correspondence_set`` over the input
         correspondences. ``"nearest"``: Open3D 0.20's final evaluation
@@ -836,7 +956,7 @@ def registration_based_on_correspondence(
             P_all[c[:, 0]],
             Q_all[c[:, 1]],
             max_correspondence_distance=threshold,
-            random_state=seed,
+            random_state=_open3d_rng(seed),
             **options,
         )
     except NoModelFoundError:

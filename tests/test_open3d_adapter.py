@@ -223,8 +223,10 @@ def test_maximize_consensus_follows_a_significant_consensus_like_open3d():
     assert len(inliers) > 0.85 * n_in and len(inliers) > len(ref_inliers)
     assert len(set(inliers) & set(refit_inliers)) > 0.9 * len(refit_inliers)
     # Open3D's convention: the plane is the least-squares fit of the inliers.
+    # (The model's sign is canonical, Open3D's is along the axis of the
+    # largest scatter minor: here z, so the normal points up.)
     lsq = get_model("plane").fit(pts[inliers])
-    assert np.allclose(model, lsq, atol=1e-9)
+    assert np.allclose(model, lsq * np.sign(lsq[2]), atol=1e-9) and model[2] > 0
     assert angle_deg(model[:3], [0, 0, 1]) < 0.5 and 0.205 < abs(model[3]) < 0.21
     # Default: the inliers are exactly the points within the threshold of the plane.
     dist = np.abs(pts @ refit_plane[:3] + refit_plane[3])
