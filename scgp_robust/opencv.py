@@ -103,18 +103,17 @@ _LMEDS = 4
 
 _EXTRA_HINT = "pip install scgp_robust[opencv]"
 
-#: Hypothesis schedule of the adapters (minimal samples drawn): ``first``
-#: in the first round (progressive along the match scores when given),
-#: then rounds of ``stage`` guided by SCGP's point indicator, at most
-#: ``max_stages`` rounds and ``n_hypotheses`` samples in all (``maxIters``
-#: caps it too). The loop stops as soon as the inlier set is the dominant
-#: structure (at least half the matches) or stable between two rounds, with
-#: at least three clean samples behind it.
+#: Sampling schedule of the adapters (minimal samples drawn per round):
+#: ``first`` in the first round (progressive along the match scores when
+#: given), then rounds of at least ``stage``, each sized by RANSAC's bound
+#: on the best inlier share so far and at most ``_ROUND_GROWTH`` times the
+#: samples already drawn. The loop stops when the bound for ``confidence``
+#: is met or ``maxIters`` samples are drawn.
 DEFAULT_SCHEDULE: dict[str, dict[str, int]] = {
-    "homography": {"n_hypotheses": 200, "first": 16, "stage": 16, "max_stages": 8},
-    "affine": {"n_hypotheses": 150, "first": 16, "stage": 16, "max_stages": 8},
-    "partial_affine": {"n_hypotheses": 100, "first": 12, "stage": 12, "max_stages": 8},
-    "fundamental": {"n_hypotheses": 300, "first": 12, "stage": 12, "max_stages": 8},
+    "homography": {"first": 16, "stage": 16},
+    "affine": {"first": 16, "stage": 16},
+    "partial_affine": {"first": 12, "stage": 12},
+    "fundamental": {"first": 12, "stage": 12},
 }
 
 
@@ -282,9 +281,8 @@ def _fit(
     lm = _LEAN_MODELS[model]
     if n < lm.min_samples:
         return None, _zeros_mask(n)
-    schedule = DEFAULT_SCHEDULE[model]
-    budget = schedule["n_hypotheses"] if n_hypotheses is None else n_hypotheses
-    budget = check_int(min(budget, iters), "n_hypotheses", minimum=1)
+    if n_hypotheses is not None:
+        iters = min(iters, check_int(n_hypotheses, "n_hypotheses", minimum=1))
     if s is not None:
         # Bring the caller's scores to the [0, 1] range of the neighbourhood
         # prior they may be added to (a new array: the caller's is not written).
@@ -292,7 +290,9 @@ def _fit(
         span = float(s.max()) - lo
         s = (s - lo) * (1.0 / span) if span > 1.0 else s
     with _OneBlasThread(), np.errstate(all="ignore"):
-        params, mask = _lean_scgp(lm, data, sums, t, budget, s, rng, spatial_prior)
+        params, mask = _lean_scgp(
+            lm, data, sums, t, iters, float(confidence), s, rng, spatial_prior
+        )
     if params is None:
         return None, _zeros_mask(n)
     return params, mask.view(np.uint8).reshape(n, 1)
@@ -331,25 +331,31 @@ _CENTRING4 = np.eye(4) - 0.25
 _DEGENERACY_TOL = 1e-2
 # Points kept for the spectral step; the rest are classified by residual.
 _MAX_SPECTRAL_POINTS = 2048
-# Share of a guided draw that stays uniform, so a wrong pass can be corrected.
-_GUIDED_UNIFORM_SHARE = 0.1
 # Refit/reselect steps per candidate (the set is usually stable after two).
 _MAX_REFITS = 6
-# An inlier set holding this share of the points is the dominant structure
-# (no disjoint larger one can exist): with enough clean samples behind it,
-# one spectral pass is enough.
-_DOMINANT_SHARE = 0.5
-# A set this well sampled (clean samples) and at least ``_SUPPORTED_SHARE``
-# of the points is accepted after one pass too: a larger structure would
-# have had to escape every progressive draw.
-_SUPPORTED_CLEAN_SAMPLES = 8
-_SUPPORTED_SHARE = 0.2
 # Below this share of inliers the problem is hard: the neighbourhood prior
 # (two KD-trees, the costliest step) is computed for a second ranking.
 _HARD_SHARE = 0.25
-_MIN_CLEAN_SAMPLES = 3
-# Bound on the samples drawn per round, as a multiple of the hypotheses wanted.
-_MAX_DRAW_FACTOR = 4
+# A round draws at most this many times the samples drawn before it.
+_ROUND_GROWTH = 4
+# Hypotheses the spectral step sees (the strongest by kernel support).
+_SPECTRAL_ROWS = 96
+# Samples after which data that gave no hypothesis at all are degenerate.
+_MAX_EMPTY_DRAWS = 200
+# Local optimization: inner fits per new best, their subset size (in
+# multiples of the fit's minimum), and the thresholds (in multiples of the
+# inlier threshold) each inner fit is taken through before the refit.
+_LO_INNER = 4
+_LO_SAMPLE_FACTOR = 7
+_LO_WIDENING = (3.0, 2.0, 1.5)
+# Final reweighted polish: the points within this many thresholds take part.
+_POLISH_DOMAIN = 1.0
+_POLISH_STEPS = 6
+# Plane and parallax for F: 4-samples tried for the plane among F's
+# inliers, the share of them a plane must explain, and epipole pairs tried.
+_PARALLAX_H_SAMPLES = 64
+_PARALLAX_PLANE_SHARE = 0.5
+_PARALLAX_PAIRS = 200
 
 # The 9x9 DLT moment matrix from the 12x12 Gram matrix of the per-point rows
 # X = [P, u P, v P, (u² + v²) P] (P = [x, y, 1]): G = [[Z, 0, -Zu], [0, Z, -Zv],
@@ -541,7 +547,7 @@ def _moments_rank_deficient(z: list[float], tol: float = 1e-6) -> bool:
     return False
 
 
-def _h_fit(pts: _Points, mask: np.ndarray) -> np.ndarray | None:
+def _h_fit(pts: _Points, mask: np.ndarray, w: np.ndarray | None = None) -> np.ndarray | None:
     """DLT on the ``n >= 4`` selected correspondences, from the 9x9 moment matrix.
 
     ``AᵀA`` of the DLT system is gathered from the Gram matrix of the
@@ -561,7 +567,7 @@ def _h_fit(pts: _Points, mask: np.ndarray) -> np.ndarray | None:
     n = X.shape[0]
     if n < 4:
         return None
-    Z = X.T @ X
+    Z = X.T @ X if w is None else (X.T * w) @ X
     G = Z.ravel()[_G_IDX]
     G *= _G_SIGN
     if n >= 8:
@@ -723,7 +729,7 @@ def _rank2_unit(F: np.ndarray) -> np.ndarray | None:
     return F * (1.0 / nrm)
 
 
-def _f_fit(pts: _Points, mask: np.ndarray) -> np.ndarray | None:
+def _f_fit(pts: _Points, mask: np.ndarray, w: np.ndarray | None = None) -> np.ndarray | None:
     """8-point algorithm on the selected points, from the 9x9 moment matrix; rank 2, unit norm.
 
     The working frame is centred and scaled, i.e. Hartley-normalized for
@@ -732,56 +738,7 @@ def _f_fit(pts: _Points, mask: np.ndarray) -> np.ndarray | None:
     R = pts.epipolar_rows()[mask]
     if R.shape[0] < 8:
         return None
-    return _f_from_moments(R.T @ R)
-
-
-def _f_polish(f: np.ndarray, pts: _Points, mask: np.ndarray, t2: float) -> np.ndarray | None:
-    """Refine F on its inliers by iteratively reweighted 8-point fits of the Sampson error.
-
-    The objective is robust, not least squares: the Gaussian-kernel
-    consensus ``Σ exp(-r² / 2σ²)`` of the inliers' Sampson distances ``r``
-    with ``σ = threshold / 3`` (the usual reading of an inlier threshold as
-    3σ of the noise), i.e. the Welsch M-estimator. Its IRLS weights are the
-    kernel values, and with the Sampson denominators frozen each step is a
-    weighted 8-point fit, solved exactly. Least squares would bend F
-    towards the inliers that barely pass (often slightly wrong matches) and
-    so keep them inside the threshold; the kernel gives them little weight,
-    as MAGSAC's σ-consensus does. Each step is kept only if the consensus
-    grows; None when no step improves it.
-    """
-    R = pts.epipolar_rows()[mask]
-    if R.shape[0] < 9:
-        return None
-    sh = pts.sh[:, mask]
-    dh = pts.dh[:, mask]
-    gain = -4.5 / t2  # -1 / (2 σ²) with σ = t / 3
-    e, den = _f_sampson_parts(f, sh, dh)
-    if not den.min() > 0:
-        return None
-    e *= e
-    e /= den
-    k = np.exp(e * gain)
-    score0 = score = float(k.sum())
-    best = None
-    for _ in range(4):
-        k /= den  # the IRLS weights: kernel over the frozen Sampson denominator
-        new = _f_from_moments((R.T * k) @ R)
-        if new is None:
-            break
-        e, den = _f_sampson_parts(new, sh, dh)
-        if not den.min() > 0:
-            break
-        e *= e
-        e /= den
-        k = np.exp(e * gain)
-        c = float(k.sum())
-        if not c > score:
-            break
-        improved = (c - score) / score
-        best, score = new, c
-        if improved < 1e-4:
-            break
-    return best if best is not None and score > score0 else None
+    return _f_from_moments(R.T @ R if w is None else (R.T * w) @ R)
 
 
 def _f_to_pixels(f: np.ndarray, frame: tuple[np.ndarray, ...]) -> np.ndarray | None:
@@ -839,20 +796,22 @@ def _a_sq(a: np.ndarray, pts: _Points) -> np.ndarray:
     return r2
 
 
-def _a_fit(pts: _Points, mask: np.ndarray) -> np.ndarray | None:
-    """Least-squares affine map (centred normal equations); None for collinear sources."""
+def _a_fit(pts: _Points, mask: np.ndarray, w: np.ndarray | None = None) -> np.ndarray | None:
+    """(Weighted) least-squares affine map (centred normal equations); None if collinear."""
     sel = pts.data[mask]
     if sel.shape[0] < 3:
         return None
     src, dst = sel[:, 0:2], sel[:, 2:4]
-    ms = src.mean(axis=0)
-    md = dst.mean(axis=0)
+    wn = np.full(sel.shape[0], 1.0 / sel.shape[0]) if w is None else w / w.sum()
+    ms = wn @ src
+    md = wn @ dst
     d = src - ms
-    C = d.T @ d
+    dw = d * wn[:, None]
+    C = dw.T @ d
     ev = np.linalg.eigvalsh(C)
     if not ev[1] > 0 or ev[0] < 1e-12 * ev[1]:
         return None
-    L = np.linalg.solve(C, d.T @ (dst - md)).T  # (2, 2)
+    L = np.linalg.solve(C, dw.T @ (dst - md)).T  # (2, 2)
     A = np.empty((2, 3))
     A[:, :2] = L
     A[:, 2] = md - L @ ms
@@ -889,21 +848,38 @@ def _similarity_params(alpha: np.ndarray, beta: np.ndarray) -> np.ndarray:
     return P[np.all(np.isfinite(P), axis=-1)]
 
 
-def _s_fit(pts: _Points, mask: np.ndarray) -> np.ndarray | None:
-    """Least-squares similarity (closed form in complex numbers)."""
+def _s_fit(pts: _Points, mask: np.ndarray, w: np.ndarray | None = None) -> np.ndarray | None:
+    """(Weighted) least-squares similarity (closed form in complex numbers)."""
     sel = pts.data[mask]
     if sel.shape[0] < 2:
         return None
     z = sel[:, 0] + 1j * sel[:, 1]
-    w = sel[:, 2] + 1j * sel[:, 3]
-    mz, mw = z.mean(), w.mean()
+    wz = sel[:, 2] + 1j * sel[:, 3]
+    wn = np.full(sel.shape[0], 1.0 / sel.shape[0]) if w is None else w / w.sum()
+    mz, mw = wn @ z, wn @ wz
     dz = z - mz
-    den = float(np.real(np.vdot(dz, dz)))
-    if not den > 1e-24 * (abs(mz) ** 2 + 1e-300) * z.shape[0]:
+    den = float(np.real(np.vdot(dz * wn, dz)))
+    if not den > 1e-24 * (abs(mz) ** 2 + 1e-300):
         return None
-    alpha = np.vdot(dz, w - mw) / den
+    alpha = np.vdot(dz * wn, wz - mw) / den
     p = _similarity_params(np.array([alpha]), np.array([mw - alpha * mz]))
     return p[0] if p.shape[0] else None
+
+
+def _h_alg_scale(h: np.ndarray, pts: _Points, mask: np.ndarray) -> np.ndarray:
+    """Squared ratio of the DLT's algebraic error to the transfer error: ``(h₃ᵀx)²``."""
+    d = h[6:9] @ pts.sh[:, mask]
+    return d * d
+
+
+def _f_alg_scale(f: np.ndarray, pts: _Points, mask: np.ndarray) -> np.ndarray:
+    """Squared ratio of the 8-point's algebraic error to the Sampson distance: its denominator."""
+    return _f_sampson_parts(f, pts.sh[:, mask], pts.dh[:, mask])[1]
+
+
+def _unit_alg_scale(a: np.ndarray, pts: _Points, mask: np.ndarray) -> np.ndarray:
+    """Affine maps: the least-squares error is the transfer error."""
+    return np.ones(int(np.count_nonzero(mask)))
 
 
 # --------------------------------------------------------------------- loop
@@ -916,17 +892,25 @@ class _LeanModel:
     minimal: Callable[[np.ndarray], np.ndarray]
     score_sq: Callable[[np.ndarray, _Points], np.ndarray]
     sq: Callable[[np.ndarray, _Points], np.ndarray]
-    fit: Callable[[_Points, np.ndarray], np.ndarray | None]
-    polish: Callable[[np.ndarray, _Points, np.ndarray, float], np.ndarray | None] | None
+    fit: Callable[..., np.ndarray | None]
+    #: Squared ratio of the fit's algebraic error to the residual, per point
+    #: (frozen during one reweighted step of the polish).
+    alg_scale: Callable[[np.ndarray, _Points, np.ndarray], np.ndarray]
     to_pixels: Callable[[np.ndarray, tuple[np.ndarray, ...]], np.ndarray | None]
     #: One scale for both images (the Sampson error mixes them); otherwise
     #: each image gets its own and the residual is in destination units.
     common_scale: bool = False
+    #: Points a least-squares fit needs (the 8-point algorithm for F).
+    min_fit: int = 0
+
+    @property
+    def fit_size(self) -> int:
+        return max(self.min_fit, self.min_samples)
 
 
 _LEAN_MODELS: dict[str, _LeanModel] = {
     "homography": _LeanModel(
-        "homography", 4, _h_minimal, _h_score_sq, _h_sq, _h_fit, None, _h_to_pixels
+        "homography", 4, _h_minimal, _h_score_sq, _h_sq, _h_fit, _h_alg_scale, _h_to_pixels
     ),
     "fundamental": _LeanModel(
         "fundamental",
@@ -935,13 +919,16 @@ _LEAN_MODELS: dict[str, _LeanModel] = {
         _f_score_sq,
         _f_sq,
         _f_fit,
-        _f_polish,
+        _f_alg_scale,
         _f_to_pixels,
         common_scale=True,
+        min_fit=8,
     ),
-    "affine": _LeanModel("affine", 3, _a_minimal, _a_score_sq, _a_sq, _a_fit, None, _a_to_pixels),
+    "affine": _LeanModel(
+        "affine", 3, _a_minimal, _a_score_sq, _a_sq, _a_fit, _unit_alg_scale, _a_to_pixels
+    ),
     "partial_affine": _LeanModel(
-        "partial_affine", 2, _s_minimal, _a_score_sq, _a_sq, _s_fit, None, _a_to_pixels
+        "partial_affine", 2, _s_minimal, _a_score_sq, _a_sq, _s_fit, _unit_alg_scale, _a_to_pixels
     ),
 }
 
@@ -1024,17 +1011,18 @@ def _spectral_selection(u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def _refit_reselect(
-    lm: _LeanModel, pts: _Points, params: np.ndarray, t2: float
+    lm: _LeanModel, pts: _Points, params: np.ndarray, t2: float, r2: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Alternate 'inliers by residual' and 'least squares on the inliers' to a fixed point.
 
     Returns the params, their squared residuals over all points and the mask.
     """
-    r2 = lm.sq(params, pts)
+    if r2 is None:
+        r2 = lm.sq(params, pts)
     mask = r2 <= t2
     count = int(np.count_nonzero(mask))
     for _ in range(_MAX_REFITS):
-        if count < lm.min_samples:
+        if count < lm.fit_size:
             break
         new = lm.fit(pts, mask)
         if new is None:
@@ -1052,8 +1040,30 @@ def _refit_reselect(
 
 
 def _consensus(r2: np.ndarray, t2: float) -> float:
-    """Kernel consensus ``Σ exp(-2 r² / t²)`` (the Gaussian kernel of the affinity)."""
-    return float(np.exp(r2 * (-2.0 / t2)).sum())
+    """Robust consensus ``Σ max(0, 1 - r² / t²)`` (MSAC's truncated quadratic, negated).
+
+    Candidates are compared by it rather than by the Gaussian kernel of the
+    affinity: a narrow kernel rewards tightness so much that a model fitting
+    a compact part of the data almost exactly (the plane of a non-planar
+    scene under a degenerate F) outscores the true model with noise on many
+    more points.
+    """
+    q = r2 * (-1.0 / t2)
+    q += 1.0
+    np.maximum(q, 0.0, out=q)
+    return float(q.sum())
+
+
+@dataclass
+class _Best:
+    """The candidate of greatest kernel consensus so far."""
+
+    score: float
+    params: np.ndarray
+    r2: np.ndarray
+
+    def mask(self, t2: float) -> np.ndarray:
+        return self.r2 <= t2
 
 
 def _pool_sizes(n: int, m: int, total: int) -> np.ndarray:
@@ -1105,75 +1115,186 @@ def _distinct_in_pools(rng: np.random.Generator, pools: np.ndarray, m: int) -> n
 _ARANGE = np.arange(64)
 
 
-def _hypotheses(
+def _local_optimize(
+    lm: _LeanModel, pts: _Points, cand: _Best, t2: float, rng: np.random.Generator
+) -> _Best:
+    """Grow a new best candidate to the consensus the data support (LO-RANSAC's inner loop).
+
+    SCGP's selection (or a minimal-sample hypothesis) is a seed, not the
+    answer: fits on random subsets of its inliers are taken through a
+    shrinking threshold (``_LO_WIDENING`` times the threshold down to the
+    threshold) and refit/reselected, so that a seed lying on a compact part
+    of the structure, or a tight threshold that hides half of it, can still
+    reach the whole. Each result is kept when its kernel consensus is larger.
+    """
+    best = cand
+    inl = np.flatnonzero(cand.r2 <= t2)
+    k = lm.fit_size
+    if inl.shape[0] <= k:
+        return best
+    sub = min(inl.shape[0] - 1, max(2 * k, inl.shape[0] // 2), _LO_SAMPLE_FACTOR * k)
+    for it in range(_LO_INNER):
+        if it == 0:
+            mask = cand.r2 <= t2
+        else:
+            mask = np.zeros(pts.n, dtype=bool)
+            mask[rng.choice(inl, size=sub, replace=False)] = True
+        params = lm.fit(pts, mask)
+        if params is None:
+            continue
+        r2 = lm.sq(params, pts)
+        for widen in _LO_WIDENING:
+            mask = r2 <= t2 * (widen * widen)
+            if np.count_nonzero(mask) < k:
+                break
+            new = lm.fit(pts, mask)
+            if new is None:
+                break
+            params, r2 = new, lm.sq(new, pts)
+        params, r2, _ = _refit_reselect(lm, pts, params, t2, r2)
+        score = _consensus(r2, t2)
+        if score > best.score:
+            best = _Best(score, params, r2)
+    return best
+
+
+def _polish(lm: _LeanModel, pts: _Points, cand: _Best, t2: float) -> _Best:
+    """Reweighted least squares of the winner (a σ-consensus-like final refinement).
+
+    Weights are a Gaussian of the residual with ``σ = threshold / 3`` (the
+    usual reading of an inlier threshold as 3σ of the noise) over the points
+    within ``_POLISH_DOMAIN`` thresholds, divided by each point's frozen
+    algebraic scale so that every step is a weighted linear fit of the
+    geometric error (the Welsch M-estimator by IRLS). Matches that barely
+    pass get little weight, as in MAGSAC's σ-consensus, instead of bending
+    the model towards them. Each step is kept only while the kernel
+    consensus over all points grows.
+    """
+    best = cand
+    gain = -4.5 / t2  # -1 / (2 σ²) with σ = t / 3
+    dom2 = t2 * (_POLISH_DOMAIN * _POLISH_DOMAIN)
+    params, r2 = cand.params, cand.r2
+    for _ in range(_POLISH_STEPS):
+        dom = r2 <= dom2
+        if np.count_nonzero(dom) < lm.fit_size + 1:
+            break
+        w = np.exp(r2[dom] * gain)
+        scale = lm.alg_scale(params, pts, dom)
+        if not scale.min() > 0:
+            break
+        w /= scale
+        new = lm.fit(pts, dom, w)
+        if new is None:
+            break
+        r2 = lm.sq(new, pts)
+        score = _consensus(r2, t2)
+        if not score > best.score:
+            break
+        gainrel = (score - best.score) / best.score
+        best = _Best(score, new, r2)
+        params = new
+        if gainrel < 1e-4:
+            break
+    return best
+
+
+def _samples_needed(count: int, n: int, m: int, log_miss: float) -> float:
+    """RANSAC's bound: samples for ``1 - exp(log_miss)`` confidence of one all-inlier sample."""
+    if count <= 0:
+        return math.inf
+    eps = min(count / n, 1.0)
+    p = eps**m
+    if p >= 1.0:
+        return 1.0
+    if p <= 0.0:
+        return math.inf
+    return log_miss / math.log1p(-p)
+
+
+def _parallax_fundamental(
+    pts: _Points, spec: _Points, cand: _Best, t2: float, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Fundamental matrices by plane and parallax when one plane explains most of F's inliers.
+
+    A dominant plane makes F degenerate: any F through that plane's
+    homography agrees with every planar match, and a 7-point sample with
+    five or more coplanar points gives such a wrong F (DEGENSAC, Chum et al.
+    2005). A homography is fitted to F's inliers; if it explains most of
+    them, ``F = [e']ₓ H`` is formed with the epipole ``e'`` from pairs of
+    matches off the plane (the intersection of the lines ``H x × x'``).
+    Returns the candidates and the mask of the matches on the plane, or
+    None. Every F through the plane fits the planar matches, so they say
+    nothing about which F is right: the caller compares candidates by their
+    consensus off the plane.
+    """
+    hm = _LEAN_MODELS["homography"]
+    fmask = cand.r2 <= t2
+    idx = np.flatnonzero(fmask)
+    n_in = idx.shape[0]
+    if n_in < 8:
+        return None
+    # Homographies from 4-samples of F's inliers (in the common working frame).
+    rows = min(_PARALLAX_H_SAMPLES, 4 * n_in)
+    samp = idx[_distinct_in_pools(rng, np.full(rows, n_in), 4)]
+    H = _h_minimal(pts.cols[:, samp])
+    if H.shape[0] == 0:
+        return None
+    th2 = t2 * 4.0  # a homography only approximates a near-planar structure
+    R = _h_score_sq(H, _subset_points(pts, fmask))
+    counts = np.count_nonzero(R <= th2, axis=1)
+    k = int(np.argmax(counts))
+    if counts[k] < _PARALLAX_PLANE_SHARE * n_in:
+        return None
+    h, r2h, _ = _refit_reselect(hm, pts, H[k], th2)
+    on_plane = r2h <= th2
+    if np.count_nonzero(on_plane & fmask) < _PARALLAX_PLANE_SHARE * n_in:
+        return None
+    off = np.flatnonzero(~on_plane)
+    if off.shape[0] < 2:
+        return None
+    rows = min(_PARALLAX_PAIRS, off.shape[0] * (off.shape[0] - 1) // 2)
+    pairs = off[_distinct_in_pools(rng, np.full(rows, off.shape[0]), 2)]
+    Hm = h.reshape(3, 3)
+    x = pts.sh[:, pairs]  # (3, P, 2)
+    xp = pts.dh[:, pairs]
+    hx = np.einsum("ij,jpk->ipk", Hm, x)
+    lines = np.cross(hx, xp, axis=0)  # (3, P, 2)
+    e = np.cross(lines[:, :, 0], lines[:, :, 1], axis=0)  # (3, P) epipoles
+    nrm = np.sqrt(np.einsum("ip,ip->p", e, e))
+    ok = nrm > 0
+    if not ok.any():
+        return None
+    e = e[:, ok] / nrm[ok]
+    P = e.shape[1]
+    ex = np.zeros((P, 3, 3))
+    ex[:, 0, 1], ex[:, 0, 2] = -e[2], e[1]
+    ex[:, 1, 0], ex[:, 1, 2] = e[2], -e[0]
+    ex[:, 2, 0], ex[:, 2, 1] = -e[1], e[0]
+    F = (ex @ Hm).reshape(P, 9)
+    F /= np.sqrt(np.einsum("ij,ij->i", F, F))[:, None]
+    return F[np.isfinite(F).all(axis=1)], on_plane
+
+
+def _subset_points(pts: _Points, mask: np.ndarray) -> _Points:
+    """The selected correspondences as their own `_Points`."""
+    return _Points(pts.data[mask])
+
+
+def _draw(
     lm: _LeanModel,
     spec: _Points,
-    count: int,
+    rows: int,
     rng: np.random.Generator,
+    pools: np.ndarray | None,
     order: np.ndarray | None,
-    probabilities: np.ndarray | None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """About ``count`` hypotheses from non-degenerate samples, and all the samples drawn.
-
-    Samples are drawn in batches until ``count`` hypotheses are found or
-    ``_MAX_DRAW_FACTOR * count`` samples are spent (degenerate data end in
-    an empty result, not a hang). Progressive draws follow one schedule of
-    pool sizes across batches, so a redraw does not restart at the top.
-    """
+) -> np.ndarray:
+    """Hypotheses from ``rows`` minimal samples: uniform, or progressive along ``order``."""
     m = lm.min_samples
-    n = spec.n
-    # The first batch (half as many again as wanted, see below) follows the
-    # whole progressive schedule; redraws continue from the full pool.
-    total = count + count // 2 + 8
-    pools = _pool_sizes(n, m, total) if order is not None else None
-    found: list[np.ndarray] = []
-    drawn: list[np.ndarray] = []
-    n_found = 0
-    spent = 0
-    while n_found < count and spent < _MAX_DRAW_FACTOR * count:
-        want = count - n_found
-        # Overdraw: some samples are degenerate; the surplus hypotheses are
-        # kept (one batch is cheaper than a second round).
-        rows = want + want // 2 + 8
-        if pools is not None:
-            if spent == 0 and rows == total:
-                sizes = pools
-            else:
-                sizes = pools[np.minimum(np.arange(spent, spent + rows), total - 1)]
-            idx = _distinct_in_pools(rng, sizes, m)
-        else:
-            # Drawn in both branches (unused by the uniform one): the uniform
-            # samples stay the stream that the tests and benchmarks were run on.
-            u = rng.random((rows, m))
-            if probabilities is not None:
-                cdf = np.cumsum(probabilities)
-                idx = np.searchsorted(cdf, u * cdf[-1], side="right")
-                np.minimum(idx, n - 1, out=idx)
-                # Rows that picked a point twice are dropped, not redrawn
-                # (cheaper, and the kept rows stay uniform over distinct sets).
-                srt = np.sort(idx, axis=1)
-                idx = idx[np.all(srt[:, 1:] != srt[:, :-1], axis=1)]
-            else:
-                idx = _distinct_in_pools(rng, np.full(rows, n), m)
-        spent += rows
-        if pools is not None:
-            idx = order[idx]
-        if idx.shape[0] == 0:
-            continue
-        drawn.append(idx)
-        new = lm.minimal(spec.cols[:, idx])
-        if new.shape[0]:
-            found.append(new)
-            n_found += new.shape[0]
-    if len(found) == 1:
-        hyp = found[0]
+    if pools is not None and order is not None:
+        idx = order[_distinct_in_pools(rng, pools[:rows], m)]
     else:
-        hyp = np.concatenate(found) if found else np.empty((0, 9))
-    if len(drawn) == 1:
-        samples = drawn[0]
-    else:
-        samples = np.concatenate(drawn) if drawn else np.empty((0, m), dtype=np.int64)
-    return hyp, samples
+        idx = _distinct_in_pools(rng, np.full(rows, spec.n), m)
+    return lm.minimal(spec.cols[:, idx])
 
 
 def _lean_scgp(
@@ -1181,7 +1302,8 @@ def _lean_scgp(
     data: np.ndarray,
     sums: np.ndarray,
     threshold: float,
-    budget: int,
+    max_iters: int,
+    confidence: float,
     scores: np.ndarray | None,
     rng: np.random.Generator,
     spatial_prior: bool,
@@ -1190,15 +1312,16 @@ def _lean_scgp(
 
     ``data`` is a private float64 copy (it becomes the working frame in
     place) and ``sums`` its column sums. Rounds of: draw minimal samples
-    (progressive along the scores first, then guided by the point
-    indicator), score every hypothesis against every point of the spectral
-    set (Gaussian kernel, chance level removed), take the dominant singular
-    pair, select the points of greatest consensus, refit and reselect over
-    all points; the strongest hypothesis competes as a second start. The
-    loop ends once the inlier set is the dominant structure or stable, with
-    at least ``_MIN_CLEAN_SAMPLES`` drawn samples inside it; a hard problem
-    (under a quarter inliers) first gets the neighbourhood prior as a second
-    ranking.
+    (progressive along the scores first, uniform afterwards), score every
+    hypothesis against every point of the spectral set (Gaussian kernel,
+    chance level removed), take the dominant singular pair of the
+    strongest hypotheses, select the points of greatest consensus and refit
+    them; that seed and the round's strongest hypothesis are refit and
+    reselected, and a new best is grown by local optimization. Rounds go on
+    until RANSAC's confidence bound on the best inlier share is met (or
+    ``max_iters`` samples are drawn), so small and hard sets get the draws
+    they need. The winner is polished by reweighted least squares; for F, a
+    dominant plane among its inliers triggers plane-and-parallax.
     """
     n = data.shape[0]
     m = lm.min_samples
@@ -1241,123 +1364,110 @@ def _lean_scgp(
     t2 = min(max(float(threshold) * float(threshold), 1e-38), 1e300)
     gain = _F32(min(-2.0 / t2, -1e-30))
     schedule = DEFAULT_SCHEDULE[lm.name]
+    log_miss = math.log1p(-confidence) if confidence < 1.0 else -math.inf
 
     def quality_order(q: np.ndarray) -> np.ndarray:
         return np.argsort(-(q if spec_idx is None else q[spec_idx]), kind="stable")
 
     order = quality_order(scores) if scores is not None else None
+    first = schedule["first"]
+    pools = _pool_sizes(n_spec, m, first) if order is not None else None
     prior_done = not spatial_prior
-    prior_used = False  # a hard problem: later rounds draw twice as many samples
-    samples: list[np.ndarray] = []
-    A_raw: np.ndarray | None = None
-    H_all: np.ndarray | None = None
+    A_keep: np.ndarray | None = None
+    H_keep: np.ndarray | None = None
     chance = _F32(0.0)
-    best: tuple[float, np.ndarray, np.ndarray] | None = None
-    prev_mask: np.ndarray | None = None
-    probabilities = None
-    used = 0
-    for stage in range(schedule["max_stages"]):
-        size = schedule["first"] if stage == 0 else schedule["stage"] * (2 if prior_used else 1)
-        size = min(size, budget - used)
-        if size <= 0:
-            break
-        new, drawn_now = _hypotheses(lm, spec, size, rng, order, probabilities)
-        used += size
-        samples.append(drawn_now)
-        if new.shape[0] == 0:
-            continue
-        A_new = lm.score_sq(new, spec)
-        A_new *= gain
-        np.exp(A_new, out=A_new)
-        if A_raw is None or H_all is None:
-            # Only unguided hypotheses show what agreement by chance looks
-            # like (later ones are drawn towards the structure found): the
-            # median over hypotheses of each one's mean affinity.
-            sums_k = np.sort(A_new.sum(axis=1))
-            k = sums_k.shape[0]
-            chance = _F32((0.5 / n_spec) * (float(sums_k[(k - 1) // 2]) + float(sums_k[k // 2])))
-            A_raw, H_all = A_new, new
-        else:
-            A_raw = np.concatenate([A_raw, A_new])
-            H_all = np.concatenate([H_all, new])
-        A = A_raw - chance
-        u, v, _ = _dominant_pair(A)
-        if float(u.sum()) + float(v.sum()) < 0:
-            u, v = -u, -v
-        selected = _spectral_selection(u, v)
-        if np.count_nonzero(selected) < m:
-            selected = np.zeros(n_spec, dtype=bool)
-            selected[np.argsort(-v, kind="stable")[:m]] = True
-        seed = lm.fit(spec, selected)
-        # The hypothesis of greatest consensus competes too, so that an
-        # unlucky spectral pass is never worse than RANSAC with a refit.
-        support = A_raw.sum(axis=1)
-        k_strong = int(np.argmax(support))
-        strongest = H_all[k_strong]
-        for start in (seed, strongest):
-            if start is None:
-                continue
-            if start is strongest and best is not None:
-                # Its consensus over the spectral set is its row sum: when that
-                # set holds every point, no residual pass is needed to see
-                # that it cannot win (and skip its refits).
-                if spec_idx is None:
-                    strong_score = float(support[k_strong])
-                else:
-                    strong_score = _consensus(lm.sq(start, pts), t2)
-                if strong_score <= best[0]:
+    best: _Best | None = None
+    drawn = 0
+    size = first
+    while drawn < max_iters:
+        size = max(1, min(size, max_iters - drawn))
+        new = _draw(lm, spec, size, rng, pools, order)
+        drawn += size
+        pools = order = None  # later rounds are uniform: the bound below assumes it
+        if new.shape[0]:
+            A_new = lm.score_sq(new, spec)
+            A_new *= gain
+            np.exp(A_new, out=A_new)
+            support = A_new.sum(axis=1)
+            if A_keep is None or H_keep is None:
+                # Only the first round shows what agreement by chance looks
+                # like: the median over hypotheses of each one's mean affinity.
+                srt = np.sort(support)
+                k = srt.shape[0]
+                chance = _F32((0.5 / n_spec) * (float(srt[(k - 1) // 2]) + float(srt[k // 2])))
+                A_keep, H_keep = A_new, new
+            else:
+                A_keep = np.concatenate([A_keep, A_new])
+                H_keep = np.concatenate([H_keep, new])
+            if A_keep.shape[0] > _SPECTRAL_ROWS:
+                # The spectral step sees the strongest hypotheses: the rest sit
+                # at the chance level and only dilute the singular pair.
+                top = np.argpartition(-A_keep.sum(axis=1), _SPECTRAL_ROWS)[:_SPECTRAL_ROWS]
+                A_keep, H_keep = A_keep[top], H_keep[top]
+            u, v, _ = _dominant_pair(A_keep - chance)
+            if float(u.sum()) + float(v.sum()) < 0:
+                u, v = -u, -v
+            selected = _spectral_selection(u, v)
+            seed = lm.fit(spec, selected) if np.count_nonzero(selected) >= lm.fit_size else None
+            strongest = new[int(np.argmax(support))]
+            for start in (seed, strongest):
+                if start is None:
                     continue
-            params, r2, mask = _refit_reselect(lm, pts, start, t2)
-            score = _consensus(r2, t2)
-            if best is None or score > best[0]:
-                best = (score, params, mask)
-        assert best is not None
-        mask = best[2]
-        share = np.count_nonzero(mask) / n
-        in_spec = mask if spec_idx is None else mask[spec_idx]
-        drawn = samples[0] if len(samples) == 1 else np.concatenate(samples)
-        clean = int(np.count_nonzero(in_spec[drawn].all(axis=1)))
-        if clean >= _MIN_CLEAN_SAMPLES and (
-            share >= _DOMINANT_SHARE
-            or (clean >= _SUPPORTED_CLEAN_SAMPLES and share >= _SUPPORTED_SHARE)
-            or (prev_mask is not None and not (mask ^ prev_mask).any())
-        ):
+                r2 = lm.sq(start, pts)
+                if start is strongest and best is not None and _consensus(r2, t2) <= best.score:
+                    continue
+                params, r2, _ = _refit_reselect(lm, pts, start, t2, r2)
+                score = _consensus(r2, t2)
+                if best is None or score > best.score:
+                    best = _local_optimize(lm, pts, _Best(score, params, r2), t2, rng)
+        if best is None:
+            if drawn >= _MAX_EMPTY_DRAWS:
+                return none  # degenerate data: no minimal sample gives a model
+            size = schedule["stage"]
+            continue
+        count = int(np.count_nonzero(best.r2 <= t2))
+        need = _samples_needed(count, n, m, log_miss)
+        if drawn >= need:
             break
-        prev_mask = mask
-        if not prior_done and share < _HARD_SHARE:
+        if not prior_done and count < _HARD_SHARE * n:
             # A hard problem: rank the matches by neighbourhood consistency
             # too (two KD-trees, so only computed when needed) and draw the
             # next round progressively along the new ranking. The prior is
             # unit free, so it is computed in the working frame.
-            prior_done = prior_used = True
+            prior_done = True
             q = neighbourhood_consistency(data[:, 0:2], data[:, 2:4])
             order = quality_order(q if scores is None else q + scores)
-            probabilities = None
+            pools = _pool_sizes(n_spec, m, schedule["stage"] * 4)
+            size = schedule["stage"] * 4
             continue
-        order = None
-        vp = np.maximum(v, 0.0)
-        total = float(vp.sum())
-        if total > 0:
-            probabilities = vp * ((1 - _GUIDED_UNIFORM_SHARE) / total)
-            probabilities += _GUIDED_UNIFORM_SHARE / n_spec
-        else:
-            probabilities = None
+        size = int(min(max(need - drawn, schedule["stage"]), _ROUND_GROWTH * drawn))
 
     if best is None:
         return none
-    _, params, mask = best
+    if lm.name == "fundamental":
+        parallax = _parallax_fundamental(pts, spec, best, t2, rng)
+        if parallax is not None and parallax[0].shape[0]:
+            F, on_plane = parallax
+            off = ~on_plane
+            # Candidates are compared by their truncated-quadratic consensus
+            # off the plane, the refit of the best one too (a least-squares
+            # fit dominated by the planar matches can slide back to the plane).
+            R = lm.score_sq(F, spec)
+            R *= _F32(-1.0 / t2)
+            R += _F32(1.0)
+            np.maximum(R, 0, out=R)
+            off_spec = off if spec_idx is None else off[spec_idx]
+            start = F[int(np.argmax(R[:, off_spec].sum(axis=1)))]
+            raw_r2 = lm.sq(start, pts)
+            refit = _refit_reselect(lm, pts, start, t2, raw_r2)
+            for params, r2 in ((start, raw_r2), refit[:2]):
+                if _consensus(r2[off], t2) > _consensus(best.r2[off], t2):
+                    best = _Best(_consensus(r2, t2), params, r2)
+    best = _polish(lm, pts, best, t2)
+    mask = best.r2 <= t2
     if np.count_nonzero(mask) < m:
         return none
-    if lm.polish is not None:
-        polished = lm.polish(params, pts, mask, t2)
-        if polished is not None and np.all(np.isfinite(polished)):
-            pr2 = lm.sq(polished, pts)
-            # Kept when the loop's own criterion, the kernel consensus over all
-            # points, does not drop (the inlier count may: a point that only
-            # passed under the unpolished model is not a reason to keep it).
-            if _consensus(pr2, t2) >= best[0]:
-                params, mask = polished, pr2 <= t2
-    out = lm.to_pixels(params, frame)
+    out = lm.to_pixels(best.params, frame)
     if out is None or not np.all(np.isfinite(out)):
         return none
     return out, mask
