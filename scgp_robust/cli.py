@@ -10,10 +10,23 @@ Subcommands::
     scgp-robust batch PAIRS.csv --task homography|fundamental|plane|register
                       [--n-jobs N] [--backend loky|threading|sequential|dask|ray]
 
-Every subcommand takes ``--seed`` and ``--json``. Exit codes: 0 on success,
-2 on bad usage (argparse's), 1 with a one-line message on stderr (no
-traceback) for an unreadable file, a missing optional dependency or input
-that admits no model.
+Every subcommand takes ``--seed`` (default 0) and ``--json``. Exit codes:
+
+* 0: a model was found (printed on stdout).
+* 1: a one-line message on stderr (no traceback): an unreadable input file,
+  a missing optional dependency, or an output (``--out``,
+  ``--save-matrix``) that could not be written. In the last case the result
+  has been computed and printed first.
+* 2: bad usage (argparse's message), including an output file name whose
+  extension names no format the command writes; checked before computing.
+* 3: no reliable model: the input admits none, or (homography,
+  fundamental) the estimated model is no better than chance: it keeps no
+  more than twice as many matches as the same estimator keeps on the same
+  matches with their pairing shuffled, or the spectral ambiguity is at
+  least 0.95 (two equally good answers). ``--json`` then prints an object
+  with ``"status": "no_model"`` and the reason.
+* 141: stdout was closed early (``scgp-robust batch ... | head``): the
+  command stops quietly, as Unix tools killed by SIGPIPE do.
 
 Running ``batch`` on a cluster
 ------------------------------
@@ -54,17 +67,62 @@ from typing import Any
 import numpy as np
 
 from ._validation import NoModelFoundError
-from .io import LoadError, load_image, load_point_cloud, save_point_cloud
+from .io import (
+    POINT_CLOUD_SUFFIXES,
+    LoadError,
+    check_point_cloud_suffix,
+    load_image,
+    load_point_cloud,
+    save_point_cloud,
+)
 
-__all__ = ["main", "build_parser", "solve", "TASKS"]
+__all__ = [
+    "main", "build_parser", "solve", "TASKS", "EXIT_OK", "EXIT_ERROR", "EXIT_USAGE",
+    "EXIT_NO_MODEL", "IMAGE_SUFFIXES", "MATRIX_SUFFIXES", "PICTURE_SUFFIXES",
+]
 
 PROG = "scgp-robust"
 #: Problems the ``batch`` subcommand (and `solve`) knows.
 TASKS = ("homography", "fundamental", "plane", "register")
+#: Exit codes (see the module docstring).
+EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_NO_MODEL = 0, 1, 2, 3
+EXIT_BROKEN_PIPE = 141
+#: Files ``batch FOLDER`` takes as images for the homography and fundamental tasks.
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp", ".pgm", ".ppm")
+#: ``--save-matrix`` formats: numpy binary, text (numpy.loadtxt), cv2.FileStorage YAML.
+MATRIX_SUFFIXES = (".npy", ".txt", ".yml", ".yaml")
+#: ``--out`` picture formats of the image commands (matplotlib's savefig).
+PICTURE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pdf", ".svg")
+#: Quality verdict: a model must keep more than this many times the matches
+#: the same estimator keeps on shuffled (meaningless) pairs ...
+CHANCE_FACTOR = 2.0
+#: ... and its spectral ambiguity (second / first singular value) must be below this.
+MAX_AMBIGUITY = 0.95
+# Shuffles of the matches that measure the chance level of the consensus.
+_N_SHUFFLES = 5
 
 
 class CLIError(Exception):
     """An expected failure: reported as one line on stderr, exit code 1."""
+
+
+class NoReliableModel(NoModelFoundError):
+    """A model was estimated but the evidence for it is too weak (exit code 3).
+
+    Parameters
+    ----------
+    message : str
+    result : dict
+        The JSON result of the problem (candidate matrix and ``quality``).
+    """
+
+    def __init__(self, message: str, result: dict) -> None:
+        super().__init__(message)
+        self.result = result
+
+
+class OutputError(Exception):
+    """An output file could not be written after the result was printed (exit code 1)."""
 
 
 def _missing(package: str, extra: str) -> CLIError:
@@ -84,6 +142,57 @@ def _sift(img1: np.ndarray, img2: np.ndarray, ratio: float, n_features: int):
     return sift_matches(img1, img2, ratio=ratio, n_features=n_features)
 
 
+def _chance_inliers(
+    fn: Any, p1: np.ndarray, p2: np.ndarray, scores: np.ndarray, thr: float, seed: int
+) -> int:
+    """Most matches the estimator keeps when the pairing is shuffled (no true model).
+
+    Shuffling the second image's points keeps both images' keypoint
+    distributions and the match scores but destroys every correspondence, so
+    what the estimator keeps then is what it keeps by chance.
+    """
+    rng = np.random.default_rng(seed)
+    best = 0
+    for k in range(_N_SHUFFLES):
+        perm = rng.permutation(len(p2))
+        _, mask = fn(p1, p2[perm], 0, thr, scores=scores, random_state=seed + k)
+        best = max(best, int(np.count_nonzero(mask)))
+    return best
+
+
+def _ambiguity(kind: str, p1: np.ndarray, p2: np.ndarray, scores: np.ndarray, thr: float,
+               seed: int) -> float | None:
+    """SCGP's ambiguity (second / first singular value) of the matches' affinity."""
+    from .estimators import SCGPEstimator
+
+    try:
+        est = SCGPEstimator(model=kind, residual_threshold=thr, refine=False, random_state=seed)
+        est.fit(p1, p2, sample_scores=scores)
+    except ValueError:  # NoModelFoundError, degenerate data
+        return None
+    amb = getattr(est, "ambiguity_", None)
+    return None if amb is None or not np.isfinite(amb) else float(amb)
+
+
+def _quality(inliers: int, chance: int, ambiguity: float | None) -> dict:
+    reasons = []
+    if inliers <= CHANCE_FACTOR * chance:
+        reasons.append(
+            f"{inliers} inliers, no more than {CHANCE_FACTOR:g} x the {chance} kept by chance "
+            "(same matches, pairing shuffled)"
+        )
+    if ambiguity is not None and ambiguity >= MAX_AMBIGUITY:
+        reasons.append(f"ambiguity {ambiguity:.2f} >= {MAX_AMBIGUITY:g}")
+    return {
+        "verdict": "unreliable" if reasons else "reliable",
+        "inliers": inliers,
+        "chance_inliers": chance,
+        "inlier_ratio_to_chance": (inliers / chance) if chance else None,
+        "ambiguity": ambiguity,
+        "reason": "; ".join(reasons) if reasons else None,
+    }
+
+
 def _image_problem(
     kind: str,
     paths: Sequence[str],
@@ -93,6 +202,7 @@ def _image_problem(
     ratio: float = 0.9,
     n_features: int = 4000,
     keep: bool = False,
+    with_points: bool = False,
 ) -> dict:
     from .opencv import find_fundamental_mat, find_homography
 
@@ -111,17 +221,32 @@ def _image_problem(
     if M is None:
         raise NoModelFoundError(f"no {kind} found among {len(p1)} feature matches")
     mask = mask.ravel().astype(bool)
-    out = {
+    inliers = int(mask.sum())
+    quality = _quality(
+        inliers, _chance_inliers(fn, p1, p2, scores, thr, seed),
+        _ambiguity(kind, p1, p2, scores, thr, seed),
+    )
+    out: dict[str, Any] = {
         "task": kind,
         "inputs": [str(p) for p in paths],
+        "status": "ok",
         "matrix": np.asarray(M).tolist(),
         "matches": int(len(p1)),
-        "inliers": int(mask.sum()),
+        "inliers": inliers,
+        "inlier_indices": np.flatnonzero(mask).tolist(),
         "threshold": thr,
+        "quality": quality,
         "time_s": elapsed,
     }
+    if with_points:
+        out["points1"] = p1.tolist()
+        out["points2"] = p2.tolist()
+        out["match_scores"] = np.asarray(scores).tolist()
     if keep:
-        out["_arrays"] = (img1, img2, p1, p2, mask)
+        out["_arrays"] = (img1, img2, p1, p2, mask, np.asarray(M, dtype=np.float64))
+    if quality["verdict"] != "reliable":
+        out["status"] = "no_model"
+        raise NoReliableModel(f"no reliable {kind}: {quality['reason']}", out)
     return out
 
 
@@ -138,7 +263,7 @@ def _plane_problem(
 ) -> dict:
     from .open3d import segment_planes
 
-    points, colors = load_point_cloud(paths[0], return_colors=True)
+    points, attrs = load_point_cloud(paths[0], return_attributes=True)
     if len(points) < 3:
         raise NoModelFoundError(f"the cloud has {len(points)} point(s); a plane needs 3")
     thr = float(threshold) if threshold is not None else _auto_scale(points, 0.005)
@@ -153,6 +278,7 @@ def _plane_problem(
     out = {
         "task": "plane",
         "inputs": [str(paths[0])],
+        "status": "ok",
         "points": int(len(points)),
         "threshold": thr,
         "planes": [
@@ -162,7 +288,7 @@ def _plane_problem(
         "time_s": elapsed,
     }
     if keep:
-        out["_arrays"] = (points, colors, labels)
+        out["_arrays"] = (points, attrs, labels)
     return out
 
 
@@ -177,7 +303,7 @@ def _register_problem(
     from .demo import fpfh
     from .open3d import registration_based_on_feature_matching
 
-    src_pts = load_point_cloud(paths[0])
+    src_pts, src_attrs = load_point_cloud(paths[0], return_attributes=True)
     dst_pts = load_point_cloud(paths[1])
     v = float(voxel) if voxel is not None else _auto_scale(dst_pts, 0.02)
     dist = float(threshold) if threshold is not None else 1.5 * v
@@ -200,6 +326,7 @@ def _register_problem(
     out = {
         "task": "register",
         "inputs": [str(p) for p in paths],
+        "status": "ok",
         "transformation": T.tolist(),
         "fitness": float(res.fitness),
         "inlier_rmse": float(res.inlier_rmse),
@@ -209,7 +336,7 @@ def _register_problem(
         "time_s": elapsed,
     }
     if keep:
-        out["_arrays"] = (src_pts, T)
+        out["_arrays"] = (src_pts, src_attrs, T)
     return out
 
 
@@ -253,8 +380,11 @@ def _batch_item(index: int, task: str, paths: list[str], seed: int, options: dic
     head = {"index": index, "inputs": paths}
     try:
         result = solve(task, paths, seed=seed, **options)
+    except NoReliableModel as exc:
+        result = {k: v for k, v in exc.result.items() if k not in ("inputs", "_arrays")}
+        return {**head, **result, "status": "no_model", "error": _one_line(exc)}
     except NoModelFoundError as exc:
-        return {**head, "status": "no_model", "error": _one_line(exc)}
+        return {**head, "task": task, "status": "no_model", "error": _one_line(exc)}
     except (LoadError, CLIError, ValueError, ImportError) as exc:
         return {**head, "status": "error", "error": _one_line(exc)}
     result.pop("inputs", None)
@@ -309,34 +439,121 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 1 if any(r.status == "failed" for r in results) else 0
 
 
+def _check_writable(path: Path) -> None:
+    """Raise the OSError that writing ``path`` would raise, with a clear cause."""
+    if path.is_dir():
+        raise IsADirectoryError(f"{path} is a folder; give a file name")
+    parent = path.parent
+    if not parent.is_dir():
+        raise FileNotFoundError(f"folder {parent} does not exist; create it first")
+    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise PermissionError(f"no permission to write in {parent}; choose another folder")
+
+
+def _write_outputs(outputs: list[tuple[str, str, Any]]) -> list[str]:
+    """Write each ``(what, path, writer)``; return one message per failure (never raise)."""
+    errors = []
+    for what, path, writer in outputs:
+        target = Path(path)
+        try:
+            _check_writable(target)
+            writer(target)
+        except ImportError as exc:
+            name = (getattr(exc, "name", None) or "matplotlib").split(".")[0]
+            errors.append(f"cannot write {what} {path}: it needs {name}: "
+                          "pip install 'scgp_robust[demo]'")
+        except OSError as exc:
+            detail = exc.strerror if exc.filename and exc.strerror else _one_line(exc)
+            errors.append(f"cannot write {what} {path}: {detail}")
+        except Exception as exc:  # cv2.error from FileStorage, matplotlib's ValueError
+            errors.append(f"cannot write {what} {path}: {_one_line(exc)}")
+    return errors
+
+
+def _save_matrix(path: Path, M: np.ndarray, name: str) -> None:
+    """Write a matrix as .npy (numpy.load), .txt (numpy.loadtxt) or cv2.FileStorage YAML."""
+    suffix = path.suffix.lower()
+    if suffix == ".npy":
+        with open(path, "wb") as fh:  # np.save would append .npy to another name
+            np.save(fh, M)
+    elif suffix == ".txt":
+        np.savetxt(path, M, fmt="%.17g")  # every float64 bit survives the text
+    else:
+        import cv2
+
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+        if not fs.isOpened():
+            raise OSError(f"cv2.FileStorage cannot open {path}")
+        try:
+            fs.write(name, M)
+        finally:
+            fs.release()
+
+
+def _report(res: dict, errors: list[str], status: int, message: str | None = None) -> int:
+    """Exit code after the result was printed: write errors (1) outrank no-model (3)."""
+    if errors:
+        print(f"{PROG}: error: " + "; ".join(errors), file=sys.stderr)
+        return EXIT_ERROR
+    if message:
+        print(f"{PROG}: {message}", file=sys.stderr)
+    return status
+
+
 def cmd_images(args: argparse.Namespace) -> int:
     kind = args.command
-    res = _image_problem(
-        kind, [args.img1, args.img2], threshold=args.threshold, seed=args.seed,
-        ratio=args.ratio, keep=args.out is not None,
-    )
+    status, message = EXIT_OK, None
+    try:
+        res = _image_problem(
+            kind, [args.img1, args.img2], threshold=args.threshold, seed=args.seed,
+            ratio=args.ratio, keep=bool(args.out or args.save_matrix), with_points=args.points,
+        )
+    except NoReliableModel as exc:
+        res, status, message = exc.result, EXIT_NO_MODEL, _one_line(exc)
     arrays = res.pop("_arrays", None)
+    name = "H" if kind == "homography" else "F"
+    outputs = []
     if args.out is not None:
         from .demo import plot_matches
 
-        img1, img2, p1, p2, mask = arrays
-        plot_matches(
-            img1, img2, p1, p2, mask, args.out,
-            title=f"{kind} by SCGP: {res['inliers']} of {res['matches']} matches are inliers "
-            f"(threshold {res['threshold']:g} px)",
+        img1, img2, p1, p2, mask, _M = arrays
+        verdict = "" if status == EXIT_OK else " (NOT RELIABLE)"
+        outputs.append(("picture", args.out, lambda path: plot_matches(
+            img1, img2, p1, p2, mask, path,
+            title=f"{kind} by SCGP{verdict}: {res['inliers']} of {res['matches']} matches are "
+            f"inliers (threshold {res['threshold']:g} px)",
             seed=args.seed,
-        )
+        )))
         res["picture"] = str(args.out)
+    if args.save_matrix is not None and status == EXIT_OK:
+        # An unreliable matrix is printed, but not saved where a pipeline would use it.
+        outputs.append(("matrix", args.save_matrix,
+                        lambda path: _save_matrix(path, arrays[5], name)))
+        res["matrix_file"] = str(args.save_matrix)
+    errors = _write_outputs(outputs)
     if args.json:
+        if errors:
+            res["output_errors"] = errors
         _emit_json(res)
     else:
-        name = "H" if kind == "homography" else "F"
+        q = res["quality"]
         print(f"{name} =\n{_fmt_matrix(res['matrix'])}")
         print(f"inliers: {res['inliers']} of {res['matches']} matches "
               f"(threshold {res['threshold']:g} px, {1000 * res['time_s']:.0f} ms)")
-        if args.out is not None:
-            print(f"picture of the matches: {args.out}")
-    return 0
+        amb = "n/a" if q["ambiguity"] is None else f"{q['ambiguity']:.2f}"
+        print(f"quality: {q['verdict']} ({q['chance_inliers']} matches kept by chance, "
+              f"ambiguity {amb})")
+        for what, path, _ in outputs:
+            if not any(e.startswith(f"cannot write {what} {path}:") for e in errors):
+                print(f"{what}: {path}")
+    return _report(res, errors, status, message)
+
+
+def _attributes_for_output(attrs: dict) -> dict:
+    colors = attrs.get("colors")
+    normals = attrs.get("normals")
+    rest = {k: v for k, v in attrs.items() if k not in ("colors", "normals")}
+    return {"colors": colors, "normals": normals, "attributes": rest}
 
 
 def cmd_plane(args: argparse.Namespace) -> int:
@@ -345,11 +562,18 @@ def cmd_plane(args: argparse.Namespace) -> int:
         keep=args.out is not None,
     )
     arrays = res.pop("_arrays", None)
+    outputs = []
     if args.out is not None:
-        points, colors, labels = arrays
-        save_point_cloud(args.out, points, colors=colors, labels=labels)
+        points, attrs, labels = arrays
+        kw = _attributes_for_output(attrs)
+        kw["attributes"].pop("label", None)  # the new labels replace an input's
+        outputs.append(("labelled cloud", args.out,
+                        lambda path: save_point_cloud(path, points, labels=labels, **kw)))
         res["output"] = str(args.out)
+    errors = _write_outputs(outputs)
     if args.json:
+        if errors:
+            res["output_errors"] = errors
         _emit_json(res)
     else:
         print(f"{res['points']} points, threshold {res['threshold']:.4g}")
@@ -357,9 +581,33 @@ def cmd_plane(args: argparse.Namespace) -> int:
             a, b, c, d = plane["model"]
             print(f"plane {k}: {a:+.5f} x {b:+.5f} y {c:+.5f} z {d:+.5f} = 0, "
                   f"{plane['inliers']} inliers")
-        if args.out is not None:
+        if args.out is not None and not errors:
             print(f"labelled cloud (property 'label': plane index, -1 for none): {args.out}")
-    return 0
+    return _report(res, errors, EXIT_OK)
+
+
+def transform_attributes(points: np.ndarray, attrs: dict, T: np.ndarray) -> tuple:
+    """Apply the rigid motion ``T`` (4 x 4) to points and normals; copy the rest.
+
+    Parameters
+    ----------
+    points : ndarray of shape (N, 3)
+    attrs : dict
+        As returned by ``load_point_cloud(..., return_attributes=True)``.
+    T : ndarray of shape (4, 4)
+
+    Returns
+    -------
+    points : ndarray of shape (N, 3)
+    attrs : dict
+        ``normals`` rotated (a rigid motion keeps them unit and normal);
+        colours and scalar attributes unchanged.
+    """
+    R, t = T[:3, :3], T[:3, 3]
+    out = dict(attrs)
+    if attrs.get("normals") is not None:
+        out["normals"] = np.asarray(attrs["normals"], dtype=np.float64) @ R.T
+    return np.asarray(points, dtype=np.float64) @ R.T + t, out
 
 
 def cmd_register(args: argparse.Namespace) -> int:
@@ -368,24 +616,56 @@ def cmd_register(args: argparse.Namespace) -> int:
         keep=args.out is not None,
     )
     arrays = res.pop("_arrays", None)
+    outputs = []
     if args.out is not None:
-        src_pts, T = arrays
-        save_point_cloud(args.out, src_pts @ T[:3, :3].T + T[:3, 3])
+        src_pts, attrs, T = arrays
+        moved, moved_attrs = transform_attributes(src_pts, attrs, T)
+        kw = _attributes_for_output(moved_attrs)
+        outputs.append(("aligned cloud", args.out,
+                        lambda path: save_point_cloud(path, moved, **kw)))
         res["output"] = str(args.out)
+    errors = _write_outputs(outputs)
     if args.json:
+        if errors:
+            res["output_errors"] = errors
         _emit_json(res)
     else:
         print(f"T (source -> target) =\n{_fmt_matrix(res['transformation'])}")
         print(f"fitness {res['fitness']:.3f}, inlier RMSE {res['inlier_rmse']:.4g}, "
               f"voxel {res['voxel']:.4g}, {1000 * res['time_s']:.0f} ms")
-        if args.out is not None:
-            print(f"aligned source cloud: {args.out}")
-    return 0
+        if args.out is not None and not errors:
+            print(f"aligned source cloud (with its colours, normals, attributes): {args.out}")
+    return _report(res, errors, EXIT_OK)
 
 
-def _read_problems(path: str, task: str) -> list[list[str]]:
-    """Rows of file paths from the batch CSV, resolved against the CSV's folder."""
+def _folder_problems(folder: Path, task: str, pairing: str) -> list[list[str]]:
+    """The problems of a folder: every cloud (plane) or every pair of files, by name."""
+    suffixes = POINT_CLOUD_SUFFIXES if task in ("plane", "register") else IMAGE_SUFFIXES
+    files = sorted(
+        (f for f in folder.iterdir()
+         if f.is_file() and not f.name.startswith(".") and f.suffix.lower() in suffixes),
+        key=lambda f: f.name,
+    )
+    kind = "point clouds" if task in ("plane", "register") else "images"
+    if task == "plane":
+        problems = [[str(f)] for f in files]
+    elif pairing == "consecutive":
+        problems = [[str(a), str(b)] for a, b in zip(files[:-1], files[1:], strict=True)]
+    else:
+        problems = [[str(a), str(b)] for i, a in enumerate(files) for b in files[i + 1:]]
+    if not problems:
+        raise LoadError(
+            f"{folder}: the folder holds {len(files)} {kind} ({', '.join(suffixes)}); "
+            f"--task {task} needs at least {1 if task == 'plane' else 2}"
+        )
+    return problems
+
+
+def _read_problems(path: str, task: str, pairing: str = "all") -> list[list[str]]:
+    """Rows of file paths from the batch CSV (resolved against its folder), or a folder's."""
     p = Path(path)
+    if p.is_dir():
+        return _folder_problems(p, task, pairing)
     if not p.is_file():
         raise LoadError(f"{p}: no such file")
     try:
@@ -449,7 +729,7 @@ def cmd_batch(args: argparse.Namespace) -> int:
         import joblib
     except ImportError:
         raise _missing("joblib", "demo") from None
-    problems = _read_problems(args.pairs, args.task)
+    problems = _read_problems(args.pairs, args.task, args.pairing)
     options = {"threshold": args.threshold, "planes": args.planes, "voxel": args.voxel}
     jobs = (
         joblib.delayed(_batch_item)(i, args.task, paths, args.seed + i, options)
@@ -470,12 +750,18 @@ def cmd_batch(args: argparse.Namespace) -> int:
         with ctx:
             # return_as="generator" keeps the input order while results stream in.
             results = joblib.Parallel(n_jobs=n_jobs, return_as="generator")(jobs)
-            for item in results:
-                n_error += item["status"] == "error"
-                out.write(json.dumps(item, default=_json_default) + "\n")
-                out.flush()
-                if bar is not None:
-                    bar.update(1)
+            try:
+                for item in results:
+                    n_error += item["status"] == "error"
+                    out.write(json.dumps(item, default=_json_default) + "\n")
+                    out.flush()
+                    if bar is not None:
+                        bar.update(1)
+            finally:
+                # Closing the generator (also on a broken pipe) stops the workers.
+                close = getattr(results, "close", None)
+                if close is not None:
+                    close()
     finally:
         if bar is not None:
             bar.close()
@@ -520,6 +806,36 @@ def _positive_int(text: str) -> int:
     return v
 
 
+def _ratio(text: str) -> float:
+    v = _positive(text)
+    if v > 1:
+        raise argparse.ArgumentTypeError(f"expected a ratio in (0, 1], got {text!r}")
+    return v
+
+
+def _suffix_type(suffixes: Sequence[str], what: str):
+    """An argparse type accepting a path whose extension is one of ``suffixes``."""
+
+    def check(text: str) -> str:
+        suffix = Path(text).suffix.lower()
+        if suffix not in suffixes:
+            raise argparse.ArgumentTypeError(
+                f"cannot write {what} as {suffix or '(no extension)'!r}: the file name must end "
+                f"in one of {', '.join(suffixes)}"
+            )
+        return text
+
+    return check
+
+
+def _cloud_out(text: str) -> str:
+    try:
+        check_point_cloud_suffix(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
 def _n_jobs(text: str) -> int:
     try:
         v = int(text)
@@ -534,9 +850,23 @@ _BATCH_EPILOG = """\
 The CSV lists one problem per row: two paths (homography, fundamental,
 register: IMG1,IMG2 or SRC,DST) or one (plane: CLOUD); relative paths are
 relative to the CSV file; a header line (img1,img2 / src,dst / cloud) and
-lines starting with # are skipped. One JSON line is printed per problem,
-in input order, with "status": "ok", "no_model" or "error". Exit code 1 if
-some file could not be read, else 0.
+lines starting with # are skipped.
+
+A folder instead of a CSV: its files (not sub-folders, not hidden files)
+sorted by name; images (.png .jpg .jpeg .tif .tiff .bmp .webp .pgm .ppm)
+for homography and fundamental, clouds (.ply .pcd .xyz .txt .csv) for plane
+and register. plane solves every cloud; the pair tasks solve every pair
+(a, b) with a before b in name order, or with --pairing consecutive each
+file with the next (scan_000 -> scan_001 -> ...).
+
+Output: JSON lines (one JSON object per line, https://jsonlines.org), one
+per problem, in input order, on stdout or --out, whatever --json says.
+Each has "index" (0-based problem number), "inputs" (the paths), "status"
+("ok", "no_model": no model or no reliable one, with "error" saying why,
+or "error": unreadable file, with "error"), and for "ok" the fields of the
+single-problem command's --json output. Exit code 1 if some file could not
+be read, else 0 (also when some problems have no model); 141 when the
+reader closes the pipe early (| head), without a traceback.
 
 Parallel and distributed runs go through joblib:
   --backend loky|threading|sequential   local, --n-jobs workers
@@ -606,17 +936,36 @@ def build_parser() -> argparse.ArgumentParser:
             "Prints the matrix and the inlier count.",
             epilog=f"examples:\n  scgp-robust {kind} left.png right.png\n"
             f"  scgp-robust {kind} a.jpg b.jpg --threshold {thr * 2:g} --out matches.png\n"
-            f"  scgp-robust {kind} a.jpg b.jpg --json | jq .inliers",
+            f"  scgp-robust {kind} a.jpg b.jpg --save-matrix {kind[0].upper()}.yml\n"
+            f"  scgp-robust {kind} a.jpg b.jpg --json | jq .inliers\n\n"
+            "The JSON object has status ('ok' or 'no_model'), matrix, matches, inliers,\n"
+            "inlier_indices, threshold, time_s and quality: verdict ('reliable' or\n"
+            "'unreliable'), chance_inliers (most matches kept with the pairing shuffled),\n"
+            "ambiguity (SCGP's second / first singular value) and reason.\n"
+            "Exit codes: 0 reliable model, 1 unreadable input or unwritable output\n"
+            "(after printing the result), 2 bad usage, 3 no reliable model.",
             formatter_class=_Formatter,
         )
-        p.add_argument("img1", help="first image (any format Pillow or OpenCV reads)")
+        p.add_argument("img1", help="first image, read as cv2.imread(path, "
+                       "cv2.IMREAD_GRAYSCALE) reads it (EXIF orientation applied)")
         p.add_argument("img2", help="second image")
         p.add_argument("--threshold", type=_positive, default=thr,
                        help="inlier threshold in pixels" + (
                            " (forward reprojection error)" if kind == "homography"
                            else " (Sampson distance)"))
-        p.add_argument("--ratio", type=_positive, default=0.9, help="Lowe's ratio test")
-        p.add_argument("--out", help="write a picture of the matches (PNG)")
+        p.add_argument("--ratio", type=_ratio, default=0.9, help="Lowe's ratio test, in (0, 1]")
+        p.add_argument("--out", type=_suffix_type(PICTURE_SUFFIXES, "a picture"),
+                       help="write a picture of the matches (.png, .jpg, .pdf, .svg; needs "
+                       "matplotlib)")
+        p.add_argument("--save-matrix", metavar="FILE",
+                       type=_suffix_type(MATRIX_SUFFIXES, "a matrix"),
+                       help=f"write the 3x3 {'H' if kind == 'homography' else 'F'} as .npy "
+                       "(numpy.load), .txt (numpy.loadtxt) or .yml/.yaml (cv2.FileStorage, "
+                       f"node '{'H' if kind == 'homography' else 'F'}'); not written when "
+                       "the model is not reliable")
+        p.add_argument("--points", action="store_true",
+                       help="with --json: also the matched points (points1, points2) and "
+                       "their match scores")
         _common(p)
         p.set_defaults(func=cmd_images)
 
@@ -633,8 +982,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threshold", type=_positive, default=None,
                    help="inlier distance in cloud units (default: 0.5%% of the bounding-box "
                    "diagonal)")
-    p.add_argument("--out", help="write the cloud with a 'label' property (plane index, -1 "
-                   "for none) as binary PLY")
+    p.add_argument("--out", type=_cloud_out,
+                   help="write the cloud with every attribute of the input and a 'label' "
+                   "(plane index, -1 for none), in float64, as .ply, .pcd, .xyz, .txt or .csv "
+                   "(by the extension)")
     _common(p)
     p.set_defaults(func=cmd_plane)
 
@@ -652,7 +1003,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="voxel size (default: 2%% of the target's bounding-box diagonal)")
     p.add_argument("--threshold", type=_positive, default=None,
                    help="inlier distance (default: 1.5 voxels)")
-    p.add_argument("--out", help="write the aligned source cloud (PLY)")
+    p.add_argument("--out", type=_cloud_out,
+                   help="write the aligned source cloud with its colours, normals (rotated) "
+                   "and other attributes, in float64, as .ply, .pcd, .xyz, .txt or .csv")
     _common(p)
     p.set_defaults(func=cmd_register)
 
@@ -663,7 +1016,9 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=_BATCH_EPILOG,
         formatter_class=_Formatter,
     )
-    p.add_argument("pairs", help="CSV file of problems")
+    p.add_argument("pairs", help="CSV file of problems, or a folder (see below)")
+    p.add_argument("--pairing", choices=("all", "consecutive"), default="all",
+                   help="with a folder: every pair of files, or each file with the next")
     p.add_argument("--task", required=True, choices=TASKS)
     p.add_argument("--n-jobs", type=_n_jobs, default=1, help="parallel workers (-1: all cores)")
     p.add_argument("--backend", default="loky",
@@ -691,17 +1046,31 @@ def main(argv: Sequence[str] | None = None) -> int:
     Returns
     -------
     int
-        Exit code: 0 success, 1 unreadable input / no model / missing
-        dependency, 2 bad usage.
+        Exit code: 0 success, 1 unreadable input / unwritable output /
+        missing dependency, 2 bad usage, 3 no (reliable) model, 141 stdout
+        closed early.
     """
     parser = build_parser()
     try:
         args = parser.parse_args(None if argv is None else list(argv))
     except SystemExit as exc:  # --help (0) and usage errors (2)
-        return int(exc.code) if isinstance(exc.code, int) else 2
+        return int(exc.code) if isinstance(exc.code, int) else EXIT_USAGE
     try:
         return int(args.func(args))
-    except (LoadError, NoModelFoundError, CLIError) as exc:
+    except BrokenPipeError:
+        return _broken_pipe()
+    except NoModelFoundError as exc:
+        if getattr(args, "json", False) and args.command != "batch":
+            paths = [getattr(args, k) for k in ("img1", "img2", "cloud", "src", "dst")
+                     if getattr(args, k, None) is not None]
+            try:
+                _emit_json({"task": args.command, "inputs": paths, "status": "no_model",
+                            "error": _one_line(exc)})
+            except BrokenPipeError:
+                return _broken_pipe()
+        print(f"{PROG}: no model: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_NO_MODEL
+    except (LoadError, CLIError) as exc:
         message = _one_line(exc)
     except ImportError as exc:
         message = f"missing optional dependency: {_one_line(exc)}"
@@ -716,7 +1085,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         message = (f"internal error: {type(exc).__name__}: {_one_line(exc)} "
                    "(set SCGP_ROBUST_DEBUG=1 for the traceback)")
     print(f"{PROG}: error: {message}", file=sys.stderr)
-    return 1
+    return EXIT_ERROR
+
+
+def _broken_pipe() -> int:
+    """The reader of stdout went away (``| head``): stop quietly.
+
+    Python would otherwise report the failed flush of stdout at exit;
+    pointing stdout at devnull is the recipe of the ``signal`` module's docs.
+    """
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):  # no real stdout (captured in tests)
+        pass
+    return EXIT_BROKEN_PIPE
 
 
 if __name__ == "__main__":  # pragma: no cover - `python -m scgp_robust.cli`

@@ -34,10 +34,12 @@ __all__ = [
     "load_image",
     "load_point_cloud",
     "save_point_cloud",
+    "check_point_cloud_suffix",
     "POINT_CLOUD_SUFFIXES",
+    "IMAGE_BACKENDS",
 ]
 
-#: File name endings `load_point_cloud` accepts.
+#: File name endings `load_point_cloud` reads and `save_point_cloud` writes.
 POINT_CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz", ".txt", ".csv")
 
 # PLY scalar types -> numpy type codes (without byte order).
@@ -94,46 +96,107 @@ def _check_file(path: Any) -> Path:
 
 # --------------------------------------------------------------------------- images
 
+#: Backends `load_image` accepts.
+IMAGE_BACKENDS = ("auto", "opencv", "pillow")
+
+
+def _looks_truncated(raw: bytes) -> bool:
+    """True for a PNG without its IEND chunk or a JPEG without its end marker.
+
+    OpenCV's decoders print libpng/libjpeg warnings on stderr and may return
+    a partial image for such files, so they are refused before decoding.
+    """
+    tail = raw[-64:]
+    if raw.startswith(b"\x89PNG\r\n\x1a\n"):
+        return b"IEND" not in tail
+    if raw.startswith(b"\xff\xd8\xff"):
+        return b"\xff\xd9" not in tail
+    return False
+
 
 def _to_gray_uint8(img: np.ndarray, p: Path) -> np.ndarray:
+    """A decoded array as grayscale uint8 (only for arrays not decoded as gray)."""
     img = np.asarray(img)
     if img.dtype == object or img.ndim not in (2, 3) or img.size == 0:
         raise LoadError(f"{p}: not an image (decoded array of shape {img.shape})")
-    source = img.dtype
+    if img.dtype == np.uint16:
+        # cv2.imread(..., IMREAD_GRAYSCALE) keeps the high byte of 16-bit images.
+        img = (img >> 8).astype(np.uint8)
     if img.ndim == 3:
-        if img.shape[2] == 4:
-            img = img[..., :3]
-        if img.shape[2] == 3:
-            # ITU-R 601 luma, as cv2.cvtColor(..., COLOR_RGB2GRAY) uses.
-            img = img.astype(np.float64) @ np.array([0.299, 0.587, 0.114])
+        if img.shape[2] in (3, 4):
+            rgb = img[..., :3].astype(np.int64)
+            # OpenCV's fixed-point ITU-R 601 luma (cv2.cvtColor RGB2GRAY).
+            img = (rgb @ np.array([4899, 9617, 1868]) + 8192) >> 14
         elif img.shape[2] == 1:
             img = img[..., 0]
         else:
             raise LoadError(f"{p}: unsupported image with {img.shape[2]} channels")
-    if img.dtype == np.uint8:
-        return np.ascontiguousarray(img)
-    if source == np.uint8:
-        return np.clip(np.rint(img), 0, 255).astype(np.uint8)
-    img = img.astype(np.float64)
-    if not np.all(np.isfinite(img)):
-        raise LoadError(f"{p}: image holds NaN or infinite values")
-    if np.issubdtype(source, np.integer) and np.iinfo(source).max > 255:
-        img = img * (255.0 / np.iinfo(source).max)  # 16-bit images
-    elif img.max(initial=0) <= 1.0:
-        img = img * 255.0  # float images in [0, 1]
-    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+    if img.dtype != np.uint8:
+        img = np.clip(img, 0, 255).astype(np.uint8)
+    return np.ascontiguousarray(img)
 
 
-def load_image(path: str | os.PathLike) -> np.ndarray:
-    """Read an image file as a grayscale ``uint8`` array.
+def _read_opencv(cv2: Any, raw: bytes, p: Path) -> np.ndarray | None:
+    try:
+        # imdecode (unlike imread) also reads non-ASCII paths on Windows; both
+        # apply the EXIF orientation and decode to gray the same way.
+        img = cv2.imdecode(np.frombuffer(raw, dtype=np.uint8), cv2.IMREAD_GRAYSCALE)
+    except Exception:  # cv2.error for some malformed headers
+        return None
+    if img is None or not img.size:
+        return None
+    return np.ascontiguousarray(img)
 
-    scikit-image (Pillow) is tried first because it reports truncated files
-    as errors where OpenCV's decoders may silently return a partial image;
-    OpenCV reads what Pillow does not (e.g. some TIFF or EXR variants).
+
+def _read_pillow(raw: bytes, p: Path) -> np.ndarray:
+    """Decode with Pillow as ``cv2.imread(path, cv2.IMREAD_GRAYSCALE)`` would.
+
+    The EXIF orientation is applied (as OpenCV does), JPEGs are decoded to
+    gray by libjpeg itself (``draft``), PNGs through libpng's integer luma
+    and other formats through OpenCV's: the result equals OpenCV's for PNG
+    and JPEG, and is within one grey level of it otherwise.
+    """
+    import io as _io
+
+    from PIL import Image, ImageOps
+
+    with Image.open(_io.BytesIO(raw)) as im:
+        fmt = im.format
+        if fmt == "JPEG" and im.mode in ("RGB", "YCbCr", "L"):
+            im.draft("L", im.size)
+        im.load()
+        im = ImageOps.exif_transpose(im)
+        if im.mode == "P" or im.mode == "PA" or im.mode == "LA":
+            im = im.convert("RGBA" if "A" in im.mode or "transparency" in im.info else "RGB")
+        elif im.mode == "CMYK" or im.mode == "YCbCr":
+            im = im.convert("RGB")
+        arr = np.asarray(im)
+    if fmt == "PNG" and arr.ndim == 3 and arr.dtype == np.uint8:
+        rgb = arr[..., :3].astype(np.int64)
+        # libpng's png_set_rgb_to_gray with OpenCV's 0.299 / 0.587 weights.
+        return ((rgb @ np.array([9797, 19234, 3737])) >> 15).astype(np.uint8)
+    if arr.dtype == np.int32 and arr.ndim == 2:  # Pillow's "I" mode for 16-bit files
+        arr = np.clip(arr, 0, 65535).astype(np.uint16)
+    if arr.dtype == bool:
+        arr = arr.astype(np.uint8) * 255
+    return _to_gray_uint8(arr, p)
+
+
+def load_image(path: str | os.PathLike, *, backend: str = "auto") -> np.ndarray:
+    """Read an image file as a grayscale ``uint8`` array, as ``cv2.imread`` does.
+
+    The result is ``cv2.imread(path, cv2.IMREAD_GRAYSCALE)`` whichever
+    optional libraries are installed: the EXIF orientation is applied, so a
+    homography estimated on it is in the frame of ``cv2.warpPerspective``
+    applied to ``cv2.imread``'s image. OpenCV decodes when installed;
+    without it Pillow decodes and reproduces OpenCV's conversion (equal for
+    PNG and JPEG, within one grey level for other formats).
 
     Parameters
     ----------
     path : str or path-like
+    backend : {"auto", "opencv", "pillow"}, default "auto"
+        "auto" uses OpenCV when installed, else Pillow.
 
     Returns
     -------
@@ -145,50 +208,47 @@ def load_image(path: str | os.PathLike) -> np.ndarray:
         When the file is missing, empty, truncated or not an image, or no
         image library is installed.
     """
+    if backend not in IMAGE_BACKENDS:
+        raise ValueError(f"backend must be one of {IMAGE_BACKENDS}, got {backend!r}.")
     p = _check_file(path)
-    errors = []
     try:
-        import warnings
-
-        from skimage import io as skio
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            img = skio.imread(str(p))
-        return _to_gray_uint8(img, p)
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise LoadError(f"{p}: cannot read ({_one_line(exc)})") from None
+    if _looks_truncated(raw):
+        raise LoadError(f"{p}: image file is truncated")
+    cv2 = None
+    if backend != "pillow":
+        try:
+            import cv2
+        except ImportError:
+            if backend == "opencv":
+                raise LoadError(
+                    f"{p}: backend 'opencv' needs OpenCV (pip install 'scgp_robust[opencv]')"
+                ) from None
+    if cv2 is not None:
+        img = _read_opencv(cv2, raw, p)
+        if img is None:
+            raise LoadError(f"{p}: not a readable image (OpenCV cannot decode it)")
+        return img
+    try:
+        import PIL  # noqa: F401 - only to report a missing Pillow clearly
     except ImportError:
-        errors.append("scikit-image is not installed")
+        raise LoadError(
+            f"{p}: reading images needs OpenCV or Pillow "
+            "(pip install 'scgp_robust[opencv]' or 'scgp_robust[demo]')"
+        ) from None
+    try:
+        return _read_pillow(raw, p)
     except LoadError:
         raise
-    except Exception as exc:  # Pillow/imageio raise many types for bad files
+    except Exception as exc:  # Pillow raises many types for bad files
         message = _one_line(exc)
         if "truncated" in message:
-            # A known format cut short: OpenCV would only print libpng/libjpeg
-            # noise on stderr and maybe return a partial image.
             raise LoadError(f"{p}: image file is truncated") from None
-        if message.startswith("Could not find a backend"):
+        if message.startswith("cannot identify image file"):
             message = "unknown image format"
-        errors.append(message)
-    try:
-        import cv2
-    except ImportError:
-        cv2 = None
-    if cv2 is not None:
-        try:
-            buf = np.fromfile(str(p), dtype=np.uint8)
-            img = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
-        except Exception as exc:  # cv2.error and friends
-            img = None
-            errors.append(_one_line(exc))
-        if img is not None and img.size:
-            return _to_gray_uint8(img, p)
-    elif not errors or errors[0] == "scikit-image is not installed":
-        raise LoadError(
-            f"{p}: reading images needs scikit-image or OpenCV "
-            "(pip install 'scgp_robust[demo]' or 'scgp_robust[opencv]')"
-        )
-    detail = f" ({errors[0]})" if errors and "not installed" not in errors[0] else ""
-    raise LoadError(f"{p}: not a readable image{detail}")
+        raise LoadError(f"{p}: not a readable image ({message})") from None
 
 
 # --------------------------------------------------------------------------- point clouds
@@ -255,7 +315,7 @@ class _Unsupported(Exception):
     """A valid PLY layout the numpy parser does not read (handed to Open3D)."""
 
 
-def _read_ply_numpy(p: Path, want_colors: bool) -> tuple[np.ndarray, np.ndarray | None]:
+def _read_ply_numpy(p: Path, want: bool) -> tuple[np.ndarray, dict | None]:
     try:
         raw = p.read_bytes()
     except OSError as exc:
@@ -291,7 +351,11 @@ def _read_ply_numpy(p: Path, want_colors: bool) -> tuple[np.ndarray, np.ndarray 
         if count and (table.ndim != 2 or table.shape[1] != len(props)):
             raise LoadError(f"{p}: PLY vertex rows do not have {len(props)} values")
         table = table.reshape(count, len(props))
-        cols = {n: table[:, i] for i, n in enumerate(pnames)}
+        # Columns in their declared type (ASCII text of an int stays an int).
+        # Integer columns in their declared type; float ones keep the text's
+        # full float64 precision even when declared "float".
+        cols = {n: table[:, i] if t.startswith("f") else table[:, i].astype(t)
+                for i, (n, t) in enumerate(props)}
     else:
         order = "<" if fmt == "binary_little_endian" else ">"
         for e in before:
@@ -304,16 +368,33 @@ def _read_ply_numpy(p: Path, want_colors: bool) -> tuple[np.ndarray, np.ndarray 
                 f"{need} bytes of vertex data, found {max(len(raw) - offset, 0)})"
             )
         arr = np.frombuffer(raw, dtype=dtype, count=count, offset=offset)
-        cols = {n: arr[n].astype(np.float64) for n in pnames}
+        cols = {n: arr[n].astype(arr.dtype[n].newbyteorder("=")) for n in pnames}
     points = _finish_points(np.column_stack([cols["x"], cols["y"], cols["z"]]), p)
-    colors = None
-    if want_colors and {"red", "green", "blue"} <= set(cols):
-        rgb = np.column_stack([cols["red"], cols["green"], cols["blue"]])
-        colors = rgb / 255.0 if rgb.max(initial=0) > 1 else rgb
-    return points, colors
+    return points, (_split_attributes(cols) if want else None)
 
 
-def _read_open3d(p: Path, want_colors: bool) -> tuple[np.ndarray, np.ndarray | None]:
+def _split_attributes(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Per-point columns (other than x, y, z) as ``colors``, ``normals`` and the rest."""
+    cols = {k: np.asarray(v) for k, v in cols.items() if k not in ("x", "y", "z")}
+    out: dict[str, np.ndarray] = {}
+    if {"nx", "ny", "nz"} <= set(cols):
+        out["normals"] = np.column_stack([cols.pop(k) for k in ("nx", "ny", "nz")]).astype(
+            np.float64
+        )
+    if {"red", "green", "blue"} <= set(cols):
+        rgb = np.column_stack([cols.pop(k) for k in ("red", "green", "blue")])
+        if np.issubdtype(rgb.dtype, np.integer):
+            rgb = rgb / float(np.iinfo(rgb.dtype).max)  # uchar 0..255, ushort 0..65535
+        else:
+            rgb = rgb.astype(np.float64)
+            if rgb.max(initial=0) > 1:  # float colours written on a 0..255 scale
+                rgb = rgb / 255.0
+        out["colors"] = rgb
+    out.update(cols)
+    return out
+
+
+def _read_open3d(p: Path, want: bool) -> tuple[np.ndarray, dict | None]:
     try:
         import open3d as o3d
     except ImportError:
@@ -327,11 +408,34 @@ def _read_open3d(p: Path, want_colors: bool) -> tuple[np.ndarray, np.ndarray | N
             pcd = o3d.io.read_point_cloud(str(p), format="auto")
         except Exception as exc:
             raise LoadError(f"{p}: cannot read point cloud ({_one_line(exc)})") from None
-    points = np.asarray(pcd.points)
-    if points.size == 0:
-        raise LoadError(f"{p}: not a readable point cloud (no points, truncated or garbage)")
-    colors = np.asarray(pcd.colors) if want_colors and pcd.has_colors() else None
-    return _finish_points(points, p), colors
+        points = np.asarray(pcd.points)
+        if points.size == 0:
+            raise LoadError(f"{p}: not a readable point cloud (no points, truncated or garbage)")
+        attrs: dict | None = None
+        if want:
+            attrs = {}
+            if pcd.has_normals():
+                attrs["normals"] = np.asarray(pcd.normals).copy()
+            if pcd.has_colors():
+                attrs["colors"] = np.asarray(pcd.colors).copy()
+            attrs.update(_open3d_extra_fields(o3d, p, len(points)))
+    return _finish_points(points, p), attrs
+
+
+def _open3d_extra_fields(o3d: Any, p: Path, n: int) -> dict[str, np.ndarray]:
+    """Scalar per-point fields (e.g. PCD ``intensity``, ``label``) the legacy reader drops."""
+    try:
+        tpcd = o3d.t.io.read_point_cloud(str(p))
+        keys = [k for k in tpcd.point if k not in ("positions", "colors", "normals")]
+        fields = {k: tpcd.point[k].numpy() for k in keys}
+    except Exception:  # an Open3D without the tensor API: points, colours, normals only
+        return {}
+    out = {}
+    for k, v in fields.items():
+        v = np.asarray(v)
+        if v.shape[0] == n and (v.ndim == 1 or (v.ndim == 2 and v.shape[1] == 1)):
+            out[k] = v.reshape(n)
+    return out
 
 
 class _quiet_open3d:
@@ -354,7 +458,7 @@ class _quiet_open3d:
             self.o3d.utility.set_verbosity_level(self.level)
 
 
-def _read_text(p: Path) -> np.ndarray:
+def _read_text(p: Path, want: bool = False) -> tuple[np.ndarray, dict | None]:
     delimiter = "," if p.suffix.lower() == ".csv" else None
     try:
         text = p.read_text(encoding="utf-8")
@@ -364,7 +468,8 @@ def _read_text(p: Path) -> np.ndarray:
         raise LoadError(f"{p}: cannot read ({_one_line(exc)})") from None
     if "\x00" in text:
         raise LoadError(f"{p}: not a text file of x y z columns (binary data)")
-    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    all_lines = [ln for ln in text.splitlines() if ln.strip()]
+    lines = [ln for ln in all_lines if not ln.lstrip().startswith("#")]
     if not lines:
         raise LoadError(f"{p}: holds no points")
 
@@ -372,12 +477,16 @@ def _read_text(p: Path) -> np.ndarray:
         out = np.loadtxt(rows, delimiter=delimiter, dtype=np.float64, ndmin=2)
         return out
 
+    header = None
+    if all_lines[0].lstrip().startswith("#"):
+        header = all_lines[0].lstrip()[1:]
     try:
         table = parse(lines)
     except ValueError:
         # One header line of column names is common in .csv/.txt exports.
         try:
             table = parse(lines[1:]) if len(lines) > 1 else None
+            header = lines[0]
         except ValueError:
             table = None
         if table is None:
@@ -385,15 +494,33 @@ def _read_text(p: Path) -> np.ndarray:
                 f"{p}: not a table of numbers (expected rows of x y z"
                 f"{', comma separated' if delimiter else ''})"
             ) from None
-    return _finish_points(table, p)
+    points = _finish_points(table, p)
+    if not want:
+        return points, None
+    names = [c.strip() for c in header.split(delimiter)] if header else []
+    if len(names) != table.shape[1] or names[:3] != ["x", "y", "z"]:
+        # Unnamed extra columns are kept, copied as they are, under their index.
+        names = ["x", "y", "z"] + [f"column{i}" for i in range(3, table.shape[1])]
+    cols = {}
+    for i, name in enumerate(names):
+        col = table[:, i]
+        if name in _INTEGER_TEXT_COLUMNS and np.all(col == np.rint(col)):
+            col = col.astype(np.int32)
+        cols[name] = col
+    return points, _split_attributes(cols)
+
+
+# Text columns that `save_point_cloud` writes as integers.
+_INTEGER_TEXT_COLUMNS = ("label",)
 
 
 def load_point_cloud(
     path: str | os.PathLike,
     *,
     return_colors: bool = False,
+    return_attributes: bool = False,
     backend: str = "auto",
-) -> np.ndarray | tuple[np.ndarray, np.ndarray | None]:
+) -> Any:
     """Read a point cloud file as an ``(N, 3)`` float64 array.
 
     Parameters
@@ -401,8 +528,14 @@ def load_point_cloud(
     path : str or path-like
         ``.ply``, ``.pcd``, ``.xyz``, ``.txt`` or ``.csv``.
     return_colors : bool, default False
-        Also return the RGB colours in [0, 1] (None when the file has none;
-        always None for text files).
+        Also return the RGB colours in [0, 1] (None when the file has none).
+    return_attributes : bool, default False
+        Also return every other per-point attribute as a dict: ``"colors"``
+        ((N, 3) in [0, 1]), ``"normals"`` ((N, 3)) and each further scalar
+        property under its name in its stored type (PLY properties such as
+        ``intensity`` or ``label``, PCD fields; the extra columns of a text
+        file under their header names, or ``column3``, ``column4``, ...).
+        Used to write a result with everything the input had.
     backend : {"auto", "numpy", "open3d"}, default "auto"
         PLY reader: "auto" uses the strict numpy parser and falls back to
         Open3D for layouts it does not handle; "open3d" forces Open3D (still
@@ -413,6 +546,8 @@ def load_point_cloud(
     points : ndarray of shape (N, 3), float64
     colors : ndarray of shape (N, 3) or None
         Only with ``return_colors=True``.
+    attributes : dict of str to ndarray
+        Only with ``return_attributes=True`` (last).
 
     Raises
     ------
@@ -423,25 +558,25 @@ def load_point_cloud(
         raise ValueError(f"backend must be 'auto', 'numpy' or 'open3d', got {backend!r}.")
     p = _check_file(path)
     suffix = p.suffix.lower()
-    colors = None
+    want = return_colors or return_attributes
     try:
         if suffix == ".ply":
             if backend == "open3d":
-                points, colors = _read_open3d(p, return_colors)
+                points, attrs = _read_open3d(p, want)
             else:
                 try:
-                    points, colors = _read_ply_numpy(p, return_colors)
+                    points, attrs = _read_ply_numpy(p, want)
                 except _Unsupported:
                     if backend == "numpy":
                         raise LoadError(
                             f"{p}: PLY layout with list properties before the vertices "
                             "needs the open3d backend"
                         ) from None
-                    points, colors = _read_open3d(p, return_colors)
+                    points, attrs = _read_open3d(p, want)
         elif suffix == ".pcd":
-            points, colors = _read_open3d(p, return_colors)
+            points, attrs = _read_open3d(p, want)
         elif suffix in (".xyz", ".txt", ".csv"):
-            points = _read_text(p)
+            points, attrs = _read_text(p, want)
         else:
             raise LoadError(
                 f"{p}: unknown point cloud type {suffix or '(no suffix)'!r}; "
@@ -452,7 +587,63 @@ def load_point_cloud(
     except (MemoryError, RecursionError, ValueError, OSError, TypeError, IndexError) as exc:
         # Last line of defence: a parser bug or an odd file must still be a LoadError.
         raise LoadError(f"{p}: cannot read point cloud ({_one_line(exc)})") from None
-    return (points, colors) if return_colors else points
+    out: list[Any] = [points]
+    if return_colors:
+        out.append(attrs.get("colors") if attrs else None)
+    if return_attributes:
+        out.append(attrs or {})
+    return out[0] if len(out) == 1 else tuple(out)
+
+
+def check_point_cloud_suffix(path: str | os.PathLike) -> str:
+    """Return the lower-case suffix of an output path, or raise for an unknown one.
+
+    Parameters
+    ----------
+    path : str or path-like
+
+    Returns
+    -------
+    str
+        One of `POINT_CLOUD_SUFFIXES`.
+
+    Raises
+    ------
+    ValueError
+        For any other suffix (the CLI checks ``--out`` with it before computing).
+    """
+    suffix = Path(os.fspath(path)).suffix.lower()
+    if suffix not in POINT_CLOUD_SUFFIXES:
+        raise ValueError(
+            f"cannot write a point cloud as {suffix or '(no suffix)'!r}: "
+            f"the file name must end in one of {', '.join(POINT_CLOUD_SUFFIXES)}"
+        )
+    return suffix
+
+
+# PLY has no 64-bit integers: they are stored as int (after a range check) or double.
+_PLY_WRITE_TYPES = {
+    "i1": "char", "u1": "uchar", "i2": "short", "u2": "ushort", "i4": "int", "u4": "uint",
+    "f4": "float", "f8": "double",
+}
+
+
+def _storable(name: str, values: Any, n: int) -> np.ndarray:
+    """A per-point attribute as a 1-D array of a type every writer stores exactly."""
+    v = np.asarray(values)
+    if v.shape != (n,):
+        raise ValueError(f"attribute {name!r} must have shape ({n},), got {v.shape}.")
+    if v.dtype == bool:
+        return v.astype(np.uint8)
+    if v.dtype.kind in "iu" and v.dtype.itemsize == 8:
+        if n == 0 or (v.min() >= np.iinfo(np.int32).min and v.max() <= np.iinfo(np.int32).max):
+            return v.astype(np.int32)
+        return v.astype(np.float64)
+    if v.dtype.kind == "f" and v.dtype.itemsize not in (4, 8):
+        return v.astype(np.float64)
+    if v.dtype.kind not in "iuf":
+        raise ValueError(f"attribute {name!r} must be numeric, got dtype {v.dtype}.")
+    return v.astype(v.dtype.newbyteorder("="))
 
 
 def save_point_cloud(
@@ -460,56 +651,158 @@ def save_point_cloud(
     points: Any,
     *,
     colors: Any = None,
+    normals: Any = None,
     labels: Any = None,
+    attributes: dict[str, Any] | None = None,
 ) -> Path:
-    """Write points (with optional colours and integer labels) as a binary PLY file.
+    """Write a point cloud in the format its file name says: PLY, PCD or text.
+
+    Coordinates and normals are written as float64 whatever the reader
+    will do with them, so a cloud in UTM-like coordinates (x ≈ 500 000 m)
+    comes back to the last bit. Formats, chosen by the suffix:
+
+    * ``.ply``: binary little-endian PLY (``double x y z``, ``double nx ny nz``,
+      ``uchar red green blue``, attributes in their type).
+    * ``.pcd``: ASCII PCD v0.7 (``normal_x ...``, packed ``rgb``); ASCII
+      because Open3D's binary PCD reader does not read 8-byte fields.
+    * ``.xyz``, ``.txt``: whitespace-separated columns after a ``# x y z ...``
+      line naming them; ``.csv``: comma-separated with a header line. Colours
+      are floats in [0, 1]. Open3D reads the first three columns of ``.xyz``.
+
+    Written with numpy only, so ``plane --out`` works without Open3D.
 
     Parameters
     ----------
     path : str or path-like
-        Output file; its suffix should be ``.ply``.
+        Output file; its suffix (one of `POINT_CLOUD_SUFFIXES`) picks the format.
     points : array-like of shape (N, 3)
     colors : array-like of shape (N, 3), optional
-        RGB in [0, 1] (stored as uchar).
+        RGB in [0, 1] (stored as uchar in PLY and PCD).
+    normals : array-like of shape (N, 3), optional
     labels : array-like of shape (N,), optional
         Integer labels stored as an int ``label`` property (e.g. the plane
-        index, -1 for unassigned points).
+        index, -1 for unassigned points); replaces a ``label`` in ``attributes``.
+    attributes : dict of str to array-like of shape (N,), optional
+        Further per-point scalars (e.g. ``intensity``), written in their type
+        (bool as uchar, 64-bit integers as int when they fit, else double).
 
     Returns
     -------
     Path
         The written file.
+
+    Raises
+    ------
+    ValueError
+        Bad shapes, a non-numeric attribute or an unknown suffix.
+    OSError
+        The file cannot be written (missing folder, a folder, no permission).
     """
+    suffix = check_point_cloud_suffix(path)
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise ValueError(f"points must have shape (N, 3), got {pts.shape}.")
     n = pts.shape[0]
-    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    cols: dict[str, np.ndarray] = {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2]}
+    if normals is not None:
+        nrm = np.asarray(normals, dtype=np.float64)
+        if nrm.shape != (n, 3):
+            raise ValueError(f"normals must have shape ({n}, 3), got {nrm.shape}.")
+        cols.update(nx=nrm[:, 0], ny=nrm[:, 1], nz=nrm[:, 2])
+    col = None
     if colors is not None:
         col = np.asarray(colors, dtype=np.float64)
         if col.shape != (n, 3):
             raise ValueError(f"colors must have shape ({n}, 3), got {col.shape}.")
-        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    extra = {k: _storable(k, v, n) for k, v in (attributes or {}).items()
+             if k not in ("colors", "normals")}
     if labels is not None:
         lab = np.asarray(labels)
         if lab.shape != (n,):
             raise ValueError(f"labels must have shape ({n},), got {lab.shape}.")
-        fields.append(("label", "<i4"))
-    arr = np.empty(n, dtype=fields)
-    arr["x"], arr["y"], arr["z"] = pts.T
-    if colors is not None:
-        rgb = np.clip(np.rint(col * 255.0), 0, 255).astype(np.uint8)
-        arr["red"], arr["green"], arr["blue"] = rgb.T
-    if labels is not None:
-        arr["label"] = lab.astype(np.int32)
-    ply_types = {"<f4": "float", "u1": "uchar", "<i4": "int"}
-    header = ["ply", "format binary_little_endian 1.0", "comment written by scgp_robust"]
-    header.append(f"element vertex {n}")
-    header += [f"property {ply_types[t]} {name}" for name, t in fields]
-    header.append("end_header")
+        extra["label"] = lab.astype(np.int32)
+    clash = set(extra) & {"x", "y", "z", "nx", "ny", "nz", "red", "green", "blue", "rgb"}
+    if clash:
+        raise ValueError(f"attribute names {sorted(clash)} are reserved for points/normals/colors.")
     out = Path(os.fspath(path))
+    if suffix == ".ply":
+        _write_ply(out, cols, col, extra)
+    elif suffix == ".pcd":
+        _write_pcd(out, cols, col, extra)
+    else:
+        _write_text(out, cols, col, extra, delimiter="," if suffix == ".csv" else " ")
+    return out
+
+
+def _uchar(colors: np.ndarray) -> np.ndarray:
+    return np.clip(np.rint(colors * 255.0), 0, 255).astype(np.uint8)
+
+
+def _write_ply(out: Path, cols: dict, colors: np.ndarray | None, extra: dict) -> None:
+    table = dict(cols)
+    if colors is not None:
+        rgb = _uchar(colors)
+        table.update(red=rgb[:, 0], green=rgb[:, 1], blue=rgb[:, 2])
+    table.update(extra)
+    fields = [(k, "<" + v.dtype.str[1:]) for k, v in table.items()]
+    n = len(cols["x"])
+    arr = np.empty(n, dtype=fields)
+    for k, v in table.items():
+        arr[k] = v
+    header = ["ply", "format binary_little_endian 1.0", "comment written by scgp_robust",
+              f"element vertex {n}"]
+    header += [f"property {_PLY_WRITE_TYPES[t[1:]]} {k}" for k, t in fields]
+    header.append("end_header")
     with open(out, "wb") as fh:
         fh.write(("\n".join(header) + "\n").encode("ascii"))
         fh.write(arr.tobytes())
-    return out
 
+
+def _text_format(v: np.ndarray) -> str:
+    # %.17g prints every float64 so that it parses back to the same bits.
+    return "%d" if v.dtype.kind in "iu" else ("%.9g" if v.dtype.itemsize == 4 else "%.17g")
+
+
+def _write_columns(fh: Any, table: dict, delimiter: str) -> None:
+    values = np.column_stack([v.astype(np.float64) if v.dtype.kind == "f" else v.astype(object)
+                              for v in table.values()]) if table else None
+    fmt = delimiter.join(_text_format(v) for v in table.values())
+    if values is not None and len(values):
+        np.savetxt(fh, values, fmt=fmt, delimiter=delimiter)
+
+
+def _write_pcd(out: Path, cols: dict, colors: np.ndarray | None, extra: dict) -> None:
+    names = {"nx": "normal_x", "ny": "normal_y", "nz": "normal_z"}
+    table = {names.get(k, k): v for k, v in cols.items()}
+    if colors is not None:
+        rgb = _uchar(colors).astype(np.uint32)
+        table["rgb"] = (rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2]
+    table.update(extra)
+    n = len(cols["x"])
+    kinds = {"f": "F", "i": "I", "u": "U"}
+    header = [
+        "# .PCD v0.7 - Point Cloud Data file format (written by scgp_robust)",
+        "VERSION 0.7",
+        "FIELDS " + " ".join(table),
+        "SIZE " + " ".join(str(v.dtype.itemsize) for v in table.values()),
+        "TYPE " + " ".join(kinds[v.dtype.kind] for v in table.values()),
+        "COUNT " + " ".join("1" for _ in table),
+        f"WIDTH {n}", "HEIGHT 1", "VIEWPOINT 0 0 0 1 0 0 0", f"POINTS {n}", "DATA ascii",
+    ]
+    with open(out, "w", encoding="ascii", newline="\n") as fh:
+        fh.write("\n".join(header) + "\n")
+        _write_columns(fh, table, " ")
+
+
+def _write_text(
+    out: Path, cols: dict, colors: np.ndarray | None, extra: dict, delimiter: str
+) -> None:
+    table = dict(cols)
+    if colors is not None:
+        table.update(red=colors[:, 0], green=colors[:, 1], blue=colors[:, 2])
+    table.update(extra)
+    # Our reader and Open3D's .xyz reader skip the "#" line; a .csv header is a plain line.
+    head = delimiter.join(table)
+    with open(out, "w", encoding="utf-8", newline="\n") as fh:
+        fh.write(("" if delimiter == "," else "# ") + head + "\n")
+        _write_columns(fh, table, delimiter)

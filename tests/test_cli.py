@@ -156,12 +156,10 @@ def test_register(capsys, tmp_path):
     [
         ["homography", "{d}/missing.png", "{d}/a.png"],
         ["homography", "{d}/garbage.png", "{d}/a.png"],
-        ["homography", "{d}/a.png", "{d}/flat.png"],  # no features: no model
         ["fundamental", "{d}/a.png", "{d}/garbage.png"],
         ["plane", "{d}/truncated.ply"],
         ["plane", "{d}/garbage.xyz"],
         ["plane", "{d}/missing.pcd"],
-        ["plane", "{d}/line.xyz", "--threshold", "0.01"],  # collinear: no plane
         ["register", "{d}/cloud.ply", "{d}/truncated.ply"],
         ["batch", "{d}/missing.csv", "--task", "plane"],
         ["batch", "{d}/garbage.png", "--task", "plane"],
@@ -170,6 +168,20 @@ def test_register(capsys, tmp_path):
 def test_errors_exit_1_with_one_line(capsys, files, argv):
     code, out, err = run(capsys, *(a.format(d=files) for a in argv))
     assert_one_line_error(code, err)
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["homography", "{d}/a.png", "{d}/flat.png"],  # no features: no model
+        ["plane", "{d}/line.xyz", "--threshold", "0.01"],  # collinear: no plane
+    ],
+)
+def test_no_model_exits_3_with_one_line(capsys, files, argv):
+    code, out, err = run(capsys, *(a.format(d=files) for a in argv))
+    assert code == 3 and out == ""
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("scgp-robust: no model:"), err
 
 
 def _write_csv(d: Path, rows: list[str], name: str = "pairs.csv") -> Path:

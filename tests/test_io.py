@@ -36,11 +36,41 @@ def files(tmp_path_factory):
 
 def test_images(files):
     d, _, img = files
-    gray = load_image(d / "rgb.png")
-    assert gray.shape == img.shape[:2] and gray.dtype == np.uint8
-    expected = img.astype(float) @ [0.299, 0.587, 0.114]
-    assert np.abs(gray.astype(float) - expected).max() <= 1
+    for backend in ("auto", "pillow"):
+        gray = load_image(d / "rgb.png", backend=backend)
+        assert gray.shape == img.shape[:2] and gray.dtype == np.uint8
+        expected = img.astype(float) @ [0.299, 0.587, 0.114]
+        # libpng's integer luma (what cv2.imread does for PNG) truncates.
+        assert np.abs(gray.astype(float) - expected).max() < 1.01
     assert load_image(str(d / "gray.jpg")).shape == (40, 60)
+
+
+@pytest.mark.parametrize("fmt", ["png", "jpg", "webp"])
+@pytest.mark.parametrize("backend", ["auto", "opencv", "pillow"])
+def test_images_read_as_cv2_imread_with_exif_orientation(tmp_path, fmt, backend):
+    """One answer whatever is installed: the EXIF-rotated frame of cv2.imread."""
+    cv2 = pytest.importorskip("cv2")
+    from PIL import Image
+
+    rng = np.random.default_rng(3)
+    rgb = cv2.GaussianBlur(rng.uniform(0, 255, (48, 80, 3)).astype(np.uint8), (5, 5), 1.5)
+    im = Image.fromarray(rgb)
+    exif = im.getexif()
+    exif[0x0112] = 6  # orientation: rotate 90 degrees clockwise to display
+    path = tmp_path / f"rotated.{fmt}"
+    im.save(path, exif=exif.tobytes(), **({"quality": 90} if fmt == "jpg" else {}))
+    expected = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    assert expected.shape == (80, 48)  # cv2 applies the orientation
+    got = load_image(path, backend=backend)
+    assert got.shape == expected.shape and got.dtype == np.uint8
+    exact = backend != "pillow" or fmt in ("png", "jpg")
+    tol = 0 if exact else 1  # documented: within one grey level for other formats
+    assert np.abs(got.astype(int) - expected).max() <= tol
+
+
+def test_image_backend_is_checked(files):
+    with pytest.raises(ValueError, match="backend"):
+        load_image(files[0] / "rgb.png", backend="skimage")
 
 
 @pytest.mark.parametrize("name", ["bin.ply", "ascii.ply", "pts.xyz", "pts.csv", "pts.txt"])
