@@ -130,10 +130,34 @@ def _need(module: str, extra: str) -> Any:
         raise _Skip(f"needs {module.split('.')[0]} (pip install 'scgp_robust[{extra}]')") from None
 
 
+#: How the demo times a method: one cold call (imports, allocator and cache
+#: warm-up; its result is the one reported), then the median of up to
+#: `TIMING_REPEATS` warm calls within `TIMING_BUDGET_S`, as the benchmarks do.
+TIMING_REPEATS = 5
+TIMING_BUDGET_S = 3.0
+TIMING_NOTE = (
+    "ms: median of up to 5 warm calls after one cold call (estimation only: "
+    "features, down-sampling and I/O excluded)"
+)
+
+
 def _timed(fn: Callable[[], Any]) -> tuple[Any, float]:
-    t0 = time.perf_counter()
+    """Run ``fn`` cold once, return its result and the median time of warm calls.
+
+    A single cold call measures first-call costs (lazy imports, BLAS thread
+    start-up, page faults) that a user running many problems pays once; the
+    methods compared here would be ranked by them, not by their speed.
+    """
     out = fn()
-    return out, time.perf_counter() - t0
+    times: list[float] = []
+    start = time.perf_counter()
+    while len(times) < TIMING_REPEATS and (
+        not times or time.perf_counter() - start < TIMING_BUDGET_S
+    ):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return out, float(np.median(times))
 
 
 # --------------------------------------------------------------------------- shared image helpers
@@ -251,7 +275,7 @@ def task_line(out: Path, quick: bool, seed: int) -> TaskResult:
     from .applications.line_fitting import plot_line_run, run_line_experiment
 
     trials = 30 if quick else 200
-    exp, _ = _timed(lambda: run_line_experiment(trials, seed=seed))
+    exp = run_line_experiment(trials, seed=seed)  # times each of its trials itself
     plot_line_run(exp, out / "line_fitting.png")
     rows = {}
     for method in ("SCGP", "RANSAC"):
@@ -968,6 +992,7 @@ def run_demo(
     summary = {
         "quick": quick,
         "seed": seed,
+        "timing": TIMING_NOTE,
         "tasks": [asdict(r) for r in results],
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
@@ -1029,4 +1054,6 @@ def format_summary(results: list[TaskResult]) -> str:
 
     out = [line(header), "| " + " | ".join("-" * w for w in widths) + " |"]
     out += [line(row) for row in rows]
+    out.append("")
+    out.append(TIMING_NOTE + "; line and data association: mean per trial / problem.")
     return "\n".join(out)
