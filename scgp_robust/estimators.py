@@ -63,6 +63,14 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
     As an outlier detector, ``predict`` gives +1 for inliers and -1 for
     outliers of the fitted model.
 
+    It detects points off **one model**: an outlier is a point far from the
+    single line, plane, circle, homography, ... that the inliers share, in
+    that model's residual. It is not a density or distance-based outlier
+    detector like ``IsolationForest`` or ``LocalOutlierFactor``: a point in
+    a dense cluster off the model is an outlier, an isolated point on the
+    model an inlier, and data with no such model (or several equally
+    strong ones, see ``ambiguity_``) have no meaningful answer.
+
     Parameters
     ----------
     model : str or GeometricModel, default="hyperplane"
@@ -99,6 +107,14 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         Bytes allowed for affinity temporaries.
     random_state : int, numpy Generator or None, default=None
         Seed of the hypothesis sampling.
+    contamination : "auto" or float in (0, 0.5], default="auto"
+        Where ``predict`` cuts, as in ``IsolationForest`` and
+        ``LocalOutlierFactor``: ``"auto"`` labels the fitted model's inliers
+        (residual within ``residual_threshold_``); a float labels that
+        share of the training data with the largest residuals as outliers
+        (``offset_`` is that percentile of ``score_samples`` on the
+        training data). The fitted model, ``inlier_mask_`` and the scores
+        do not depend on it.
 
     Attributes
     ----------
@@ -119,7 +135,8 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         Threshold used.
     offset_ : float
         ``decision_function = score_samples - offset_``; equals
-        ``-residual_threshold_``.
+        ``-residual_threshold_`` with ``contamination="auto"``, else the
+        ``100 * contamination`` percentile of the training scores.
     n_features_in_ : int
         Number of columns seen in ``fit`` (both images' for paired models).
 
@@ -156,6 +173,7 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         "max_spectral_points": [Interval(Integral, 2, None, closed="left")],
         "memory_budget": [Interval(Integral, 1 << 20, None, closed="left")],
         "random_state": ["random_state", np.random.Generator],
+        "contamination": [StrOptions({"auto"}), Interval(Real, 0, 0.5, closed="right")],
     }
 
     def __init__(
@@ -172,6 +190,7 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         max_spectral_points: int = DEFAULT_MAX_SPECTRAL_POINTS,
         memory_budget: int = DEFAULT_MEMORY_BUDGET,
         random_state: Any = None,
+        contamination: str | float = "auto",
     ) -> None:
         self.model = model
         self.residual_threshold = residual_threshold
@@ -184,6 +203,7 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         self.max_spectral_points = max_spectral_points
         self.memory_budget = memory_budget
         self.random_state = random_state
+        self.contamination = contamination
 
     def fit(self, X: Any, y: Any = None, *, sample_scores: Any = None) -> SCGPEstimator:
         """Fit the model to ``X`` (single-set models) or to pairs ``(X, y)``.
@@ -256,8 +276,16 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         self.ambiguity_ = result.ambiguity
         self.n_hypotheses_ = result.n_hypotheses
         self.residual_threshold_ = threshold
-        self.offset_ = -threshold
+        self._set_offset(data)
         return self
+
+    def _set_offset(self, data: np.ndarray) -> None:
+        """``offset_`` from ``contamination``, IsolationForest's rule, on the training data."""
+        if self.contamination == "auto":
+            self.offset_ = -self.residual_threshold_
+        else:
+            scores = -self.geometric_model_.residuals(self.model_, data)
+            self.offset_ = float(np.percentile(scores, 100.0 * self.contamination))
 
     def _prepared(self, X: Any, y: Any) -> np.ndarray:
         check_is_fitted(self)

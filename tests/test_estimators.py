@@ -271,3 +271,41 @@ def test_tiny_threshold_does_not_warn() -> None:
             SCGPEstimator("line", residual_threshold=2.29e-156, random_state=0).fit(X)
         except ValueError:
             pass  # no model within such a threshold is a valid answer
+
+
+def test_contamination_sets_offset_like_isolation_forest():
+    """``contamination`` follows IsolationForest's rule: ``offset_`` is the
+    ``100 * contamination`` percentile of the training scores, so that share
+    of the training data is predicted -1; "auto" keeps the model's inliers."""
+    from sklearn.ensemble import IsolationForest
+
+    X, truth = corrupted_line(seed=3, outlier_ratio=0.3)
+    auto = SCGPEstimator(model="line", residual_threshold=0.03, random_state=0).fit(X)
+    assert auto.offset_ == -auto.residual_threshold_
+    assert np.array_equal(auto.predict(X) == 1, auto.inlier_mask_)
+    for c in (0.1, 0.3, 0.5):
+        est = SCGPEstimator(
+            model="line", residual_threshold=0.03, random_state=0, contamination=c
+        ).fit(X)
+        iso = IsolationForest(contamination=c, random_state=0).fit(X)
+        # The same share of outliers as scikit-learn's own detector labels.
+        n_out = np.count_nonzero(est.predict(X) == -1)
+        assert n_out == np.count_nonzero(iso.predict(X) == -1) == int(round(c * len(X)))
+        assert est.offset_ == np.percentile(est.score_samples(X), 100 * c)
+        # Only the cut moves: the fit is the "auto" fit.
+        assert np.array_equal(est.model_, auto.model_)
+        assert np.array_equal(est.inlier_mask_, auto.inlier_mask_)
+        # The points cut are the ones farthest from the one model.
+        order = np.argsort(est.residuals(X))
+        assert set(np.flatnonzero(est.predict(X) == -1)) == set(order[-n_out:])
+    # At the true outlier share, the cut is the model's (nearly).
+    est = SCGPEstimator(model="line", residual_threshold=0.03, random_state=0, contamination=0.3)
+    labels = est.fit_predict(X) == 1
+    assert np.count_nonzero(labels != truth) <= 0.05 * len(X)
+
+
+@pytest.mark.parametrize("bad", [0.0, 0.6, -0.1, 1, "high"])
+def test_contamination_out_of_range_is_a_value_error(bad):
+    X, _ = corrupted_line()
+    with pytest.raises(ValueError, match="contamination"):
+        SCGPEstimator(model="line", residual_threshold=0.03, contamination=bad).fit(X)
