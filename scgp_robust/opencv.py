@@ -348,8 +348,10 @@ _MAX_EMPTY_DRAWS = 200
 _LO_INNER = 4
 _LO_SAMPLE_FACTOR = 7
 _LO_WIDENING = (3.0, 2.0, 1.5)
-# Final reweighted polish: the points within this many thresholds take part.
-_POLISH_DOMAIN = 1.0
+# Final reweighted polish: the biweight reaches zero at this many thresholds.
+_REFIT_WIDTH = 1.0
+_SCORE_WIDTH = 1.5
+_POLISH_DOMAIN = 2.0
 _POLISH_STEPS = 6
 # Plane and parallax for F: 4-samples tried for the plane among F's
 # inliers, the share of them a plane must explain, and epipole pairs tried.
@@ -1048,7 +1050,7 @@ def _consensus(r2: np.ndarray, t2: float) -> float:
     scene under a degenerate F) outscores the true model with noise on many
     more points.
     """
-    q = r2 * (-1.0 / t2)
+    q = r2 * (-1.0 / (t2 * _SCORE_WIDTH * _SCORE_WIDTH))
     q += 1.0
     np.maximum(q, 0.0, out=q)
     return float(q.sum())
@@ -1151,7 +1153,7 @@ def _local_optimize(
             if new is None:
                 break
             params, r2 = new, lm.sq(new, pts)
-        params, r2, _ = _refit_reselect(lm, pts, params, t2, r2)
+        params, r2, _ = _refit_reselect(lm, pts, params, t2 * _REFIT_WIDTH**2, r2)
         score = _consensus(r2, t2)
         if score > best.score:
             best = _Best(score, params, r2)
@@ -1159,26 +1161,34 @@ def _local_optimize(
 
 
 def _polish(lm: _LeanModel, pts: _Points, cand: _Best, t2: float) -> _Best:
-    """Reweighted least squares of the winner (a σ-consensus-like final refinement).
+    """Reweighted least squares of the winner under Tukey's biweight (a final refinement).
 
-    Weights are a Gaussian of the residual with ``σ = threshold / 3`` (the
-    usual reading of an inlier threshold as 3σ of the noise) over the points
-    within ``_POLISH_DOMAIN`` thresholds, divided by each point's frozen
-    algebraic scale so that every step is a weighted linear fit of the
-    geometric error (the Welsch M-estimator by IRLS). Matches that barely
-    pass get little weight, as in MAGSAC's σ-consensus, instead of bending
-    the model towards them. Each step is kept only while the kernel
-    consensus over all points grows.
+    The objective is ``Σ (1 - r²/d²)³₊`` with ``d = _POLISH_DOMAIN``
+    thresholds, maximized by IRLS: the weights ``(1 - r²/d²)²₊`` are divided
+    by each point's frozen algebraic scale, so that every step is a weighted
+    linear fit of the geometric error. Like MAGSAC's σ-consensus, the
+    matches near the threshold get a little weight instead of all or
+    nothing, which is what keeps a tight threshold (1 px on real matches
+    whose noise is about that) from fitting a handful of points exactly.
+    Each step is kept only while the objective grows; the inliers are then
+    reselected at the threshold.
     """
-    best = cand
-    gain = -4.5 / t2  # -1 / (2 σ²) with σ = t / 3
     dom2 = t2 * (_POLISH_DOMAIN * _POLISH_DOMAIN)
+
+    def objective(r2: np.ndarray) -> float:
+        q = 1.0 - r2 * (1.0 / dom2)
+        np.maximum(q, 0.0, out=q)
+        return float((q * q * q).sum())
+
     params, r2 = cand.params, cand.r2
+    best_obj = objective(r2)
+    best = (params, r2)
     for _ in range(_POLISH_STEPS):
         dom = r2 <= dom2
         if np.count_nonzero(dom) < lm.fit_size + 1:
             break
-        w = np.exp(r2[dom] * gain)
+        w = 1.0 - r2[dom] * (1.0 / dom2)
+        w *= w
         scale = lm.alg_scale(params, pts, dom)
         if not scale.min() > 0:
             break
@@ -1187,15 +1197,16 @@ def _polish(lm: _LeanModel, pts: _Points, cand: _Best, t2: float) -> _Best:
         if new is None:
             break
         r2 = lm.sq(new, pts)
-        score = _consensus(r2, t2)
-        if not score > best.score:
+        obj = objective(r2)
+        if not obj > best_obj:
             break
-        gainrel = (score - best.score) / best.score
-        best = _Best(score, new, r2)
-        params = new
-        if gainrel < 1e-4:
+        rel = (obj - best_obj) / best_obj
+        best_obj, best, params = obj, (new, r2), new
+        if rel < 1e-4:
             break
-    return best
+    if best[0] is cand.params:
+        return cand
+    return _Best(_consensus(best[1], t2), best[0], best[1])
 
 
 def _samples_needed(count: int, n: int, m: int, log_miss: float) -> float:
@@ -1386,6 +1397,11 @@ def _lean_scgp(
         pools = order = None  # later rounds are uniform: the bound below assumes it
         if new.shape[0]:
             A_new = lm.score_sq(new, spec)
+            # The round's strongest hypothesis by the consensus every
+            # candidate is compared with (a narrow kernel's row sum would
+            # prefer 9 exact matches to 10 good ones).
+            msac = np.maximum(_F32(1.0) - A_new * _F32(1.0 / (t2 * _SCORE_WIDTH**2)), _F32(0.0))
+            strongest = new[int(np.argmax(msac.sum(axis=1)))]
             A_new *= gain
             np.exp(A_new, out=A_new)
             support = A_new.sum(axis=1)
@@ -1409,14 +1425,13 @@ def _lean_scgp(
                 u, v = -u, -v
             selected = _spectral_selection(u, v)
             seed = lm.fit(spec, selected) if np.count_nonzero(selected) >= lm.fit_size else None
-            strongest = new[int(np.argmax(support))]
             for start in (seed, strongest):
                 if start is None:
                     continue
                 r2 = lm.sq(start, pts)
                 if start is strongest and best is not None and _consensus(r2, t2) <= best.score:
                     continue
-                params, r2, _ = _refit_reselect(lm, pts, start, t2, r2)
+                params, r2, _ = _refit_reselect(lm, pts, start, t2 * _REFIT_WIDTH**2, r2)
                 score = _consensus(r2, t2)
                 if best is None or score > best.score:
                     best = _local_optimize(lm, pts, _Best(score, params, r2), t2, rng)
@@ -1459,7 +1474,7 @@ def _lean_scgp(
             off_spec = off if spec_idx is None else off[spec_idx]
             start = F[int(np.argmax(R[:, off_spec].sum(axis=1)))]
             raw_r2 = lm.sq(start, pts)
-            refit = _refit_reselect(lm, pts, start, t2, raw_r2)
+            refit = _refit_reselect(lm, pts, start, t2 * _REFIT_WIDTH**2, raw_r2)
             for params, r2 in ((start, raw_r2), refit[:2]):
                 if _consensus(r2[off], t2) > _consensus(best.r2[off], t2):
                     best = _Best(_consensus(r2, t2), params, r2)
