@@ -20,39 +20,33 @@ matrix (3x3 with ``H[2, 2] = 1``, or 2x3 for the affine maps) and an
 
 Differences from cv2, all deliberate:
 
-* ``method`` is accepted for compatibility and ignored: the estimator is
-  always SCGP (``cv2``'s ``0`` / least squares on all points included).
+* ``method`` selects least squares on every point (``0``, homographies)
+  or the robust estimator, which is always SCGP (every robust flag).
 * The optional keyword ``scores`` (one quality per match, higher is
   better, e.g. the third output of `points_from_matches`) feeds the
-  progressive sampler, which is what keeps SCGP reliable below ~30 %
-  inliers.
-
-Default schedule (`DEFAULT_SCHEDULE`): the adapters run a lean SCGP loop
-of their own (the engine's steps, sized for sub-millisecond calls). A
-first round of minimal samples (16 for a homography) is drawn
-progressively along the caller's ``scores`` (PROSAC-like: from the best few
-matches, the pool opening to all), every hypothesis is scored against every
-match (Gaussian kernel, chance level removed), SCGP's dominant singular
-pair selects the consistent matches, and the selection is refit and
-reselected by residual (the strongest hypothesis competes as a second
-start). The loop stops after that one pass when the inlier set holds at
-least half the matches (or a fifth, with at least 8 clean samples behind
-it). Otherwise further rounds are drawn guided by SCGP's point indicator
-until the inlier set is stable; below a quarter inliers the matches are
-first re-ranked by ``neighbourhood_consistency(src, dst)`` (share of the 8
-nearest neighbours that are neighbours in both images) plus the scores,
-and later rounds are twice as large. The fundamental matrix's winner is
-polished by iteratively reweighted 8-point fits of the Sampson distances
-under a Gaussian kernel of width ``threshold / 3`` (a robust refinement
-that gives the barely-passing matches little weight), kept when SCGP's
-kernel consensus does not drop, and its inliers are reselected at the
-threshold under the polished matrix. Without ``scores`` the first round is
-drawn uniformly.
+  progressive sampler of the first round.
 
 * Malformed input (NaN, wrong shapes, mismatched lengths, non-positive
   threshold) raises ``ValueError`` instead of ``cv2.error``; too few points
   or hard data give ``(None, zero mask)`` instead of an exception.
 * Results are deterministic (``random_state=0`` by default), like cv2's.
+
+The loop (`_lean_scgp`, in one normalized working frame with closed-form
+minimal solvers): rounds of minimal samples (progressive along ``scores``
+first, uniform afterwards) are scored against every match; SCGP's dominant
+singular pair of the strongest hypotheses' kernel affinity (chance level
+removed) selects a consistent set, which is refit; that seed and the
+round's strongest hypothesis are refit and reselected, and each new best is
+grown by local optimization (LO-RANSAC's inner fits on subsets of its
+inliers through shrinking thresholds). Candidates are compared by a
+truncated-quadratic (MSAC) consensus. Rounds go on until RANSAC's
+confidence bound on the best inlier share is met or ``maxIters`` samples
+are drawn, so that 20-100 matches get the draws they need; below a quarter
+inliers one round is drawn progressively along a neighbourhood-consistency
+ranking. The winner is polished by reweighted least squares (Tukey's
+biweight reaching zero at twice the threshold). For F, a homography that
+explains most of the inliers triggers plane-and-parallax (DEGENSAC's
+remedy for a dominant plane), judged by the consensus off the plane.
 
 ``cv2`` itself is imported lazily: the array functions work without it.
 Helpers that have to build cv2 objects raise an ``ImportError`` naming the
@@ -232,8 +226,13 @@ def _fit(
     n_hypotheses: int | None,
     names: tuple[str, str],
     spatial_prior: bool = True,
+    least_squares: bool = False,
 ) -> tuple[np.ndarray | None, np.ndarray]:
-    """Validate, run the lean SCGP loop, and map failure to OpenCV's ``(None, zeros)``."""
+    """Validate, run the lean SCGP loop, and map failure to OpenCV's ``(None, zeros)``.
+
+    ``least_squares`` is cv2's ``method=0``: one fit on every point, all of
+    them reported as inliers.
+    """
     a, b = _as_xy(src), _as_xy(dst)
     if a is None or b is None or a.shape[0] != b.shape[0]:
         a, b = as_point_pairs(src, dst, dim=2, min_points=0, names=names)
@@ -291,7 +290,7 @@ def _fit(
         s = (s - lo) * (1.0 / span) if span > 1.0 else s
     with _OneBlasThread(), np.errstate(all="ignore"):
         params, mask = _lean_scgp(
-            lm, data, sums, t, iters, float(confidence), s, rng, spatial_prior
+            lm, data, sums, t, iters, float(confidence), s, rng, spatial_prior, least_squares
         )
     if params is None:
         return None, _zeros_mask(n)
@@ -588,6 +587,25 @@ def _h_fit(pts: _Points, mask: np.ndarray, w: np.ndarray | None = None) -> np.nd
 
 
 _ONES9 = np.ones(9)
+
+
+def _h_fit_svd(pts: _Points) -> np.ndarray | None:
+    """DLT on every point by the SVD of the ``2N x 9`` system (cv2's ``method=0``).
+
+    Slower than the moment-matrix fit of the loop, but accurate to rounding
+    on exact data, where the squared system loses half the digits.
+    """
+    x, y, u, v = pts.cols
+    n = pts.n
+    A = np.zeros((2 * n, 9))
+    A[0::2, 0], A[0::2, 1], A[0::2, 2] = x, y, 1.0
+    A[1::2, 3], A[1::2, 4], A[1::2, 5] = x, y, 1.0
+    A[0::2, 6], A[0::2, 7], A[0::2, 8] = -u * x, -u * y, -u
+    A[1::2, 6], A[1::2, 7], A[1::2, 8] = -v * x, -v * y, -v
+    _, sv, vt = np.linalg.svd(A, full_matrices=True)
+    if sv.shape[0] < 9 or not sv[7] > 1e-12 * sv[0]:
+        return None  # the points do not determine H (collinear or coincident)
+    return _scale_like_cv2(vt[8])
 
 
 def _scale_like_cv2(h: np.ndarray) -> np.ndarray | None:
@@ -1318,6 +1336,7 @@ def _lean_scgp(
     scores: np.ndarray | None,
     rng: np.random.Generator,
     spatial_prior: bool,
+    least_squares: bool = False,
 ) -> tuple[np.ndarray | None, np.ndarray]:
     """SCGP of one model on correspondences ``data = [a | b]``: ``(pixel params or None, mask)``.
 
@@ -1359,6 +1378,19 @@ def _lean_scgp(
     frame = (ta, tb, tb_inv)
     threshold = threshold * sb
     pts = _Points(data)
+    if least_squares:
+        every = np.ones(n, dtype=bool)
+        fitted = _h_fit_svd(pts) if n >= lm.fit_size else None
+        if fitted is not None:
+            # cv2 polishes its least-squares H by Levenberg-Marquardt on the
+            # reprojection error; so does the homography model.
+            from .models.homography import Homography
+
+            fitted = Homography(residual="reprojection").refine(fitted, pts.data)
+        out = None if fitted is None else lm.to_pixels(fitted, frame)
+        if out is None or not np.all(np.isfinite(out)):
+            return none
+        return out, every
     if n > _MAX_SPECTRAL_POINTS:
         spec_idx = np.sort(rng.choice(n, size=_MAX_SPECTRAL_POINTS, replace=False))
         spec = _Points(data[spec_idx])
@@ -1508,17 +1540,20 @@ def find_homography(
     srcPoints, dstPoints : array-like of shape (N, 2) or (N, 1, 2)
         Corresponding points (float32, float64, int or lists).
     method : int, default=0
-        Accepted for drop-in compatibility and ignored (always SCGP).
+        ``0`` is cv2's least squares on every point (the mask is all ones);
+        any robust method (``cv2.RANSAC``, ``cv2.LMEDS``, ``cv2.RHO``, the
+        ``cv2.USAC_*`` flags) runs SCGP.
     ransacReprojThreshold : float, default=3.0
         Largest forward reprojection error ``||dst - H src||`` (pixels) of an
         inlier, as in cv2; also sets the kernel width.
     mask : ignored
         cv2's optional output array; the mask is returned instead.
     maxIters : int, default=2000
-        Upper bound on the hypotheses drawn.
+        Upper bound on the minimal samples drawn.
     confidence : float, default=0.995
-        Accepted for compatibility (validated, otherwise unused: SCGP stops
-        when its inlier set is stable, not by a RANSAC confidence bound).
+        Sampling stops once, with this probability, at least one drawn
+        sample lies entirely in the best inlier set found (RANSAC's bound),
+        or after ``maxIters`` samples.
     scores : array-like of shape (N,), optional
         Match qualities, higher is better (see `points_from_matches`):
         hypotheses are drawn progressively from the best matches first.
@@ -1550,7 +1585,7 @@ def find_homography(
     >>> np.round(H[:2, 2], 6).tolist(), int(mask.sum())
     ([5.0, -2.0], 30)
     """
-    del method, mask  # compatibility only
+    del mask  # compatibility only
     params, m = _fit(
         "homography",
         srcPoints,
@@ -1562,6 +1597,7 @@ def find_homography(
         random_state,
         n_hypotheses,
         ("srcPoints", "dstPoints"),
+        least_squares=method == 0,
     )
     if params is None:
         return None, m
@@ -1625,9 +1661,9 @@ def estimate_affine_2d(
     ransacReprojThreshold : float, default=3.0
         Largest reprojection error ``||to - A [from_; 1]||`` of an inlier.
     maxIters : int, default=2000
-        Upper bound on the hypotheses drawn.
+        Upper bound on the minimal samples drawn.
     confidence : float, default=0.99
-        Accepted for compatibility (validated, otherwise unused).
+        RANSAC's confidence bound for stopping (see `find_homography`).
     refineIters : int, default=10
         Accepted for compatibility (validated); the final least-squares
         refit of SCGP is exact for this linear model.
@@ -1720,9 +1756,9 @@ def find_fundamental_mat(
     ransacReprojThreshold : float, default=3.0
         Largest Sampson distance (pixels) of an inlier.
     confidence : float, default=0.99
-        Accepted for compatibility (validated, otherwise unused).
+        RANSAC's confidence bound for stopping (see `find_homography`).
     maxIters : int, default=1000
-        Upper bound on the hypotheses drawn. An array in this position is
+        Upper bound on the minimal samples drawn. An array in this position is
         taken as cv2's older ``mask`` argument (the overload
         ``findFundamentalMat(p1, p2, method, thr, confidence, mask)``).
     mask : ignored
