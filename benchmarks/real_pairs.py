@@ -289,7 +289,10 @@ def summarize(
 
 def _details(per: dict[str, dict[str, list]], fail_px: float) -> list[str]:
     """Per-pair median errors of scgp_robust and USAC_MAGSAC."""
-    out = ["| pair | scgp_robust median (fails) | USAC_MAGSAC median (fails) |", "| --- | --- | --- |"]
+    out = [
+        "| pair | scgp_robust median (fails) | USAC_MAGSAC median (fails) |",
+        "| --- | --- | --- |",
+    ]
     names = per[SCGP]["pair"]
     for pair in dict.fromkeys(names):
         cells = []
