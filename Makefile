@@ -5,7 +5,7 @@ PYTHON ?= python3
 PY := $(VENV)/bin/python
 OUT ?= demo_out
 
-.PHONY: demo test install system-deps lint bench clean
+.PHONY: demo test install system-deps lint bench clean docs package-check
 
 demo: install
 	$(VENV)/bin/scgp-robust demo --out $(OUT)
@@ -16,6 +16,23 @@ test: install
 
 lint: install
 	$(VENV)/bin/ruff check .
+
+# API reference and example gallery (Sphinx, numpydoc, sphinx-gallery: the
+# `docs` extra), warnings as errors; output in docs/_build/html.
+DOCS_GENERATED := docs/_build docs/auto_examples docs/api/generated docs/sg_execution_times.rst
+docs: $(VENV)/.docs-installed
+	rm -rf $(DOCS_GENERATED)
+	MPLBACKEND=Agg $(PY) -m sphinx -W --keep-going -q -b html docs docs/_build/html
+	@echo "docs: docs/_build/html/index.html"
+
+$(VENV)/.docs-installed: $(VENV)/.installed
+	$(PY) -m pip install -q -e '.[docs]'
+	touch $@
+
+# Release check: build sdist + wheel, install the wheel in a fresh venv,
+# run the tests from the unpacked sdist (.ci/check_package.sh).
+package-check: install
+	PY=$(PY) PYTHON=$(PYTHON) bash .ci/check_package.sh
 
 # Open3D's wheel links against libusb; Debian/Ubuntu ship it as libusb-1.0-0.
 system-deps:
@@ -39,4 +56,4 @@ bench: install
 	$(PY) benchmarks/line_vs_ransac.py
 
 clean:
-	rm -rf $(VENV) $(OUT) .pytest_cache .ruff_cache .hypothesis
+	rm -rf $(VENV) $(OUT) .pytest_cache .ruff_cache .hypothesis build dist $(DOCS_GENERATED)
