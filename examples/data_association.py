@@ -1,4 +1,5 @@
 """Corner data association for robot localization with SCGP (paper section V-C, Figs. 7-8).
+========================================================================================
 
 Solves the paper's Fig. 7 problem (correct association d1/e2/f3/g4), the same
 with scan corner 4 removed (ambiguous: the eigenvalue ratio says so), and a

@@ -1,4 +1,5 @@
 """Line fitting with SCGP against RANSAC: the paper's Fig. 6 (Olson et al., RSS 2005).
+===================================================================================
 
 Plots one typical run (points, true inliers, SCGP fit, RANSAC fit, truth)
 next to the slope and intercept mean absolute errors over many trials, and

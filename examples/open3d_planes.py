@@ -1,4 +1,5 @@
 """Find the floor and the other planes of a real point cloud with SCGP.
+====================================================================
 
 The cloud is the Middlebury 2014 *Motorcycle* stereo pair that scikit-image
 ships, back-projected to 3D (`scgp_robust.datasets.motorcycle_point_cloud`).

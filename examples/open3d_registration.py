@@ -1,4 +1,5 @@
 """Register a moved, noisy copy of a real point cloud from FPFH matches with SCGP.
+===============================================================================
 
 The Motorcycle cloud (Middlebury 2014, bundled with scikit-image) is
 voxel-downsampled, moved by a known rigid motion, perturbed with noise and

@@ -1,4 +1,5 @@
 """Fundamental matrix of a real rectified stereo pair: scgp_robust vs cv2.findFundamentalMat.
+==========================================================================================
 
 ``skimage.data.stereo_motorcycle()`` gives a rectified pair (Middlebury
 2014), so a correct match lies on the same row in both images and the true

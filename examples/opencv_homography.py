@@ -1,4 +1,5 @@
 """Homography between a real photo and a warped copy: scgp_robust vs cv2.findHomography.
+=====================================================================================
 
 SIFT features of ``skimage.data.astronaut()`` (or ``--image``) and of a
 perspective-warped, noisy copy are matched without a ratio test (so about

@@ -1,4 +1,5 @@
 """Outlier rejection for range-only SLAM with SCGP (paper section V-A, Figs. 3-5).
+===============================================================================
 
 Simulates a survey vehicle ranging to four beacons under heavy interference,
 filters the ranges with SCGP (causal sliding window and batch), compares with
