@@ -143,7 +143,8 @@ def _sift(img1: np.ndarray, img2: np.ndarray, ratio: float, n_features: int):
 
 
 def _chance_inliers(
-    fn: Any, p1: np.ndarray, p2: np.ndarray, scores: np.ndarray, thr: float, seed: int
+    fn: Any, method: int, p1: np.ndarray, p2: np.ndarray, scores: np.ndarray, thr: float,
+    seed: int,
 ) -> int:
     """Most matches the estimator keeps when the pairing is shuffled (no true model).
 
@@ -155,7 +156,7 @@ def _chance_inliers(
     best = 0
     for k in range(_N_SHUFFLES):
         perm = rng.permutation(len(p2))
-        _, mask = fn(p1, p2[perm], 0, thr, scores=scores, random_state=seed + k)
+        _, mask = fn(p1, p2[perm], method, thr, scores=scores, random_state=seed + k)
         best = max(best, int(np.count_nonzero(mask)))
     return best
 
@@ -214,16 +215,20 @@ def _image_problem(
         raise NoModelFoundError(
             f"only {len(p1)} feature matches between the images; a {kind} needs at least {need}"
         )
+    import cv2
+
     fn = find_homography if kind == "homography" else find_fundamental_mat
+    # A robust method constant: like cv2, method 0 means least squares on all points.
+    method = cv2.RANSAC if kind == "homography" else cv2.FM_RANSAC
     t0 = time.perf_counter()
-    M, mask = fn(p1, p2, 0, thr, scores=scores, random_state=seed)
+    M, mask = fn(p1, p2, method, thr, scores=scores, random_state=seed)
     elapsed = time.perf_counter() - t0
     if M is None:
         raise NoModelFoundError(f"no {kind} found among {len(p1)} feature matches")
     mask = mask.ravel().astype(bool)
     inliers = int(mask.sum())
     quality = _quality(
-        inliers, _chance_inliers(fn, p1, p2, scores, thr, seed),
+        inliers, _chance_inliers(fn, method, p1, p2, scores, thr, seed),
         _ambiguity(kind, p1, p2, scores, thr, seed),
     )
     out: dict[str, Any] = {

@@ -325,7 +325,7 @@ def task_homography(out: Path, quick: bool, seed: int) -> TaskResult:
         np.linalg.norm(cv2.perspectiveTransform(src[:, None], H_true)[:, 0] - dst, axis=1) <= 3
     )
     (H_s, m_s), t_s = _timed(
-        lambda: find_homography(src, dst, 0, 3.0, scores=scores, random_state=seed)
+        lambda: find_homography(src, dst, cv2.RANSAC, 3.0, scores=scores, random_state=seed)
     )
     (H_c, m_c), t_c = _timed(lambda: cv2.findHomography(src, dst, cv2.USAC_MAGSAC, 3.0))
     m_s = m_s.ravel().astype(bool)
@@ -390,7 +390,8 @@ def task_fundamental(out: Path, quick: bool, seed: int) -> TaskResult:
     correct = dy <= 1.0
     thr = 1.0
     (F_s, m_s), t_s = _timed(
-        lambda: find_fundamental_mat(p1, p2, 0, thr, scores=scores, random_state=seed)
+        lambda: find_fundamental_mat(p1, p2, cv2.FM_RANSAC, thr, scores=scores,
+                                     random_state=seed)
     )
     (F_c, m_c), t_c = _timed(
         lambda: cv2.findFundamentalMat(p1, p2, cv2.USAC_MAGSAC, thr, 0.999, 10000)
