@@ -10,7 +10,9 @@ import warnings
 import numpy as np
 import pytest
 
+from scgp_robust import engine_fast as ef
 from scgp_robust import opencv as so
+from scgp_robust.models import _kernels2d as k2
 from scgp_robust.models.fundamental import FundamentalMatrix
 
 cv2 = pytest.importorskip("cv2")
@@ -377,12 +379,12 @@ def test_distinct_sampler_stays_in_its_pools():
     pools = np.array([4, 5, 8, 8, 20, 100] * 50)
     for m in (2, 4, 7):
         ok = pools >= m
-        idx = so._distinct_in_pools(rng, pools[ok], m)
+        idx = ef._distinct_in_pools(rng, pools[ok], m)
         srt = np.sort(idx, axis=1)
         assert np.all(srt[:, 1:] != srt[:, :-1])
         assert idx.min() >= 0 and np.all(idx.max(axis=1) < pools[ok])
     # a pool of exactly m points gives that whole pool, in some order
-    whole = np.sort(so._distinct_in_pools(rng, np.full(9, 4), 4), axis=1)
+    whole = np.sort(ef._distinct_in_pools(rng, np.full(9, 4), 4), axis=1)
     np.testing.assert_array_equal(whole, [[0, 1, 2, 3]] * 9)
 
 
@@ -390,7 +392,7 @@ def test_dominant_pair_is_the_top_singular_pair():
     rng = np.random.default_rng(1)
     A = (rng.random((20, 300)) + np.outer(rng.random(20), rng.random(300))).astype(np.float32)
     A -= np.float32(0.3)
-    u, v, sigma = so._dominant_pair(A)
+    u, v, sigma = ef._dominant_pair(A)
     U, S, Vt = np.linalg.svd(A.astype(np.float64))
     assert abs(sigma - S[0]) < 1e-4 * S[0]
     sign = np.sign(u @ U[:, 0])
@@ -421,23 +423,23 @@ def test_closed_form_minimal_homography_matches_cv2():
     q = np.c_[src.reshape(-1, 2), np.ones(160)] @ H.T
     dst = (q[:, :2] / q[:, 2:]).reshape(40, 4, 2)
     c = np.concatenate([src, dst], axis=2).transpose(2, 0, 1)  # (4, M, 4) planes
-    Hs = so._h_minimal(np.ascontiguousarray(c))
+    Hs = k2._h_minimal(np.ascontiguousarray(c))
     assert Hs.shape[0] >= 35  # the few near-degenerate random samples are dropped
     np.testing.assert_allclose(Hs, np.tile(H.ravel(), (Hs.shape[0], 1)), atol=1e-9)
     # collinear samples are degenerate
     line = np.zeros((4, 3, 4))
     line[0] = line[2] = np.arange(4.0)
     line[1] = line[3] = 2 * np.arange(4.0)
-    assert so._h_minimal(line).shape[0] == 0
+    assert k2._h_minimal(line).shape[0] == 0
 
 
 def test_seeded_generator_is_default_rng():
-    a = so._seeded_rng(7).random(5)
-    b = so._seeded_rng(7).random(5)
+    a = ef._seeded_rng(7).random(5)
+    b = ef._seeded_rng(7).random(5)
     np.testing.assert_array_equal(a, np.random.default_rng(7).random(5))
     np.testing.assert_array_equal(a, b)
     g = np.random.default_rng(3)
-    assert so._seeded_rng(g) is g
+    assert ef._seeded_rng(g) is g
 
 
 def test_blas_limit_is_restored():
@@ -449,7 +451,7 @@ def test_blas_limit_is_restored():
         ]
 
     before = blas_threads()
-    with so._OneBlasThread():
+    with ef._OneBlasThread():
         assert all(t == 1 for t in blas_threads())
     assert blas_threads() == before
 
@@ -464,7 +466,7 @@ def test_seven_point_solutions_hold_the_true_fundamental_matrix():
     F_frame = (F_frame / np.linalg.norm(F_frame)).ravel()
     idx = np.arange(70).reshape(10, 7)
     c = np.concatenate([a, b], axis=1).T[:, idx]  # (4, M, 7) planes
-    F = so._f_minimal(np.ascontiguousarray(c))
+    F = k2._f_minimal(np.ascontiguousarray(c))
     assert F.shape[1] == 9 and F.shape[0] >= 10  # 1 to 3 per sample
     np.testing.assert_allclose(np.linalg.norm(F, axis=1), 1.0)
     dets = np.abs(np.linalg.det(F.reshape(-1, 3, 3)))
@@ -480,7 +482,7 @@ def test_minimal_homography_degeneracy_rule():
     rng = np.random.default_rng(5)
     s = rng.normal(size=(2000, 4, 4))
     s[:, 3] = s[:, 0] + rng.normal(scale=0.05, size=(2000, 4))  # many thin triangles
-    kept = so._h_minimal(np.ascontiguousarray(s.transpose(2, 0, 1))).shape[0]
+    kept = k2._h_minimal(np.ascontiguousarray(s.transpose(2, 0, 1))).shape[0]
     tri = np.array([[0, 1, 2], [1, 2, 3], [0, 2, 3], [0, 1, 3]])
     oks, areas = [], []
     for img in (s[..., 0:2], s[..., 2:4]):
@@ -489,7 +491,7 @@ def test_minimal_homography_degeneracy_rule():
         a, b, c = d[:, tri[:, 0]], d[:, tri[:, 1]], d[:, tri[:, 2]]
         u, v = b - a, c - a
         area = 0.5 * (u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0])
-        oks.append(2 * np.abs(area).min(axis=1) / spread >= so._DEGENERACY_TOL)
+        oks.append(2 * np.abs(area).min(axis=1) / spread >= k2._DEGENERACY_TOL)
         areas.append(area)
     flips = np.count_nonzero(areas[0] * areas[1] < 0, axis=1)
     expected = oks[0] & oks[1] & ((flips == 0) | (flips == 4))

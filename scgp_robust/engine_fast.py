@@ -1,0 +1,870 @@
+"""The engine's loop for correspondences of the paired 2-D models.
+
+`fit_correspondences` fits a homography, fundamental matrix, affine map or
+similarity to point correspondences with SCGP; the OpenCV adapters and
+`SCGPEstimator` (for those models) both run it, so a fix reaches every
+entry point. It works in one normalized frame (each image centred and
+scaled to unit RMS spread) with the kernels of
+`scgp_robust.models._kernels2d`, and maps the result back to pixels.
+
+The loop (`_lean_scgp`): rounds of minimal samples (progressive along the
+match scores first, uniform afterwards) are scored against every match;
+SCGP's dominant singular pair of the strongest hypotheses' kernel affinity
+(chance level removed) selects a consistent set, which is refit; that seed
+and the round's strongest hypothesis are refit and reselected, and each new
+best is grown by local optimization (LO-RANSAC's inner fits on subsets of
+its inliers through shrinking thresholds). Candidates are compared by a
+truncated-quadratic (MSAC) consensus. Rounds go on until RANSAC's
+confidence bound on the best inlier share is met or ``max_iters`` samples
+are drawn, so that 20-100 matches get the draws they need; below a quarter
+inliers one round is drawn progressively along a neighbourhood-consistency
+ranking. The winner is polished by reweighted least squares (Tukey's
+biweight reaching zero at twice the threshold). For F, a homography that
+explains most of the inliers triggers plane-and-parallax (DEGENSAC's
+remedy for a dominant plane), judged by the consensus off the plane.
+
+Why a loop of its own rather than `scgp_robust.engine.fit_model`: a call
+costs well under a millisecond, so every numpy call counts (each costs
+1-5 us on a busy machine, whatever the size of its small array). The steps
+are the generic engine's (progressive/guided minimal samples, kernel
+affinity with the chance level removed, dominant singular pair, threshold
+to the set of greatest consensus, refit and reselect by residual, the
+strongest hypothesis as a second start, one final polish), written for
+small batches with as few numpy calls as possible: closed-form minimal
+solvers, float32 affinities, the singular pair from the Gram matrix of the
+few hypotheses, moment-matrix least squares from per-point rows computed
+once per call.
+
+Layering: this is the engine layer; it knows the models and the samplers,
+nothing of scikit-learn or of the adapters' calling conventions.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ._validation import make_rng
+from .hypotheses import neighbourhood_consistency
+from .models._kernels2d import (
+    _F32,
+    _LEAN_MODELS,
+    _h_fit_svd,
+    _h_minimal,
+    _h_score_sq,
+    _LeanModel,
+    _Points,
+)
+
+__all__ = ["CorrespondenceFit", "DEFAULT_SCHEDULE", "LOOP_MODELS", "fit_correspondences"]
+
+#: Sampling schedule of the adapters (minimal samples drawn per round):
+#: ``first`` in the first round (progressive along the match scores when
+#: given), then rounds of at least ``stage``, each sized by RANSAC's bound
+#: on the best inlier share so far and at most ``_ROUND_GROWTH`` times the
+#: samples already drawn. The loop stops when the bound for ``confidence``
+#: is met or ``maxIters`` samples are drawn.
+DEFAULT_SCHEDULE: dict[str, dict[str, int]] = {
+    "homography": {"first": 16, "stage": 16},
+    "affine": {"first": 16, "stage": 16},
+    "partial_affine": {"first": 12, "stage": 12},
+    "fundamental": {"first": 12, "stage": 12},
+}
+
+
+
+_BLAS_LIBS: Any = None
+
+
+class _OneBlasThread:
+    """Limit BLAS to one thread inside a ``with`` block (a no-op without threadpoolctl).
+
+    The products here are small (hypotheses x matches): threads cost more to
+    wake than they save, and on a busy machine a multi-threaded BLAS made a
+    50 ms call take 0.7 s. threadpoolctl's ``limit`` context costs ~20-50 us
+    per call (it re-reads every library's state), a large share of a
+    sub-millisecond call; the library controllers are found once instead and
+    each block costs one ``get``/``set`` per library (~1 us), none at all
+    when BLAS already runs one thread.
+    """
+
+    __slots__ = ("_saved",)
+
+    def __init__(self) -> None:
+        self._saved: list[tuple[Any, int]] = []
+
+    def __enter__(self) -> _OneBlasThread:
+        global _BLAS_LIBS
+        if _BLAS_LIBS is None:
+            try:
+                from threadpoolctl import ThreadpoolController
+
+                _BLAS_LIBS = list(ThreadpoolController().select(user_api="blas").lib_controllers)
+            except Exception:  # pragma: no cover - threadpoolctl missing or too old
+                _BLAS_LIBS = []
+        for lib in _BLAS_LIBS:
+            try:
+                n = int(lib.get_num_threads())
+                if n != 1:
+                    lib.set_num_threads(1)
+                    self._saved.append((lib, n))
+            except Exception:  # pragma: no cover - a library that cannot say
+                continue
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for lib, n in self._saved:
+            lib.set_num_threads(n)
+        self._saved.clear()
+
+
+# Seeded generators: ``np.random.default_rng(seed)`` hashes the seed anew
+# each call (~10-40 us); the seeded PCG64 state is computed once per seed and
+# loaded into a per-thread generator (~2 us). Same stream as default_rng(seed).
+_SEED_STATES: dict[int, dict[str, Any]] = {}
+_THREAD_RNG = threading.local()
+
+
+def _seeded_rng(random_state: Any) -> np.random.Generator:
+    """``make_rng(random_state)``, fast for small non-negative int seeds."""
+    if type(random_state) is not int or not 0 <= random_state < 2**32:
+        return make_rng(random_state)
+    state = _SEED_STATES.get(random_state)
+    if state is None:
+        state = np.random.PCG64(random_state).state
+        if len(_SEED_STATES) < 64:
+            _SEED_STATES[random_state] = state
+    gen = getattr(_THREAD_RNG, "gen", None)
+    if gen is None:
+        gen = _THREAD_RNG.gen = np.random.Generator(np.random.PCG64(0))
+    gen.bit_generator.state = state
+    return gen
+
+
+# Points kept for the spectral step; the rest are classified by residual.
+_MAX_SPECTRAL_POINTS = 2048
+# Refit/reselect steps per candidate (the set is usually stable after two).
+_MAX_REFITS = 6
+# Below this share of inliers the problem is hard: the neighbourhood prior
+# (two KD-trees, the costliest step) is computed for a second ranking.
+_HARD_SHARE = 0.25
+# A round draws at most this many times the samples drawn before it.
+_ROUND_GROWTH = 4
+# Hypotheses the spectral step sees (the strongest by kernel support).
+_SPECTRAL_ROWS = 96
+# Samples after which data that gave no hypothesis at all are degenerate.
+_MAX_EMPTY_DRAWS = 200
+# Local optimization: inner fits per new best, their subset size (in
+# multiples of the fit's minimum), and the thresholds (in multiples of the
+# inlier threshold) each inner fit is taken through before the refit.
+_LO_INNER = 4
+_LO_SAMPLE_FACTOR = 7
+_LO_WIDENING = (3.0, 2.0, 1.5)
+# Final reweighted polish: the biweight reaches zero at this many thresholds.
+_REFIT_WIDTH = 1.0
+_SCORE_WIDTH = 1.5
+_POLISH_DOMAIN = 2.0
+_POLISH_STEPS = 6
+# Plane and parallax for F: 4-samples tried for the plane among F's
+# inliers, the share of them a plane must explain, and epipole pairs tried.
+_PARALLAX_H_SAMPLES = 64
+_PARALLAX_PLANE_SHARE = 0.5
+_PARALLAX_PAIRS = 200
+
+
+def _dominant_pair(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Dominant singular pair ``(u, v, σ)`` of a ``(M, S)`` affinity with few rows.
+
+    Power iteration on the eighth power of the ``M x M`` Gram matrix
+    ``A Aᵀ`` (three squarings; deterministic all-ones start): each step
+    costs microseconds and multiplies the error by ``(σ₂ / σ₁)¹⁶``, so the
+    easy problems converge in one or two steps; ``v = Aᵀu / σ``.
+    """
+    G = (A @ A.T).astype(np.float64)
+    M = G.shape[0]
+    # A Gram matrix's largest entry is on its diagonal.
+    top = float(G.diagonal().max()) if M else 0.0
+    if not top > 0:
+        return np.full(M, 1.0 / math.sqrt(max(M, 1))), np.zeros(A.shape[1]), 0.0
+    G *= 1.0 / top
+    G8 = G @ G
+    G8 = G8 @ G8
+    G8 = G8 @ G8
+    x = G8.sum(axis=1)
+    nrm = math.sqrt(float(x @ x))
+    if nrm > 0:
+        x *= 1.0 / nrm
+        for _ in range(50):
+            y = G8 @ x
+            nrm = math.sqrt(float(y @ y))
+            if nrm == 0.0:
+                break
+            y *= 1.0 / nrm
+            diff = y - x
+            x = y
+            if float(diff @ diff) < 1e-12:
+                break
+    else:  # pragma: no cover - a Gram matrix with a positive diagonal
+        x = np.full(M, 1.0 / math.sqrt(M))
+    sigma = math.sqrt(max(float(x @ G @ x) * top, 0.0))
+    v = (x.astype(A.dtype) @ A).astype(np.float64)
+    if sigma > 0:
+        v *= 1.0 / sigma
+    return x, v, sigma
+
+
+def _spectral_selection(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Points of the joint prefix of ``[u; v]`` with the greatest average consensus.
+
+    The rank-1 form of SCGP's discretization (``discretization="fast"`` of
+    `scgp_robust.spectral.scgp_rectangular`): with ``A ≈ σ u vᵀ`` the
+    consensus of a prefix with row part ``a`` and column part ``b`` is
+    ``2σ (uᵀa)(vᵀb) / (|a| + |b|)``. Both signs of the pair are tried (the
+    prefixes of ``-[u; v]`` are the suffixes of the same order). Returns a
+    boolean mask over the columns.
+    """
+    m = u.shape[0]
+    total = m + v.shape[0]
+    # Row part and column part of [u; v] as two planes, ordered together.
+    W = np.zeros((2, total))
+    W[0, :m] = u
+    W[1, m:] = v
+    order = np.argsort(-(W[0] + W[1]))
+    R = W[:, order]
+    inv_sizes = 1.0 / np.arange(1, total + 1)
+    cp = np.maximum(np.cumsum(R, axis=1), 0.0)
+    pos = cp[0] * cp[1]
+    pos *= inv_sizes
+    cn = np.minimum(np.cumsum(R[:, ::-1], axis=1), 0.0)
+    neg = cn[0] * cn[1]
+    neg *= inv_sizes
+    # The largest prefix among ties (argmax of the reversed array).
+    k_pos = int(total - 1 - np.argmax(pos[::-1]))
+    k_neg = int(total - 1 - np.argmax(neg[::-1]))
+    chosen = np.zeros(total, dtype=bool)
+    if neg[k_neg] > pos[k_pos]:
+        chosen[order[total - 1 - k_neg :]] = True
+    else:
+        chosen[order[: k_pos + 1]] = True
+    return chosen[m:]
+
+
+def _refit_reselect(
+    lm: _LeanModel, pts: _Points, params: np.ndarray, t2: float, r2: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Alternate 'inliers by residual' and 'least squares on the inliers' to a fixed point.
+
+    Returns the params, their squared residuals over all points and the mask.
+    """
+    if r2 is None:
+        r2 = lm.sq(params, pts)
+    mask = r2 <= t2
+    count = int(np.count_nonzero(mask))
+    for _ in range(_MAX_REFITS):
+        if count < lm.fit_size:
+            break
+        new = lm.fit(pts, mask)
+        if new is None:
+            break
+        r2_new = lm.sq(new, pts)
+        new_mask = r2_new <= t2
+        new_count = int(np.count_nonzero(new_mask))
+        if new_count < count // 2:
+            break  # the refit ran away from its support: keep the last good model
+        params, r2 = new, r2_new
+        if new_count == count and not (new_mask ^ mask).any():
+            break
+        mask, count = new_mask, new_count
+    return params, r2, r2 <= t2
+
+
+def _consensus(r2: np.ndarray, t2: float) -> float:
+    """Robust consensus ``Σ max(0, 1 - r² / t²)`` (MSAC's truncated quadratic, negated).
+
+    Candidates are compared by it rather than by the Gaussian kernel of the
+    affinity: a narrow kernel rewards tightness so much that a model fitting
+    a compact part of the data almost exactly (the plane of a non-planar
+    scene under a degenerate F) outscores the true model with noise on many
+    more points.
+    """
+    q = r2 * (-1.0 / (t2 * _SCORE_WIDTH * _SCORE_WIDTH))
+    q += 1.0
+    np.maximum(q, 0.0, out=q)
+    return float(q.sum())
+
+
+@dataclass
+class _Best:
+    """The candidate of greatest kernel consensus so far."""
+
+    score: float
+    params: np.ndarray
+    r2: np.ndarray
+
+    def mask(self, t2: float) -> np.ndarray:
+        return self.r2 <= t2
+
+
+def _pool_sizes(n: int, m: int, total: int) -> np.ndarray:
+    """`scgp_robust.hypotheses.progressive_pool_sizes` in plain Python (the same numbers).
+
+    The schedule has a few dozen entries: scalar arithmetic is cheaper than
+    a chain of numpy calls on arrays that small.
+    """
+    start = min(n, max(2 * m, 8))
+    half = max(1, total // 2)
+    if n > start:
+        if half > 1:
+            step = 1.0 / (half - 1)
+            fracs = [(i * step) ** 2 for i in range(half - 1)] + [1.0]
+        else:
+            fracs = [0.0]
+        ratio = n / start
+        head = [min(max(math.ceil(start * ratio**f), m), n) for f in fracs[:total]]
+    else:
+        head = [min(max(start, m), n)] * min(half, total)
+    return np.array(head + [n] * (total - len(head)), dtype=np.int64)
+
+
+def _distinct_in_pools(rng: np.random.Generator, pools: np.ndarray, m: int) -> np.ndarray:
+    """Row ``i``: ``m`` distinct indices drawn uniformly from ``0 .. pools[i] - 1``.
+
+    Sequential draws without replacement: the ``k``-th index is drawn from
+    ``pools - k`` values and shifted past the ones already taken (in
+    ascending order), so no row is wasted on a repeat even in the tiny
+    first pools of progressive sampling.
+    """
+    rows = pools.shape[0]
+    u = rng.random((rows, m))
+    u *= pools[:, None] - np.arange(m)
+    idx = u.astype(np.int64)
+    for k in range(1, m):
+        x = idx[:, k]
+        taken = idx[:, :1] if k == 1 else np.sort(idx[:, :k], axis=1)
+        if k < 3:
+            for j in range(k):
+                x += x >= taken[:, j]
+        else:
+            # The shifts past sorted distinct t_0 < t_1 < ... in one step: the
+            # result is x + #{j : t_j - j <= x} (t_j - j is non-decreasing).
+            x += np.count_nonzero(taken - _ARANGE[:k] <= x[:, None], axis=1)
+    return idx
+
+
+_ARANGE = np.arange(64)
+
+
+def _local_optimize(
+    lm: _LeanModel, pts: _Points, cand: _Best, t2: float, rng: np.random.Generator
+) -> _Best:
+    """Grow a new best candidate to the consensus the data support (LO-RANSAC's inner loop).
+
+    SCGP's selection (or a minimal-sample hypothesis) is a seed, not the
+    answer: fits on random subsets of its inliers are taken through a
+    shrinking threshold (``_LO_WIDENING`` times the threshold down to the
+    threshold) and refit/reselected, so that a seed lying on a compact part
+    of the structure, or a tight threshold that hides half of it, can still
+    reach the whole. Each result is kept when its kernel consensus is larger.
+    """
+    best = cand
+    inl = np.flatnonzero(cand.r2 <= t2)
+    k = lm.fit_size
+    if inl.shape[0] <= k:
+        return best
+    sub = min(inl.shape[0] - 1, max(2 * k, inl.shape[0] // 2), _LO_SAMPLE_FACTOR * k)
+    for it in range(_LO_INNER):
+        if it == 0:
+            mask = cand.r2 <= t2
+        else:
+            mask = np.zeros(pts.n, dtype=bool)
+            mask[rng.choice(inl, size=sub, replace=False)] = True
+        params = lm.fit(pts, mask)
+        if params is None:
+            continue
+        r2 = lm.sq(params, pts)
+        for widen in _LO_WIDENING:
+            mask = r2 <= t2 * (widen * widen)
+            if np.count_nonzero(mask) < k:
+                break
+            new = lm.fit(pts, mask)
+            if new is None:
+                break
+            params, r2 = new, lm.sq(new, pts)
+        params, r2, _ = _refit_reselect(lm, pts, params, t2 * _REFIT_WIDTH**2, r2)
+        score = _consensus(r2, t2)
+        if score > best.score:
+            best = _Best(score, params, r2)
+    return best
+
+
+def _polish(lm: _LeanModel, pts: _Points, cand: _Best, t2: float) -> _Best:
+    """Reweighted least squares of the winner under Tukey's biweight (a final refinement).
+
+    The objective is ``Σ (1 - r²/d²)³₊`` with ``d = _POLISH_DOMAIN``
+    thresholds, maximized by IRLS: the weights ``(1 - r²/d²)²₊`` are divided
+    by each point's frozen algebraic scale, so that every step is a weighted
+    linear fit of the geometric error. Like MAGSAC's σ-consensus, the
+    matches near the threshold get a little weight instead of all or
+    nothing, which is what keeps a tight threshold (1 px on real matches
+    whose noise is about that) from fitting a handful of points exactly.
+    Each step is kept only while the objective grows; the inliers are then
+    reselected at the threshold.
+    """
+    dom2 = t2 * (_POLISH_DOMAIN * _POLISH_DOMAIN)
+
+    def objective(r2: np.ndarray) -> float:
+        q = 1.0 - r2 * (1.0 / dom2)
+        np.maximum(q, 0.0, out=q)
+        return float((q * q * q).sum())
+
+    params, r2 = cand.params, cand.r2
+    best_obj = objective(r2)
+    best = (params, r2)
+    for _ in range(_POLISH_STEPS):
+        dom = r2 <= dom2
+        if np.count_nonzero(dom) < lm.fit_size + 1:
+            break
+        w = 1.0 - r2[dom] * (1.0 / dom2)
+        w *= w
+        scale = lm.alg_scale(params, pts, dom)
+        if not scale.min() > 0:
+            break
+        w /= scale
+        new = lm.fit(pts, dom, w)
+        if new is None:
+            break
+        r2 = lm.sq(new, pts)
+        obj = objective(r2)
+        if not obj > best_obj:
+            break
+        rel = (obj - best_obj) / best_obj
+        best_obj, best, params = obj, (new, r2), new
+        if rel < 1e-4:
+            break
+    if best[0] is cand.params:
+        return cand
+    return _Best(_consensus(best[1], t2), best[0], best[1])
+
+
+def _samples_needed(count: int, n: int, m: int, log_miss: float) -> float:
+    """RANSAC's bound: samples for ``1 - exp(log_miss)`` confidence of one all-inlier sample."""
+    if count <= 0:
+        return math.inf
+    eps = min(count / n, 1.0)
+    p = eps**m
+    if p >= 1.0:
+        return 1.0
+    if p <= 0.0:
+        return math.inf
+    return log_miss / math.log1p(-p)
+
+
+def _parallax_fundamental(
+    pts: _Points, spec: _Points, cand: _Best, t2: float, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Fundamental matrices by plane and parallax when one plane explains most of F's inliers.
+
+    A dominant plane makes F degenerate: any F through that plane's
+    homography agrees with every planar match, and a 7-point sample with
+    five or more coplanar points gives such a wrong F (DEGENSAC, Chum et al.
+    2005). A homography is fitted to F's inliers; if it explains most of
+    them, ``F = [e']ₓ H`` is formed with the epipole ``e'`` from pairs of
+    matches off the plane (the intersection of the lines ``H x × x'``).
+    Returns the candidates and the mask of the matches on the plane, or
+    None. Every F through the plane fits the planar matches, so they say
+    nothing about which F is right: the caller compares candidates by their
+    consensus off the plane.
+    """
+    hm = _LEAN_MODELS["homography"]
+    fmask = cand.r2 <= t2
+    idx = np.flatnonzero(fmask)
+    n_in = idx.shape[0]
+    if n_in < 8:
+        return None
+    # Homographies from 4-samples of F's inliers (in the common working frame).
+    rows = min(_PARALLAX_H_SAMPLES, 4 * n_in)
+    samp = idx[_distinct_in_pools(rng, np.full(rows, n_in), 4)]
+    H = _h_minimal(pts.cols[:, samp])
+    if H.shape[0] == 0:
+        return None
+    th2 = t2 * 4.0  # a homography only approximates a near-planar structure
+    R = _h_score_sq(H, _subset_points(pts, fmask))
+    counts = np.count_nonzero(R <= th2, axis=1)
+    k = int(np.argmax(counts))
+    if counts[k] < _PARALLAX_PLANE_SHARE * n_in:
+        return None
+    h, r2h, _ = _refit_reselect(hm, pts, H[k], th2)
+    on_plane = r2h <= th2
+    if np.count_nonzero(on_plane & fmask) < _PARALLAX_PLANE_SHARE * n_in:
+        return None
+    off = np.flatnonzero(~on_plane)
+    if off.shape[0] < 2:
+        return None
+    rows = min(_PARALLAX_PAIRS, off.shape[0] * (off.shape[0] - 1) // 2)
+    pairs = off[_distinct_in_pools(rng, np.full(rows, off.shape[0]), 2)]
+    Hm = h.reshape(3, 3)
+    x = pts.sh[:, pairs]  # (3, P, 2)
+    xp = pts.dh[:, pairs]
+    hx = np.einsum("ij,jpk->ipk", Hm, x)
+    lines = np.cross(hx, xp, axis=0)  # (3, P, 2)
+    e = np.cross(lines[:, :, 0], lines[:, :, 1], axis=0)  # (3, P) epipoles
+    nrm = np.sqrt(np.einsum("ip,ip->p", e, e))
+    ok = nrm > 0
+    if not ok.any():
+        return None
+    e = e[:, ok] / nrm[ok]
+    P = e.shape[1]
+    ex = np.zeros((P, 3, 3))
+    ex[:, 0, 1], ex[:, 0, 2] = -e[2], e[1]
+    ex[:, 1, 0], ex[:, 1, 2] = e[2], -e[0]
+    ex[:, 2, 0], ex[:, 2, 1] = -e[1], e[0]
+    F = (ex @ Hm).reshape(P, 9)
+    F /= np.sqrt(np.einsum("ij,ij->i", F, F))[:, None]
+    return F[np.isfinite(F).all(axis=1)], on_plane
+
+
+def _subset_points(pts: _Points, mask: np.ndarray) -> _Points:
+    """The selected correspondences as their own `_Points`."""
+    return _Points(pts.data[mask])
+
+
+def _draw(
+    lm: _LeanModel,
+    spec: _Points,
+    rows: int,
+    rng: np.random.Generator,
+    pools: np.ndarray | None,
+    order: np.ndarray | None,
+) -> np.ndarray:
+    """Hypotheses from ``rows`` minimal samples: uniform, or progressive along ``order``."""
+    m = lm.min_samples
+    if pools is not None and order is not None:
+        idx = order[_distinct_in_pools(rng, pools[:rows], m)]
+    else:
+        idx = _distinct_in_pools(rng, np.full(rows, spec.n), m)
+    return lm.minimal(spec.cols[:, idx])
+
+
+def _lean_scgp(
+    lm: _LeanModel,
+    data: np.ndarray,
+    sums: np.ndarray,
+    threshold: float,
+    max_iters: int,
+    confidence: float,
+    scores: np.ndarray | None,
+    rng: np.random.Generator,
+    spatial_prior: bool,
+    least_squares: bool = False,
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """SCGP of one model on correspondences ``data = [a | b]``: ``(pixel params or None, mask)``.
+
+    ``data`` is a private float64 copy (it becomes the working frame in
+    place) and ``sums`` its column sums. Rounds of: draw minimal samples
+    (progressive along the scores first, uniform afterwards), score every
+    hypothesis against every point of the spectral set (Gaussian kernel,
+    chance level removed), take the dominant singular pair of the
+    strongest hypotheses, select the points of greatest consensus and refit
+    them; that seed and the round's strongest hypothesis are refit and
+    reselected, and a new best is grown by local optimization. Rounds go on
+    until RANSAC's confidence bound on the best inlier share is met (or
+    ``max_iters`` samples are drawn), so small and hard sets get the draws
+    they need. The winner is polished by reweighted least squares; for F, a
+    dominant plane among its inliers triggers plane-and-parallax.
+    """
+    n = data.shape[0]
+    m = lm.min_samples
+    none = (None, np.zeros(n, dtype=bool))
+    # Working frame: each image centred and scaled to unit RMS spread
+    # (Hartley's normalization of the whole set). The minimal solvers and
+    # least-squares fits then need no normalization of their own, and the
+    # float32 products lose nothing. Residuals scale with the destination
+    # scale, and so does the threshold.
+    cx, cy, cu, cv = (sums * (1.0 / n)).tolist()
+    data -= sums * (1.0 / n)
+    sq = np.einsum("ij,ij->j", data, data).tolist()
+    ra = math.sqrt((sq[0] + sq[1]) / n)
+    rb = math.sqrt((sq[2] + sq[3]) / n)
+    if not (ra > 0 and rb > 0):
+        return none  # every point coincides in one image
+    sa, sb = 1.0 / ra, 1.0 / rb
+    if lm.common_scale:
+        sa = sb = 1.0 / max(ra, rb)
+    data *= np.array([sa, sa, sb, sb])
+    ta = np.array([[sa, 0.0, -sa * cx], [0.0, sa, -sa * cy], [0.0, 0.0, 1.0]])
+    tb = np.array([[sb, 0.0, -sb * cu], [0.0, sb, -sb * cv], [0.0, 0.0, 1.0]])
+    tb_inv = np.array([[1.0 / sb, 0.0, cu], [0.0, 1.0 / sb, cv], [0.0, 0.0, 1.0]])
+    frame = (ta, tb, tb_inv)
+    threshold = threshold * sb
+    pts = _Points(data)
+    if least_squares:
+        every = np.ones(n, dtype=bool)
+        fitted = _h_fit_svd(pts) if n >= lm.fit_size else None
+        if fitted is not None:
+            # cv2 polishes its least-squares H by Levenberg-Marquardt on the
+            # reprojection error; so does the homography model.
+            from .models.homography import Homography
+
+            fitted = Homography(residual="reprojection").refine(fitted, pts.data)
+        out = None if fitted is None else lm.to_pixels(fitted, frame)
+        if out is None or not np.all(np.isfinite(out)):
+            return none
+        return out, every
+    if n > _MAX_SPECTRAL_POINTS:
+        spec_idx = np.sort(rng.choice(n, size=_MAX_SPECTRAL_POINTS, replace=False))
+        spec = _Points(data[spec_idx])
+    else:
+        spec_idx = None
+        spec = pts
+    n_spec = spec.n
+    # A huge threshold (everything is an inlier) must not overflow: t² is
+    # capped, and the float32 kernel gain kept away from -0 (inf * -0 = NaN
+    # for points behind the camera, whose kernel must be 0).
+    # A threshold far below float32 resolution (t² underflowing to 0) means
+    # exact fits: t² is floored so that the gain -2 / t² stays a finite
+    # float32 (an infinite gain times a zero residual would be NaN).
+    t2 = min(max(float(threshold) * float(threshold), 1e-38), 1e300)
+    gain = _F32(min(-2.0 / t2, -1e-30))
+    schedule = DEFAULT_SCHEDULE[lm.name]
+    log_miss = math.log1p(-confidence) if confidence < 1.0 else -math.inf
+
+    def quality_order(q: np.ndarray) -> np.ndarray:
+        return np.argsort(-(q if spec_idx is None else q[spec_idx]), kind="stable")
+
+    order = quality_order(scores) if scores is not None else None
+    first = schedule["first"]
+    pools = _pool_sizes(n_spec, m, first) if order is not None else None
+    prior_done = not spatial_prior
+    A_keep: np.ndarray | None = None
+    H_keep: np.ndarray | None = None
+    chance = _F32(0.0)
+    best: _Best | None = None
+    drawn = 0
+    size = first
+    while drawn < max_iters:
+        size = max(1, min(size, max_iters - drawn))
+        new = _draw(lm, spec, size, rng, pools, order)
+        drawn += size
+        pools = order = None  # later rounds are uniform: the bound below assumes it
+        if new.shape[0]:
+            A_new = lm.score_sq(new, spec)
+            # The round's strongest hypothesis by the consensus every
+            # candidate is compared with (a narrow kernel's row sum would
+            # prefer 9 exact matches to 10 good ones).
+            msac = np.maximum(_F32(1.0) - A_new * _F32(1.0 / (t2 * _SCORE_WIDTH**2)), _F32(0.0))
+            strongest = new[int(np.argmax(msac.sum(axis=1)))]
+            A_new *= gain
+            np.exp(A_new, out=A_new)
+            support = A_new.sum(axis=1)
+            if A_keep is None or H_keep is None:
+                # Only the first round shows what agreement by chance looks
+                # like: the median over hypotheses of each one's mean affinity.
+                srt = np.sort(support)
+                k = srt.shape[0]
+                chance = _F32((0.5 / n_spec) * (float(srt[(k - 1) // 2]) + float(srt[k // 2])))
+                A_keep, H_keep = A_new, new
+            else:
+                A_keep = np.concatenate([A_keep, A_new])
+                H_keep = np.concatenate([H_keep, new])
+            if A_keep.shape[0] > _SPECTRAL_ROWS:
+                # The spectral step sees the strongest hypotheses: the rest sit
+                # at the chance level and only dilute the singular pair.
+                top = np.argpartition(-A_keep.sum(axis=1), _SPECTRAL_ROWS)[:_SPECTRAL_ROWS]
+                A_keep, H_keep = A_keep[top], H_keep[top]
+            u, v, _ = _dominant_pair(A_keep - chance)
+            if float(u.sum()) + float(v.sum()) < 0:
+                u, v = -u, -v
+            selected = _spectral_selection(u, v)
+            seed = lm.fit(spec, selected) if np.count_nonzero(selected) >= lm.fit_size else None
+            for start in (seed, strongest):
+                if start is None:
+                    continue
+                r2 = lm.sq(start, pts)
+                if start is strongest and best is not None and _consensus(r2, t2) <= best.score:
+                    continue
+                params, r2, _ = _refit_reselect(lm, pts, start, t2 * _REFIT_WIDTH**2, r2)
+                score = _consensus(r2, t2)
+                if best is None or score > best.score:
+                    best = _local_optimize(lm, pts, _Best(score, params, r2), t2, rng)
+        if best is None:
+            if drawn >= _MAX_EMPTY_DRAWS:
+                return none  # degenerate data: no minimal sample gives a model
+            size = schedule["stage"]
+            continue
+        count = int(np.count_nonzero(best.r2 <= t2))
+        need = _samples_needed(count, n, m, log_miss)
+        if drawn >= need:
+            break
+        if not prior_done and count < _HARD_SHARE * n:
+            # A hard problem: rank the matches by neighbourhood consistency
+            # too (two KD-trees, so only computed when needed) and draw the
+            # next round progressively along the new ranking. The prior is
+            # unit free, so it is computed in the working frame.
+            prior_done = True
+            q = neighbourhood_consistency(data[:, 0:2], data[:, 2:4])
+            order = quality_order(q if scores is None else q + scores)
+            pools = _pool_sizes(n_spec, m, schedule["stage"] * 4)
+            size = schedule["stage"] * 4
+            continue
+        size = int(min(max(need - drawn, schedule["stage"]), _ROUND_GROWTH * drawn))
+
+    if best is None:
+        return none
+    if lm.name == "fundamental":
+        parallax = _parallax_fundamental(pts, spec, best, t2, rng)
+        if parallax is not None and parallax[0].shape[0]:
+            F, on_plane = parallax
+            off = ~on_plane
+            # Candidates are compared by their truncated-quadratic consensus
+            # off the plane, the refit of the best one too (a least-squares
+            # fit dominated by the planar matches can slide back to the plane).
+            R = lm.score_sq(F, spec)
+            R *= _F32(-1.0 / t2)
+            R += _F32(1.0)
+            np.maximum(R, 0, out=R)
+            off_spec = off if spec_idx is None else off[spec_idx]
+            start = F[int(np.argmax(R[:, off_spec].sum(axis=1)))]
+            raw_r2 = lm.sq(start, pts)
+            refit = _refit_reselect(lm, pts, start, t2 * _REFIT_WIDTH**2, raw_r2)
+            for params, r2 in ((start, raw_r2), refit[:2]):
+                if _consensus(r2[off], t2) > _consensus(best.r2[off], t2):
+                    best = _Best(_consensus(r2, t2), params, r2)
+    best = _polish(lm, pts, best, t2)
+    mask = best.r2 <= t2
+    if np.count_nonzero(mask) < m:
+        return none
+    out = lm.to_pixels(best.params, frame)
+    if out is None or not np.all(np.isfinite(out)):
+        return none
+    return out, mask
+
+
+# ------------------------------------------------------------- entry point
+#: Model names `fit_correspondences` accepts.
+LOOP_MODELS: tuple[str, ...] = tuple(_LEAN_MODELS)
+
+
+@dataclass(frozen=True)
+class CorrespondenceFit:
+    """What `fit_correspondences` found.
+
+    Attributes
+    ----------
+    params : ndarray or None
+        The model in pixels: ``(3, 3)`` for a homography (``H[2, 2] = 1``)
+        or a fundamental matrix (rank 2, ``F[2, 2] = 1``, unit norm where
+        ``F[2, 2]`` is ~0), ``(2, 3)`` for the affine maps; None when no
+        model was found (too few points, degenerate data, too few inliers).
+    inlier_mask : ndarray of shape (N,), bool
+        Points within the threshold (all False without a model).
+    """
+
+    params: np.ndarray | None
+    inlier_mask: np.ndarray
+
+
+def fit_correspondences(
+    model_name: str,
+    src: np.ndarray,
+    dst: np.ndarray,
+    *,
+    threshold: float,
+    max_iters: int,
+    confidence: float,
+    scores: np.ndarray | None = None,
+    random_state: Any = 0,
+    least_squares: bool = False,
+    spatial_prior: bool = True,
+    names: tuple[str, str] = ("src", "dst"),
+) -> CorrespondenceFit:
+    """Fit one paired 2-D model to correspondences ``src -> dst`` with SCGP.
+
+    The working-frame normalization, the loop (`_lean_scgp`) and the map
+    back to pixels; the callers (the OpenCV adapters, `SCGPEstimator`)
+    validate their own arguments and turn a missing model into their host
+    library's convention.
+
+    Parameters
+    ----------
+    model_name : {"homography", "fundamental", "affine", "partial_affine"}
+    src, dst : ndarray of shape (N, 2)
+        Corresponding points, float32 or float64 (never written).
+    threshold : float
+        Positive inlier threshold in destination pixels (forward transfer
+        error; Sampson distance for F). Validated by the caller.
+    max_iters : int
+        Upper bound (>= 1) on the minimal samples drawn.
+    confidence : float
+        In (0, 1]: sampling stops once, with this probability, one drawn
+        sample lies entirely in the best inlier set (RANSAC's bound).
+    scores : ndarray of shape (N,), optional
+        Finite match qualities, higher is better: the first round samples
+        progressively along them.
+    random_state : int, numpy Generator or None, default=0
+    least_squares : bool, default=False
+        One least-squares fit on every point, all reported inliers (cv2's
+        ``method=0``; homographies only).
+    spatial_prior : bool, default=True
+        On hard problems (under a quarter inliers) draw one round along a
+        neighbourhood-consistency ranking.
+    names : tuple of str, default=("src", "dst")
+        How error messages name ``src`` and ``dst``.
+
+    Returns
+    -------
+    CorrespondenceFit
+
+    Raises
+    ------
+    ValueError
+        When a coordinate is NaN or infinite.
+    """
+    n = src.shape[0]
+    # [src | dst] in float64: the working copy (the inputs are never written).
+    data = np.empty((n, 4))
+    data[:, 0:2] = src
+    data[:, 2:4] = dst
+    # Column sums: the centroids, and a finiteness check of every coordinate
+    # in one product (a NaN or inf anywhere makes its column sum non-finite).
+    # (inf and -inf in one column give NaN: expected here, not a warning.)
+    with np.errstate(invalid="ignore", over="ignore"):
+        sums = np.ones(n) @ data
+        finite = math.isfinite(float(sums.sum()))
+    if not finite:
+        bad = ~np.isfinite(data)
+        for name, cols in ((names[0], bad[:, 0:2]), (names[1], bad[:, 2:4])):
+            if cols.any():
+                raise ValueError(
+                    f"{name} contains {int(np.count_nonzero(cols))} NaN or infinite "
+                    "value(s); all values must be finite."
+                )
+        sums = data.sum(axis=0)  # finite values whose sum overflowed
+    rng = _seeded_rng(random_state)
+    lm = _LEAN_MODELS[model_name]
+    if n < lm.min_samples:
+        return CorrespondenceFit(None, np.zeros(n, dtype=bool))
+    s = scores
+    if s is not None:
+        # Bring the caller's scores to the [0, 1] range of the neighbourhood
+        # prior they may be added to (a new array: the caller's is not written).
+        lo = float(s.min())
+        span = float(s.max()) - lo
+        s = (s - lo) * (1.0 / span) if span > 1.0 else s
+    with _OneBlasThread(), np.errstate(all="ignore"):
+        params, mask = _lean_scgp(
+            lm,
+            data,
+            sums,
+            threshold,
+            max_iters,
+            float(confidence),
+            s,
+            rng,
+            spatial_prior,
+            least_squares,
+        )
+    return CorrespondenceFit(params, mask)
