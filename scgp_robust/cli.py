@@ -392,6 +392,9 @@ def _batch_item(index: int, task: str, paths: list[str], seed: int, options: dic
         return {**head, "task": task, "status": "no_model", "error": _one_line(exc)}
     except (LoadError, CLIError, ValueError, ImportError) as exc:
         return {**head, "status": "error", "error": _one_line(exc)}
+    except Exception as exc:  # a bug on one problem must not lose the thousands of others
+        return {**head, "status": "error",
+                "error": f"internal error: {type(exc).__name__}: {_one_line(exc)}"}
     result.pop("inputs", None)
     return {**head, "status": "ok", **result}
 

@@ -355,3 +355,25 @@ def test_batch_into_closed_pipe_has_no_traceback(d, tmp_path):
     assert json.loads(first)["status"] == "ok"
     assert b"Traceback" not in err and b"BrokenPipeError" not in err, err.decode()
     assert proc.returncode == 141
+
+
+def test_batch_survives_an_internal_error_in_one_problem(capsys, d, tmp_path, monkeypatch):
+    import scgp_robust.cli as cli
+
+    real = cli.solve
+
+    def flaky(task, paths, **kw):
+        if Path(paths[0]).name == "rocket.png":
+            raise RuntimeError("boom")
+        return real(task, paths, **kw)
+
+    monkeypatch.setattr(cli, "solve", flaky)
+    csv_path = tmp_path / "pairs.csv"
+    rows = [f"{d[0] / 'rocket.png'},{d[0] / 'a.png'}", f"{d[0] / 'a.png'},{d[0] / 'b.png'}"]
+    csv_path.write_text("\n".join(rows) + "\n")
+    code, out, err = run(capsys, "batch", csv_path, "--task", "homography", "--no-progress",
+                         "--backend", "sequential")
+    items = [json.loads(line) for line in out.splitlines()]
+    assert [i["status"] for i in items] == ["error", "ok"]
+    assert "internal error: RuntimeError: boom" in items[0]["error"]
+    assert code == 1 and "1 of 2 problems" in err
