@@ -60,7 +60,14 @@ from .models._kernels2d import (
     _Points,
 )
 
-__all__ = ["CorrespondenceFit", "DEFAULT_SCHEDULE", "LOOP_MODELS", "fit_correspondences"]
+__all__ = [
+    "CorrespondenceFit",
+    "DEFAULT_CONFIDENCE",
+    "DEFAULT_MAX_ITERS",
+    "DEFAULT_SCHEDULE",
+    "LOOP_MODELS",
+    "fit_correspondences",
+]
 
 #: Sampling schedule of the adapters (minimal samples drawn per round):
 #: ``first`` in the first round (progressive along the match scores when
@@ -184,12 +191,24 @@ def _dominant_pair(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     costs microseconds and multiplies the error by ``(σ₂ / σ₁)¹⁶``, so the
     easy problems converge in one or two steps; ``v = Aᵀu / σ``.
     """
+    return _gram_pair(A)[:3]
+
+
+def _gram_pair(
+    A: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, float, np.ndarray | None]:
+    """`_dominant_pair` and the Gram matrix it used, ``A Aᵀ / max(diag)`` (None if zero).
+
+    The loop keeps the last pass's Gram matrix so that the ambiguity
+    (`_ambiguity`) costs a deflation of this small matrix, not a second
+    factorization of the affinity.
+    """
     G = (A @ A.T).astype(np.float64)
     M = G.shape[0]
     # A Gram matrix's largest entry is on its diagonal.
     top = float(G.diagonal().max()) if M else 0.0
     if not top > 0:
-        return np.full(M, 1.0 / math.sqrt(max(M, 1))), np.zeros(A.shape[1]), 0.0
+        return np.full(M, 1.0 / math.sqrt(max(M, 1))), np.zeros(A.shape[1]), 0.0, None
     G *= 1.0 / top
     G8 = G @ G
     G8 = G8 @ G8
@@ -214,7 +233,54 @@ def _dominant_pair(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     v = (x.astype(A.dtype) @ A).astype(np.float64)
     if sigma > 0:
         v *= 1.0 / sigma
-    return x, v, sigma
+    return x, v, sigma, G
+
+
+def _ambiguity(G: np.ndarray | None, x: np.ndarray) -> float:
+    """Second over first singular value of the affinity whose normalized Gram matrix is ``G``.
+
+    ``x`` is the dominant eigenvector `_gram_pair` found. The eigenvalues
+    of ``G`` are the squared singular values (over a common scale), so the
+    ratio is ``sqrt(λ₂ / λ₁)``; ``λ₂`` is the largest eigenvalue of the
+    deflated ``G - λ₁ x xᵀ``, found like ``λ₁`` by power iteration on its
+    eighth power (three squarings of an at most 96 x 96 matrix: far less
+    than an eigendecomposition, and only run once per fit). The Rayleigh
+    quotient is taken on the deflated matrix itself, not its eighth power,
+    so a small ``λ₂`` is not lost to rounding in ``λ₂⁸``.
+    """
+    if G is None or G.shape[0] < 2:
+        return 0.0
+    lam1 = float(x @ G @ x)
+    if not lam1 > 0:
+        return 0.0
+    D = G - lam1 * np.outer(x, x)
+    D8 = D @ D
+    D8 = D8 @ D8
+    D8 = D8 @ D8
+    # Start orthogonal to x (what is left of x after deflation is rounding).
+    y = np.ones(G.shape[0])
+    y -= (x @ y) * x
+    nrm = math.sqrt(float(y @ y))
+    if not nrm > 0:
+        y = np.zeros(G.shape[0])
+        y[int(np.argmin(np.abs(x)))] = 1.0
+        y -= (x @ y) * x
+        nrm = math.sqrt(float(y @ y))
+    y *= 1.0 / nrm
+    # The Rayleigh quotient of a symmetric matrix is accurate to the square
+    # of the vector's error: a vector good to ~1e-3 gives the ratio to ~1e-6.
+    for _ in range(20):
+        z = D8 @ y
+        nrm = math.sqrt(float(z @ z))
+        if nrm == 0.0:
+            return 0.0
+        z *= 1.0 / nrm
+        diff = z - y
+        y = z
+        if float(diff @ diff) < 1e-6:
+            break
+    lam2 = float(y @ D @ y)
+    return min(max(math.sqrt(max(lam2, 0.0) / lam1), 0.0), 1.0)
 
 
 def _spectral_selection(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -549,6 +615,67 @@ def _draw(
     return lm.minimal(spec.cols[:, idx])
 
 
+@dataclass
+class _LoopStats:
+    """What `_lean_scgp` reports beyond ``(params, mask)`` when asked (see its ``stats``).
+
+    Attributes
+    ----------
+    n_samples : int
+        Minimal samples drawn.
+    indicator : ndarray of shape (N,) or None
+        The last spectral pass's column indicator ``v`` (oriented positive,
+        largest value 1), over every point; None without a spectral pass.
+    ambiguity : float
+        Second over first singular value of that pass's affinity, in [0, 1].
+    """
+
+    n_samples: int = 0
+    indicator: np.ndarray | None = None
+    ambiguity: float = 0.0
+
+
+def _record_pass(
+    stats: _LoopStats,
+    lm: _LeanModel,
+    pts: _Points,
+    spec_idx: np.ndarray | None,
+    gain: np.float32,
+    u: np.ndarray,
+    v: np.ndarray,
+    sigma: float,
+    G: np.ndarray | None,
+    H: np.ndarray,
+    chance: np.float32,
+) -> None:
+    """Fill ``stats`` from the last spectral pass: ambiguity and the indicator over all points.
+
+    Points outside the spectral subsample get ``v = Aᵀu / σ`` from their
+    own kernel affinity to the same hypotheses (chance level removed), the
+    formula that gave the others theirs.
+    """
+    stats.ambiguity = _ambiguity(G, u)
+    if spec_idx is None:
+        full = v.copy()
+    else:
+        full = np.empty(pts.n)
+        full[spec_idx] = v
+        rest = np.ones(pts.n, dtype=bool)
+        rest[spec_idx] = False
+        A = lm.score_sq(H, _subset_points(pts, rest))
+        A *= gain
+        np.exp(A, out=A)
+        A -= chance
+        vr = (u.astype(A.dtype) @ A).astype(np.float64)
+        if sigma > 0:
+            vr *= 1.0 / sigma
+        full[rest] = vr
+    peak = float(full.max()) if full.shape[0] else 0.0
+    if peak > 0:
+        full *= 1.0 / peak
+    stats.indicator = full
+
+
 def _lean_scgp(
     lm: _LeanModel,
     data: np.ndarray,
@@ -560,6 +687,8 @@ def _lean_scgp(
     rng: np.random.Generator,
     spatial_prior: bool,
     least_squares: bool = False,
+    *,
+    stats: _LoopStats | None = None,
 ) -> tuple[np.ndarray | None, np.ndarray]:
     """SCGP of one model on correspondences ``data = [a | b]``: ``(pixel params or None, mask)``.
 
@@ -575,6 +704,11 @@ def _lean_scgp(
     ``max_iters`` samples are drawn), so small and hard sets get the draws
     they need. The winner is polished by reweighted least squares; for F, a
     dominant plane among its inliers triggers plane-and-parallax.
+
+    ``stats``, when given, receives what an estimator reports beyond the
+    model (samples drawn, the last spectral pass's point indicator and its
+    ambiguity); computing them draws no random numbers, so the model and
+    mask are the same with or without it.
     """
     n = data.shape[0]
     m = lm.min_samples
@@ -643,6 +777,8 @@ def _lean_scgp(
     H_keep: np.ndarray | None = None
     chance = _F32(0.0)
     best: _Best | None = None
+    # The last spectral pass (u, v, σ, Gram, hypotheses, chance) for `stats`.
+    last_pass: tuple[Any, ...] | None = None
     drawn = 0
     size = first
     while drawn < max_iters:
@@ -675,9 +811,10 @@ def _lean_scgp(
                 # at the chance level and only dilute the singular pair.
                 top = np.argpartition(-A_keep.sum(axis=1), _SPECTRAL_ROWS)[:_SPECTRAL_ROWS]
                 A_keep, H_keep = A_keep[top], H_keep[top]
-            u, v, _ = _dominant_pair(A_keep - chance)
+            u, v, sigma, G = _gram_pair(A_keep - chance)
             if float(u.sum()) + float(v.sum()) < 0:
                 u, v = -u, -v
+            last_pass = (u, v, sigma, G, H_keep, chance)
             selected = _spectral_selection(u, v)
             seed = lm.fit(spec, selected) if np.count_nonzero(selected) >= lm.fit_size else None
             for start in (seed, strongest):
@@ -712,6 +849,10 @@ def _lean_scgp(
             continue
         size = int(min(max(need - drawn, schedule["stage"]), _ROUND_GROWTH * drawn))
 
+    if stats is not None:
+        stats.n_samples = drawn
+        if last_pass is not None:
+            _record_pass(stats, lm, pts, spec_idx, gain, *last_pass)
     if best is None:
         return none
     if lm.name == "fundamental":
@@ -746,6 +887,21 @@ def _lean_scgp(
 # ------------------------------------------------------------- entry point
 #: Model names `fit_correspondences` accepts.
 LOOP_MODELS: tuple[str, ...] = tuple(_LEAN_MODELS)
+#: Sample budget (``maxIters``) and confidence of each model's cv2 namesake
+#: (findHomography, findFundamentalMat, estimateAffine2D, estimateAffinePartial2D),
+#: so that an entry point without those arguments answers as the adapter does.
+DEFAULT_MAX_ITERS: dict[str, int] = {
+    "homography": 2000,
+    "fundamental": 1000,
+    "affine": 2000,
+    "partial_affine": 2000,
+}
+DEFAULT_CONFIDENCE: dict[str, float] = {
+    "homography": 0.995,
+    "fundamental": 0.99,
+    "affine": 0.99,
+    "partial_affine": 0.99,
+}
 
 
 @dataclass(frozen=True)
@@ -761,10 +917,22 @@ class CorrespondenceFit:
         model was found (too few points, degenerate data, too few inliers).
     inlier_mask : ndarray of shape (N,), bool
         Points within the threshold (all False without a model).
+    indicator : ndarray of shape (N,) or None
+        SCGP's continuous point indicator: the last spectral pass's column
+        indicator, over every point, largest value 1 (None without a pass:
+        least squares, too few points, degenerate data).
+    ambiguity : float
+        Second over first singular value of that pass's affinity, in [0, 1]:
+        near 1 means two equally strong explanations of the data.
+    n_samples : int
+        Minimal samples drawn.
     """
 
     params: np.ndarray | None
     inlier_mask: np.ndarray
+    indicator: np.ndarray | None = None
+    ambiguity: float = 0.0
+    n_samples: int = 0
 
 
 def fit_correspondences(
@@ -779,6 +947,7 @@ def fit_correspondences(
     random_state: Any = 0,
     least_squares: bool = False,
     spatial_prior: bool = True,
+    diagnostics: bool = True,
     names: tuple[str, str] = ("src", "dst"),
 ) -> CorrespondenceFit:
     """Fit one paired 2-D model to correspondences ``src -> dst`` with SCGP.
@@ -811,6 +980,11 @@ def fit_correspondences(
     spatial_prior : bool, default=True
         On hard problems (under a quarter inliers) draw one round along a
         neighbourhood-consistency ranking.
+    diagnostics : bool, default=True
+        Also return the point indicator and the ambiguity (a deflation of
+        the last pass's Gram matrix, and the indicator of the points
+        outside the spectral subsample): callers that only need the model
+        skip that work. The model and mask do not depend on it.
     names : tuple of str, default=("src", "dst")
         How error messages name ``src`` and ``dst``.
 
@@ -854,6 +1028,7 @@ def fit_correspondences(
         lo = float(s.min())
         span = float(s.max()) - lo
         s = (s - lo) * (1.0 / span) if span > 1.0 else s
+    stats = _LoopStats() if diagnostics else None
     with _OneBlasThread(), np.errstate(all="ignore"):
         params, mask = _lean_scgp(
             lm,
@@ -866,5 +1041,8 @@ def fit_correspondences(
             rng,
             spatial_prior,
             least_squares,
+            stats=stats,
         )
-    return CorrespondenceFit(params, mask)
+    if stats is None:
+        return CorrespondenceFit(params, mask)
+    return CorrespondenceFit(params, mask, stats.indicator, stats.ambiguity, stats.n_samples)

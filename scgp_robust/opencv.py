@@ -177,6 +177,7 @@ def _fit(
         random_state=random_state,
         least_squares=least_squares,
         spatial_prior=spatial_prior,
+        diagnostics=False,  # cv2 returns no indicator: skip its cost
         names=names,
     )
     if fit.params is None:
