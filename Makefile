@@ -19,10 +19,13 @@ lint: install
 
 # API reference and example gallery (Sphinx, numpydoc, sphinx-gallery: the
 # `docs` extra), warnings as errors; output in docs/_build/html.
+# `make docs RUN_EXAMPLES=1` also runs the examples and shows their figures.
+RUN_EXAMPLES ?= 0
 DOCS_GENERATED := docs/_build docs/auto_examples docs/api/generated docs/sg_execution_times.rst
 docs: $(VENV)/.docs-installed
 	rm -rf $(DOCS_GENERATED)
-	MPLBACKEND=Agg $(PY) -m sphinx -W --keep-going -q -b html docs docs/_build/html
+	MPLBACKEND=Agg SCGP_DOCS_RUN_EXAMPLES=$(RUN_EXAMPLES) \
+		$(PY) -m sphinx -W --keep-going -q -b html docs docs/_build/html
 	@echo "docs: docs/_build/html/index.html"
 
 $(VENV)/.docs-installed: $(VENV)/.installed
@@ -43,7 +46,7 @@ system-deps:
 		else echo "install libusb-1.0 with your package manager (needed by Open3D)"; fi; \
 	fi
 
-$(VENV)/.installed: pyproject.toml
+$(VENV)/.installed: pyproject.toml setup.py scgp_robust/_native/lean.cpp
 	$(MAKE) system-deps
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip

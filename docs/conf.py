@@ -1,8 +1,11 @@
 """Sphinx configuration: API reference from the numpydoc docstrings, gallery from examples/.
 
-Built by ``make docs`` with warnings as errors (``-W``). The gallery renders
-the scripts of ``examples/`` without running them (their figures need data
-downloads or minutes of compute); run them locally as their docstrings say.
+Built by ``make docs`` with warnings as errors (``-W``). By default the
+gallery renders the scripts of ``examples/`` without running them, so that
+the reference builds in seconds; ``make docs RUN_EXAMPLES=1`` (environment
+``SCGP_DOCS_RUN_EXAMPLES=1``) runs each one (about a minute in all) and shows
+the PNG figures it writes to its ``--out`` (an example that fails is then a
+build error).
 """
 
 from __future__ import annotations
@@ -15,6 +18,9 @@ import scgp_robust
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _gallery import PngScraper, ResetArgv  # noqa: E402 - needs the path above
+
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 project = "scgp_robust"
@@ -43,11 +49,14 @@ numpydoc_xref_param_type = False
 
 intersphinx_mapping = {}  # no network at build time: no cross-project links
 
+RUN_EXAMPLES = os.environ.get("SCGP_DOCS_RUN_EXAMPLES", "0") == "1"
 sphinx_gallery_conf = {
     "examples_dirs": str(ROOT / "examples"),
     "gallery_dirs": "auto_examples",
-    "filename_pattern": r"^$",  # render, do not execute (see the module docstring)
-    "plot_gallery": "False",
+    "filename_pattern": r".*" if RUN_EXAMPLES else r"^$",
+    "plot_gallery": "True" if RUN_EXAMPLES else "False",
+    "reset_argv": ResetArgv(),
+    "image_scrapers": (PngScraper(),),
     "download_all_examples": False,
     "show_signature": False,
 }

@@ -26,7 +26,7 @@ from scgp_robust.applications.plotting import plot_corner_problem, plot_eigenvec
 
 def main(argv: list[str] | None = None) -> dict:
     """Run the example; returns the measured numbers and the written figures."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, default=Path("out"), help="output directory")
     parser.add_argument("--seed", type=int, default=0, help="seed of the first random map")
     parser.add_argument("--n-random", type=int, default=20, help="number of random maps")

@@ -24,7 +24,7 @@ from scgp_robust.applications.line_fitting import (
 
 def main(argv: list[str] | None = None) -> None:
     """Run the experiment, print the table, write the picture."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--trials", type=int, default=500, help="random problems")
     parser.add_argument("--hypotheses", type=int, default=40, help="hypotheses per method")
     parser.add_argument("--outliers", type=float, default=0.5, help="outlier ratio")

@@ -34,7 +34,7 @@ PLANE_COLOURS = np.array(
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, default=Path("out"))
     parser.add_argument("--threshold", type=float, default=0.02, help="distance threshold (m)")
     parser.add_argument("--stride", type=int, default=2, help="pixel stride of the cloud")

@@ -44,7 +44,7 @@ def fpfh(pcd, voxel):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, default=Path("out"))
     parser.add_argument("--voxel", type=float, default=0.03, help="voxel size (m)")
     parser.add_argument("--noise", type=float, default=0.003, help="noise σ (m)")

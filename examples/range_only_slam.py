@@ -30,7 +30,7 @@ from scgp_robust.applications.plotting import plot_beacon_map, plot_range_labels
 
 def main(argv: list[str] | None = None) -> dict:
     """Run the example; returns the measured numbers and the written figures."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, default=Path("out"), help="output directory")
     parser.add_argument("--seed", type=int, default=0, help="simulation seed")
     parser.add_argument("--duration", type=float, default=3600.0, help="mission length (s)")
