@@ -77,8 +77,8 @@ from .io import (
 )
 
 __all__ = [
-    "main", "build_parser", "solve", "TASKS", "EXIT_OK", "EXIT_ERROR", "EXIT_USAGE",
-    "EXIT_NO_MODEL", "IMAGE_SUFFIXES", "MATRIX_SUFFIXES", "PICTURE_SUFFIXES",
+    "main", "build_parser", "solve", "NoReliableModel", "TASKS", "EXIT_OK", "EXIT_ERROR",
+    "EXIT_USAGE", "EXIT_NO_MODEL", "IMAGE_SUFFIXES", "MATRIX_SUFFIXES", "PICTURE_SUFFIXES",
 ]
 
 PROG = "scgp-robust"
@@ -364,7 +364,13 @@ def solve(task: str, paths: Sequence[str], *, seed: int = 0, **options: Any) -> 
 
     Raises
     ------
-    LoadError, NoModelFoundError, CLIError
+    LoadError
+        An input file cannot be read.
+    NoModelFoundError
+        No model; its subclass `NoReliableModel` (homography, fundamental)
+        carries the candidate's result, with ``quality``, in ``.result``.
+    CLIError
+        A missing optional dependency.
     """
     if task in ("homography", "fundamental"):
         return _image_problem(task, paths, threshold=options.get("threshold"), seed=seed)
