@@ -176,6 +176,9 @@ _REFIT_WIDTH = 1.0
 _SCORE_WIDTH = 1.5
 _POLISH_DOMAIN = 2.0
 _POLISH_STEPS = 6
+# Krylov dimension of the ambiguity's second eigenvalue (its accuracy
+# grows fast with it: 10 gives about 1e-3 on the affinities of the loop).
+_AMBIGUITY_KRYLOV = 10
 # Plane and parallax for F: 4-samples tried for the plane among F's
 # inliers, the share of them a plane must explain, and epipole pairs tried.
 _PARALLAX_H_SAMPLES = 64
@@ -242,45 +245,39 @@ def _ambiguity(G: np.ndarray | None, x: np.ndarray) -> float:
     ``x`` is the dominant eigenvector `_gram_pair` found. The eigenvalues
     of ``G`` are the squared singular values (over a common scale), so the
     ratio is ``sqrt(λ₂ / λ₁)``; ``λ₂`` is the largest eigenvalue of the
-    deflated ``G - λ₁ x xᵀ``, found like ``λ₁`` by power iteration on its
-    eighth power (three squarings of an at most 96 x 96 matrix: far less
-    than an eigendecomposition, and only run once per fit). The Rayleigh
-    quotient is taken on the deflated matrix itself, not its eighth power,
-    so a small ``λ₂`` is not lost to rounding in ``λ₂⁸``.
+    deflated ``D = G - λ₁ x xᵀ``, taken by Rayleigh-Ritz on a Krylov space of
+    ``D`` of dimension ``_AMBIGUITY_KRYLOV`` (a thin QR and a tiny symmetric
+    eigenproblem): the extreme eigenvalue of a symmetric matrix converges
+    fastest in a Krylov space, and the Ritz value never exceeds it. About a
+    fifth of the cost of an eigendecomposition of ``G``, run once per fit.
     """
     if G is None or G.shape[0] < 2:
         return 0.0
     lam1 = float(x @ G @ x)
     if not lam1 > 0:
         return 0.0
+    M = G.shape[0]
     D = G - lam1 * np.outer(x, x)
-    D8 = D @ D
-    D8 = D8 @ D8
-    D8 = D8 @ D8
+    k = min(M - 1, _AMBIGUITY_KRYLOV)
+    K = np.empty((M, k))
     # Start orthogonal to x (what is left of x after deflation is rounding).
-    y = np.ones(G.shape[0])
+    y = np.ones(M)
     y -= (x @ y) * x
-    nrm = math.sqrt(float(y @ y))
-    if not nrm > 0:
-        y = np.zeros(G.shape[0])
-        y[int(np.argmin(np.abs(x)))] = 1.0
-        y -= (x @ y) * x
+    for j in range(k):
         nrm = math.sqrt(float(y @ y))
-    y *= 1.0 / nrm
-    # The Rayleigh quotient of a symmetric matrix is accurate to the square
-    # of the vector's error: a vector good to ~1e-3 gives the ratio to ~1e-6.
-    for _ in range(20):
-        z = D8 @ y
-        nrm = math.sqrt(float(z @ z))
-        if nrm == 0.0:
-            return 0.0
-        z *= 1.0 / nrm
-        diff = z - y
-        y = z
-        if float(diff @ diff) < 1e-6:
+        if not nrm > 0:
+            # An invariant subspace (or a start orthogonal to everything left):
+            # the columns so far span it.
+            K = K[:, :j]
             break
-    lam2 = float(y @ D @ y)
-    return min(max(math.sqrt(max(lam2, 0.0) / lam1), 0.0), 1.0)
+        y *= 1.0 / nrm
+        K[:, j] = y
+        y = D @ y
+    if K.shape[1] == 0:
+        return 0.0
+    Q = np.linalg.qr(K)[0]
+    lam2 = float(np.linalg.eigvalsh(Q.T @ D @ Q)[-1])
+    return min(math.sqrt(max(lam2, 0.0) / lam1), 1.0)
 
 
 def _spectral_selection(u: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from numbers import Integral, Real
 from typing import Any
 
@@ -10,10 +11,20 @@ from sklearn.base import BaseEstimator, OutlierMixin
 from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import check_is_fitted, validate_data
 
-from ._validation import check_magnitude, check_numeric, make_rng, naming_arguments
+from ._validation import (
+    NoModelFoundError,
+    check_magnitude,
+    check_numeric,
+    make_rng,
+    naming_arguments,
+)
 from .affinity import DEFAULT_MEMORY_BUDGET, KERNELS
 from .engine import DEFAULT_MAX_SPECTRAL_POINTS, estimate_threshold, fit_model
+from .engine_fast import DEFAULT_CONFIDENCE, DEFAULT_MAX_ITERS, fit_correspondences
+from .models.affine import Affine2D, PartialAffine2D
 from .models.base import GeometricModel
+from .models.fundamental import FundamentalMatrix
+from .models.homography import Homography
 from .models.registry import MODEL_NAMES, get_model
 
 __all__ = ["SCGPEstimator", "resolve_model"]
@@ -33,6 +44,59 @@ def resolve_model(model: Any, n_columns: int) -> GeometricModel:
             )
         obj = type(obj)(n_features=n_columns)
     return obj
+
+
+#: Hypothesis budget of the generic loop when ``n_hypotheses="auto"``.
+_GENERIC_HYPOTHESES = 200
+
+
+def _correspondence_loop(model: Any) -> tuple[str, GeometricModel] | None:
+    """The engine's correspondence loop that fits ``model``, and the model it fits, or None.
+
+    The paired 2-D models by name run `scgp_robust.engine_fast`'s loop (the
+    one the OpenCV adapters run), with the residual that loop thresholds:
+    for homographies cv2's forward error, so ``"homography"`` becomes
+    ``Homography(residual="reprojection")``. A model object runs it only
+    when it is exactly the configuration the loop implements (default
+    tolerances, forward error); any other configuration (a symmetric
+    error, another degeneracy tolerance, the 8-point solver, a subclass)
+    is the user's explicit choice and runs the generic engine.
+    """
+    if isinstance(model, str):
+        key = model.lower()
+        if key == "homography":
+            return "homography", Homography(residual="reprojection")
+        if key == "fundamental":
+            return "fundamental", FundamentalMatrix()
+        if key == "affine":
+            return "affine", Affine2D()
+        if key in ("partial_affine", "similarity"):
+            return "partial_affine", PartialAffine2D()
+        return None
+    kind = type(model)
+    if kind is Homography and (
+        model.residual == "reprojection"
+        and model.degeneracy_tol == 1e-2
+        and model.allow_reflection
+    ):
+        return "homography", model
+    if kind is FundamentalMatrix and model.method == "7point" and model.degeneracy_tol == 1e-2:
+        return "fundamental", model
+    if kind is Affine2D and model.degeneracy_tol == 1e-2:
+        return "affine", model
+    if kind is PartialAffine2D:
+        return "partial_affine", model
+    return None
+
+
+def _is_finite_float64_matrix(X: Any) -> bool:
+    """``X`` is a non-empty 2-D float64 ndarray of finite values (validation would keep it)."""
+    if type(X) is not np.ndarray or X.dtype != np.float64 or X.ndim != 2 or 0 in X.shape:
+        return False
+    # One sum checks every value (a NaN or inf makes it non-finite); a finite
+    # sum that overflows only sends the array through the full validation.
+    with np.errstate(over="ignore", invalid="ignore"):
+        return math.isfinite(float(X.sum()))
 
 
 def _stack_pairs(model: GeometricModel, X: np.ndarray, Y: Any) -> np.ndarray:
@@ -63,6 +127,20 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
     As an outlier detector, ``predict`` gives +1 for inliers and -1 for
     outliers of the fitted model.
 
+    The paired 2-D models (``"homography"``, ``"fundamental"``,
+    ``"affine"``, ``"partial_affine"``/``"similarity"``) run the engine's
+    correspondence loop, the one `scgp_robust.opencv` runs: the same
+    ``random_state`` and threshold give the same model and inliers as
+    ``find_homography(src, dst, cv2.RANSAC, t, random_state=s)`` (and its
+    siblings), at about the same speed. That loop samples until RANSAC's
+    confidence bound is met (at most ``n_hypotheses`` minimal samples),
+    grows each new best by local optimization, compares candidates by a
+    truncated-quadratic consensus and polishes the winner by reweighted
+    least squares; ``kernel``, ``discretization``, ``dc_offset``,
+    ``refine``, ``resample_rounds``, ``max_spectral_points`` and
+    ``memory_budget`` are parameters of the generic loop that every other
+    model runs, and do not apply to it.
+
     It detects points off **one model**: an outlier is a point far from the
     single line, plane, circle, homography, ... that the inliers share, in
     that model's residual. It is not a density or distance-based outlier
@@ -80,11 +158,19 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         object. ``"hyperplane"`` adapts to the number of features.
     residual_threshold : float, default=None
         Inlier threshold in data units (orthogonal distance for lines and
-        planes, pixels for image models). None estimates it by least median
-        of squares (``2.5 σ``, see `scgp_robust.engine.estimate_threshold`),
-        which assumes more than half of the points are inliers.
-    n_hypotheses : int, default=200
-        Hypothesis budget, including guided resampling rounds.
+        planes; for image models pixels of the destination image: cv2's
+        forward error ``||dst - H src||`` for homographies and affine maps,
+        the Sampson distance for fundamental matrices). None estimates it
+        by least median of squares (``2.5 σ``, see
+        `scgp_robust.engine.estimate_threshold`), which assumes more than
+        half of the points are inliers.
+    n_hypotheses : int or "auto", default="auto"
+        Hypothesis budget. The generic loop scores that many hypotheses
+        (``"auto"``: 200), including guided resampling rounds; the paired
+        2-D models draw at most that many minimal samples (``"auto"``:
+        cv2's ``maxIters`` default, 2000, or 1000 for fundamental
+        matrices) and stop earlier once RANSAC's confidence bound (0.995
+        for homographies, 0.99 otherwise, as cv2) is met.
     kernel : {"gaussian", "binary", "quadratic"}, default="gaussian"
         Kernel turning residuals into affinities; the gaussian width is half
         the threshold.
@@ -119,7 +205,8 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
     Attributes
     ----------
     model_ : ndarray of shape (P,)
-        Parameters of the fitted model (layout documented by the model).
+        Parameters of the fitted model (layout documented by the model;
+        e.g. row-major ``H`` with ``H[2, 2] = 1``).
     geometric_model_ : GeometricModel
         The model object used.
     inlier_mask_ : ndarray of shape (n_samples,), bool
@@ -130,7 +217,7 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         Second over first singular value: near 1 means two equally good
         explanations of the data.
     n_hypotheses_ : int
-        Hypotheses scored.
+        Hypotheses scored (the paired 2-D models: minimal samples drawn).
     residual_threshold_ : float
         Threshold used.
     offset_ : float
@@ -161,7 +248,7 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
     _parameter_constraints: dict = {
         "model": [StrOptions(set(MODEL_NAMES)), GeometricModel],
         "residual_threshold": [Interval(Real, 0, None, closed="neither"), None],
-        "n_hypotheses": [Interval(Integral, 1, None, closed="left")],
+        "n_hypotheses": [Interval(Integral, 1, None, closed="left"), StrOptions({"auto"})],
         "kernel": [StrOptions(set(KERNELS))],
         "discretization": [
             StrOptions({"optimal", "fast"}),
@@ -181,7 +268,7 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         model: str | GeometricModel = "hyperplane",
         *,
         residual_threshold: float | None = None,
-        n_hypotheses: int = 200,
+        n_hypotheses: int | str = "auto",
         kernel: str = "gaussian",
         discretization: str | int = "optimal",
         dc_offset: str | bool = "median",
@@ -227,8 +314,14 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         self._validate_params()
         check_numeric(X, "X")
         model = get_model(self.model)
-        with naming_arguments("X"):
-            X = validate_data(self, X, dtype=np.float64, reset=True)
+        if _is_finite_float64_matrix(X):
+            # What validate_data does to such an array (it returns it as is):
+            # its bookkeeping alone costs as much as a small homography fit.
+            self.n_features_in_ = X.shape[1]
+            self.__dict__.pop("feature_names_in_", None)
+        else:
+            with naming_arguments("X"):
+                X = validate_data(self, X, dtype=np.float64, reset=True)
         if model.paired and y is not None:
             data = _stack_pairs(model, X, y)
             self.n_features_in_ = data.shape[1]
@@ -249,16 +342,27 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
                 raise ValueError(
                     f"sample_scores must be a finite array of shape ({n},), got {scores.shape}."
                 )
-        rng = make_rng(self.random_state)
+        loop = _correspondence_loop(self.model) if data.shape[1] == 4 else None
+        if loop is not None:
+            model = loop[1]
         if self.residual_threshold is None:
+            rng = make_rng(self.random_state)
             threshold = estimate_threshold(model, data, random_state=rng)
         else:
+            # The seed itself, not a generator made from it, so that an int
+            # seed draws the stream the OpenCV adapters draw for it.
+            rng = self.random_state
             threshold = float(self.residual_threshold)
+        if loop is not None:
+            self._fit_correspondences(loop[0], model, data, threshold, scores, rng)
+            return self
         result = fit_model(
             model,
             data,
             residual_threshold=threshold,
-            n_hypotheses=self.n_hypotheses,
+            n_hypotheses=(
+                _GENERIC_HYPOTHESES if self.n_hypotheses == "auto" else self.n_hypotheses
+            ),
             kernel=self.kernel,
             discretization=self.discretization,
             dc_offset=self.dc_offset,
@@ -278,6 +382,52 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         self.residual_threshold_ = threshold
         self._set_offset(data)
         return self
+
+    def _fit_correspondences(
+        self,
+        name: str,
+        model: GeometricModel,
+        data: np.ndarray,
+        threshold: float,
+        scores: np.ndarray | None,
+        random_state: Any,
+    ) -> None:
+        """Fit a paired 2-D model with the engine's correspondence loop and set the attributes."""
+        auto = self.n_hypotheses == "auto"
+        max_iters = DEFAULT_MAX_ITERS[name] if auto else self.n_hypotheses
+        fit = fit_correspondences(
+            name,
+            data[:, 0:2],
+            data[:, 2:4],
+            threshold=threshold,
+            max_iters=int(max_iters),
+            confidence=DEFAULT_CONFIDENCE[name],
+            scores=scores,
+            random_state=random_state,
+            names=("X", "y"),
+        )
+        if fit.params is None or fit.indicator is None:
+            raise NoModelFoundError(
+                f"no {model.name} model was found: no minimal sample of {model.min_samples} "
+                "points gave a model with that many inliers within the residual threshold "
+                f"{threshold:g}; the data may be degenerate (all points identical or "
+                "collinear in one image), or consider a larger threshold."
+            )
+        params = fit.params.reshape(-1)
+        if name == "fundamental":
+            # The model's layout: unit Frobenius norm, largest entry positive
+            # (the adapter scales to F[2, 2] = 1 as cv2 does; same matrix).
+            params = params / np.linalg.norm(params)
+            if params[int(np.argmax(np.abs(params)))] < 0:
+                params = -params
+        self.geometric_model_ = model
+        self.model_ = params
+        self.inlier_mask_ = fit.inlier_mask
+        self.inlier_scores_ = fit.indicator
+        self.ambiguity_ = fit.ambiguity
+        self.n_hypotheses_ = fit.n_samples
+        self.residual_threshold_ = threshold
+        self._set_offset(data)
 
     def _set_offset(self, data: np.ndarray) -> None:
         """``offset_`` from ``contamination``, IsolationForest's rule, on the training data."""
