@@ -630,6 +630,9 @@ def filter_matches(
     kept, scores = _select_matches(matches, ratio)
     pts1, pts2, _ = points_from_matches(xy1, xy2, kept)
     fn = _FILTER_MODELS[model]
+    # Filtering is robust fitting: find_homography's default (cv2's method=0)
+    # is least squares on every match, which would keep them all.
+    kwargs.setdefault("method", _RANSAC)
     M, mask = fn(
         pts1,
         pts2,

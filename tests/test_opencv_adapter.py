@@ -134,7 +134,8 @@ def test_cv2_spellings_and_method_ignored():
     assert so.findFundamentalMat is so.find_fundamental_mat
     src, dst, _ = paired(3)
     a = so.findHomography(src, dst, cv2.RANSAC, 3.0)
-    for method in (0, cv2.LMEDS, cv2.RHO, cv2.USAC_MAGSAC):
+    # Every robust flag runs SCGP (method 0 is cv2's least squares, b497667).
+    for method in (cv2.LMEDS, cv2.RHO, cv2.USAC_MAGSAC):
         b = so.findHomography(src, dst, method, 3.0)
         np.testing.assert_array_equal(a[0], b[0])
         np.testing.assert_array_equal(a[1], b[1])

@@ -296,7 +296,9 @@ def _h_fit_svd(pts: _Points) -> np.ndarray | None:
     A[0::2, 6], A[0::2, 7], A[0::2, 8] = -u * x, -u * y, -u
     A[1::2, 6], A[1::2, 7], A[1::2, 8] = -v * x, -v * y, -v
     _, sv, vt = np.linalg.svd(A, full_matrices=True)
-    if sv.shape[0] < 9 or not sv[7] > 1e-12 * sv[0]:
+    # Four points give 8 rows, so 8 singular values; the null vector is then
+    # still vt[8] (full_matrices) and H is determined when sv[7] > 0.
+    if sv.shape[0] < 8 or not sv[7] > 1e-12 * sv[0]:
         return None  # the points do not determine H (collinear or coincident)
     return _scale_like_cv2(vt[8])
 
