@@ -293,6 +293,7 @@ class FindHomographyEntry(Entry):
 
         H, mask = find_homography(
             *arrays,
+            method=8,  # cv2.RANSAC: the robust fit (method 0 is least squares, as cv2)
             ransacReprojThreshold=threshold,
             maxIters=maxIters,
             random_state=random_state,
