@@ -48,9 +48,11 @@ from typing import Any
 
 import numpy as np
 
+from . import _native_loop
 from ._validation import make_rng
 from .hypotheses import neighbourhood_consistency
 from .models._kernels2d import (
+    _DEGENERACY_TOL,
     _F32,
     _LEAN_MODELS,
     _h_fit_svd,
@@ -171,9 +173,10 @@ _MAX_EMPTY_DRAWS = 200
 _LO_INNER = 4
 _LO_SAMPLE_FACTOR = 7
 _LO_WIDENING = (3.0, 2.0, 1.5)
-# Final reweighted polish: the biweight reaches zero at this many thresholds.
-_REFIT_WIDTH = 1.0
+# Candidates are compared by MSAC's truncated quadratic reaching zero at
+# this many thresholds (the inlier mask stays at one threshold).
 _SCORE_WIDTH = 1.5
+# Final reweighted polish: the biweight reaches zero at this many thresholds.
 _POLISH_DOMAIN = 2.0
 _POLISH_STEPS = 6
 # Krylov dimension of the ambiguity's second eigenvalue (its accuracy
@@ -457,7 +460,7 @@ def _local_optimize(
             if new is None:
                 break
             params, r2 = new, lm.sq(new, pts)
-        params, r2, _ = _refit_reselect(lm, pts, params, t2 * _REFIT_WIDTH**2, r2)
+        params, r2, _ = _refit_reselect(lm, pts, params, t2, r2)
         score = _consensus(r2, t2)
         if score > best.score:
             best = _Best(score, params, r2)
@@ -669,9 +672,89 @@ def _record_pass(
         full[rest] = vr
     peak = float(full.max()) if full.shape[0] else 0.0
     if peak > 0:
-        full *= 1.0 / peak
+        full /= peak  # x / x is exactly 1: the peak is 1.0
     stats.indicator = full
 
+
+
+def _native_config(
+    t2: float, log_miss: float, max_iters: int, schedule: dict[str, int]
+) -> dict[str, Any]:
+    """The loop's constants, for the compiled port (one source of truth: this module)."""
+    return {
+        "t2": t2,
+        "score_width": _SCORE_WIDTH,
+        "log_miss": log_miss,
+        "degeneracy_tol": _DEGENERACY_TOL,
+        "max_iters": max_iters,
+        "first": schedule["first"],
+        "stage": schedule["stage"],
+        "spectral_rows": _SPECTRAL_ROWS,
+        "max_empty_draws": _MAX_EMPTY_DRAWS,
+        "max_refits": _MAX_REFITS,
+        "lo_inner": _LO_INNER,
+        "lo_sample_factor": _LO_SAMPLE_FACTOR,
+        "lo_widening": list(_LO_WIDENING),
+        "polish_domain": _POLISH_DOMAIN,
+        "polish_steps": _POLISH_STEPS,
+        "hard_share": _HARD_SHARE,
+        "round_growth": _ROUND_GROWTH,
+        "parallax_h_samples": _PARALLAX_H_SAMPLES,
+        "parallax_pairs": _PARALLAX_PAIRS,
+        "parallax_plane_share": _PARALLAX_PLANE_SHARE,
+    }
+
+
+def _run_native(
+    lm: _LeanModel,
+    data: np.ndarray,
+    pts: _Points,
+    spec_idx: np.ndarray | None,
+    order: np.ndarray | None,
+    rng: np.random.Generator,
+    t2: float,
+    gain: np.float32,
+    log_miss: float,
+    max_iters: int,
+    schedule: dict[str, int],
+    frame: tuple[np.ndarray, ...],
+    quality_order: Any,
+    scores: np.ndarray | None,
+    stats: _LoopStats | None,
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """The rest of `_lean_scgp`, compiled (`scgp_robust._native_loop`): same steps and contract."""
+    n = pts.n
+    none = (None, np.zeros(n, dtype=bool))
+    prior = None
+    if quality_order is not None:
+
+        def prior() -> np.ndarray:
+            # The neighbourhood prior, computed only when the loop finds the
+            # problem hard (two KD-trees, the costliest step).
+            q = neighbourhood_consistency(data[:, 0:2], data[:, 2:4])
+            return quality_order(q if scores is None else q + scores)
+
+    config = _native_config(t2, log_miss, max_iters, schedule)
+    out = _native_loop.run(lm.name, data, spec_idx, order, rng, prior, config)
+    if out is None:
+        if stats is not None:
+            stats.n_samples = 0
+        return none
+    params, r2, last, drawn = out
+    if stats is not None:
+        stats.n_samples = int(drawn)
+        if last:
+            _record_pass(
+                stats, lm, pts, spec_idx, gain, last["u"], last["v"], float(last["sigma"]),
+                last["G"], last["H"], _F32(last["chance"]),
+            )
+    mask = r2 <= t2
+    if np.count_nonzero(mask) < lm.min_samples:
+        return none
+    px = lm.to_pixels(params, frame)
+    if px is None or not np.all(np.isfinite(px)):
+        return none
+    return px, mask
 
 def _lean_scgp(
     lm: _LeanModel,
@@ -767,6 +850,11 @@ def _lean_scgp(
         return np.argsort(-(q if spec_idx is None else q[spec_idx]), kind="stable")
 
     order = quality_order(scores) if scores is not None else None
+    if _native_loop.available(lm.name):
+        return _run_native(
+            lm, data, pts, spec_idx, order, rng, t2, gain, log_miss, max_iters, schedule,
+            frame, quality_order if spatial_prior else None, scores, stats,
+        )
     first = schedule["first"]
     pools = _pool_sizes(n_spec, m, first) if order is not None else None
     prior_done = not spatial_prior
@@ -820,7 +908,7 @@ def _lean_scgp(
                 r2 = lm.sq(start, pts)
                 if start is strongest and best is not None and _consensus(r2, t2) <= best.score:
                     continue
-                params, r2, _ = _refit_reselect(lm, pts, start, t2 * _REFIT_WIDTH**2, r2)
+                params, r2, _ = _refit_reselect(lm, pts, start, t2, r2)
                 score = _consensus(r2, t2)
                 if best is None or score > best.score:
                     best = _local_optimize(lm, pts, _Best(score, params, r2), t2, rng)
@@ -867,7 +955,7 @@ def _lean_scgp(
             off_spec = off if spec_idx is None else off[spec_idx]
             start = F[int(np.argmax(R[:, off_spec].sum(axis=1)))]
             raw_r2 = lm.sq(start, pts)
-            refit = _refit_reselect(lm, pts, start, t2 * _REFIT_WIDTH**2, raw_r2)
+            refit = _refit_reselect(lm, pts, start, t2, raw_r2)
             for params, r2 in ((start, raw_r2), refit[:2]):
                 if _consensus(r2[off], t2) > _consensus(best.r2[off], t2):
                     best = _Best(_consensus(r2, t2), params, r2)

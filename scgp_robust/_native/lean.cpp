@@ -1,0 +1,1336 @@
+// The adapters' SCGP loop for homographies and fundamental matrices, compiled.
+//
+// A line-by-line port of the numpy loop `_lean_scgp` (its docstring and
+// docs/ARCHITECTURE.md describe every step and why it is there): the same
+// rounds, spectral selection, local optimization, MSAC comparison, biweight
+// polish and plane-and-parallax, on the same working-frame data. The numpy
+// loop costs 5-50 us per numpy call on arrays of a few hundred entries, which
+// is what kept it at 8-12x cv2's USAC; here those steps are plain loops.
+// Minimal solvers and fits are the numpy ones in exact arithmetic terms
+// (closed-form 4-point homography, 7-point pencil, moment-matrix DLT and
+// 8-point fits), with the smallest eigenvector of the 9x9 moment matrix
+// from a cyclic Jacobi sweep instead of LAPACK.
+
+#include <pybind11/numpy.h>
+#include <pybind11/pybind11.h>
+#include <pybind11/stl.h>
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <cstdint>
+#include <cstdlib>
+#include <cstdio>
+#include <limits>
+#include <numeric>
+#include <vector>
+
+namespace py = pybind11;
+
+namespace {
+
+struct Counters { int64_t fits = 0, lo = 0, samples = 0, rounds = 0, polish = 0; } g_count;
+
+using Vec9 = std::array<double, 9>;
+constexpr double kInf = std::numeric_limits<double>::infinity();
+
+// ------------------------------------------------------------------ random
+// xoshiro256** seeded by splitmix64: a fast, well-tested generator; the seed
+// comes from the caller's numpy Generator, so results follow random_state.
+struct Rng {
+    uint64_t s[4];
+    explicit Rng(uint64_t seed) {
+        for (auto& x : s) {
+            seed += 0x9E3779B97F4A7C15ULL;
+            uint64_t z = seed;
+            z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ULL;
+            z = (z ^ (z >> 27)) * 0x94D049BB133111EBULL;
+            x = z ^ (z >> 31);
+        }
+    }
+    static uint64_t rotl(uint64_t x, int k) { return (x << k) | (x >> (64 - k)); }
+    uint64_t next() {
+        const uint64_t result = rotl(s[1] * 5, 7) * 9;
+        const uint64_t t = s[1] << 17;
+        s[2] ^= s[0];
+        s[3] ^= s[1];
+        s[1] ^= s[2];
+        s[0] ^= s[3];
+        s[2] ^= t;
+        s[3] = rotl(s[3], 45);
+        return result;
+    }
+    // Uniform integer in [0, n) (Lemire's multiply-shift; the bias is < n / 2^64).
+    int64_t below(int64_t n) {
+        return static_cast<int64_t>((static_cast<__uint128_t>(next()) * static_cast<uint64_t>(n)) >> 64);
+    }
+};
+
+// m distinct indices uniform in [0, pool).
+void distinct(Rng& rng, int64_t pool, int m, int64_t* out) {
+    for (int k = 0; k < m; ++k) {
+        for (;;) {
+            int64_t x = rng.below(pool);
+            bool dup = false;
+            for (int j = 0; j < k; ++j) dup |= out[j] == x;
+            if (!dup) {
+                out[k] = x;
+                break;
+            }
+        }
+    }
+}
+
+// -------------------------------------------------------------- linear algebra
+// Eigen-decomposition of a symmetric n x n matrix (row-major, destroyed) by
+// cyclic Jacobi rotations; eigenvalues ascending, eigenvector k in column k.
+template <int N>
+void jacobi(double* A, double* ev, double* V) {
+    for (int i = 0; i < N * N; ++i) V[i] = 0.0;
+    for (int i = 0; i < N; ++i) V[i * N + i] = 1.0;
+    for (int sweep = 0; sweep < 60; ++sweep) {
+        double off = 0.0, diag = 0.0;
+        for (int p = 0; p < N; ++p) {
+            diag += A[p * N + p] * A[p * N + p];
+            for (int q = p + 1; q < N; ++q) off += A[p * N + q] * A[p * N + q];
+        }
+        if (off <= 1e-34 * diag || off == 0.0) break;
+        for (int p = 0; p < N; ++p) {
+            for (int q = p + 1; q < N; ++q) {
+                const double apq = A[p * N + q];
+                if (apq == 0.0) continue;
+                const double app = A[p * N + p], aqq = A[q * N + q];
+                const double theta = (aqq - app) / (2.0 * apq);
+                const double t = (theta >= 0 ? 1.0 : -1.0) /
+                                 (std::fabs(theta) + std::sqrt(theta * theta + 1.0));
+                const double c = 1.0 / std::sqrt(t * t + 1.0), s = t * c;
+                for (int k = 0; k < N; ++k) {
+                    const double akp = A[k * N + p], akq = A[k * N + q];
+                    A[k * N + p] = c * akp - s * akq;
+                    A[k * N + q] = s * akp + c * akq;
+                }
+                for (int k = 0; k < N; ++k) {
+                    const double apk = A[p * N + k], aqk = A[q * N + k];
+                    A[p * N + k] = c * apk - s * aqk;
+                    A[q * N + k] = s * apk + c * aqk;
+                }
+                for (int k = 0; k < N; ++k) {
+                    const double vkp = V[k * N + p], vkq = V[k * N + q];
+                    V[k * N + p] = c * vkp - s * vkq;
+                    V[k * N + q] = s * vkp + c * vkq;
+                }
+            }
+        }
+    }
+    std::array<int, N> order;
+    std::iota(order.begin(), order.end(), 0);
+    std::sort(order.begin(), order.end(), [&](int a, int b) { return A[a * N + a] < A[b * N + b]; });
+    double Vs[N * N];
+    for (int k = 0; k < N; ++k) {
+        ev[k] = A[order[k] * N + order[k]];
+        for (int i = 0; i < N; ++i) Vs[i * N + k] = V[i * N + order[k]];
+    }
+    for (int i = 0; i < N * N; ++i) V[i] = Vs[i];
+}
+
+// Smallest eigenvector of a symmetric positive semi-definite 9x9 moment
+// matrix by inverse iteration on one Cholesky factorization (three steps
+// from the all-ones vector: the smallest eigenvalue of a moment matrix is
+// the noise level, far below the next, so the error shrinks by that ratio
+// cubed); the Jacobi sweep when the factorization breaks down (exact data,
+// whose moment matrix is singular to rounding) or the gap is too small.
+bool smallest_eigvec9(const double* M, double* out) {
+    double L[81];
+    for (int i = 0; i < 81; ++i) L[i] = M[i];
+    double dmax = 0;
+    for (int i = 0; i < 9; ++i) dmax = std::max(dmax, M[i * 9 + i]);
+    bool ok = dmax > 0 && !std::getenv("NOFASTEIG");
+    for (int j = 0; j < 9 && ok; ++j) {
+        double d = L[j * 9 + j];
+        for (int k = 0; k < j; ++k) d -= L[j * 9 + k] * L[j * 9 + k];
+        if (!(d > 1e-13 * dmax)) {
+            ok = false;
+            break;
+        }
+        d = std::sqrt(d);
+        L[j * 9 + j] = d;
+        for (int i = j + 1; i < 9; ++i) {
+            double s = L[i * 9 + j];
+            for (int k = 0; k < j; ++k) s -= L[i * 9 + k] * L[j * 9 + k];
+            L[i * 9 + j] = s / d;
+        }
+    }
+    if (ok) {
+        double x[9];
+        for (double& e : x) e = 1.0;
+        double prev_ratio = 0;
+        for (int it = 0; it < 6; ++it) {
+            // Solve L L^T y = x.
+            double y[9];
+            for (int i = 0; i < 9; ++i) {
+                double s = x[i];
+                for (int k = 0; k < i; ++k) s -= L[i * 9 + k] * y[k];
+                y[i] = s / L[i * 9 + i];
+            }
+            for (int i = 8; i >= 0; --i) {
+                double s = y[i];
+                for (int k = i + 1; k < 9; ++k) s -= L[k * 9 + i] * y[k];
+                y[i] = s / L[i * 9 + i];
+            }
+            double nrm = 0;
+            for (double e : y) nrm += e * e;
+            nrm = std::sqrt(nrm);
+            if (!(nrm > 0) || !std::isfinite(nrm)) {
+                ok = false;
+                break;
+            }
+            double change = 0;
+            for (int i = 0; i < 9; ++i) {
+                y[i] /= nrm;
+                change += std::fabs(std::fabs(y[i]) - std::fabs(x[i]));
+                x[i] = y[i];
+            }
+            prev_ratio = nrm;
+            if (it >= 2 && change < 1e-12) break;
+        }
+        (void)prev_ratio;
+        if (ok) {
+            // Accept when the Rayleigh quotient is far below the largest
+            // eigenvalue's scale (a well separated null direction).
+            double Mx[9], xMx = 0;
+            for (int i = 0; i < 9; ++i) {
+                double s = 0;
+                for (int k = 0; k < 9; ++k) s += M[i * 9 + k] * x[k];
+                Mx[i] = s;
+                xMx += x[i] * s;
+            }
+            double res = 0;
+            for (int i = 0; i < 9; ++i) res += (Mx[i] - xMx * x[i]) * (Mx[i] - xMx * x[i]);
+            if (std::sqrt(res) <= 1e-6 * dmax + 10 * std::fabs(xMx)) {
+                for (int i = 0; i < 9; ++i) out[i] = x[i];
+                return true;
+            }
+        }
+    }
+    double A[81], ev[9], V[81];
+    for (int i = 0; i < 81; ++i) A[i] = M[i];
+    jacobi<9>(A, ev, V);
+    if (!(ev[1] > 1e-12 * ev[8])) return false;
+    for (int a = 0; a < 9; ++a) out[a] = V[a * 9];
+    return true;
+}
+
+double det3(const double* F) {
+    return F[0] * (F[4] * F[8] - F[5] * F[7]) - F[1] * (F[3] * F[8] - F[5] * F[6]) +
+           F[2] * (F[3] * F[7] - F[4] * F[6]);
+}
+
+// cv2's scaling of a flat H: H[2, 2] = 1, or unit norm when H[2, 2] is ~0.
+bool scale_like_cv2(Vec9& h) {
+    double nrm = 0.0;
+    for (double x : h) nrm += x * x;
+    nrm = std::sqrt(nrm);
+    if (!(nrm > 0) || !std::isfinite(nrm)) return false;
+    const double d = std::fabs(h[8]) > 1e-12 * nrm ? h[8] : nrm;
+    for (double& x : h) x /= d;
+    return true;
+}
+
+// ------------------------------------------------------------------ points
+struct Pts {
+    int64_t n = 0;
+    std::vector<double> x, y, u, v;
+    Pts() = default;
+    Pts(const double* d, int64_t n_, const int64_t* idx) : n(n_), x(n_), y(n_), u(n_), v(n_) {
+        for (int64_t i = 0; i < n; ++i) {
+            const double* r = d + 4 * (idx ? idx[i] : i);
+            x[i] = r[0];
+            y[i] = r[1];
+            u[i] = r[2];
+            v[i] = r[3];
+        }
+    }
+};
+
+// Weighted scatter of either image degenerate (points on one line or at one spot)?
+bool scatter_degenerate(const Pts& P, const std::vector<int64_t>& sel, const double* w) {
+    for (int img = 0; img < 2; ++img) {
+        const std::vector<double>& X = img ? P.u : P.x;
+        const std::vector<double>& Y = img ? P.v : P.y;
+        double sw = 0, sx = 0, sy = 0, sxx = 0, sxy = 0, syy = 0;
+        for (size_t k = 0; k < sel.size(); ++k) {
+            const double wk = w ? w[k] : 1.0;
+            const double a = X[sel[k]], b = Y[sel[k]];
+            sw += wk;
+            sx += wk * a;
+            sy += wk * b;
+            sxx += wk * a * a;
+            sxy += wk * a * b;
+            syy += wk * b * b;
+        }
+        if (!(sw > 0)) return true;
+        const double a = sxx - sx * sx / sw, b = sxy - sx * sy / sw, c = syy - sy * sy / sw;
+        const double half = 0.5 * (a + c);
+        const double root = std::sqrt(std::max(0.25 * (a - c) * (a - c) + b * b, 0.0));
+        const double big = half + root;
+        if (!(big > 0) || std::max(half - root, 0.0) < 1e-12 * big) return true;
+    }
+    return false;
+}
+
+// ---------------------------------------------------------------- homography
+struct HModel {
+    static constexpr int m = 4;
+    static constexpr int fit_size = 4;
+
+    // Closed form through projective bases, with `_h_minimal`'s tests.
+    static int minimal(const Pts& P, const int64_t* id, Vec9* out, double tol) {
+        static const int tri[4][3] = {{0, 1, 2}, {1, 2, 3}, {0, 2, 3}, {0, 1, 3}};
+        double D[2][4];
+        for (int img = 0; img < 2; ++img) {
+            const std::vector<double>& X = img ? P.u : P.x;
+            const std::vector<double>& Y = img ? P.v : P.y;
+            double mx = 0, my = 0;
+            for (int k = 0; k < 4; ++k) {
+                mx += X[id[k]];
+                my += Y[id[k]];
+            }
+            mx *= 0.25;
+            my *= 0.25;
+            double spread4 = 0;
+            for (int k = 0; k < 4; ++k) {
+                const double dx = X[id[k]] - mx, dy = Y[id[k]] - my;
+                spread4 += dx * dx + dy * dy;
+            }
+            double mn = kInf;
+            for (int t = 0; t < 4; ++t) {
+                const int64_t i = id[tri[t][0]], j = id[tri[t][1]], k = id[tri[t][2]];
+                D[img][t] = X[i] * (Y[j] - Y[k]) + X[j] * (Y[k] - Y[i]) + X[k] * (Y[i] - Y[j]);
+                mn = std::min(mn, std::fabs(D[img][t]));
+            }
+            if (!(mn >= std::max(0.25 * tol * spread4, 1e-300))) return 0;
+        }
+        int flips = 0;
+        for (int t = 0; t < 4; ++t) flips += D[0][t] * D[1][t] < 0;
+        if (flips != 0 && flips != 4) return 0;
+        static const int pj[3] = {1, 2, 0}, pk[3] = {2, 0, 1};
+        double C[3][3];  // C[r][b]: adjugate row r, scaled by lambda'/lambda
+        for (int r = 0; r < 3; ++r) {
+            const double ratio = D[1][r + 1] / D[0][r + 1];
+            const int64_t j = id[pj[r]], k = id[pk[r]];
+            C[r][0] = (P.y[j] - P.y[k]) * ratio;
+            C[r][1] = (P.x[k] - P.x[j]) * ratio;
+            C[r][2] = (P.x[j] * P.y[k] - P.x[k] * P.y[j]) * ratio;
+        }
+        Vec9& H = out[0];
+        double amax = 0;
+        for (int a = 0; a < 3; ++a) {
+            for (int b = 0; b < 3; ++b) {
+                double s = 0;
+                for (int r = 0; r < 3; ++r) {
+                    const double q = a == 0 ? P.u[id[r]] : a == 1 ? P.v[id[r]] : 1.0;
+                    s += q * C[r][b];
+                }
+                H[3 * a + b] = s;
+                amax = std::max(amax, std::fabs(s));
+            }
+        }
+        if (!(std::fabs(H[8]) > 1e-12 * amax)) return 0;
+        const double h22 = H[8];
+        for (double& e : H) e /= h22;
+        for (double e : H)
+            if (!std::isfinite(e)) return 0;
+        return 1;
+    }
+
+    // Squared forward error of one point; inf behind the camera (w <= 0).
+    static double sq_one(const double* h, const Pts& P, int64_t i) {
+        const double w = h[6] * P.x[i] + h[7] * P.y[i] + h[8];
+        if (!(w > 0)) return kInf;
+        const double ex = (h[0] * P.x[i] + h[1] * P.y[i] + h[2]) / w - P.u[i];
+        const double ey = (h[3] * P.x[i] + h[4] * P.y[i] + h[5]) / w - P.v[i];
+        return ex * ex + ey * ey;
+    }
+
+    // Squared forward errors of every point; the majority side of the line at
+    // infinity is the front (H is defined up to sign), as in `_h_sq`.
+    static void sq_all(const double* h, const Pts& P, double* r2) {
+        int64_t front = 0;
+        for (int64_t i = 0; i < P.n; ++i) front += h[6] * P.x[i] + h[7] * P.y[i] + h[8] > 0;
+        const double sgn = 2 * front < P.n ? -1.0 : 1.0;
+        for (int64_t i = 0; i < P.n; ++i) {
+            const double w = sgn * (h[6] * P.x[i] + h[7] * P.y[i] + h[8]);
+            if (!(w > 0)) {
+                r2[i] = kInf;
+                continue;
+            }
+            const double ex = sgn * (h[0] * P.x[i] + h[1] * P.y[i] + h[2]) / w - P.u[i];
+            const double ey = sgn * (h[3] * P.x[i] + h[4] * P.y[i] + h[5]) / w - P.v[i];
+            r2[i] = ex * ex + ey * ey;
+        }
+    }
+
+    // (Weighted) DLT from the 9x9 moment matrix; false when H is undetermined.
+    static bool fit(const Pts& P, const std::vector<int64_t>& sel, const double* w, Vec9& out) {
+        ++g_count.fits;
+        if (sel.size() < 4) return false;
+        if (scatter_degenerate(P, sel, w)) return false;
+        double M[81] = {0};
+        for (size_t k = 0; k < sel.size(); ++k) {
+            const int64_t i = sel[k];
+            const double wk = w ? w[k] : 1.0;
+            const double x = P.x[i], y = P.y[i], u = P.u[i], v = P.v[i];
+            const double r1[9] = {x, y, 1, 0, 0, 0, -u * x, -u * y, -u};
+            const double r2[9] = {0, 0, 0, x, y, 1, -v * x, -v * y, -v};
+            for (int a = 0; a < 9; ++a) {
+                const double wa1 = wk * r1[a], wa2 = wk * r2[a];
+                for (int b = a; b < 9; ++b) M[a * 9 + b] += wa1 * r1[b] + wa2 * r2[b];
+            }
+        }
+        for (int a = 0; a < 9; ++a)
+            for (int b = 0; b < a; ++b) M[a * 9 + b] = M[b * 9 + a];
+        if (!smallest_eigvec9(M, out.data())) return false;
+        return scale_like_cv2(out);
+    }
+
+    // Squared ratio of the DLT's algebraic error to the transfer error.
+    static double alg_scale(const double* h, const Pts& P, int64_t i) {
+        const double d = h[6] * P.x[i] + h[7] * P.y[i] + h[8];
+        return d * d;
+    }
+};
+
+// ---------------------------------------------------------------- fundamental
+// [u x, u y, u, v x, v y, v, x, y, 1]: the row of dst^T F src = 0 (row-major F).
+inline void epipolar_row(const Pts& P, int64_t i, double* r) {
+    const double x = P.x[i], y = P.y[i], u = P.u[i], v = P.v[i];
+    r[0] = u * x;
+    r[1] = u * y;
+    r[2] = u;
+    r[3] = v * x;
+    r[4] = v * y;
+    r[5] = v;
+    r[6] = x;
+    r[7] = y;
+    r[8] = 1.0;
+}
+
+// The nearest rank-2 matrix (smallest singular value removed), unit norm.
+bool rank2_unit(Vec9& F) {
+    double FtF[9];
+    for (int a = 0; a < 3; ++a)
+        for (int b = 0; b < 3; ++b) {
+            double s = 0;
+            for (int k = 0; k < 3; ++k) s += F[3 * k + a] * F[3 * k + b];
+            FtF[3 * a + b] = s;
+        }
+    double ev[3], V[9];
+    jacobi<3>(FtF, ev, V);
+    const double v2[3] = {V[0], V[3], V[6]};
+    // F (I - v2 v2^T): F's smallest right singular direction removed.
+    for (int a = 0; a < 3; ++a) {
+        const double fv = F[3 * a] * v2[0] + F[3 * a + 1] * v2[1] + F[3 * a + 2] * v2[2];
+        for (int b = 0; b < 3; ++b) F[3 * a + b] -= fv * v2[b];
+    }
+    double nrm = 0;
+    for (double e : F) nrm += e * e;
+    nrm = std::sqrt(nrm);
+    if (!(nrm > 0) || !std::isfinite(nrm)) return false;
+    for (double& e : F) e /= nrm;
+    return true;
+}
+
+// Real roots of c3 t^3 + c2 t^2 + c1 t + c0 (c3 != 0), Newton-polished.
+int cubic_roots(double c3, double c2, double c1, double c0, double* t) {
+    const double a = c2 / c3, b = c1 / c3, c = c0 / c3;
+    const double q = (a * a - 3 * b) / 9, r = (2 * a * a * a - 9 * a * b + 27 * c) / 54;
+    int k;
+    if (r * r < q * q * q) {
+        const double th = std::acos(std::max(-1.0, std::min(1.0, r / std::sqrt(q * q * q))));
+        const double sq = -2 * std::sqrt(q);
+        t[0] = sq * std::cos(th / 3) - a / 3;
+        t[1] = sq * std::cos((th + 2 * M_PI) / 3) - a / 3;
+        t[2] = sq * std::cos((th - 2 * M_PI) / 3) - a / 3;
+        k = 3;
+    } else {
+        const double A = -std::copysign(std::cbrt(std::fabs(r) + std::sqrt(r * r - q * q * q)), r);
+        const double B = A != 0 ? q / A : 0;
+        t[0] = A + B - a / 3;
+        k = 1;
+        // A double root (discriminant at rounding level) counts twice, as
+        // the numpy solver's complex pair with a tiny imaginary part does.
+        if (std::fabs(A - B) <= 1e-7 * std::max(1.0, std::fabs(A + B))) {
+            t[1] = -0.5 * (A + B) - a / 3;
+            k = 2;
+        }
+    }
+    for (int i = 0; i < k; ++i) {
+        for (int it = 0; it < 2; ++it) {
+            const double f = ((t[i] + a) * t[i] + b) * t[i] + c;
+            const double df = (3 * t[i] + 2 * a) * t[i] + b;
+            if (df != 0) t[i] -= f / df;
+        }
+    }
+    return k;
+}
+
+struct FModel {
+    static constexpr int m = 7;
+    static constexpr int fit_size = 8;
+
+    // 7-point pencil: the null space from a 7x7 solve, then the cubic.
+    static int minimal(const Pts& P, const int64_t* id, Vec9* out, double) {
+        for (int a = 0; a < 7; ++a)
+            for (int b = a + 1; b < 7; ++b) {
+                const int64_t i = id[a], j = id[b];
+                const double ds = (P.x[i] - P.x[j]) * (P.x[i] - P.x[j]) +
+                                  (P.y[i] - P.y[j]) * (P.y[i] - P.y[j]);
+                const double dd = (P.u[i] - P.u[j]) * (P.u[i] - P.u[j]) +
+                                  (P.v[i] - P.v[j]) * (P.v[i] - P.v[j]);
+                if (ds < 1e-18 || dd < 1e-18) return 0;  // one keypoint matched twice
+            }
+        double A[7][9];
+        for (int a = 0; a < 7; ++a) epipolar_row(P, id[a], A[a]);
+        // Solve A[:, :7] X = -A[:, 7:9] by Gaussian elimination, partial pivoting.
+        double amax = 0;
+        for (auto& row : A)
+            for (double e : row) amax = std::max(amax, std::fabs(e));
+        for (int c = 0; c < 7; ++c) {
+            int p = c;
+            for (int r = c + 1; r < 7; ++r)
+                if (std::fabs(A[r][c]) > std::fabs(A[p][c])) p = r;
+            if (!(std::fabs(A[p][c]) > 1e-13 * amax)) return 0;
+            if (p != c)
+                for (int k = 0; k < 9; ++k) std::swap(A[p][k], A[c][k]);
+            for (int r = 0; r < 7; ++r) {
+                if (r == c) continue;
+                const double f = A[r][c] / A[c][c];
+                if (f == 0) continue;
+                for (int k = c; k < 9; ++k) A[r][k] -= f * A[c][k];
+            }
+        }
+        Vec9 F1{}, F2{};
+        for (int r = 0; r < 7; ++r) {
+            F1[r] = -A[r][7] / A[r][r];
+            F2[r] = -A[r][8] / A[r][r];
+        }
+        F1[7] = 1;
+        F2[8] = 1;
+        Vec9 Fs, Fd;
+        for (int k = 0; k < 9; ++k) {
+            Fs[k] = F1[k] + F2[k];
+            Fd[k] = F1[k] - F2[k];
+        }
+        const double k3 = det3(F1.data()), k0 = det3(F2.data());
+        const double s = det3(Fs.data()) - k3 - k0, dm = det3(Fd.data()) - k3 + k0;
+        double cf[4] = {k0, 0.5 * (s + dm), 0.5 * (s - dm), k3};  // increasing powers
+        const bool flip = std::fabs(k0) > std::fabs(k3);
+        if (flip) {
+            std::swap(cf[0], cf[3]);
+            std::swap(cf[1], cf[2]);
+        }
+        const double cmax = std::max({std::fabs(cf[0]), std::fabs(cf[1]), std::fabs(cf[2]),
+                                      std::fabs(cf[3])});
+        if (!(std::fabs(cf[3]) > 1e-14 * cmax)) return 0;
+        double t[3];
+        const int k = cubic_roots(cf[3], cf[2], cf[1], cf[0], t);
+        int n_out = 0;
+        for (int i = 0; i < k; ++i) {
+            Vec9& F = out[n_out];
+            double nrm = 0;
+            for (int e = 0; e < 9; ++e) {
+                F[e] = flip ? F1[e] + t[i] * F2[e] : t[i] * F1[e] + F2[e];
+                nrm += F[e] * F[e];
+            }
+            nrm = std::sqrt(nrm);
+            if (!(nrm > 0) || !std::isfinite(nrm)) continue;
+            for (double& e : F) e /= nrm;
+            ++n_out;
+        }
+        return n_out;
+    }
+
+    static double sq_one(const double* f, const Pts& P, int64_t i) {
+        const double x = P.x[i], y = P.y[i], u = P.u[i], v = P.v[i];
+        const double l0 = f[0] * x + f[1] * y + f[2], l1 = f[3] * x + f[4] * y + f[5],
+                     l2 = f[6] * x + f[7] * y + f[8];
+        const double m0 = f[0] * u + f[3] * v + f[6], m1 = f[1] * u + f[4] * v + f[7];
+        const double e = u * l0 + v * l1 + l2;
+        const double den = l0 * l0 + l1 * l1 + m0 * m0 + m1 * m1;
+        return den > 0 ? e * e / den : kInf;
+    }
+
+    static void sq_all(const double* f, const Pts& P, double* r2) {
+        for (int64_t i = 0; i < P.n; ++i) r2[i] = sq_one(f, P, i);
+    }
+
+    // (Weighted) 8-point fit: smallest eigenvector of the moments, rank 2, unit norm.
+    static bool fit(const Pts& P, const std::vector<int64_t>& sel, const double* w, Vec9& out) {
+        if (sel.size() < 8) return false;
+        double M[81] = {0};
+        double r[9];
+        for (size_t k = 0; k < sel.size(); ++k) {
+            epipolar_row(P, sel[k], r);
+            const double wk = w ? w[k] : 1.0;
+            for (int a = 0; a < 9; ++a) {
+                const double wa = wk * r[a];
+                for (int b = a; b < 9; ++b) M[a * 9 + b] += wa * r[b];
+            }
+        }
+        for (int a = 0; a < 9; ++a)
+            for (int b = 0; b < a; ++b) M[a * 9 + b] = M[b * 9 + a];
+        if (!smallest_eigvec9(M, out.data())) return false;
+        return rank2_unit(out);
+    }
+
+    // Squared ratio of the algebraic error to the Sampson distance: its denominator.
+    static double alg_scale(const double* f, const Pts& P, int64_t i) {
+        const double x = P.x[i], y = P.y[i], u = P.u[i], v = P.v[i];
+        const double l0 = f[0] * x + f[1] * y + f[2], l1 = f[3] * x + f[4] * y + f[5];
+        const double m0 = f[0] * u + f[3] * v + f[6], m1 = f[1] * u + f[4] * v + f[7];
+        return l0 * l0 + l1 * l1 + m0 * m0 + m1 * m1;
+    }
+};
+
+// --------------------------------------------------------------------- loop
+struct Config {
+    double t2, score_width, log_miss, degeneracy_tol;
+    int64_t max_iters, first, stage, spectral_rows, max_empty_draws, max_refits;
+    int64_t lo_inner, lo_sample_factor;
+    std::vector<double> lo_widening;
+    double polish_domain;
+    int64_t polish_steps;
+    double hard_share;
+    int64_t round_growth;
+    int64_t parallax_h_samples, parallax_pairs;
+    double parallax_plane_share;
+};
+
+struct Best {
+    double score = -kInf;
+    Vec9 params{};
+    std::vector<double> r2;
+    bool valid = false;
+};
+
+double consensus(const double* r2, int64_t n, double t2, double width) {
+    const double inv = 1.0 / (t2 * width * width);
+    double s = 0;
+    for (int64_t i = 0; i < n; ++i) {
+        const double q = 1.0 - r2[i] * inv;
+        if (q > 0) s += q;
+    }
+    return s;
+}
+
+double consensus_masked(const std::vector<double>& r2, const std::vector<char>& keep, double t2,
+                        double width) {
+    const double inv = 1.0 / (t2 * width * width);
+    double s = 0;
+    for (size_t i = 0; i < r2.size(); ++i) {
+        if (!keep[i]) continue;
+        const double q = 1.0 - r2[i] * inv;
+        if (q > 0) s += q;
+    }
+    return s;
+}
+
+std::vector<int64_t> where_le(const std::vector<double>& r2, double t2) {
+    std::vector<int64_t> out;
+    for (size_t i = 0; i < r2.size(); ++i)
+        if (r2[i] <= t2) out.push_back(static_cast<int64_t>(i));
+    return out;
+}
+
+template <class Model>
+struct Loop {
+    const Pts& pts;
+    const Pts& spec;
+    const Config& cfg;
+    Rng& rng;
+
+    // `_refit_reselect`: inliers by residual, least squares on them, to a fixed point.
+    void refit_reselect(Vec9& params, std::vector<double>& r2, double t2) const {
+        std::vector<int64_t> sel = where_le(r2, t2);
+        std::vector<double> r2n(pts.n);
+        Vec9 nw;
+        for (int64_t it = 0; it < cfg.max_refits; ++it) {
+            if (static_cast<int64_t>(sel.size()) < Model::fit_size) break;
+            if (!Model::fit(pts, sel, nullptr, nw)) break;
+            Model::sq_all(nw.data(), pts, r2n.data());
+            std::vector<int64_t> nsel = where_le(r2n, t2);
+            if (nsel.size() < sel.size() / 2) break;  // ran away from its support
+            params = nw;
+            r2.swap(r2n);
+            if (nsel == sel) break;
+            sel.swap(nsel);
+        }
+    }
+
+    double score(const std::vector<double>& r2) const {
+        return consensus(r2.data(), pts.n, cfg.t2, cfg.score_width);
+    }
+
+    // `_local_optimize`: LO-RANSAC's inner fits through shrinking thresholds.
+    Best local_optimize(const Best& cand) const {
+        ++g_count.lo;
+        Best best = cand;
+        std::vector<int64_t> inl = where_le(cand.r2, cfg.t2);
+        const int64_t k = Model::fit_size;
+        const int64_t n_in = static_cast<int64_t>(inl.size());
+        if (n_in <= k) return best;
+        const int64_t sub =
+            std::min({n_in - 1, std::max<int64_t>(2 * k, n_in / 2), cfg.lo_sample_factor * k});
+        std::vector<double> r2(pts.n);
+        std::vector<int64_t> pick, sel;
+        for (int64_t it = 0; it < cfg.lo_inner; ++it) {
+            if (it == 0) {
+                pick = inl;
+            } else {
+                // A partial Fisher-Yates shuffle of the inliers.
+                std::vector<int64_t> pool = inl;
+                for (int64_t j = 0; j < sub; ++j) {
+                    const int64_t r = j + rng.below(n_in - j);
+                    std::swap(pool[j], pool[r]);
+                }
+                pick.assign(pool.begin(), pool.begin() + sub);
+                std::sort(pick.begin(), pick.end());
+            }
+            Vec9 params;
+            if (!Model::fit(pts, pick, nullptr, params)) continue;
+            Model::sq_all(params.data(), pts, r2.data());
+            for (double widen : cfg.lo_widening) {
+                sel = where_le(r2, cfg.t2 * widen * widen);
+                if (static_cast<int64_t>(sel.size()) < k) break;
+                Vec9 nw;
+                if (!Model::fit(pts, sel, nullptr, nw)) break;
+                params = nw;
+                Model::sq_all(params.data(), pts, r2.data());
+            }
+            refit_reselect(params, r2, cfg.t2);
+            const double s = score(r2);
+            if (s > best.score) {
+                best.score = s;
+                best.params = params;
+                best.r2 = r2;
+            }
+        }
+        return best;
+    }
+
+    // `_polish`: IRLS under Tukey's biweight reaching zero at polish_domain thresholds.
+    Best polish(const Best& cand) const {
+        const double dom2 = cfg.t2 * cfg.polish_domain * cfg.polish_domain;
+        auto objective = [&](const std::vector<double>& r2) {
+            double s = 0;
+            for (double e : r2) {
+                const double q = 1.0 - e / dom2;
+                if (q > 0) s += q * q * q;
+            }
+            return s;
+        };
+        Vec9 params = cand.params;
+        std::vector<double> r2 = cand.r2;
+        double best_obj = objective(r2);
+        bool improved = false;
+        Vec9 best_p = params;
+        std::vector<double> best_r2 = r2;
+        std::vector<int64_t> dom;
+        std::vector<double> w;
+        for (int64_t step = 0; step < cfg.polish_steps; ++step) {
+            dom = where_le(r2, dom2);
+            if (static_cast<int64_t>(dom.size()) < Model::fit_size + 1) break;
+            w.resize(dom.size());
+            bool ok = true;
+            for (size_t k = 0; k < dom.size(); ++k) {
+                const double q = 1.0 - r2[dom[k]] / dom2;
+                const double sc = Model::alg_scale(params.data(), pts, dom[k]);
+                if (!(sc > 0)) {
+                    ok = false;
+                    break;
+                }
+                w[k] = q * q / sc;
+            }
+            if (!ok) break;
+            Vec9 nw;
+            if (!Model::fit(pts, dom, w.data(), nw)) break;
+            Model::sq_all(nw.data(), pts, r2.data());
+            const double obj = objective(r2);
+            if (!(obj > best_obj)) break;
+            const double rel = (obj - best_obj) / best_obj;
+            best_obj = obj;
+            best_p = nw;
+            best_r2 = r2;
+            params = nw;
+            improved = true;
+            if (rel < 1e-4) break;
+        }
+        if (!improved) return cand;
+        Best out;
+        out.valid = true;
+        out.params = best_p;
+        out.r2 = best_r2;
+        out.score = score(out.r2);
+        return out;
+    }
+};
+
+// Raw dot products and sums of the kept affinity rows, kept across rounds:
+// most rows survive a round, so only the new rows' products are computed.
+struct GramCache {
+    std::vector<double> D;  // K x K, row-major
+    std::vector<double> sums;
+    int64_t K = 0;
+
+    // The Gram of the rows `A` (K_new x S), where row r was row `src[r]`
+    // before (src[r] < K: products cached) or is new (src[r] >= K).
+    void update(const std::vector<float>& A, const std::vector<int64_t>& src, int64_t S) {
+        const int64_t k = static_cast<int64_t>(src.size());
+        std::vector<double> N(k * k), ns(k);
+        for (int64_t a = 0; a < k; ++a) {
+            const float* ra = &A[a * S];
+            if (src[a] < K) {
+                ns[a] = sums[src[a]];
+            } else {
+                double sa = 0;
+                for (int64_t j = 0; j < S; ++j) sa += ra[j];
+                ns[a] = sa;
+            }
+            for (int64_t b = 0; b <= a; ++b) {
+                if (src[a] < K && src[b] < K) {
+                    N[a * k + b] = N[b * k + a] = D[src[a] * K + src[b]];
+                    continue;
+                }
+                const float* rb = &A[b * S];
+                float sf = 0.0f;
+                // float products, summed in float32 lanes: the affinity is float32 anyway.
+#pragma omp simd reduction(+ : sf)
+                for (int64_t j = 0; j < S; ++j) sf += ra[j] * rb[j];
+                N[a * k + b] = N[b * k + a] = sf;
+            }
+        }
+        D.swap(N);
+        sums.swap(ns);
+        K = k;
+    }
+};
+
+// Dominant singular pair of the (K, S) affinity A - chance with few rows,
+// from its Gram matrix (`_dominant_pair`).
+void dominant_pair(const std::vector<float>& A, const GramCache& gc, double chance, int64_t K,
+                   int64_t S, std::vector<double>& u, std::vector<double>& v, double& sigma_out) {
+    sigma_out = 0.0;
+    // (a - c)·(b - c) = a·b - c (Σa + Σb) + c² S
+    std::vector<double> G(K * K);
+    for (int64_t a = 0; a < K; ++a)
+        for (int64_t b = 0; b < K; ++b)
+            G[a * K + b] = gc.D[a * K + b] - chance * (gc.sums[a] + gc.sums[b]) + chance * chance * S;
+    double top = 0;
+    for (int64_t a = 0; a < K; ++a) top = std::max(top, G[a * K + a]);
+    u.assign(K, 1.0 / std::sqrt(static_cast<double>(std::max<int64_t>(K, 1))));
+    v.assign(S, 0.0);
+    if (!(top > 0)) return;
+    for (double& g : G) g /= top;
+    // Plain power iteration on the Gram matrix (K <= a hundred rows: each
+    // step is K^2 work, far cheaper than the squarings the numpy loop uses
+    // to save Python calls). Only the ranking of the indicator matters, and
+    // close singular values (many near-identical good hypotheses) would make
+    // convergence to rounding level slow: 30 steps at most (the ranking is
+    // fixed after a few, as the numpy prototype measured).
+    std::vector<double> x(K, 0.0), y(K);
+    for (int64_t a = 0; a < K; ++a)
+        for (int64_t b = 0; b < K; ++b) x[a] += G[a * K + b];
+    double nrm = 0;
+    for (double e : x) nrm += e * e;
+    nrm = std::sqrt(nrm);
+    if (nrm > 0) {
+        for (double& e : x) e /= nrm;
+        for (int it = 0; it < 30; ++it) {
+            for (int64_t a = 0; a < K; ++a) {
+                double s = 0;
+                const double* ga = &G[a * K];
+                const double* xb = x.data();
+#pragma omp simd reduction(+ : s)
+                for (int64_t b = 0; b < K; ++b) s += ga[b] * xb[b];
+                y[a] = s;
+            }
+            nrm = 0;
+            for (double e : y) nrm += e * e;
+            nrm = std::sqrt(nrm);
+            if (nrm == 0) break;
+            double diff = 0;
+            for (int64_t a = 0; a < K; ++a) {
+                y[a] /= nrm;
+                diff += (y[a] - x[a]) * (y[a] - x[a]);
+            }
+            x.swap(y);
+            if (diff < 1e-12) break;
+        }
+    } else {
+        x.assign(K, 1.0 / std::sqrt(static_cast<double>(K)));
+    }
+    double xGx = 0;
+    for (int64_t a = 0; a < K; ++a) {
+        double s = 0;
+        for (int64_t b = 0; b < K; ++b) s += G[a * K + b] * x[b];
+        xGx += x[a] * s;
+    }
+    const double sigma = std::sqrt(std::max(xGx * top, 0.0));
+    sigma_out = sigma;
+    u = x;
+    double xs = 0;
+    for (int64_t a = 0; a < K; ++a) {
+        const float* ra = &A[a * S];
+        xs += x[a];
+        for (int64_t j = 0; j < S; ++j) v[j] += x[a] * ra[j];
+    }
+    for (double& e : v) e -= chance * xs;
+    if (sigma > 0)
+        for (double& e : v) e /= sigma;
+}
+
+// `_spectral_selection`: the joint prefix of [u; v] of greatest average consensus.
+std::vector<int64_t> spectral_selection(const std::vector<double>& u, const std::vector<double>& v) {
+    const int64_t m = static_cast<int64_t>(u.size()), total = m + static_cast<int64_t>(v.size());
+    std::vector<int64_t> order(total);
+    std::iota(order.begin(), order.end(), 0);
+    auto val = [&](int64_t i) { return i < m ? u[i] : v[i - m]; };
+    std::stable_sort(order.begin(), order.end(), [&](int64_t a, int64_t b) { return val(a) > val(b); });
+    double c0 = 0, c1 = 0, bp = -kInf, bn = -kInf;
+    int64_t kp = 0, kn = 0;
+    for (int64_t k = 0; k < total; ++k) {
+        const int64_t i = order[k];
+        (i < m ? c0 : c1) += val(i);
+        const double p = std::max(c0, 0.0) * std::max(c1, 0.0) / (k + 1);
+        if (p >= bp) {
+            bp = p;
+            kp = k;
+        }
+    }
+    c0 = c1 = 0;
+    for (int64_t k = 0; k < total; ++k) {
+        const int64_t i = order[total - 1 - k];
+        (i < m ? c0 : c1) += val(i);
+        const double q = std::min(c0, 0.0) * std::min(c1, 0.0) / (k + 1);
+        if (q >= bn) {
+            bn = q;
+            kn = k;
+        }
+    }
+    std::vector<int64_t> cols;
+    if (bn > bp) {
+        for (int64_t k = total - 1 - kn; k < total; ++k)
+            if (order[k] >= m) cols.push_back(order[k] - m);
+    } else {
+        for (int64_t k = 0; k <= kp; ++k)
+            if (order[k] >= m) cols.push_back(order[k] - m);
+    }
+    std::sort(cols.begin(), cols.end());
+    return cols;
+}
+
+double samples_needed(int64_t count, int64_t n, int m, double log_miss) {
+    if (count <= 0) return kInf;
+    const double eps = std::min(static_cast<double>(count) / n, 1.0);
+    const double p = std::pow(eps, m);
+    if (p >= 1.0) return 1.0;
+    if (p <= 0.0) return kInf;
+    return log_miss / std::log1p(-p);
+}
+
+std::vector<int64_t> pool_sizes(int64_t n, int m, int64_t total) {
+    // `_pool_sizes`: the progressive schedule from the best few to all.
+    const int64_t start = std::min<int64_t>(n, std::max(2 * m, 8));
+    const int64_t half = std::max<int64_t>(1, total / 2);
+    std::vector<int64_t> head;
+    if (n > start) {
+        std::vector<double> fracs;
+        if (half > 1) {
+            const double step = 1.0 / (half - 1);
+            for (int64_t i = 0; i < half - 1; ++i) fracs.push_back((i * step) * (i * step));
+            fracs.push_back(1.0);
+        } else {
+            fracs.push_back(0.0);
+        }
+        const double ratio = static_cast<double>(n) / start;
+        for (size_t i = 0; i < fracs.size() && static_cast<int64_t>(i) < total; ++i)
+            head.push_back(std::min<int64_t>(
+                std::max<int64_t>(static_cast<int64_t>(std::ceil(start * std::pow(ratio, fracs[i]))), m),
+                n));
+    } else {
+        for (int64_t i = 0; i < std::min(half, total); ++i)
+            head.push_back(std::min<int64_t>(std::max<int64_t>(start, m), n));
+    }
+    while (static_cast<int64_t>(head.size()) < total) head.push_back(n);
+    return head;
+}
+
+// `_parallax_fundamental` and its use in `_lean_scgp`: F = [e']x H from a
+// plane that explains most of F's inliers, judged off the plane.
+void parallax(const Pts& pts, const Pts& spec, const std::vector<int64_t>* spec_idx,
+              const Config& cfg, Rng& rng, Loop<FModel>& loop, Best& best) {
+    std::vector<int64_t> fin = where_le(best.r2, cfg.t2);
+    const int64_t n_in = static_cast<int64_t>(fin.size());
+    if (n_in < 8) return;
+    const int64_t rows = std::min(cfg.parallax_h_samples, 4 * n_in);
+    const double th2 = cfg.t2 * 4.0;
+    int64_t best_count = -1;
+    Vec9 bestH{};
+    int64_t id[4], gid[4];
+    Vec9 Hs[1];
+    for (int64_t r = 0; r < rows; ++r) {
+        distinct(rng, n_in, 4, id);
+        for (int k = 0; k < 4; ++k) gid[k] = fin[id[k]];
+        if (!HModel::minimal(pts, gid, Hs, cfg.degeneracy_tol)) continue;
+        int64_t c = 0;
+        for (int64_t i : fin) c += HModel::sq_one(Hs[0].data(), pts, i) <= th2;
+        if (c > best_count) {
+            best_count = c;
+            bestH = Hs[0];
+        }
+    }
+    if (best_count < cfg.parallax_plane_share * n_in) return;
+    Loop<HModel> hl{pts, spec, cfg, rng};
+    std::vector<double> r2h(pts.n);
+    HModel::sq_all(bestH.data(), pts, r2h.data());
+    hl.refit_reselect(bestH, r2h, th2);
+    std::vector<char> on(pts.n), off(pts.n);
+    int64_t on_f = 0;
+    std::vector<int64_t> offi;
+    for (int64_t i = 0; i < pts.n; ++i) {
+        on[i] = r2h[i] <= th2;
+        off[i] = !on[i];
+        if (on[i] && best.r2[i] <= cfg.t2) ++on_f;
+        if (off[i]) offi.push_back(i);
+    }
+    if (on_f < cfg.parallax_plane_share * n_in) return;
+    const int64_t n_off = static_cast<int64_t>(offi.size());
+    if (n_off < 2) return;
+    const int64_t n_pairs = std::min(cfg.parallax_pairs, n_off * (n_off - 1) / 2);
+    const double* H = bestH.data();
+    std::vector<char> off_spec(spec.n);
+    for (int64_t j = 0; j < spec.n; ++j) off_spec[j] = off[spec_idx ? (*spec_idx)[j] : j];
+    double best_off = -kInf;
+    Vec9 start{};
+    bool have = false;
+    const double inv = 1.0 / cfg.t2;
+    for (int64_t r = 0; r < n_pairs; ++r) {
+        int64_t pr[2];
+        distinct(rng, n_off, 2, pr);
+        double L[2][3];
+        for (int k = 0; k < 2; ++k) {
+            const int64_t i = offi[pr[k]];
+            const double hx[3] = {H[0] * pts.x[i] + H[1] * pts.y[i] + H[2],
+                                  H[3] * pts.x[i] + H[4] * pts.y[i] + H[5],
+                                  H[6] * pts.x[i] + H[7] * pts.y[i] + H[8]};
+            const double xp[3] = {pts.u[i], pts.v[i], 1.0};
+            L[k][0] = hx[1] * xp[2] - hx[2] * xp[1];
+            L[k][1] = hx[2] * xp[0] - hx[0] * xp[2];
+            L[k][2] = hx[0] * xp[1] - hx[1] * xp[0];
+        }
+        double e[3] = {L[0][1] * L[1][2] - L[0][2] * L[1][1], L[0][2] * L[1][0] - L[0][0] * L[1][2],
+                       L[0][0] * L[1][1] - L[0][1] * L[1][0]};
+        const double en = std::sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]);
+        if (!(en > 0)) continue;
+        for (double& c : e) c /= en;
+        const double ex[9] = {0, -e[2], e[1], e[2], 0, -e[0], -e[1], e[0], 0};
+        Vec9 F;
+        double fn = 0;
+        for (int a = 0; a < 3; ++a)
+            for (int b = 0; b < 3; ++b) {
+                double s = 0;
+                for (int c = 0; c < 3; ++c) s += ex[3 * a + c] * H[3 * c + b];
+                F[3 * a + b] = s;
+                fn += s * s;
+            }
+        fn = std::sqrt(fn);
+        if (!(fn > 0) || !std::isfinite(fn)) continue;
+        for (double& c : F) c /= fn;
+        double so = 0;
+        for (int64_t j = 0; j < spec.n; ++j) {
+            if (!off_spec[j]) continue;
+            const double q = 1.0 - FModel::sq_one(F.data(), spec, j) * inv;
+            if (q > 0) so += q;
+        }
+        if (so > best_off) {
+            best_off = so;
+            start = F;
+            have = true;
+        }
+    }
+    if (!have) return;
+    std::vector<double> raw(pts.n);
+    FModel::sq_all(start.data(), pts, raw.data());
+    Vec9 refit = start;
+    std::vector<double> refit_r2 = raw;
+    loop.refit_reselect(refit, refit_r2, cfg.t2);
+    const std::pair<Vec9*, std::vector<double>*> cands[2] = {{&start, &raw}, {&refit, &refit_r2}};
+    for (const auto& c : cands) {
+        if (consensus_masked(*c.second, off, cfg.t2, cfg.score_width) >
+            consensus_masked(best.r2, off, cfg.t2, cfg.score_width)) {
+            best.params = *c.first;
+            best.r2 = *c.second;
+            best.score = loop.score(best.r2);
+        }
+    }
+}
+
+template <class Model>
+py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* spec_idx,
+                   const Config& cfg, Rng& rng, std::vector<int64_t> order,
+                   const py::object& prior_fn) {
+    constexpr int m = Model::m;
+    const int64_t n_spec = spec.n;
+    const double t2 = cfg.t2;
+    const double gain = std::min(-2.0 / t2, -1e-30);
+    const double msac_inv = 1.0 / (t2 * cfg.score_width * cfg.score_width);
+    Loop<Model> loop{pts, spec, cfg, rng};
+    std::vector<int64_t> pools;
+    if (!order.empty()) pools = pool_sizes(n_spec, m, cfg.first);
+    bool prior_done = prior_fn.is_none();
+    std::vector<float> keep;  // kept affinity rows, K x n_spec
+    std::vector<double> keep_msac;
+    std::vector<Vec9> keep_params;
+    std::vector<double> u_last;
+    double sigma_last = 0.0;
+    GramCache gram;
+    int64_t K = 0;
+    double chance = 0;
+    bool have_chance = false;
+    Best best;
+    std::vector<double> v_last;
+    int64_t drawn = 0, size = cfg.first;
+    std::vector<double> r2(pts.n);
+    Vec9 sols[3];
+    int64_t id[8];
+    while (drawn < cfg.max_iters) {
+        size = std::max<int64_t>(1, std::min(size, cfg.max_iters - drawn));
+        std::vector<Vec9> hyps;
+        for (int64_t r = 0; r < size; ++r) {
+            if (!pools.empty()) {
+                distinct(rng, pools[std::min<int64_t>(r, pools.size() - 1)], m, id);
+                for (int k = 0; k < m; ++k) id[k] = order[id[k]];
+            } else {
+                distinct(rng, n_spec, m, id);
+            }
+            const int ns = Model::minimal(spec, id, sols, cfg.degeneracy_tol);
+            for (int s = 0; s < ns; ++s) hyps.push_back(sols[s]);
+        }
+        drawn += size;
+        ++g_count.rounds;
+        pools.clear();
+        order.clear();
+        if (!hyps.empty()) {
+            const int64_t Kn = static_cast<int64_t>(hyps.size());
+            // The spectral step sees the hypotheses of greatest MSAC
+            // consensus; a hypothesis's kernel row is only computed when it
+            // can enter that set (every row of the first round, which
+            // also gives the chance level).
+            double admit = -kInf;
+            if (K >= cfg.spectral_rows)
+                admit = *std::min_element(keep_msac.begin(), keep_msac.end());
+            std::vector<double> e(n_spec), support;
+            double best_msac = -kInf;
+            int64_t strongest = 0;
+            for (int64_t k = 0; k < Kn; ++k) {
+                double ms = 0;
+                for (int64_t j = 0; j < n_spec; ++j) {
+                    e[j] = Model::sq_one(hyps[k].data(), spec, j);
+                    const double q = 1.0 - e[j] * msac_inv;
+                    if (q > 0) ms += q;
+                }
+                if (ms > best_msac) {
+                    best_msac = ms;
+                    strongest = k;
+                }
+                if (have_chance && !(ms > admit)) continue;
+                double sup = 0;
+                const size_t off = keep.size();
+                keep.resize(off + n_spec);
+                for (int64_t j = 0; j < n_spec; ++j) {
+                    // exp(-30) is below float32's resolution of a row sum.
+                    const double z = gain * e[j];
+                    const float g = z > -30.0 ? std::exp(static_cast<float>(z)) : 0.0f;
+                    keep[off + j] = g;
+                    sup += g;
+                }
+                support.push_back(sup);
+                keep_msac.push_back(ms);
+                keep_params.push_back(hyps[k]);
+                ++K;
+            }
+            if (!have_chance) {
+                // The median over the first round's hypotheses of each one's
+                // mean affinity: what agreement by chance looks like.
+                std::vector<double> srt = support;
+                std::sort(srt.begin(), srt.end());
+                const size_t k = srt.size();
+                chance = 0.5 / n_spec * (srt[(k - 1) / 2] + srt[k / 2]);
+                have_chance = true;
+            }
+            // Rows [0, gram.K) were kept last round; the rest are this round's.
+            std::vector<int64_t> idx(K);
+            std::iota(idx.begin(), idx.end(), 0);
+            if (K > cfg.spectral_rows) {
+                std::nth_element(idx.begin(), idx.begin() + cfg.spectral_rows, idx.end(),
+                                 [&](int64_t a, int64_t b) { return keep_msac[a] > keep_msac[b]; });
+                idx.resize(cfg.spectral_rows);
+                std::sort(idx.begin(), idx.end());
+                std::vector<float> nk(cfg.spectral_rows * n_spec);
+                std::vector<double> ns(cfg.spectral_rows);
+                std::vector<Vec9> np_(cfg.spectral_rows);
+                for (int64_t r = 0; r < cfg.spectral_rows; ++r) {
+                    std::copy(&keep[idx[r] * n_spec], &keep[idx[r] * n_spec] + n_spec, &nk[r * n_spec]);
+                    ns[r] = keep_msac[idx[r]];
+                    np_[r] = keep_params[idx[r]];
+                }
+                keep.swap(nk);
+                keep_msac.swap(ns);
+                keep_params.swap(np_);
+                K = cfg.spectral_rows;
+            }
+            gram.update(keep, idx, n_spec);
+            std::vector<double> u, v;
+            dominant_pair(keep, gram, chance, K, n_spec, u, v, sigma_last);
+            double su = 0;
+            for (double e : u) su += e;
+            for (double e : v) su += e;
+            if (su < 0) {
+                for (double& e : u) e = -e;
+                for (double& e : v) e = -e;
+            }
+            v_last = v;
+            u_last = u;
+            std::vector<int64_t> selected = spectral_selection(u, v);
+            Vec9 seed;
+            const bool have_seed = static_cast<int64_t>(selected.size()) >= Model::fit_size &&
+                                   Model::fit(spec, selected, nullptr, seed);
+            for (int c = 0; c < 2; ++c) {
+                if (c == 0 && !have_seed) continue;
+                Vec9 start = c == 0 ? seed : hyps[strongest];
+                Model::sq_all(start.data(), pts, r2.data());
+                if (c == 1 && best.valid && loop.score(r2) <= best.score) continue;
+                loop.refit_reselect(start, r2, t2);
+                const double s = loop.score(r2);
+                if (!best.valid || s > best.score) {
+                    Best cand;
+                    cand.valid = true;
+                    cand.score = s;
+                    cand.params = start;
+                    cand.r2 = r2;
+                    best = loop.local_optimize(cand);
+                }
+            }
+        }
+        if (!best.valid) {
+            if (drawn >= cfg.max_empty_draws) break;  // degenerate: no sample gives a model
+            size = cfg.stage;
+            continue;
+        }
+        int64_t count = 0;
+        for (double e : best.r2) count += e <= t2;
+        const double need = samples_needed(count, pts.n, m, cfg.log_miss);
+        if (drawn >= need) break;
+        if (!prior_done && count < cfg.hard_share * pts.n) {
+            // A hard problem: one round progressive along the caller's
+            // neighbourhood-consistency ranking (computed only now).
+            prior_done = true;
+            py::array_t<int64_t> o = prior_fn().cast<py::array_t<int64_t>>();
+            order.assign(o.data(), o.data() + o.size());
+            pools = pool_sizes(n_spec, m, cfg.stage * 4);
+            size = cfg.stage * 4;
+            continue;
+        }
+        size = static_cast<int64_t>(
+            std::min(std::max(need - drawn, static_cast<double>(cfg.stage)),
+                     static_cast<double>(cfg.round_growth * drawn)));
+    }
+    if (std::getenv("SCGP_NATIVE_STATS"))
+        fprintf(stderr, "stats n=%lld drawn=%lld rounds=%lld lo=%lld fits=%lld\n", (long long)pts.n,
+                (long long)drawn, (long long)g_count.rounds, (long long)g_count.lo, (long long)g_count.fits);
+    g_count = Counters();
+    if (!best.valid) return py::make_tuple(py::none(), py::none(), py::none(), drawn);
+    if constexpr (std::is_same_v<Model, FModel>) {
+        parallax(pts, spec, spec_idx, cfg, rng, loop, best);
+    }
+    best = loop.polish(best);
+    py::array_t<double> params(9);
+    std::copy(best.params.begin(), best.params.end(), params.mutable_data());
+    py::array_t<double> r2_out(pts.n);
+    std::copy(best.r2.begin(), best.r2.end(), r2_out.mutable_data());
+    // The last spectral pass, for the estimators' indicator and ambiguity:
+    // u, v, sigma, the Gram matrix of A - chance and the kept hypotheses.
+    py::dict last;
+    if (!u_last.empty() && static_cast<int64_t>(u_last.size()) == K) {
+        py::array_t<double> v_out(static_cast<py::ssize_t>(v_last.size()));
+        std::copy(v_last.begin(), v_last.end(), v_out.mutable_data());
+        py::array_t<double> u_out(static_cast<py::ssize_t>(K));
+        std::copy(u_last.begin(), u_last.end(), u_out.mutable_data());
+        py::array_t<double> G_out({K, K});
+        double* g = G_out.mutable_data();
+        for (int64_t a = 0; a < K; ++a)
+            for (int64_t b = 0; b < K; ++b)
+                g[a * K + b] = gram.D[a * K + b] - chance * (gram.sums[a] + gram.sums[b]) +
+                               chance * chance * n_spec;
+        py::array_t<double> H_out({K, static_cast<int64_t>(9)});
+        double* h = H_out.mutable_data();
+        for (int64_t a = 0; a < K; ++a) std::copy(keep_params[a].begin(), keep_params[a].end(), h + 9 * a);
+        last["u"] = u_out;
+        last["v"] = v_out;
+        last["sigma"] = sigma_last;
+        last["G"] = G_out;
+        last["H"] = H_out;
+        last["chance"] = chance;
+    }
+    return py::make_tuple(params, r2_out, last, drawn);
+}
+
+py::tuple run(const std::string& model, py::array_t<double, py::array::c_style | py::array::forcecast> data,
+              py::array_t<int64_t, py::array::c_style | py::array::forcecast> spec_idx,
+              py::array_t<int64_t, py::array::c_style | py::array::forcecast> order, uint64_t seed,
+              py::object prior_fn, py::dict c) {
+    if (data.ndim() != 2 || data.shape(1) != 4) throw std::invalid_argument("data must be (N, 4)");
+    Config cfg;
+    cfg.t2 = c["t2"].cast<double>();
+    cfg.score_width = c["score_width"].cast<double>();
+    cfg.log_miss = c["log_miss"].cast<double>();
+    cfg.degeneracy_tol = c["degeneracy_tol"].cast<double>();
+    cfg.max_iters = c["max_iters"].cast<int64_t>();
+    cfg.first = c["first"].cast<int64_t>();
+    cfg.stage = c["stage"].cast<int64_t>();
+    cfg.spectral_rows = c["spectral_rows"].cast<int64_t>();
+    cfg.max_empty_draws = c["max_empty_draws"].cast<int64_t>();
+    cfg.max_refits = c["max_refits"].cast<int64_t>();
+    cfg.lo_inner = c["lo_inner"].cast<int64_t>();
+    cfg.lo_sample_factor = c["lo_sample_factor"].cast<int64_t>();
+    cfg.lo_widening = c["lo_widening"].cast<std::vector<double>>();
+    cfg.polish_domain = c["polish_domain"].cast<double>();
+    cfg.polish_steps = c["polish_steps"].cast<int64_t>();
+    cfg.hard_share = c["hard_share"].cast<double>();
+    cfg.round_growth = c["round_growth"].cast<int64_t>();
+    cfg.parallax_h_samples = c["parallax_h_samples"].cast<int64_t>();
+    cfg.parallax_pairs = c["parallax_pairs"].cast<int64_t>();
+    cfg.parallax_plane_share = c["parallax_plane_share"].cast<double>();
+    const int64_t n = data.shape(0);
+    Pts pts(data.data(), n, nullptr);
+    std::vector<int64_t> sidx(spec_idx.data(), spec_idx.data() + spec_idx.size());
+    const bool sub = !sidx.empty();
+    Pts spec = sub ? Pts(data.data(), static_cast<int64_t>(sidx.size()), sidx.data()) : Pts();
+    std::vector<int64_t> ord(order.data(), order.data() + order.size());
+    Rng rng(seed);
+    py::gil_scoped_release* release = nullptr;
+    (void)release;
+    if (model == "homography")
+        return run_loop<HModel>(pts, sub ? spec : pts, sub ? &sidx : nullptr, cfg, rng, ord, prior_fn);
+    if (model == "fundamental")
+        return run_loop<FModel>(pts, sub ? spec : pts, sub ? &sidx : nullptr, cfg, rng, ord, prior_fn);
+    throw std::invalid_argument("model must be 'homography' or 'fundamental'");
+}
+
+}  // namespace
+
+PYBIND11_MODULE(_lean_native, mod) {
+    mod.doc() = "Compiled SCGP loop of scgp_robust's OpenCV adapters (homography, fundamental).";
+    mod.def("run", &run, py::arg("model"), py::arg("data"), py::arg("spec_idx"), py::arg("order"),
+            py::arg("seed"), py::arg("prior_fn"), py::arg("config"));
+}

@@ -1,0 +1,68 @@
+"""The compiled SCGP loop of the OpenCV adapters (homography, fundamental), when built.
+
+``scgp_robust._lean_native`` is a C++ port of `scgp_robust.opencv._lean_scgp`
+(``scgp_robust/_native/lean.cpp``), built by the package's ``setup.py``
+(pybind11). It is optional: where it was not built (no compiler at install
+time), the numpy loop runs instead, with the same steps and defaults. Set
+``SCGP_ROBUST_NATIVE=0`` in the environment to force the numpy loop.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+try:  # pragma: no cover - depends on the build
+    from . import _lean_native
+except ImportError:  # pragma: no cover - built without a compiler
+    _lean_native = None
+
+__all__ = ["available", "run"]
+
+_MODELS = ("homography", "fundamental")
+
+
+def available(model: str) -> bool:
+    """Whether the compiled loop serves ``model`` here."""
+    return (
+        _lean_native is not None
+        and model in _MODELS
+        and os.environ.get("SCGP_ROBUST_NATIVE", "1") != "0"
+    )
+
+
+def run(
+    model: str,
+    data: np.ndarray,
+    spec_idx: np.ndarray | None,
+    order: np.ndarray | None,
+    rng: np.random.Generator,
+    prior: Callable[[], np.ndarray] | None,
+    config: dict[str, Any],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int] | None:
+    """Run the compiled loop on working-frame ``data`` (``(N, 4)``, float64).
+
+    Returns ``(params, r2, v, n_samples)`` (working-frame parameters,
+    squared residuals of every point, the last spectral column indicator and
+    the samples drawn), or None when no model was found. The compiled loop
+    draws from its own generator, seeded from ``rng``, so a fixed
+    ``random_state`` fixes the result.
+    """
+    assert _lean_native is not None
+    seed = int(rng.integers(0, 2**63 - 1))
+    empty = np.empty(0, dtype=np.int64)
+    out = _lean_native.run(
+        model,
+        data,
+        empty if spec_idx is None else spec_idx.astype(np.int64, copy=False),
+        empty if order is None else order.astype(np.int64, copy=False),
+        seed,
+        prior,
+        config,
+    )
+    if out[0] is None:
+        return None
+    return out

@@ -1,0 +1,22 @@
+"""Build of the optional compiled loop, ``scgp_robust._lean_native``.
+
+Everything else about the package is in ``pyproject.toml``. The extension
+is optional: without a C++17 compiler the install still succeeds and the
+adapters run their numpy loop (same steps, about five times slower).
+"""
+
+from pybind11.setup_helpers import Pybind11Extension, build_ext
+from setuptools import setup
+
+setup(
+    ext_modules=[
+        Pybind11Extension(
+            "scgp_robust._lean_native",
+            ["scgp_robust/_native/lean.cpp"],
+            cxx_std=17,
+            extra_compile_args=["-O3", "-fopenmp-simd"],
+            optional=True,
+        )
+    ],
+    cmdclass={"build_ext": build_ext},
+)
