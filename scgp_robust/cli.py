@@ -23,7 +23,8 @@ Every subcommand takes ``--seed`` (default 0) and ``--json``. Exit codes:
   fundamental) the estimated model is no better than chance: it keeps no
   more than twice as many matches as the same estimator keeps on the same
   matches with their pairing shuffled, or the spectral ambiguity is at
-  least 0.95 (two equally good answers). ``--json`` then prints an object
+  least 0.95 (two equally good answers) while the model holds less than
+  half the matches. ``--json`` then prints an object
   with ``"status": "no_model"`` and the reason.
 * 141: stdout was closed early (``scgp-robust batch ... | head``): the
   command stops quietly, as Unix tools killed by SIGPIPE do.
@@ -175,14 +176,18 @@ def _ambiguity(kind: str, p1: np.ndarray, p2: np.ndarray, scores: np.ndarray, th
     return None if amb is None or not np.isfinite(amb) else float(amb)
 
 
-def _quality(inliers: int, chance: int, ambiguity: float | None) -> dict:
+def _quality(inliers: int, chance: int, ambiguity: float | None, matches: int) -> dict:
     reasons = []
     if inliers <= CHANCE_FACTOR * chance:
         reasons.append(
             f"{inliers} inliers, no more than {CHANCE_FACTOR:g} x the {chance} kept by chance "
             "(same matches, pairing shuffled)"
         )
-    if ambiguity is not None and ambiguity >= MAX_AMBIGUITY:
+    # Two equally good answers need two disjoint supports: a model holding
+    # half the matches leaves no room for a second one as large, and the
+    # ambiguity of a pass over a few near-duplicate hypotheses (an easy
+    # problem stops after one small round) is then noise.
+    if ambiguity is not None and ambiguity >= MAX_AMBIGUITY and 2 * inliers < matches:
         reasons.append(f"ambiguity {ambiguity:.2f} >= {MAX_AMBIGUITY:g}")
     return {
         "verdict": "unreliable" if reasons else "reliable",
@@ -229,7 +234,7 @@ def _image_problem(
     inliers = int(mask.sum())
     quality = _quality(
         inliers, _chance_inliers(fn, method, p1, p2, scores, thr, seed),
-        _ambiguity(kind, p1, p2, scores, thr, seed),
+        _ambiguity(kind, p1, p2, scores, thr, seed), len(p1),
     )
     out: dict[str, Any] = {
         "task": kind,

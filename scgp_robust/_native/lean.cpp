@@ -81,6 +81,28 @@ void distinct(Rng& rng, int64_t pool, int m, int64_t* out) {
     }
 }
 
+// m distinct indices drawn from the cumulative distribution `cdf` (rejection of repeats).
+void guided(Rng& rng, const std::vector<double>& cdf, int m, int64_t* out) {
+    const double total = cdf.back();
+    for (int k = 0; k < m; ++k) {
+        for (int tries = 0;; ++tries) {
+            const double u = static_cast<double>(rng.next() >> 11) * (1.0 / 9007199254740992.0) * total;
+            int64_t x = std::upper_bound(cdf.begin(), cdf.end(), u) - cdf.begin();
+            x = std::min<int64_t>(x, static_cast<int64_t>(cdf.size()) - 1);
+            bool dup = false;
+            for (int j = 0; j < k; ++j) dup |= out[j] == x;
+            if (!dup || tries > 64) {
+                if (dup) x = rng.below(static_cast<int64_t>(cdf.size()));
+                out[k] = x;
+                if (!dup) break;
+                bool again = false;
+                for (int j = 0; j < k; ++j) again |= out[j] == x;
+                if (!again) break;
+            }
+        }
+    }
+}
+
 // -------------------------------------------------------------- linear algebra
 // Eigen-decomposition of a symmetric n x n matrix (row-major, destroyed) by
 // cyclic Jacobi rotations; eigenvalues ascending, eigenvector k in column k.
@@ -604,6 +626,7 @@ struct Config {
     int64_t round_growth;
     int64_t parallax_h_samples, parallax_pairs;
     double parallax_plane_share;
+    double guide_share;
 };
 
 struct Best {
@@ -835,7 +858,7 @@ void dominant_pair(const std::vector<float>& A, const GramCache& gc, double chan
     // step is K^2 work, far cheaper than the squarings the numpy loop uses
     // to save Python calls). Only the ranking of the indicator matters, and
     // close singular values (many near-identical good hypotheses) would make
-    // convergence to rounding level slow: 30 steps at most (the ranking is
+    // convergence to rounding level slow: 100 steps at most (the ranking is
     // fixed after a few, as the numpy prototype measured).
     std::vector<double> x(K, 0.0), y(K);
     for (int64_t a = 0; a < K; ++a)
@@ -845,7 +868,7 @@ void dominant_pair(const std::vector<float>& A, const GramCache& gc, double chan
     nrm = std::sqrt(nrm);
     if (nrm > 0) {
         for (double& e : x) e /= nrm;
-        for (int it = 0; it < 30; ++it) {
+        for (int it = 0; it < 100; ++it) {
             for (int64_t a = 0; a < K; ++a) {
                 double s = 0;
                 const double* ga = &G[a * K];
@@ -1093,13 +1116,17 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
     std::vector<Vec9> keep_params;
     std::vector<double> u_last;
     double sigma_last = 0.0;
+    double best_raw = -kInf;
+    std::vector<double> guide_cdf;
+    const double guide_share = cfg.guide_share;
+    const int64_t guide_every = guide_share > 0 ? std::max<int64_t>(1, static_cast<int64_t>(1.0 / guide_share + 0.5)) : 1;
     GramCache gram;
     int64_t K = 0;
     double chance = 0;
     bool have_chance = false;
     Best best;
     std::vector<double> v_last;
-    int64_t drawn = 0, size = cfg.first;
+    int64_t drawn = 0, size = cfg.first, n_guided = 0;
     std::vector<double> r2(pts.n);
     Vec9 sols[3];
     int64_t id[8];
@@ -1110,6 +1137,9 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
             if (!pools.empty()) {
                 distinct(rng, pools[std::min<int64_t>(r, pools.size() - 1)], m, id);
                 for (int k = 0; k < m; ++k) id[k] = order[id[k]];
+            } else if (!guide_cdf.empty() && r % guide_every == 0) {
+                guided(rng, guide_cdf, m, id);
+                ++n_guided;
             } else {
                 distinct(rng, n_spec, m, id);
             }
@@ -1200,6 +1230,19 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
                 for (double& e : v) e = -e;
             }
             v_last = v;
+            if (guide_share > 0) {
+                // SCGP's point indicator guides a share of the next round's
+                // samples (a tenth of its mass spread uniformly, so that a
+                // wrong pass can be corrected).
+                guide_cdf.assign(n_spec, 0.0);
+                double tot = 0;
+                for (int64_t j = 0; j < n_spec; ++j) tot += std::max(v[j], 0.0);
+                double acc = 0;
+                for (int64_t j = 0; j < n_spec; ++j) {
+                    acc += tot > 0 ? 0.9 * std::max(v[j], 0.0) / tot + 0.1 / n_spec : 1.0 / n_spec;
+                    guide_cdf[j] = acc;
+                }
+            }
             u_last = u;
             std::vector<int64_t> selected = spectral_selection(u, v);
             Vec9 seed;
@@ -1209,7 +1252,14 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
                 if (c == 0 && !have_seed) continue;
                 Vec9 start = c == 0 ? seed : hyps[strongest];
                 Model::sq_all(start.data(), pts, r2.data());
-                if (c == 1 && best.valid && loop.score(r2) <= best.score) continue;
+                if (c == 1) {
+                    // LO-RANSAC's trigger: a minimal-sample hypothesis is grown
+                    // when its raw consensus beats every raw one before it (a
+                    // raw fit never reaches the grown best's score).
+                    const double raw = loop.score(r2);
+                    if (raw <= best_raw) continue;
+                    best_raw = raw;
+                }
                 loop.refit_reselect(start, r2, t2);
                 const double s = loop.score(r2);
                 if (!best.valid || s > best.score) {
@@ -1230,7 +1280,9 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
         int64_t count = 0;
         for (double e : best.r2) count += e <= t2;
         const double need = samples_needed(count, pts.n, m, cfg.log_miss);
-        if (drawn >= need) break;
+        // RANSAC's bound is for uniform samples: the guided ones do not count.
+        const int64_t uniform = drawn - n_guided;
+        if (uniform >= need) break;
         if (!prior_done && count < cfg.hard_share * pts.n) {
             // A hard problem: one round progressive along the caller's
             // neighbourhood-consistency ranking (computed only now).
@@ -1241,8 +1293,9 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
             size = cfg.stage * 4;
             continue;
         }
+        const double per_uniform = guide_cdf.empty() ? 1.0 : 1.0 / (1.0 - 1.0 / guide_every);
         size = static_cast<int64_t>(
-            std::min(std::max(need - drawn, static_cast<double>(cfg.stage)),
+            std::min(std::max((need - uniform) * per_uniform, static_cast<double>(cfg.stage)),
                      static_cast<double>(cfg.round_growth * drawn)));
     }
     if (std::getenv("SCGP_NATIVE_STATS"))
@@ -1311,6 +1364,7 @@ py::tuple run(const std::string& model, py::array_t<double, py::array::c_style |
     cfg.parallax_h_samples = c["parallax_h_samples"].cast<int64_t>();
     cfg.parallax_pairs = c["parallax_pairs"].cast<int64_t>();
     cfg.parallax_plane_share = c["parallax_plane_share"].cast<double>();
+    cfg.guide_share = c["guide_share"].cast<double>();
     const int64_t n = data.shape(0);
     Pts pts(data.data(), n, nullptr);
     std::vector<int64_t> sidx(spec_idx.data(), spec_idx.data() + spec_idx.size());
