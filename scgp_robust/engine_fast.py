@@ -885,6 +885,7 @@ def _lean_scgp(
     pools = _pool_sizes(n_spec, m, first) if order is not None else None
     prior_done = not spatial_prior
     A_keep: np.ndarray | None = None
+    M_keep = np.empty(0, dtype=_F32)
     H_keep: np.ndarray | None = None
     chance = _F32(0.0)
     best: _Best | None = None
@@ -907,7 +908,8 @@ def _lean_scgp(
             # candidate is compared with (a narrow kernel's row sum would
             # prefer 9 exact matches to 10 good ones).
             msac = np.maximum(_F32(1.0) - A_new * _F32(1.0 / (t2 * _SCORE_WIDTH**2)), _F32(0.0))
-            strongest = new[int(np.argmax(msac.sum(axis=1)))]
+            msac_rows = msac.sum(axis=1)
+            strongest = new[int(np.argmax(msac_rows))]
             A_new *= gain
             np.exp(A_new, out=A_new)
             support = A_new.sum(axis=1)
@@ -917,15 +919,18 @@ def _lean_scgp(
                 srt = np.sort(support)
                 k = srt.shape[0]
                 chance = _F32((0.5 / n_spec) * (float(srt[(k - 1) // 2]) + float(srt[k // 2])))
-                A_keep, H_keep = A_new, new
+                A_keep, H_keep, M_keep = A_new, new, msac_rows
             else:
                 A_keep = np.concatenate([A_keep, A_new])
                 H_keep = np.concatenate([H_keep, new])
+                M_keep = np.concatenate([M_keep, msac_rows])
             if A_keep.shape[0] > _SPECTRAL_ROWS:
-                # The spectral step sees the strongest hypotheses: the rest sit
-                # at the chance level and only dilute the singular pair.
-                top = np.argpartition(-A_keep.sum(axis=1), _SPECTRAL_ROWS)[:_SPECTRAL_ROWS]
-                A_keep, H_keep = A_keep[top], H_keep[top]
+                # The spectral step sees the hypotheses of greatest MSAC
+                # consensus: the rest sit at the chance level and only dilute
+                # the singular pair (the compiled port computes kernel rows
+                # only for those that can enter this set).
+                top = np.sort(np.argpartition(-M_keep, _SPECTRAL_ROWS)[:_SPECTRAL_ROWS])
+                A_keep, H_keep, M_keep = A_keep[top], H_keep[top], M_keep[top]
             u, v, sigma, G = _gram_pair(A_keep - chance)
             if float(u.sum()) + float(v.sum()) < 0:
                 u, v = -u, -v
