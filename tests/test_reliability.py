@@ -532,8 +532,12 @@ def test_results_are_identical_across_processes() -> None:
     for global_seed, hashseed in ((0, "0"), (1, "12345")):
         env = dict(os.environ, PYTHONHASHSEED=hashseed, OMP_NUM_THREADS="1")
         code = _SUBPROCESS.format(tests=str(ROOT / "tests"), global_seed=global_seed)
+        # Run from tests/: `python -c` puts the working directory first on
+        # sys.path, and from an unpacked sdist that would import its source
+        # tree (without the compiled loop) instead of the installed package.
         res = subprocess.run(
-            [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300
+            [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300,
+            cwd=ROOT / "tests",
         )
         assert res.returncode == 0, res.stderr[-2000:]
         digests.append(res.stdout.strip().splitlines()[-1])
