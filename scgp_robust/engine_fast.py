@@ -41,6 +41,7 @@ nothing of scikit-learn or of the adapters' calling conventions.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 from dataclasses import dataclass
@@ -734,7 +735,6 @@ def _native_config(
 def _run_native(
     lm: _LeanModel,
     data: np.ndarray,
-    pts: _Points,
     spec_idx: np.ndarray | None,
     order: np.ndarray | None,
     rng: np.random.Generator,
@@ -749,7 +749,7 @@ def _run_native(
     stats: _LoopStats | None,
 ) -> tuple[np.ndarray | None, np.ndarray]:
     """The rest of `_lean_scgp`, compiled (`scgp_robust._native_loop`): same steps and contract."""
-    n = pts.n
+    n = data.shape[0]
     none = (None, np.zeros(n, dtype=bool))
     prior = None
     if quality_order is not None:
@@ -770,6 +770,7 @@ def _run_native(
     if stats is not None:
         stats.n_samples = int(drawn)
         if last:
+            pts = _Points(data)
             _record_pass(
                 stats, lm, pts, spec_idx, gain, last["u"], last["v"], float(last["sigma"]),
                 last["G"], last["H"], _F32(last["chance"]),
@@ -840,8 +841,8 @@ def _lean_scgp(
     tb_inv = np.array([[1.0 / sb, 0.0, cu], [0.0, 1.0 / sb, cv], [0.0, 0.0, 1.0]])
     frame = (ta, tb, tb_inv)
     threshold = threshold * sb
-    pts = _Points(data)
     if least_squares:
+        pts = _Points(data)
         every = np.ones(n, dtype=bool)
         fitted = _h_fit_svd(pts) if n >= lm.fit_size else None
         if fitted is not None:
@@ -854,13 +855,9 @@ def _lean_scgp(
         if out is None or not np.all(np.isfinite(out)):
             return none
         return out, every
+    spec_idx = None
     if n > _MAX_SPECTRAL_POINTS:
         spec_idx = np.sort(rng.choice(n, size=_MAX_SPECTRAL_POINTS, replace=False))
-        spec = _Points(data[spec_idx])
-    else:
-        spec_idx = None
-        spec = pts
-    n_spec = spec.n
     # A huge threshold (everything is an inlier) must not overflow: t² is
     # capped, and the float32 kernel gain kept away from -0 (inf * -0 = NaN
     # for points behind the camera, whose kernel must be 0).
@@ -878,9 +875,13 @@ def _lean_scgp(
     order = quality_order(scores) if scores is not None else None
     if _native_loop.available(lm.name):
         return _run_native(
-            lm, data, pts, spec_idx, order, rng, t2, gain, log_miss, max_iters, schedule,
+            lm, data, spec_idx, order, rng, t2, gain, log_miss, max_iters, schedule,
             frame, quality_order if spatial_prior else None, scores, stats,
         )
+    # The numpy loop's working arrays (the compiled one builds its own).
+    pts = _Points(data)
+    spec = pts if spec_idx is None else _Points(data[spec_idx])
+    n_spec = spec.n
     first = schedule["first"]
     pools = _pool_sizes(n_spec, m, first) if order is not None else None
     prior_done = not spatial_prior
@@ -1160,7 +1161,11 @@ def fit_correspondences(
         span = float(s.max()) - lo
         s = (s - lo) * (1.0 / span) if span > 1.0 else s
     stats = _LoopStats() if diagnostics else None
-    with _OneBlasThread(), np.errstate(all="ignore"):
+    # The compiled loop calls no BLAS: limiting its threads (a few
+    # threadpoolctl calls) would cost a fifth of an easy problem's time.
+    native = _native_loop.available(model_name) and not least_squares
+    blas = contextlib.nullcontext() if native else _OneBlasThread()
+    with blas, np.errstate(all="ignore"):
         params, mask = _lean_scgp(
             lm,
             data,

@@ -156,21 +156,27 @@ void jacobi(double* A, double* ev, double* V) {
 }
 
 // Smallest eigenvector of a symmetric positive semi-definite 9x9 moment
-// matrix by inverse iteration on one Cholesky factorization (three steps
-// from the all-ones vector: the smallest eigenvalue of a moment matrix is
-// the noise level, far below the next, so the error shrinks by that ratio
-// cubed); the Jacobi sweep when the factorization breaks down (exact data,
-// whose moment matrix is singular to rounding) or the gap is too small.
+// matrix by inverse iteration on one Cholesky factorization of M + δI
+// (δ = 1e-12 of the largest diagonal entry: the shift keeps exact data,
+// whose moment matrix is singular to rounding, factorizable, and changes no
+// eigenvector). The smallest eigenvalue of a moment matrix is the noise
+// level, far below the next, so four steps from the all-ones vector reach
+// rounding level. A second vector, kept orthogonal to the first, estimates
+// the next eigenvalue: false when it is at rounding level too (the points do
+// not determine the model), the test the Jacobi fallback makes exactly.
 bool smallest_eigvec9(const double* M, double* out) {
     double L[81];
-    for (int i = 0; i < 81; ++i) L[i] = M[i];
     double dmax = 0;
     for (int i = 0; i < 9; ++i) dmax = std::max(dmax, M[i * 9 + i]);
-    bool ok = dmax > 0 && !std::getenv("NOFASTEIG");
+    if (!(dmax > 0) || !std::isfinite(dmax)) return false;
+    const double shift = 1e-12 * dmax;
+    for (int i = 0; i < 81; ++i) L[i] = M[i];
+    for (int i = 0; i < 9; ++i) L[i * 9 + i] += shift;
+    bool ok = true;
     for (int j = 0; j < 9 && ok; ++j) {
         double d = L[j * 9 + j];
         for (int k = 0; k < j; ++k) d -= L[j * 9 + k] * L[j * 9 + k];
-        if (!(d > 1e-13 * dmax)) {
+        if (!(d > 0)) {
             ok = false;
             break;
         }
@@ -182,56 +188,59 @@ bool smallest_eigvec9(const double* M, double* out) {
             L[i * 9 + j] = s / d;
         }
     }
-    if (ok) {
-        double x[9];
-        for (double& e : x) e = 1.0;
-        double prev_ratio = 0;
-        for (int it = 0; it < 6; ++it) {
-            // Solve L L^T y = x.
-            double y[9];
-            for (int i = 0; i < 9; ++i) {
-                double s = x[i];
-                for (int k = 0; k < i; ++k) s -= L[i * 9 + k] * y[k];
-                y[i] = s / L[i * 9 + i];
-            }
-            for (int i = 8; i >= 0; --i) {
-                double s = y[i];
-                for (int k = i + 1; k < 9; ++k) s -= L[k * 9 + i] * y[k];
-                y[i] = s / L[i * 9 + i];
-            }
-            double nrm = 0;
-            for (double e : y) nrm += e * e;
-            nrm = std::sqrt(nrm);
-            if (!(nrm > 0) || !std::isfinite(nrm)) {
-                ok = false;
-                break;
-            }
-            double change = 0;
-            for (int i = 0; i < 9; ++i) {
-                y[i] /= nrm;
-                change += std::fabs(std::fabs(y[i]) - std::fabs(x[i]));
-                x[i] = y[i];
-            }
-            prev_ratio = nrm;
-            if (it >= 2 && change < 1e-12) break;
+    auto solve = [&L](double* x) {  // x <- (L L^T)^-1 x
+        for (int i = 0; i < 9; ++i) {
+            double s = x[i];
+            for (int k = 0; k < i; ++k) s -= L[i * 9 + k] * x[k];
+            x[i] = s / L[i * 9 + i];
         }
-        (void)prev_ratio;
+        for (int i = 8; i >= 0; --i) {
+            double s = x[i];
+            for (int k = i + 1; k < 9; ++k) s -= L[k * 9 + i] * x[k];
+            x[i] = s / L[i * 9 + i];
+        }
+    };
+    auto unit = [](double* x) {
+        double n = 0;
+        for (int i = 0; i < 9; ++i) n += x[i] * x[i];
+        n = std::sqrt(n);
+        if (!(n > 0) || !std::isfinite(n)) return false;
+        for (int i = 0; i < 9; ++i) x[i] /= n;
+        return true;
+    };
+    auto rayleigh = [M](const double* x) {
+        double r = 0;
+        for (int i = 0; i < 9; ++i) {
+            double s = 0;
+            for (int k = 0; k < 9; ++k) s += M[i * 9 + k] * x[k];
+            r += x[i] * s;
+        }
+        return r;
+    };
+    if (ok) {
+        double x[9], y[9];
+        for (int i = 0; i < 9; ++i) {
+            x[i] = 1.0;
+            y[i] = (i & 1) ? -1.0 : 1.0 + 0.1 * i;
+        }
+        for (int it = 0; it < 4 && ok; ++it) {
+            solve(x);
+            ok = unit(x);
+        }
+        for (int it = 0; it < 4 && ok; ++it) {
+            double d = 0;
+            for (int i = 0; i < 9; ++i) d += x[i] * y[i];
+            for (int i = 0; i < 9; ++i) y[i] -= d * x[i];
+            solve(y);
+            d = 0;
+            for (int i = 0; i < 9; ++i) d += x[i] * y[i];
+            for (int i = 0; i < 9; ++i) y[i] -= d * x[i];
+            ok = unit(y);
+        }
         if (ok) {
-            // Accept when the Rayleigh quotient is far below the largest
-            // eigenvalue's scale (a well separated null direction).
-            double Mx[9], xMx = 0;
-            for (int i = 0; i < 9; ++i) {
-                double s = 0;
-                for (int k = 0; k < 9; ++k) s += M[i * 9 + k] * x[k];
-                Mx[i] = s;
-                xMx += x[i] * s;
-            }
-            double res = 0;
-            for (int i = 0; i < 9; ++i) res += (Mx[i] - xMx * x[i]) * (Mx[i] - xMx * x[i]);
-            if (std::sqrt(res) <= 1e-6 * dmax + 10 * std::fabs(xMx)) {
-                for (int i = 0; i < 9; ++i) out[i] = x[i];
-                return true;
-            }
+            if (!(rayleigh(y) > 1e-12 * dmax)) return false;
+            for (int i = 0; i < 9; ++i) out[i] = x[i];
+            return true;
         }
     }
     double A[81], ev[9], V[81];
@@ -1162,13 +1171,25 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
             std::vector<double> e(n_spec), support;
             double best_msac = -kInf;
             int64_t strongest = 0;
+            // A hypothesis matters if it can enter the spectral set or be
+            // grown (beat every raw consensus before it): scoring stops as
+            // soon as even all remaining points could not lift it that far
+            // (exact, not a statistical test; only when the spectral set is
+            // every point, so that its consensus is the raw one).
+            const double bail = have_chance && !spec_idx ? std::min(admit, best_raw) : -kInf;
             for (int64_t k = 0; k < Kn; ++k) {
                 double ms = 0;
+                bool cut = false;
                 for (int64_t j = 0; j < n_spec; ++j) {
                     e[j] = Model::sq_one(hyps[k].data(), spec, j);
                     const double q = 1.0 - e[j] * msac_inv;
                     if (q > 0) ms += q;
+                    if ((j & 15) == 15 && ms + static_cast<double>(n_spec - 1 - j) <= bail) {
+                        cut = true;
+                        break;
+                    }
                 }
+                if (cut) continue;
                 if (ms > best_msac) {
                     best_msac = ms;
                     strongest = k;
