@@ -406,20 +406,30 @@ struct HModel {
         ++g_count.fits;
         if (sel.size() < 4) return false;
         if (scatter_degenerate(P, sel, w)) return false;
-        double M[81] = {0};
+        // The DLT moments have block structure: with P = [x, y, 1],
+        // M = [[Z, 0, -Zu], [0, Z, -Zv], [-Zu, -Zv, Zr]] where Z = Σ w P Pᵀ,
+        // Zu = Σ w u P Pᵀ, Zv = Σ w v P Pᵀ, Zr = Σ w (u² + v²) P Pᵀ: four
+        // weights times the 6 entries of P Pᵀ per point, not 2 x 45.
+        double Z[4][6] = {{0}};
         for (size_t k = 0; k < sel.size(); ++k) {
             const int64_t i = sel[k];
             const double wk = w ? w[k] : 1.0;
             const double x = P.x[i], y = P.y[i], u = P.u[i], v = P.v[i];
-            const double r1[9] = {x, y, 1, 0, 0, 0, -u * x, -u * y, -u};
-            const double r2[9] = {0, 0, 0, x, y, 1, -v * x, -v * y, -v};
-            for (int a = 0; a < 9; ++a) {
-                const double wa1 = wk * r1[a], wa2 = wk * r2[a];
-                for (int b = a; b < 9; ++b) M[a * 9 + b] += wa1 * r1[b] + wa2 * r2[b];
-            }
+            const double pp[6] = {x * x, x * y, x, y * y, y, 1.0};
+            const double c[4] = {wk, wk * u, wk * v, wk * (u * u + v * v)};
+            for (int b = 0; b < 4; ++b)
+                for (int e = 0; e < 6; ++e) Z[b][e] += c[b] * pp[e];
         }
-        for (int a = 0; a < 9; ++a)
-            for (int b = 0; b < a; ++b) M[a * 9 + b] = M[b * 9 + a];
+        double M[81] = {0};
+        static const int sym[3][3] = {{0, 1, 2}, {1, 3, 4}, {2, 4, 5}};
+        for (int a = 0; a < 3; ++a)
+            for (int b = 0; b < 3; ++b) {
+                const int e = sym[a][b];
+                M[a * 9 + b] = M[(3 + a) * 9 + 3 + b] = Z[0][e];
+                M[a * 9 + 6 + b] = M[(6 + b) * 9 + a] = -Z[1][e];
+                M[(3 + a) * 9 + 6 + b] = M[(6 + b) * 9 + 3 + a] = -Z[2][e];
+                M[(6 + a) * 9 + 6 + b] = Z[3][e];
+            }
         if (!smallest_eigvec9(M, out.data())) return false;
         return scale_like_cv2(out);
     }
