@@ -19,8 +19,6 @@
 #include <array>
 #include <cmath>
 #include <cstdint>
-#include <cstdlib>
-#include <cstdio>
 #include <limits>
 #include <numeric>
 #include <vector>
@@ -28,8 +26,6 @@
 namespace py = pybind11;
 
 namespace {
-
-struct Counters { int64_t fits = 0, lo = 0, samples = 0, rounds = 0, polish = 0; } g_count;
 
 using Vec9 = std::array<double, 9>;
 constexpr double kInf = std::numeric_limits<double>::infinity();
@@ -403,7 +399,6 @@ struct HModel {
 
     // (Weighted) DLT from the 9x9 moment matrix; false when H is undetermined.
     static bool fit(const Pts& P, const std::vector<int64_t>& sel, const double* w, Vec9& out) {
-        ++g_count.fits;
         if (sel.size() < 4) return false;
         if (scatter_degenerate(P, sel, w)) return false;
         // The DLT moments have block structure: with P = [x, y, 1],
@@ -715,7 +710,6 @@ struct Loop {
 
     // `_local_optimize`: LO-RANSAC's inner fits through shrinking thresholds.
     Best local_optimize(const Best& cand) const {
-        ++g_count.lo;
         Best best = cand;
         std::vector<int64_t> inl = where_le(cand.r2, cfg.t2);
         const int64_t k = Model::fit_size;
@@ -1166,7 +1160,6 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
             for (int s = 0; s < ns; ++s) hyps.push_back(sols[s]);
         }
         drawn += size;
-        ++g_count.rounds;
         pools.clear();
         order.clear();
         if (!hyps.empty()) {
@@ -1329,10 +1322,6 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
             std::min(std::max((need - uniform) * per_uniform, static_cast<double>(cfg.stage)),
                      static_cast<double>(cfg.round_growth * drawn)));
     }
-    if (std::getenv("SCGP_NATIVE_STATS"))
-        fprintf(stderr, "stats n=%lld drawn=%lld rounds=%lld lo=%lld fits=%lld\n", (long long)pts.n,
-                (long long)drawn, (long long)g_count.rounds, (long long)g_count.lo, (long long)g_count.fits);
-    g_count = Counters();
     if (!best.valid) return py::make_tuple(py::none(), py::none(), py::none(), drawn);
     if constexpr (std::is_same_v<Model, FModel>) {
         parallax(pts, spec, spec_idx, cfg, rng, loop, best);
@@ -1403,8 +1392,6 @@ py::tuple run(const std::string& model, py::array_t<double, py::array::c_style |
     Pts spec = sub ? Pts(data.data(), static_cast<int64_t>(sidx.size()), sidx.data()) : Pts();
     std::vector<int64_t> ord(order.data(), order.data() + order.size());
     Rng rng(seed);
-    py::gil_scoped_release* release = nullptr;
-    (void)release;
     if (model == "homography")
         return run_loop<HModel>(pts, sub ? spec : pts, sub ? &sidx : nullptr, cfg, rng, ord, prior_fn);
     if (model == "fundamental")

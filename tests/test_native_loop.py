@@ -1,0 +1,143 @@
+"""The compiled correspondence loop (`scgp_robust._lean_native`) against the numpy one.
+
+The compiled loop is a port of `engine_fast._lean_scgp` for homographies and
+fundamental matrices, not a bit-identical copy (its own random stream), so
+these tests compare behaviour: the same model on problems with one clear
+answer, the same contracts (no model on degenerate data, masks within the
+threshold, determinism for a seed, the caller's arrays untouched), and the
+paths only large or hard inputs take (the spectral subsample above 2048
+points, the neighbourhood prior below a quarter inliers, a confidence of 1).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from scgp_robust import _native_loop
+from scgp_robust import opencv as so
+
+pytestmark = pytest.mark.skipif(
+    not _native_loop.available("homography"), reason="the compiled loop was not built"
+)
+
+_RANSAC = 8
+H_TRUE = np.array([[1.05, 0.08, 20.0], [-0.05, 0.97, -10.0], [2e-4, -1e-4, 1.0]])
+
+
+def _homography_matches(seed: int, n: int, outliers: float, noise: float = 0.5):
+    rng = np.random.default_rng(seed)
+    src = rng.uniform(0, 640, (n, 2))
+    q = np.c_[src, np.ones(n)] @ H_TRUE.T
+    dst = q[:, :2] / q[:, 2:] + rng.normal(0, noise, (n, 2))
+    out = rng.choice(n, int(outliers * n), replace=False)
+    dst[out] = rng.uniform(0, 640, (out.size, 2))
+    truth = np.ones(n, dtype=bool)
+    truth[out] = False
+    return src, dst, truth
+
+
+def _fundamental_matches(seed: int, n: int, outliers: float, noise: float = 0.3):
+    rng = np.random.default_rng(seed)
+    X = np.c_[rng.uniform(-2, 2, (n, 2)), rng.uniform(4, 8, n)]
+    K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+    a = 0.15
+    R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    x1 = X @ K.T
+    x2 = (X @ R.T + [-1.0, 0.1, 0.2]) @ K.T
+    src, dst = x1[:, :2] / x1[:, 2:], x2[:, :2] / x2[:, 2:] + rng.normal(0, noise, (n, 2))
+    out = rng.choice(n, int(outliers * n), replace=False)
+    dst[out] = rng.uniform(0, 640, (out.size, 2))
+    truth = np.ones(n, dtype=bool)
+    truth[out] = False
+    return src, dst, truth
+
+
+def _both(monkeypatch, fn, *args, **kwargs):
+    """The same call through the compiled loop and through the numpy loop."""
+    compiled = fn(*args, **kwargs)
+    monkeypatch.setenv("SCGP_ROBUST_NATIVE", "0")
+    assert not _native_loop.available("homography")
+    numpy = fn(*args, **kwargs)
+    monkeypatch.delenv("SCGP_ROBUST_NATIVE")
+    return compiled, numpy
+
+
+def _corner_error(H: np.ndarray) -> float:
+    c = np.array([[0, 0, 1], [640, 0, 1], [640, 640, 1], [0, 640, 1]], float)
+    a, b = c @ H.T, c @ H_TRUE.T
+    return float(np.abs(a[:, :2] / a[:, 2:] - b[:, :2] / b[:, 2:]).max())
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_homography_agrees_with_the_numpy_loop(monkeypatch, seed: int) -> None:
+    src, dst, truth = _homography_matches(seed, 300, 0.5)
+    (Hc, mc), (Hn, mn) = _both(monkeypatch, so.find_homography, src, dst, _RANSAC, 3.0,
+                               random_state=seed)
+    assert _corner_error(Hc) < 2.0 and _corner_error(Hn) < 2.0
+    mc, mn = mc.ravel().astype(bool), mn.ravel().astype(bool)
+    # One clear structure: both loops find it, up to matches at the threshold.
+    assert np.count_nonzero(mc ^ mn) <= 3
+    assert np.count_nonzero(mc & ~truth) <= 3 and np.count_nonzero(truth & ~mc) <= 6
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_fundamental_agrees_with_the_numpy_loop(monkeypatch, seed: int) -> None:
+    src, dst, truth = _fundamental_matches(seed, 250, 0.4)
+    (Fc, mc), (Fn, mn) = _both(monkeypatch, so.find_fundamental_mat, src, dst, _RANSAC, 1.0,
+                               random_state=seed)
+    for F in (Fc, Fn):
+        assert F is not None and abs(np.linalg.det(F)) < 1e-8 * np.abs(F).max() ** 3
+    mc, mn = mc.ravel().astype(bool), mn.ravel().astype(bool)
+    assert np.count_nonzero(mc ^ mn) <= 5
+    assert np.count_nonzero(truth & ~mc) <= 0.05 * truth.sum()
+
+
+def test_mask_is_within_the_threshold() -> None:
+    src, dst, _ = _homography_matches(5, 200, 0.3)
+    H, mask = so.find_homography(src, dst, _RANSAC, 2.0, random_state=1)
+    q = np.c_[src, np.ones(len(src))] @ H.T
+    err = np.linalg.norm(q[:, :2] / q[:, 2:] - dst, axis=1)
+    np.testing.assert_array_equal(mask.ravel().astype(bool), err <= 2.0 + 1e-9)
+
+
+def test_same_seed_same_result_and_inputs_untouched() -> None:
+    src, dst, _ = _homography_matches(6, 200, 0.6)
+    s0, d0 = src.copy(), dst.copy()
+    a = so.find_homography(src, dst, _RANSAC, 3.0, random_state=11)
+    b = so.find_homography(src, dst, _RANSAC, 3.0, random_state=11)
+    assert a[0].tobytes() == b[0].tobytes() and np.array_equal(a[1], b[1])
+    np.testing.assert_array_equal(src, s0)
+    np.testing.assert_array_equal(dst, d0)
+
+
+@pytest.mark.parametrize("fn", [so.find_homography, so.find_fundamental_mat])
+def test_degenerate_data_give_no_model(fn) -> None:
+    # Every point on one line in both images: no homography or F is determined.
+    x = np.linspace(0, 100, 40)
+    src = np.c_[x, 2 * x + 1]
+    H, mask = fn(src, src * 1.5 + 3, _RANSAC, 1.0)
+    assert H is None and mask.shape == (40, 1) and not mask.any()
+
+
+def test_spectral_subsample_and_neighbourhood_prior() -> None:
+    # 3000 matches (over the 2048-point spectral set) at 20 % inliers (under a
+    # quarter: the loop asks for the neighbourhood-consistency ranking).
+    src, dst, truth = _homography_matches(7, 3000, 0.8, noise=0.3)
+    H, mask = so.find_homography(src, dst, _RANSAC, 2.0, random_state=0)
+    assert _corner_error(H) < 2.0
+    mask = mask.ravel().astype(bool)
+    assert np.count_nonzero(truth & ~mask) <= 0.03 * truth.sum()
+
+
+def test_confidence_one_draws_max_iters() -> None:
+    # RANSAC's bound never holds at confidence 1: the loop draws maxIters samples.
+    from scgp_robust.engine_fast import fit_correspondences
+
+    src, dst, _ = _homography_matches(8, 100, 0.3)
+    fit = fit_correspondences("homography", src, dst, threshold=3.0, max_iters=300,
+                              confidence=1.0, random_state=0)
+    assert fit.n_samples == 300
+    fit = fit_correspondences("homography", src, dst, threshold=3.0, max_iters=300,
+                              confidence=0.99, random_state=0)
+    assert fit.n_samples < 300
