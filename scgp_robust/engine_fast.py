@@ -177,8 +177,11 @@ _LO_WIDENING = (3.0, 2.0, 1.5)
 # Candidates are compared by MSAC's truncated quadratic reaching zero at
 # this many thresholds (the inlier mask stays at one threshold).
 _SCORE_WIDTH = 1.5
-# Final reweighted polish: the biweight reaches zero at this many thresholds.
-_POLISH_DOMAIN = 2.0
+# Final reweighted polish: Tukey's biweight reaches zero at _POLISH_TUKEY
+# noise scales (estimated from the inliers), within these many thresholds.
+_POLISH_TUKEY = 4.685
+_POLISH_DOMAIN_MIN = 1.0
+_POLISH_DOMAIN_MAX = 3.0
 _POLISH_STEPS = 6
 # Krylov dimension of the ambiguity's second eigenvalue (its accuracy
 # grows fast with it: 10 gives about 1e-3 on the affinities of the loop).
@@ -474,20 +477,62 @@ def _local_optimize(
     return best
 
 
+def _truncated_scale(q: float, radial: bool) -> float:
+    """Noise scale (over the threshold) whose errors, truncated at the threshold, have median ``q``.
+
+    ``q`` is the inliers' median residual over the threshold. Residuals are
+    2-D norms (Rayleigh) for the maps and 1-D distances (half-normal) for F.
+    Bisection on the log scale; large when ``q`` nears the median of a law
+    flat up to the threshold (no scale visible below it).
+    """
+    if radial:
+
+        def cdf(r: float) -> float:
+            return -math.expm1(-0.5 * r * r)
+
+    else:
+
+        def cdf(r: float) -> float:
+            return math.erf(r * _SQRT_HALF)
+
+    lo, hi = 1e-3, 1e3
+    for _ in range(60):
+        s = math.sqrt(lo * hi)
+        if cdf(q / s) > 0.5 * cdf(1.0 / s):
+            lo = s
+        else:
+            hi = s
+    return math.sqrt(lo * hi)
+
+
+_SQRT_HALF = math.sqrt(0.5)
+
+
 def _polish(lm: _LeanModel, pts: _Points, cand: _Best, t2: float) -> _Best:
     """Reweighted least squares of the winner under Tukey's biweight (a final refinement).
 
-    The objective is ``Σ (1 - r²/d²)³₊`` with ``d = _POLISH_DOMAIN``
-    thresholds, maximized by IRLS: the weights ``(1 - r²/d²)²₊`` are divided
-    by each point's frozen algebraic scale, so that every step is a weighted
-    linear fit of the geometric error. Like MAGSAC's σ-consensus, the
-    matches near the threshold get a little weight instead of all or
-    nothing, which is what keeps a tight threshold (1 px on real matches
-    whose noise is about that) from fitting a handful of points exactly.
+    The objective is ``Σ (1 - r²/d²)³₊``, maximized by IRLS: the weights
+    ``(1 - r²/d²)²₊`` are divided by each point's frozen algebraic scale, so
+    that every step is a weighted linear fit of the geometric error. Like
+    MAGSAC's σ-consensus, the matches near the threshold get a little
+    weight instead of all or nothing. The width ``d`` is Tukey's 4.685 noise
+    scales, the scale estimated from the inliers' median residual allowing
+    for their truncation at the threshold (`_truncated_scale`), within
+    ``[_POLISH_DOMAIN_MIN, _POLISH_DOMAIN_MAX]`` thresholds: a tight
+    threshold (1 px on matches whose noise is about that) hides half the
+    inliers, a loose one admits near outliers, and the data say which.
     Each step is kept only while the objective grows; the inliers are then
     reselected at the threshold.
     """
-    dom2 = t2 * (_POLISH_DOMAIN * _POLISH_DOMAIN)
+    t = math.sqrt(t2)
+    d = _POLISH_DOMAIN_MAX * t
+    inl = cand.r2[cand.r2 <= t2]
+    if inl.shape[0] >= 5:
+        # The upper median, as the compiled port takes it.
+        med = math.sqrt(float(np.partition(inl, inl.shape[0] // 2)[inl.shape[0] // 2]))
+        sigma = t * _truncated_scale(med / t, radial=lm.name != "fundamental")
+        d = min(max(_POLISH_TUKEY * sigma, _POLISH_DOMAIN_MIN * t), _POLISH_DOMAIN_MAX * t)
+    dom2 = d * d
 
     def objective(r2: np.ndarray) -> float:
         q = 1.0 - r2 * (1.0 / dom2)
@@ -721,7 +766,9 @@ def _native_config(
         "lo_inner": _LO_INNER,
         "lo_sample_factor": _LO_SAMPLE_FACTOR,
         "lo_widening": list(_LO_WIDENING),
-        "polish_domain": _POLISH_DOMAIN,
+        "polish_domain_min": _POLISH_DOMAIN_MIN,
+        "polish_domain_max": _POLISH_DOMAIN_MAX,
+        "polish_tukey": _POLISH_TUKEY,
         "polish_steps": _POLISH_STEPS,
         "hard_share": _HARD_SHARE,
         "round_growth": _ROUND_GROWTH,

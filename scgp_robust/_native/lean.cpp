@@ -309,6 +309,7 @@ bool scatter_degenerate(const Pts& P, const std::vector<int64_t>& sel, const dou
 struct HModel {
     static constexpr int m = 4;
     static constexpr int fit_size = 4;
+    static constexpr bool radial = true;  // residuals are 2-D transfer errors
 
     // Closed form through projective bases, with `_h_minimal`'s tests.
     static int minimal(const Pts& P, const int64_t* id, Vec9* out, double tol) {
@@ -513,6 +514,7 @@ int cubic_roots(double c3, double c2, double c1, double c0, double* t) {
 struct FModel {
     static constexpr int m = 7;
     static constexpr int fit_size = 8;
+    static constexpr bool radial = false;  // Sampson distances are 1-D
 
     // 7-point pencil: the null space from a 7x7 solve, then the cubic.
     static int minimal(const Pts& P, const int64_t* id, Vec9* out, double) {
@@ -628,13 +630,32 @@ struct FModel {
     }
 };
 
+// The noise scale (over the threshold) whose error distribution, truncated
+// at the threshold, has median q (the inliers' median residual over the
+// threshold): residuals are 2-D norms (Rayleigh) for homographies and 1-D
+// distances (half-normal) for F. Large when q nears the value of a
+// distribution flat up to the threshold (no scale visible below it).
+template <class Model>
+double truncated_scale(double q) {
+    auto cdf = [](double r) {  // r = residual / sigma
+        return Model::radial ? -std::expm1(-0.5 * r * r) : std::erf(r * std::sqrt(0.5));
+    };
+    double lo = 1e-3, hi = 1e3;
+    for (int it = 0; it < 60; ++it) {
+        const double s = std::sqrt(lo * hi);
+        // Median of the truncated law at scale s: cdf(q/s) vs half of cdf(1/s).
+        if (cdf(q / s) > 0.5 * cdf(1.0 / s)) lo = s; else hi = s;
+    }
+    return std::sqrt(lo * hi);
+}
+
 // --------------------------------------------------------------------- loop
 struct Config {
     double t2, score_width, log_miss, degeneracy_tol;
     int64_t max_iters, first, stage, spectral_rows, max_empty_draws, max_refits;
     int64_t lo_inner, lo_sample_factor;
     std::vector<double> lo_widening;
-    double polish_domain;
+    double polish_domain_min, polish_domain_max, polish_tukey;
     int64_t polish_steps;
     double hard_share;
     int64_t round_growth;
@@ -756,7 +777,25 @@ struct Loop {
 
     // `_polish`: IRLS under Tukey's biweight reaching zero at polish_domain thresholds.
     Best polish(const Best& cand) const {
-        const double dom2 = cfg.t2 * cfg.polish_domain * cfg.polish_domain;
+        // The biweight reaches zero at Tukey's 4.685 noise scales, the
+        // scale estimated from the inliers' median residual (allowing for
+        // their truncation at the threshold), within [lo, hi] thresholds:
+        // a data-driven width where a tight threshold hides half the
+        // inliers and a loose one admits near outliers.
+        const double t = std::sqrt(cfg.t2);
+        double d = cfg.polish_domain_max * t;
+        {
+            std::vector<double> r;
+            for (double e : cand.r2)
+                if (e <= cfg.t2) r.push_back(std::sqrt(e));
+            if (r.size() >= 5) {
+                std::nth_element(r.begin(), r.begin() + r.size() / 2, r.end());
+                const double sigma = t * truncated_scale<Model>(r[r.size() / 2] / t);
+                d = std::min(std::max(cfg.polish_tukey * sigma, cfg.polish_domain_min * t),
+                             cfg.polish_domain_max * t);
+            }
+        }
+        const double dom2 = d * d;
         auto objective = [&](const std::vector<double>& r2) {
             double s = 0;
             for (double e : r2) {
@@ -1377,7 +1416,9 @@ py::tuple run(const std::string& model, py::array_t<double, py::array::c_style |
     cfg.lo_inner = c["lo_inner"].cast<int64_t>();
     cfg.lo_sample_factor = c["lo_sample_factor"].cast<int64_t>();
     cfg.lo_widening = c["lo_widening"].cast<std::vector<double>>();
-    cfg.polish_domain = c["polish_domain"].cast<double>();
+    cfg.polish_domain_min = c["polish_domain_min"].cast<double>();
+    cfg.polish_domain_max = c["polish_domain_max"].cast<double>();
+    cfg.polish_tukey = c["polish_tukey"].cast<double>();
     cfg.polish_steps = c["polish_steps"].cast<int64_t>();
     cfg.hard_share = c["hard_share"].cast<double>();
     cfg.round_growth = c["round_growth"].cast<int64_t>();
