@@ -106,8 +106,8 @@ def _as_xy(x: Any) -> np.ndarray | None:
 
     The fast path of the validation: float32/float64 arrays in cv2's
     ``(N, 2)`` or ``(N, 1, 2)`` layouts (everything else, lists included, goes
-    through `as_point_pairs` and its error messages). Finiteness is checked
-    later on the working copy, in one reduction.
+    through `_cv2_layout` and `as_point_pairs` and their error messages).
+    Finiteness is checked later on the working copy, in one reduction.
     """
     if type(x) is not np.ndarray or x.dtype not in _FAST_DTYPES:
         return None
@@ -115,6 +115,46 @@ def _as_xy(x: Any) -> np.ndarray | None:
         return x
     if x.ndim == 3 and x.shape[1] == 1 and x.shape[2] == 2:
         return x.reshape(x.shape[0], 2)
+    return None
+
+
+def _cv2_layout(x: Any, homogeneous: bool) -> Any:
+    """cv2's other point layouts as ``(N, 2)``; anything else is returned unchanged.
+
+    A 1 x N two-channel Mat (``(1, N, 2)``, as ``cv2.perspectiveTransform``
+    returns it) is N points, as in cv2. With ``homogeneous`` (``findHomography``,
+    ``findFundamentalMat``), ``(N, 3)``, ``(N, 1, 3)`` and ``(1, N, 3)`` are
+    homogeneous points, divided by their last coordinate as cv2's
+    ``convertPointsFromHomogeneous`` does (a last coordinate at rounding
+    level is taken as 1). Malformed input is left for `as_point_pairs` to
+    describe.
+    """
+    try:
+        arr = np.asarray(x)
+    except Exception:  # noqa: BLE001 - ragged lists and the like: the checks below say what
+        return x
+    if arr.dtype == object or not np.issubdtype(arr.dtype, np.number) or arr.ndim not in (2, 3):
+        return x
+    c = arr.shape[-1]
+    if arr.ndim == 3:
+        if arr.shape[0] == 1 and c in (2, 3):
+            arr = arr[0]
+        elif arr.shape[1] == 1 and c in (2, 3):
+            arr = arr[:, 0]
+        else:
+            return x
+    if c == 3 and homogeneous:
+        pts = arr.astype(np.float64)
+        w = pts[:, 2:3]
+        scale = np.where(np.abs(w) > np.finfo(np.float32).eps, 1.0 / np.where(w == 0, 1.0, w), 1.0)
+        return pts[:, 0:2] * scale
+    return arr if c == 2 else x
+
+
+def _usac_params(method: Any) -> tuple[float, float, int] | None:
+    """``(threshold, confidence, maxIterations)`` of a ``cv2.UsacParams``, else None."""
+    if all(hasattr(method, k) for k in ("threshold", "confidence", "maxIterations")):
+        return float(method.threshold), float(method.confidence), int(method.maxIterations)
     return None
 
 
@@ -142,7 +182,11 @@ def _fit(
     """
     a, b = _as_xy(src), _as_xy(dst)
     if a is None or b is None or a.shape[0] != b.shape[0]:
-        a, b = as_point_pairs(src, dst, dim=2, min_points=0, names=names)
+        homogeneous = model in ("homography", "fundamental")
+        a, b = as_point_pairs(
+            _cv2_layout(src, homogeneous), _cv2_layout(dst, homogeneous), dim=2, min_points=0,
+            names=names,
+        )
     n = a.shape[0]
     if type(threshold) is float and 0.0 < threshold < math.inf:
         t = threshold
@@ -151,8 +195,12 @@ def _fit(
     iters = max_iters if type(max_iters) is int and max_iters >= 1 else None
     if iters is None:
         iters = check_int(max_iters, "maxIters", minimum=1)
-    if not (type(confidence) is float and 0.0 < confidence <= 1.0):
-        check_fraction(confidence, "confidence")
+    if not (type(confidence) is float and 0.0 <= confidence <= 1.0):
+        # cv2 accepts any confidence in [0, 1]; 0 stops after the first round.
+        if not (isinstance(confidence, (int, float)) and not isinstance(confidence, bool)
+                and 0.0 <= float(confidence) <= 1.0):
+            check_fraction(confidence, "confidence")
+        confidence = float(confidence)
     s = None
     if scores is not None:
         if (
@@ -202,12 +250,15 @@ def find_homography(
 
     Parameters
     ----------
-    srcPoints, dstPoints : array-like of shape (N, 2) or (N, 1, 2)
-        Corresponding points (float32, float64, int or lists).
-    method : int, default=0
+    srcPoints, dstPoints : array-like of shape (N, 2), (N, 1, 2) or (1, N, 2)
+        Corresponding points (float32, float64, int or lists); homogeneous
+        ``(N, 3)`` points are divided by their last coordinate, as in cv2.
+    method : int or cv2.UsacParams, default=0
         ``0`` is cv2's least squares on every point (the mask is all ones);
         any robust method (``cv2.RANSAC``, ``cv2.LMEDS``, ``cv2.RHO``, the
-        ``cv2.USAC_*`` flags) runs SCGP.
+        ``cv2.USAC_*`` flags) runs SCGP. A ``cv2.UsacParams`` in this place
+        (cv2's overload ``findHomography(src, dst, params)``) runs SCGP with
+        its ``threshold``, ``confidence`` and ``maxIterations``.
     ransacReprojThreshold : float, default=3.0
         Largest forward reprojection error ``||dst - H src||`` (pixels) of an
         inlier, as in cv2; also sets the kernel width.
@@ -251,6 +302,12 @@ def find_homography(
     ([5.0, -2.0], 30)
     """
     del mask  # compatibility only
+    usac = _usac_params(method)
+    if usac is not None:
+        # cv2's overload findHomography(src, dst, params): its threshold,
+        # confidence and iteration bound apply.
+        ransacReprojThreshold, confidence, maxIters = usac
+        method = _RANSAC
     params, m = _fit(
         "homography",
         srcPoints,
@@ -413,11 +470,14 @@ def find_fundamental_mat(
 
     Parameters
     ----------
-    points1, points2 : array-like of shape (N, 2) or (N, 1, 2)
-        Corresponding points, ``[p2, 1] F [p1, 1]^T = 0``.
-    method : int, default=cv2.FM_RANSAC
-        Accepted for drop-in compatibility and ignored (always SCGP with the
-        7-point solver).
+    points1, points2 : array-like of shape (N, 2), (N, 1, 2) or (1, N, 2)
+        Corresponding points, ``[p2, 1] F [p1, 1]^T = 0``; homogeneous
+        ``(N, 3)`` points are divided by their last coordinate, as in cv2.
+    method : int or cv2.UsacParams, default=cv2.FM_RANSAC
+        Accepted for drop-in compatibility (always SCGP with the 7-point
+        solver). A ``cv2.UsacParams`` (cv2's overload
+        ``findFundamentalMat(p1, p2, params)``) sets the threshold, the
+        confidence and the iteration bound.
     ransacReprojThreshold : float, default=3.0
         Largest Sampson distance (pixels) of an inlier.
     confidence : float, default=0.99
@@ -445,9 +505,13 @@ def find_fundamental_mat(
     ValueError
         For malformed input.
     """
-    del method, mask
+    del mask
     if isinstance(maxIters, np.ndarray) or maxIters is None:
         maxIters = 1000  # cv2's overload with ``mask`` in sixth position
+    usac = _usac_params(method)
+    if usac is not None:
+        # cv2's overload findFundamentalMat(p1, p2, params).
+        ransacReprojThreshold, confidence, maxIters = usac
     params, m = _fit(
         "fundamental",
         points1,

@@ -446,8 +446,10 @@ EXPECTED: dict[str, dict[str, str]] = {
         **_sklearn,
     ),
     "register_correspondences": _row(n_hypotheses_zero=NA, n_hypotheses_negative=NA),
+    # Three columns are cv2's homogeneous layout for findHomography, not an error.
     "opencv.find_homography": _row(
-        empty=FAIL, fewer_than_minimal=FAIL, all_identical=FAIL, all_collinear=FAIL
+        empty=FAIL, fewer_than_minimal=FAIL, all_identical=FAIL, all_collinear=FAIL,
+        wrong_dimensionality=NA,
     ),
     "open3d.segment_plane": _row(
         mismatched_lengths=NA, fewer_than_minimal=ERR, all_identical=FAIL, all_collinear=FAIL

@@ -236,9 +236,9 @@ def test_bad_input_is_value_error(fn):
         (nan, dst, {}),
         (src, inf, {}),
         (src, dst[:-1], {}),  # mismatched lengths
-        (np.c_[src, src[:, :1]], np.c_[dst, dst[:, :1]], {}),  # (N, 3)
+        (np.c_[src, src, src], np.c_[dst, dst, dst], {}),  # (N, 6)
         (src.ravel(), dst.ravel(), {}),  # 1-D
-        (src[None], dst[None], {}),  # (1, N, 2)
+        (np.stack([src, src]), np.stack([dst, dst]), {}),  # (2, N, 2)
         (src, dst, {"ransacReprojThreshold": 0.0}),
         (src, dst, {"ransacReprojThreshold": -1.0}),
         (src, dst, {"ransacReprojThreshold": float("nan")}),
