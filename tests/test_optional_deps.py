@@ -114,3 +114,22 @@ def test_open3d_adapter_without_open3d_names_the_extra() -> None:
     )
     assert res.returncode == 0, res.stderr[-3000:]
     assert res.stdout.strip() == "ok"
+
+
+def test_opencv_adapter_does_not_import_scikit_learn() -> None:
+    # A cv2 script that swaps in scgp_robust.opencv pays no scikit-learn import
+    # (about a second); the estimators import it on first use.
+    res = _run(
+        """
+        import sys
+        import numpy as np
+        from scgp_robust.opencv import find_homography
+        src = np.random.default_rng(0).uniform(0, 100, (30, 2))
+        H, mask = find_homography(src, src + 1.0, 8, 3.0)
+        assert H is not None and "sklearn" not in sys.modules, sorted(sys.modules)
+        from scgp_robust import SCGPEstimator
+        assert "sklearn" in sys.modules and SCGPEstimator.__name__ == "SCGPEstimator"
+        print("ok")
+        """
+    )
+    assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr[-2000:]
