@@ -779,6 +779,22 @@ def _native_config(
     }
 
 
+def _prior_order(
+    data: np.ndarray, spec_idx: np.ndarray | None, scores: np.ndarray | None
+) -> np.ndarray:
+    """The spectral set ordered by neighbourhood consistency (plus the scores), best first.
+
+    Computed on the spectral set itself (its neighbourhoods): the ranking
+    only orders that set, and on the full input two KD-trees over 10⁴ and
+    more points cost several times the rest of the loop.
+    """
+    sub = data if spec_idx is None else data[spec_idx]
+    q = neighbourhood_consistency(sub[:, 0:2], sub[:, 2:4])
+    if scores is not None:
+        q = q + (scores if spec_idx is None else scores[spec_idx])
+    return np.argsort(-q, kind="stable")
+
+
 def _run_native(
     lm: _LeanModel,
     data: np.ndarray,
@@ -804,8 +820,7 @@ def _run_native(
         def prior() -> np.ndarray:
             # The neighbourhood prior, computed only when the loop finds the
             # problem hard (two KD-trees, the costliest step).
-            q = neighbourhood_consistency(data[:, 0:2], data[:, 2:4])
-            return quality_order(q if scores is None else q + scores)
+            return _prior_order(data, spec_idx, scores)
 
     config = _native_config(t2, log_miss, max_iters, schedule)
     out = _native_loop.run(lm.name, data, spec_idx, order, rng, prior, config)
@@ -1019,8 +1034,7 @@ def _lean_scgp(
             # next round progressively along the new ranking. The prior is
             # unit free, so it is computed in the working frame.
             prior_done = True
-            q = neighbourhood_consistency(data[:, 0:2], data[:, 2:4])
-            order = quality_order(q if scores is None else q + scores)
+            order = _prior_order(data, spec_idx, scores)
             pools = _pool_sizes(n_spec, m, schedule["stage"] * 4)
             size = schedule["stage"] * 4
             continue
