@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _scenes import stereo_projections
 
 from scgp_robust import SCGPEstimator, engine_fast
 from scgp_robust import opencv as so
@@ -32,13 +33,7 @@ def _matches(seed: int, kind: str, n: int = 150, outliers: float = 0.4, noise: f
     """Noisy matches of a known model with uniform outliers; F from a random 3-D scene."""
     rng = np.random.default_rng(seed)
     if kind == "fundamental":
-        X = np.c_[rng.uniform(-2, 2, (n, 2)), rng.uniform(4, 8, n)]
-        K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
-        a = 0.15
-        R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
-        x1 = X @ K.T
-        x2 = (X @ R.T + [-1.0, 0.1, 0.2]) @ K.T
-        src, dst = x1[:, :2] / x1[:, 2:], x2[:, :2] / x2[:, 2:]
+        src, dst = stereo_projections(rng, n)
     else:
         src = rng.uniform(0, 640, (n, 2))
         if kind == "homography":

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _scenes import stereo_projections
 
 from scgp_robust import _native_loop
 from scgp_robust import opencv as so
@@ -39,13 +40,8 @@ def _homography_matches(seed: int, n: int, outliers: float, noise: float = 0.5):
 
 def _fundamental_matches(seed: int, n: int, outliers: float, noise: float = 0.3):
     rng = np.random.default_rng(seed)
-    X = np.c_[rng.uniform(-2, 2, (n, 2)), rng.uniform(4, 8, n)]
-    K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
-    a = 0.15
-    R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
-    x1 = X @ K.T
-    x2 = (X @ R.T + [-1.0, 0.1, 0.2]) @ K.T
-    src, dst = x1[:, :2] / x1[:, 2:], x2[:, :2] / x2[:, 2:] + rng.normal(0, noise, (n, 2))
+    src, dst = stereo_projections(rng, n)
+    dst = dst + rng.normal(0, noise, (n, 2))
     out = rng.choice(n, int(outliers * n), replace=False)
     dst[out] = rng.uniform(0, 640, (out.size, 2))
     truth = np.ones(n, dtype=bool)
