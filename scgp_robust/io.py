@@ -136,7 +136,7 @@ def _to_gray_uint8(img: np.ndarray, p: Path) -> np.ndarray:
     return np.ascontiguousarray(img)
 
 
-def _read_opencv(cv2: Any, raw: bytes, p: Path) -> np.ndarray | None:
+def _read_opencv(cv2: Any, raw: bytes) -> np.ndarray | None:
     try:
         # imdecode (unlike imread) also reads non-ASCII paths on Windows; both
         # apply the EXIF orientation and decode to gray the same way.
@@ -227,7 +227,7 @@ def load_image(path: str | os.PathLike, *, backend: str = "auto") -> np.ndarray:
                     f"{p}: backend 'opencv' needs OpenCV (pip install 'scgp_robust[opencv]')"
                 ) from None
     if cv2 is not None:
-        img = _read_opencv(cv2, raw, p)
+        img = _read_opencv(cv2, raw)
         if img is None:
             raise LoadError(f"{p}: not a readable image (OpenCV cannot decode it)")
         return img
@@ -351,7 +351,6 @@ def _read_ply_numpy(p: Path, want: bool) -> tuple[np.ndarray, dict | None]:
         if count and (table.ndim != 2 or table.shape[1] != len(props)):
             raise LoadError(f"{p}: PLY vertex rows do not have {len(props)} values")
         table = table.reshape(count, len(props))
-        # Columns in their declared type (ASCII text of an int stays an int).
         # Integer columns in their declared type; float ones keep the text's
         # full float64 precision even when declared "float".
         cols = {n: table[:, i] if t.startswith("f") else table[:, i].astype(t)
