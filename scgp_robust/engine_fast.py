@@ -56,7 +56,6 @@ from .models._kernels2d import (
     _DEGENERACY_TOL,
     _F32,
     _LEAN_MODELS,
-    _h_fit_svd,
     _h_minimal,
     _h_score_sq,
     _LeanModel,
@@ -904,15 +903,16 @@ def _lean_scgp(
     frame = (ta, tb, tb_inv)
     threshold = threshold * sb
     if least_squares:
-        pts = _Points(data)
-        every = np.ones(n, dtype=bool)
-        fitted = _h_fit_svd(pts) if n >= lm.fit_size else None
-        if fitted is not None:
-            # cv2 polishes its least-squares H by Levenberg-Marquardt on the
-            # reprojection error; so does the homography model.
-            from .models.homography import Homography
+        # cv2's method 0: the normalized DLT on every point, polished by
+        # Levenberg-Marquardt on the reprojection error (the homography model
+        # does both).
+        from .models.homography import Homography
 
-            fitted = Homography(residual="reprojection").refine(fitted, pts.data)
+        model = Homography(residual="reprojection")
+        every = np.ones(n, dtype=bool)
+        fitted = model.fit(data) if n >= lm.fit_size else None
+        if fitted is not None:
+            fitted = model.refine(fitted, data)
         out = None if fitted is None else lm.to_pixels(fitted, frame)
         if out is None or not np.all(np.isfinite(out)):
             return none

@@ -282,27 +282,6 @@ def _h_fit(pts: _Points, mask: np.ndarray, w: np.ndarray | None = None) -> np.nd
 _ONES9 = np.ones(9)
 
 
-def _h_fit_svd(pts: _Points) -> np.ndarray | None:
-    """DLT on every point by the SVD of the ``2N x 9`` system (cv2's ``method=0``).
-
-    Slower than the moment-matrix fit of the loop, but accurate to rounding
-    on exact data, where the squared system loses half the digits.
-    """
-    x, y, u, v = pts.cols
-    n = pts.n
-    A = np.zeros((2 * n, 9))
-    A[0::2, 0], A[0::2, 1], A[0::2, 2] = x, y, 1.0
-    A[1::2, 3], A[1::2, 4], A[1::2, 5] = x, y, 1.0
-    A[0::2, 6], A[0::2, 7], A[0::2, 8] = -u * x, -u * y, -u
-    A[1::2, 6], A[1::2, 7], A[1::2, 8] = -v * x, -v * y, -v
-    _, sv, vt = np.linalg.svd(A, full_matrices=True)
-    # Four points give 8 rows, so 8 singular values; the null vector is then
-    # still vt[8] (full_matrices) and H is determined when sv[7] > 0.
-    if sv.shape[0] < 8 or not sv[7] > 1e-12 * sv[0]:
-        return None  # the points do not determine H (collinear or coincident)
-    return _scale_like_cv2(vt[8])
-
-
 def _scale_like_cv2(h: np.ndarray) -> np.ndarray | None:
     """Flat ``H`` scaled to ``H[2, 2] = 1`` as cv2 does (unit norm when ``H[2, 2]`` is ~0).
 
