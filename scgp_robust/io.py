@@ -763,10 +763,11 @@ def _text_format(v: np.ndarray) -> str:
 
 
 def _write_columns(fh: Any, table: dict, delimiter: str) -> None:
+    # ``table`` always holds x, y, z (the callers build it from the points).
     values = np.column_stack([v.astype(np.float64) if v.dtype.kind == "f" else v.astype(object)
-                              for v in table.values()]) if table else None
-    fmt = delimiter.join(_text_format(v) for v in table.values())
-    if values is not None and len(values):
+                              for v in table.values()])
+    if len(values):
+        fmt = delimiter.join(_text_format(v) for v in table.values())
         np.savetxt(fh, values, fmt=fmt, delimiter=delimiter)
 
 
