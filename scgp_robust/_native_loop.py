@@ -42,12 +42,13 @@ def run(
     rng: np.random.Generator,
     prior: Callable[[], np.ndarray] | None,
     config: dict[str, Any],
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, int] | None:
+) -> tuple[np.ndarray, np.ndarray, dict[str, Any], int] | None:
     """Run the compiled loop on working-frame ``data`` (``(N, 4)``, float64).
 
-    Returns ``(params, r2, v, n_samples)`` (working-frame parameters,
-    squared residuals of every point, the last spectral column indicator and
-    the samples drawn), or None when no model was found. The compiled loop
+    Returns ``(params, r2, last, n_samples)``: working-frame parameters,
+    squared residuals of every point, the last spectral pass (``u``, ``v``,
+    ``sigma``, its Gram matrix ``G``, kept hypotheses ``H``, ``chance``; empty
+    without a pass) and the samples drawn; or None when no model was found. The compiled loop
     draws from its own generator, seeded from ``rng``, so a fixed
     ``random_state`` fixes the result.
     """

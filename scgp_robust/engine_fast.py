@@ -791,7 +791,16 @@ def _prior_order(
     q = neighbourhood_consistency(sub[:, 0:2], sub[:, 2:4])
     if scores is not None:
         q = q + (scores if spec_idx is None else scores[spec_idx])
-    return np.argsort(-q, kind="stable")
+    return _spec_order(q, None)
+
+
+def _spec_order(q: np.ndarray, spec_idx: np.ndarray | None) -> np.ndarray:
+    """The spectral set ordered by the quality ``q``, best first.
+
+    ``q`` is over every point and ``spec_idx`` picks the set, or ``q`` is over
+    the set itself (``spec_idx=None``).
+    """
+    return np.argsort(-(q if spec_idx is None else q[spec_idx]), kind="stable")
 
 
 def _run_native(
@@ -806,7 +815,7 @@ def _run_native(
     max_iters: int,
     schedule: dict[str, int],
     frame: tuple[np.ndarray, ...],
-    quality_order: Any,
+    spatial_prior: bool,
     scores: np.ndarray | None,
     stats: _LoopStats | None,
 ) -> tuple[np.ndarray | None, np.ndarray]:
@@ -814,7 +823,7 @@ def _run_native(
     n = data.shape[0]
     none = (None, np.zeros(n, dtype=bool))
     prior = None
-    if quality_order is not None:
+    if spatial_prior:
 
         def prior() -> np.ndarray:
             # The neighbourhood prior, computed only when the loop finds the
@@ -931,14 +940,11 @@ def _lean_scgp(
     schedule = DEFAULT_SCHEDULE[lm.name]
     log_miss = math.log1p(-confidence) if confidence < 1.0 else -math.inf
 
-    def quality_order(q: np.ndarray) -> np.ndarray:
-        return np.argsort(-(q if spec_idx is None else q[spec_idx]), kind="stable")
-
-    order = quality_order(scores) if scores is not None else None
+    order = _spec_order(scores, spec_idx) if scores is not None else None
     if _native_loop.available(lm.name):
         return _run_native(
             lm, data, spec_idx, order, rng, t2, gain, log_miss, max_iters, schedule,
-            frame, quality_order if spatial_prior else None, scores, stats,
+            frame, spatial_prior, scores, stats,
         )
     # The numpy loop's working arrays (the compiled one builds its own).
     pts = _Points(data)
