@@ -80,20 +80,21 @@ void distinct(Rng& rng, int64_t pool, int m, int64_t* out) {
 // m distinct indices drawn from the cumulative distribution `cdf` (rejection of repeats).
 void guided(Rng& rng, const std::vector<double>& cdf, int m, int64_t* out) {
     const double total = cdf.back();
+    const int64_t n = static_cast<int64_t>(cdf.size());
     for (int k = 0; k < m; ++k) {
+        auto taken = [&](int64_t x) {
+            for (int j = 0; j < k; ++j)
+                if (out[j] == x) return true;
+            return false;
+        };
         for (int tries = 0;; ++tries) {
             const double u = static_cast<double>(rng.next() >> 11) * (1.0 / 9007199254740992.0) * total;
-            int64_t x = std::upper_bound(cdf.begin(), cdf.end(), u) - cdf.begin();
-            x = std::min<int64_t>(x, static_cast<int64_t>(cdf.size()) - 1);
-            bool dup = false;
-            for (int j = 0; j < k; ++j) dup |= out[j] == x;
-            if (!dup || tries > 64) {
-                if (dup) x = rng.below(static_cast<int64_t>(cdf.size()));
+            int64_t x = std::min<int64_t>(std::upper_bound(cdf.begin(), cdf.end(), u) - cdf.begin(), n - 1);
+            // After 64 repeats (weights on fewer than m points) a uniform index.
+            if (tries > 64 && taken(x)) x = rng.below(n);
+            if (!taken(x)) {
                 out[k] = x;
-                if (!dup) break;
-                bool again = false;
-                for (int j = 0; j < k; ++j) again |= out[j] == x;
-                if (!again) break;
+                break;
             }
         }
     }
@@ -671,22 +672,12 @@ struct Best {
     bool valid = false;
 };
 
-double consensus(const double* r2, int64_t n, double t2, double width) {
+// MSAC's truncated quadratic, over every point or over those `keep` marks.
+double consensus(const double* r2, int64_t n, double t2, double width, const char* keep = nullptr) {
     const double inv = 1.0 / (t2 * width * width);
     double s = 0;
     for (int64_t i = 0; i < n; ++i) {
-        const double q = 1.0 - r2[i] * inv;
-        if (q > 0) s += q;
-    }
-    return s;
-}
-
-double consensus_masked(const std::vector<double>& r2, const std::vector<char>& keep, double t2,
-                        double width) {
-    const double inv = 1.0 / (t2 * width * width);
-    double s = 0;
-    for (size_t i = 0; i < r2.size(); ++i) {
-        if (!keep[i]) continue;
+        if (keep && !keep[i]) continue;
         const double q = 1.0 - r2[i] * inv;
         if (q > 0) s += q;
     }
@@ -1141,8 +1132,8 @@ void parallax(const Pts& pts, const Pts& spec, const std::vector<int64_t>* spec_
     loop.refit_reselect(refit, refit_r2, cfg.t2);
     const std::pair<Vec9*, std::vector<double>*> cands[2] = {{&start, &raw}, {&refit, &refit_r2}};
     for (const auto& c : cands) {
-        if (consensus_masked(*c.second, off, cfg.t2, cfg.score_width) >
-            consensus_masked(best.r2, off, cfg.t2, cfg.score_width)) {
+        if (consensus(c.second->data(), pts.n, cfg.t2, cfg.score_width, off.data()) >
+            consensus(best.r2.data(), pts.n, cfg.t2, cfg.score_width, off.data())) {
             best.params = *c.first;
             best.r2 = *c.second;
             best.score = loop.score(best.r2);
