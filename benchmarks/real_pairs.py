@@ -208,7 +208,6 @@ def run_set(
     methods: dict[str, Method],
     thresholds: tuple[float, ...],
     error: Callable[[np.ndarray | None, Pair], float],
-    fail_px: float,
     seeds: int,
     repeat: int,
 ) -> dict[float, dict[str, dict[str, list]]]:
@@ -318,31 +317,17 @@ def main(argv: list[str] | None = None) -> None:
     cv2.setNumThreads(1)
     print(f"load average {os.getloadavg()[0]:.1f}; seeds {seeds}; repeat {repeat}")
     out: list[str] = []
+    sets = {
+        "homogr": ("homogr (homography)", homography_methods, H_THRESHOLDS, homography_error,
+                   H_FAIL_PX),
+        "kusvod2": ("kusvod2 (fundamental)", fundamental_methods, F_THRESHOLDS,
+                    fundamental_error, F_FAIL_PX),
+    }
     with threadpool_limits(1):
-        if args.only in (None, "homogr"):
-            pairs = load_set(data / "homogr")
-            res = run_set(
-                pairs,
-                homography_methods(),
-                H_THRESHOLDS,
-                homography_error,
-                H_FAIL_PX,
-                seeds,
-                repeat,
-            )
-            out += summarize("homogr (homography)", res, H_FAIL_PX, args.details)
-        if args.only in (None, "kusvod2"):
-            pairs = load_set(data / "kusvod2")
-            res = run_set(
-                pairs,
-                fundamental_methods(),
-                F_THRESHOLDS,
-                fundamental_error,
-                F_FAIL_PX,
-                seeds,
-                repeat,
-            )
-            out += summarize("kusvod2 (fundamental)", res, F_FAIL_PX, args.details)
+        for name, (title, methods, thresholds, error, fail_px) in sets.items():
+            if args.only in (None, name):
+                res = run_set(load_set(data / name), methods(), thresholds, error, seeds, repeat)
+                out += summarize(title, res, fail_px, args.details)
     print("\n".join(out))
 
 
