@@ -179,9 +179,24 @@ _SCORE_WIDTH = 1.5
 # Final reweighted polish: Tukey's biweight reaches zero at _POLISH_TUKEY
 # noise scales (estimated from the inliers), within these many thresholds.
 _POLISH_TUKEY = 4.685
-_POLISH_DOMAIN_MIN = 1.0
+_POLISH_DOMAIN_MIN = 0.5
 _POLISH_DOMAIN_MAX = 3.0
 _POLISH_STEPS = 6
+# Widened final search: the threshold is the caller's guess of the noise,
+# and real matches are often noisier than a tight one. The maps (2-D
+# transfer residuals) look out to _WIDEN_MAPS thresholds; F (a 1-D
+# epipolar distance, which admits wrong matches far faster as it widens)
+# only to _WIDEN_SIGMAS noise scales estimated from the data, at most
+# _WIDEN_F_MAX thresholds. The noise scale is fitted on the residuals
+# within _NOISE_WINDOW thresholds (Gaussian inliers, uniform outliers).
+_WIDEN_MAPS = 3.0
+_WIDEN_SIGMAS = 3.0
+_WIDEN_F_MAX = 2.0
+_NOISE_WINDOW = 5.0
+_NOISE_EM_STEPS = 20
+# Inner fits of the widened local optimization: the fit on every widened
+# inlier and one random subset (the subsets matter for F at 0.75 px).
+_WIDEN_INNER = 2
 # Krylov dimension of the ambiguity's second eigenvalue (its accuracy
 # grows fast with it: 10 gives about 1e-3 on the affinities of the loop).
 _AMBIGUITY_KRYLOV = 10
@@ -434,7 +449,12 @@ _ARANGE = np.arange(64)
 
 
 def _local_optimize(
-    lm: _LeanModel, pts: _Points, cand: _Best, t2: float, rng: np.random.Generator
+    lm: _LeanModel,
+    pts: _Points,
+    cand: _Best,
+    t2: float,
+    rng: np.random.Generator,
+    inner: int = _LO_INNER,
 ) -> _Best:
     """Grow a new best candidate to the consensus the data support (LO-RANSAC's inner loop).
 
@@ -444,6 +464,8 @@ def _local_optimize(
     threshold) and refit/reselected, so that a seed lying on a compact part
     of the structure, or a tight threshold that hides half of it, can still
     reach the whole. Each result is kept when its kernel consensus is larger.
+    ``inner`` fits are made: the first on every inlier, the rest on random
+    subsets.
     """
     best = cand
     inl = np.flatnonzero(cand.r2 <= t2)
@@ -451,7 +473,7 @@ def _local_optimize(
     if inl.shape[0] <= k:
         return best
     sub = min(inl.shape[0] - 1, max(2 * k, inl.shape[0] // 2), _LO_SAMPLE_FACTOR * k)
-    for it in range(_LO_INNER):
+    for it in range(inner):
         if it == 0:
             mask = cand.r2 <= t2
         else:
@@ -565,6 +587,75 @@ def _polish(lm: _LeanModel, pts: _Points, cand: _Best, t2: float) -> _Best:
     if best[0] is cand.params:
         return cand
     return _Best(_consensus(best[1], t2), best[0], best[1])
+
+
+def _noise_scale(r2: np.ndarray, t2: float, radial: bool) -> float | None:
+    """Noise scale of the inliers of a model, by EM on a Gaussian-plus-uniform mixture.
+
+    The residuals within ``_NOISE_WINDOW`` thresholds are modelled as
+    inliers with Gaussian errors (their squared 2-D norms exponential for
+    the maps, their 1-D distances half-normal for F) and outliers spread
+    uniformly (uniform in the squared norm for 2-D residuals, in the
+    distance for 1-D ones), as MLESAC models them. Unlike a quantile of the
+    inliers it is not capped by the threshold. None with fewer than 8
+    residuals in the window.
+    """
+    w2 = t2 * _NOISE_WINDOW * _NOISE_WINDOW
+    s = r2[r2 <= w2]
+    if s.shape[0] < 8:
+        return None
+    p_out = 1.0 / w2 if radial else 1.0 / math.sqrt(w2)
+    var, share = 0.25 * t2, 0.5
+    for _ in range(_NOISE_EM_STEPS):
+        if radial:
+            p_in = np.exp(s * (-0.5 / var)) * (0.5 / var)
+        else:
+            p_in = np.exp(s * (-0.5 / var)) * math.sqrt(2.0 / (math.pi * var))
+        w = share * p_in
+        w /= w + (1.0 - share) * p_out
+        total = float(w.sum())
+        if not total > 0:
+            return None
+        new = float(w @ s) / total * (0.5 if radial else 1.0)
+        share = min(max(total / s.shape[0], 1e-3), 1.0 - 1e-3)
+        done = abs(new - var) <= 1e-6 * var
+        var = max(new, 1e-300)
+        if done:
+            break
+    return math.sqrt(var)
+
+
+def _widening(lm: _LeanModel, r2: np.ndarray, t2: float) -> float:
+    """How many thresholds the final search looks out to (1: not widened)."""
+    if lm.name != "fundamental":
+        return _WIDEN_MAPS
+    sigma = _noise_scale(r2, t2, radial=False)
+    if sigma is None:
+        return 1.0
+    return min(_WIDEN_SIGMAS * sigma / math.sqrt(t2), _WIDEN_F_MAX)
+
+
+def _widen(
+    lm: _LeanModel, pts: _Points, best: _Best, t2: float, rng: np.random.Generator
+) -> _Best:
+    """Local optimization of the polished winner at a widened threshold, then its polish there.
+
+    A tight threshold (1 px on matches whose noise is about that) splits
+    the inliers into a core the winner fits and a shoulder it does not, and
+    the consensus at the threshold then prefers a model of a compact part
+    of the scene (a few pixels off elsewhere) to the one explaining every
+    match within a few noise scales. The widened comparison is only a
+    search: the mask stays at the caller's threshold.
+    """
+    k = _widening(lm, best.r2, t2)
+    if not k > 1.0:
+        return best
+    wide2 = t2 * k * k
+    seed = _Best(_consensus(best.r2, wide2), best.params, best.r2)
+    grown = _local_optimize(lm, pts, seed, wide2, rng, _WIDEN_INNER)
+    if not grown.score > seed.score:
+        return best
+    return _polish(lm, pts, grown, wide2)
 
 
 def _samples_needed(count: int, n: int, m: int, log_miss: float) -> float:
@@ -769,6 +860,12 @@ def _native_config(
         "polish_domain_max": _POLISH_DOMAIN_MAX,
         "polish_tukey": _POLISH_TUKEY,
         "polish_steps": _POLISH_STEPS,
+        "widen_maps": _WIDEN_MAPS,
+        "widen_sigmas": _WIDEN_SIGMAS,
+        "widen_f_max": _WIDEN_F_MAX,
+        "noise_window": _NOISE_WINDOW,
+        "noise_em_steps": _NOISE_EM_STEPS,
+        "widen_inner": _WIDEN_INNER,
         "hard_share": _HARD_SHARE,
         "round_growth": _ROUND_GROWTH,
         "parallax_h_samples": _PARALLAX_H_SAMPLES,
@@ -1073,7 +1170,7 @@ def _lean_scgp(
             for params, r2 in ((start, raw_r2), refit[:2]):
                 if _consensus(r2[off], t2) > _consensus(best.r2[off], t2):
                     best = _Best(_consensus(r2, t2), params, r2)
-    best = _polish(lm, pts, best, t2)
+    best = _widen(lm, pts, _polish(lm, pts, best, t2), t2, rng)
     mask = best.r2 <= t2
     if np.count_nonzero(mask) < m:
         return none

@@ -210,3 +210,56 @@ def test_estimated_threshold_runs_the_loop() -> None:
     est = SCGPEstimator("affine", random_state=0).fit(src, dst)
     assert 0 < est.residual_threshold_ < 5.0
     assert est.n_hypotheses_ < 2000  # the confidence bound stopped the loop
+
+
+@pytest.mark.parametrize("radial", [True, False])
+def test_noise_scale_recovers_the_inlier_scale_past_the_threshold(radial: bool) -> None:
+    # Inliers with sigma = 1.2 px, outliers spread uniformly, threshold 1 px:
+    # the inliers' quantiles under the threshold cannot see sigma, the
+    # mixture fit can.
+    rng = np.random.default_rng(0)
+    sigma, t = 1.2, 1.0
+    dims = 2 if radial else 1
+    inl = (rng.normal(0, sigma, (400, dims)) ** 2).sum(axis=1)
+    window = engine_fast._NOISE_WINDOW * t
+    if radial:
+        out = rng.uniform(0, window**2, 300)
+    else:
+        out = rng.uniform(0, window, 300) ** 2
+    r2 = rng.permutation(np.r_[inl, out, rng.uniform(window**2, 100.0, 50)])
+    est = engine_fast._noise_scale(r2, t * t, radial)
+    assert est == pytest.approx(sigma, rel=0.1)
+    assert engine_fast._noise_scale(r2[:5], t * t, radial) is None
+
+
+def test_tight_threshold_on_noisy_matches_finds_the_whole_plane() -> None:
+    # 1.5 px noise and a 1 px threshold: the consensus at the threshold alone
+    # can prefer a map fitting a lucky compact core. The widened final
+    # search must give about the model a 3 px threshold gives.
+    rng = np.random.default_rng(3)
+    H = np.array([[0.9, 0.1, 30.0], [-0.08, 1.05, -12.0], [2e-4, 1e-4, 1.0]])
+    src = rng.uniform(0, 640, (150, 2))
+    q = np.c_[src, np.ones(150)] @ H.T
+    clean = q[:, :2] / q[:, 2:]
+    dst = clean + rng.normal(0, 1.5, clean.shape)
+    dst[100:] = rng.uniform(0, 640, (50, 2))
+    grid = np.stack(np.meshgrid(np.linspace(0, 640, 5), np.linspace(0, 640, 5)), -1).reshape(-1, 2)
+
+    def corner_error(M: np.ndarray) -> float:
+        a = np.c_[grid, np.ones(len(grid))] @ M.T
+        b = np.c_[grid, np.ones(len(grid))] @ H.T
+        return float(np.sqrt(np.mean(np.sum((a[:, :2] / a[:, 2:] - b[:, :2] / b[:, 2:]) ** 2, 1))))
+
+    def fit(threshold: float, seed: int) -> engine_fast.CorrespondenceFit:
+        return engine_fast.fit_correspondences(
+            "homography", src, dst, threshold=threshold, max_iters=2000,
+            confidence=0.995, random_state=seed,
+        )
+
+    for seed in range(5):
+        tight, loose = fit(1.0, seed), fit(3.0, seed)
+        assert corner_error(tight.params) < max(1.5 * corner_error(loose.params), 1.0)
+        # The mask stays at the caller's threshold.
+        q = np.c_[src, np.ones(150)] @ tight.params.T
+        r = np.linalg.norm(q[:, :2] / q[:, 2:] - dst, axis=1)
+        np.testing.assert_array_equal(tight.inlier_mask, r <= 1.0 + 1e-9)

@@ -658,6 +658,8 @@ struct Config {
     std::vector<double> lo_widening;
     double polish_domain_min, polish_domain_max, polish_tukey;
     int64_t polish_steps;
+    double widen_maps, widen_sigmas, widen_f_max, noise_window;
+    int64_t noise_em_steps, widen_inner;
     double hard_share;
     int64_t round_growth;
     int64_t parallax_h_samples, parallax_pairs;
@@ -840,6 +842,58 @@ struct Loop {
         return out;
     }
 };
+
+// `_noise_scale`: EM of Gaussian inliers and uniform outliers on the
+// residuals within noise_window thresholds; a negative value for "too few".
+double noise_scale(const std::vector<double>& r2, double t2, bool radial, const Config& cfg) {
+    const double w2 = t2 * cfg.noise_window * cfg.noise_window;
+    std::vector<double> s;
+    for (double e : r2)
+        if (e <= w2) s.push_back(e);
+    if (s.size() < 8) return -1.0;
+    const double p_out = radial ? 1.0 / w2 : 1.0 / std::sqrt(w2);
+    double var = 0.25 * t2, share = 0.5;
+    for (int64_t it = 0; it < cfg.noise_em_steps; ++it) {
+        const double c = radial ? 0.5 / var : std::sqrt(2.0 / (M_PI * var));
+        double total = 0, moment = 0;
+        for (double e : s) {
+            const double w_in = share * std::exp(e * (-0.5 / var)) * c;
+            const double w = w_in / (w_in + (1.0 - share) * p_out);
+            total += w;
+            moment += w * e;
+        }
+        if (!(total > 0)) return -1.0;
+        const double nw = moment / total * (radial ? 0.5 : 1.0);
+        share = std::min(std::max(total / static_cast<double>(s.size()), 1e-3), 1.0 - 1e-3);
+        const bool done = std::abs(nw - var) <= 1e-6 * var;
+        var = std::max(nw, 1e-300);
+        if (done) break;
+    }
+    return std::sqrt(var);
+}
+
+// `_widen`: local optimization and polish of the winner at a widened
+// threshold (the maps: widen_maps thresholds; F: widen_sigmas noise scales,
+// at most widen_f_max thresholds). Only a search: the mask stays at t.
+template <class Model>
+Best widen(const Pts& pts, const Pts& spec, const Config& cfg, Rng& rng, const Best& best) {
+    double k = cfg.widen_maps;
+    if constexpr (!Model::radial) {
+        const double sigma = noise_scale(best.r2, cfg.t2, false, cfg);
+        if (!(sigma > 0)) return best;
+        k = std::min(cfg.widen_sigmas * sigma / std::sqrt(cfg.t2), cfg.widen_f_max);
+    }
+    if (!(k > 1.0)) return best;
+    Config wide = cfg;
+    wide.t2 = cfg.t2 * k * k;
+    wide.lo_inner = cfg.widen_inner;
+    Loop<Model> wl{pts, spec, wide, rng};
+    Best seed = best;
+    seed.score = wl.score(best.r2);
+    Best grown = wl.local_optimize(seed);
+    if (!(grown.score > seed.score)) return best;
+    return wl.polish(grown);
+}
 
 // Raw dot products and sums of the kept affinity rows, kept across rounds:
 // most rows survive a round, so only the new rows' products are computed.
@@ -1356,7 +1410,7 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
     if constexpr (std::is_same_v<Model, FModel>) {
         parallax(pts, spec, spec_idx, cfg, rng, loop, best);
     }
-    best = loop.polish(best);
+    best = widen<Model>(pts, spec, cfg, rng, loop.polish(best));
     py::array_t<double> params(9);
     std::copy(best.params.begin(), best.params.end(), params.mutable_data());
     py::array_t<double> r2_out(pts.n);
@@ -1411,6 +1465,12 @@ py::tuple run(const std::string& model, py::array_t<double, py::array::c_style |
     cfg.polish_domain_max = c["polish_domain_max"].cast<double>();
     cfg.polish_tukey = c["polish_tukey"].cast<double>();
     cfg.polish_steps = c["polish_steps"].cast<int64_t>();
+    cfg.widen_maps = c["widen_maps"].cast<double>();
+    cfg.widen_sigmas = c["widen_sigmas"].cast<double>();
+    cfg.widen_f_max = c["widen_f_max"].cast<double>();
+    cfg.noise_window = c["noise_window"].cast<double>();
+    cfg.noise_em_steps = c["noise_em_steps"].cast<int64_t>();
+    cfg.widen_inner = c["widen_inner"].cast<int64_t>();
     cfg.hard_share = c["hard_share"].cast<double>();
     cfg.round_growth = c["round_growth"].cast<int64_t>();
     cfg.parallax_h_samples = c["parallax_h_samples"].cast<int64_t>();
