@@ -195,8 +195,10 @@ _WIDEN_F_MAX = 2.0
 _NOISE_WINDOW = 5.0
 _NOISE_EM_STEPS = 20
 # Inner fits of the widened local optimization: the fit on every widened
-# inlier and one random subset (the subsets matter for F at 0.75 px).
-_WIDEN_INNER = 2
+# inlier, and for F one random subset too (it moved kusvod2's failures at
+# 0.75 px from 0.137 to 0.113; for the homographies it changed no result
+# and cost a tenth of the time).
+_WIDEN_INNER = {"fundamental": 2}
 # Krylov dimension of the ambiguity's second eigenvalue (its accuracy
 # grows fast with it: 10 gives about 1e-3 on the affinities of the loop).
 _AMBIGUITY_KRYLOV = 10
@@ -652,7 +654,7 @@ def _widen(
         return best
     wide2 = t2 * k * k
     seed = _Best(_consensus(best.r2, wide2), best.params, best.r2)
-    grown = _local_optimize(lm, pts, seed, wide2, rng, _WIDEN_INNER)
+    grown = _local_optimize(lm, pts, seed, wide2, rng, _WIDEN_INNER.get(lm.name, 1))
     if not grown.score > seed.score:
         return best
     return _polish(lm, pts, grown, wide2)
@@ -839,7 +841,7 @@ def _record_pass(
 
 
 def _native_config(
-    t2: float, log_miss: float, max_iters: int, schedule: dict[str, int]
+    name: str, t2: float, log_miss: float, max_iters: int, schedule: dict[str, int]
 ) -> dict[str, Any]:
     """The loop's constants, for the compiled port (one source of truth: this module)."""
     return {
@@ -865,7 +867,7 @@ def _native_config(
         "widen_f_max": _WIDEN_F_MAX,
         "noise_window": _NOISE_WINDOW,
         "noise_em_steps": _NOISE_EM_STEPS,
-        "widen_inner": _WIDEN_INNER,
+        "widen_inner": _WIDEN_INNER.get(name, 1),
         "hard_share": _HARD_SHARE,
         "round_growth": _ROUND_GROWTH,
         "parallax_h_samples": _PARALLAX_H_SAMPLES,
@@ -927,7 +929,7 @@ def _run_native(
             # problem hard (two KD-trees, the costliest step).
             return _prior_order(data, spec_idx, scores)
 
-    config = _native_config(t2, log_miss, max_iters, schedule)
+    config = _native_config(lm.name, t2, log_miss, max_iters, schedule)
     out = _native_loop.run(lm.name, data, spec_idx, order, rng, prior, config)
     if out is None:
         if stats is not None:
