@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import warnings
-from numbers import Real
+from numbers import Integral, Real
 from typing import Any
 
 import numpy as np
@@ -19,11 +19,19 @@ from sklearn.utils.validation import _check_sample_weight, has_fit_parameter, va
 
 from ._validation import check_numeric, naming_arguments
 from .affinity import KERNELS, chance_level, kernel_values, remove_chance_level
+from .engine import DEFAULT_MAX_SPECTRAL_POINTS
 from .spectral import scgp_rectangular
 
 __all__ = ["SCGPRegressor"]
 
 _MAX_REFIT_STEPS = 20
+# Losses beyond which a kernel is 0 or negligible, in thresholds: the
+# Gaussian's exp(-2 (r/t)²) is 2e-22 at 5 t, below what a float64 sum of
+# affinities in [0, 1] can see.
+_KERNEL_SUPPORT = {"gaussian": 5.0, "binary": 1.0, "quadratic": 1.0}
+# Share of the hypothesis indicator's energy (Σ u²) whose hypotheses give
+# the sample indicator of a subsampled affinity.
+_INDICATOR_ENERGY = 0.999
 
 
 def _mad_threshold(y: np.ndarray) -> float:
@@ -137,6 +145,13 @@ class SCGPRegressor(RANSACRegressor):
         Kernel of the loss giving the affinity (width from the threshold).
     dc_offset : {"median", "mean"} or bool, default="median"
         Removal of the chance level of consistency (the paper's DC offset).
+    max_spectral_points : int, default=4000
+        Above this many samples, the affinity (and so the memory kept per
+        hypothesis) covers a seeded random subset of this size, as in
+        `SCGPEstimator`; every sample is still classified by its loss, and
+        the hypothesis of greatest consensus is judged over all of them.
+        Memory is then ``O(max_trials * max_spectral_points)`` instead of
+        ``O(max_trials * n_samples)``.
 
     Attributes
     ----------
@@ -144,7 +159,10 @@ class SCGPRegressor(RANSACRegressor):
         The final estimator, fit on the inliers.
     inlier_mask_ : ndarray of shape (n_samples,), bool
     inlier_scores_ : ndarray of shape (n_samples,)
-        SCGP's continuous sample indicator, largest value 1.
+        SCGP's continuous sample indicator, largest value 1 (with a
+        subsampled affinity, the kept hypotheses' affinities with every
+        sample weighted by the hypothesis indicator, which is the same
+        indicator on the subset).
     ambiguity_ : float
         Second over first singular value of the affinity.
     n_trials_ : int
@@ -170,6 +188,7 @@ class SCGPRegressor(RANSACRegressor):
         "kernel": [StrOptions(set(KERNELS))],
         "dc_offset": [StrOptions({"mean", "median"}), "boolean"],
         "stop_score": [Interval(Real, None, None, closed="both")],
+        "max_spectral_points": [Interval(Integral, 2, None, closed="left")],
     }
 
     def __init__(
@@ -189,6 +208,7 @@ class SCGPRegressor(RANSACRegressor):
         random_state: Any = None,
         kernel: str = "gaussian",
         dc_offset: str | bool = "median",
+        max_spectral_points: int = DEFAULT_MAX_SPECTRAL_POINTS,
     ) -> None:
         super().__init__(
             estimator,
@@ -206,6 +226,7 @@ class SCGPRegressor(RANSACRegressor):
         )
         self.kernel = kernel
         self.dc_offset = dc_offset
+        self.max_spectral_points = max_spectral_points
 
     def predict(self, X: Any, **params: Any) -> np.ndarray:
         """Predict with the final estimator (see ``RANSACRegressor.predict``).
@@ -318,8 +339,17 @@ class SCGPRegressor(RANSACRegressor):
                 for k, v in routed.items()
             }
 
-        losses, inlier_counts = self._draw_hypotheses(
-            estimator, X, y, min_samples, threshold, loss_function, random_state, subset_params
+        threshold_k = threshold if threshold > 0 else np.finfo(float).tiny
+        spec_idx = None
+        if n_samples > self.max_spectral_points:
+            spec_idx = np.sort(
+                sample_without_replacement(
+                    n_samples, self.max_spectral_points, random_state=random_state
+                )
+            )
+        losses, hypotheses, top_mask = self._draw_hypotheses(
+            estimator, X, y, min_samples, threshold, threshold_k, loss_function, random_state,
+            subset_params, spec_idx,
         )
         if not losses:
             if self._skips() > self.max_skips:
@@ -346,16 +376,19 @@ class SCGPRegressor(RANSACRegressor):
                 stacklevel=2,
             )
 
-        L = np.vstack(losses)
-        threshold_k = threshold if threshold > 0 else np.finfo(float).tiny
-        A = kernel_values(L, threshold_k, self.kernel)
-        spectral = scgp_rectangular(
-            remove_chance_level(A, chance_level(A, self.dc_offset)), max_iter=30
-        )
+        A = kernel_values(np.vstack(losses), threshold_k, self.kernel)
+        del losses
+        chance = chance_level(A, self.dc_offset)
+        spectral = scgp_rectangular(remove_chance_level(A, chance), max_iter=30)
+        del A
+        selected = spectral.col_mask
+        if spec_idx is not None:
+            selected = np.zeros(n_samples, dtype=bool)
+            selected[spec_idx[spectral.col_mask]] = True
         # Two starting sets compete: SCGP's selection and the inliers of the
         # hypothesis of greatest consensus, so that a structured outlier
         # cluster that wins the spectral objective cannot beat a larger true set.
-        starts = [spectral.col_mask, L[int(np.argmax(A.sum(axis=1)))] <= threshold]
+        starts = [selected, top_mask]
         best = None
         for start in starts:
             fitted = _refit_to_fixed_point(
@@ -377,17 +410,57 @@ class SCGPRegressor(RANSACRegressor):
         estimator.fit(X[idx], y[idx], **subset_params(idx))
         self.estimator_ = estimator
         self.inlier_mask_ = mask
-        scores = np.asarray(spectral.col_indicator, dtype=np.float64)
+        if spec_idx is None:
+            scores = np.asarray(spectral.col_indicator, dtype=np.float64)
+        else:
+            scores = self._indicator(
+                hypotheses, spectral.row_indicator, X, y, threshold_k, loss_function, chance
+            )
         peak = np.max(np.abs(scores))
         self.inlier_scores_ = scores / peak if peak > 0 else scores
         self.ambiguity_ = float(spectral.ambiguity)
         self.residual_threshold_ = threshold
         return self
 
+    def _indicator(
+        self, hypotheses, u, X, y, threshold, loss_function, chance
+    ) -> np.ndarray:
+        """``Aᵀu`` over every sample, from the kept hypotheses (the subsampled case).
+
+        Only the hypotheses carrying 99.9 % of ``Σ u²`` are used: the rest
+        change the indicator by little, and each one costs a prediction
+        over every sample.
+        """
+        u = np.asarray(u, dtype=np.float64)
+        order = np.argsort(-np.abs(u), kind="stable")
+        energy = np.cumsum(u[order] ** 2)
+        keep = order[: int(np.searchsorted(energy, _INDICATOR_ENERGY * energy[-1])) + 1]
+        # Σ u_i (k_i - chance): the chance term is one offset for every sample,
+        # and each k_i is non-zero only within the kernel's support.
+        v = np.full(X.shape[0], -chance * float(u[keep].sum()))
+        for i in keep:
+            rows = self._supported(hypotheses[i], X, y, threshold, loss_function)
+            v[rows[0]] += u[i] * rows[1]
+        return v
+
+    def _supported(self, hypothesis, X, y, threshold, loss_function):
+        """Samples within the kernel's support of ``hypothesis``, and their kernel values."""
+        loss = np.asarray(loss_function(y, hypothesis.predict(X)), dtype=np.float64)
+        idx = np.flatnonzero(loss <= _KERNEL_SUPPORT[self.kernel] * threshold)
+        return idx, kernel_values(loss[idx], threshold, self.kernel).astype(np.float64)
+
     def _draw_hypotheses(
-        self, estimator, X, y, min_samples, threshold, loss_function, random_state, subset_params
-    ) -> tuple[list[np.ndarray], list[int]]:
-        """RANSAC's sampling loop, keeping every valid hypothesis's losses."""
+        self, estimator, X, y, min_samples, threshold, threshold_k, loss_function, random_state,
+        subset_params, spec_idx,
+    ) -> tuple[list[np.ndarray], list[Any], np.ndarray | None]:
+        """RANSAC's sampling loop.
+
+        Returns each valid hypothesis's losses (on the ``spec_idx`` subset
+        when given), the hypotheses themselves when subsampled (for the
+        indicator over every sample; else an empty list), and the inlier
+        mask of the hypothesis of greatest kernel consensus over every
+        sample.
+        """
         self.n_skips_no_inliers_ = 0
         self.n_skips_invalid_data_ = 0
         self.n_skips_invalid_model_ = 0
@@ -395,7 +468,8 @@ class SCGPRegressor(RANSACRegressor):
         n_samples = X.shape[0]
         max_trials = self.max_trials
         losses: list[np.ndarray] = []
-        counts: list[int] = []
+        hypotheses: list[Any] = []
+        top_consensus, top_mask = -np.inf, None
         n_inliers_best = 0
         score_best = -np.inf
         while self.n_trials_ < max_trials:
@@ -422,8 +496,15 @@ class SCGPRegressor(RANSACRegressor):
             if n_inliers == 0:
                 self.n_skips_no_inliers_ += 1
                 continue
-            losses.append(loss)
-            counts.append(n_inliers)
+            near = loss[loss <= _KERNEL_SUPPORT[self.kernel] * threshold_k]
+            consensus = float(kernel_values(near, threshold_k, self.kernel).sum(dtype=np.float64))
+            if consensus > top_consensus:
+                top_consensus, top_mask = consensus, inliers
+            if spec_idx is None:
+                losses.append(loss)
+            else:
+                losses.append(loss[spec_idx])
+                hypotheses.append(hypothesis)
             if self.stop_score < np.inf:
                 idx = np.flatnonzero(inliers)
                 score_best = max(score_best, hypothesis.score(X[idx], y[idx]))
@@ -437,4 +518,4 @@ class SCGPRegressor(RANSACRegressor):
                 )
             if n_inliers_best >= self.stop_n_inliers or score_best >= self.stop_score:
                 break
-        return losses, counts
+        return losses, hypotheses, top_mask

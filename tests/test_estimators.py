@@ -309,3 +309,43 @@ def test_contamination_out_of_range_is_a_value_error(bad):
     X, _ = corrupted_line()
     with pytest.raises(ValueError, match="contamination"):
         SCGPEstimator(model="line", residual_threshold=0.03, contamination=bad).fit(X)
+
+
+def _noisy_line(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(-10, 10, (n, 1))
+    y = 0.7 * X[:, 0] - 2 + rng.normal(0, 0.05, n)
+    outlier = rng.random(n) < 0.4
+    y[outlier] = rng.uniform(-20, 20, int(outlier.sum()))
+    return X, y, ~outlier
+
+
+def test_regressor_subsampled_affinity_gives_the_full_answer():
+    # Above max_spectral_points the affinity covers a subset; the inliers,
+    # classified by loss over every sample, are those of the full affinity.
+    X, y, truth = _noisy_line(3000)
+    kwargs = dict(residual_threshold=0.2, max_trials=60, random_state=0)
+    full = SCGPRegressor(**kwargs).fit(X, y)
+    sub = SCGPRegressor(max_spectral_points=500, **kwargs).fit(X, y)
+    assert sub.inlier_mask_.shape == (3000,)
+    np.testing.assert_array_equal(sub.inlier_mask_, full.inlier_mask_)
+    assert np.mean(sub.inlier_mask_ == truth) > 0.98
+    # The indicator covers every sample and separates them as the full one does.
+    assert sub.inlier_scores_.shape == (3000,) and sub.inlier_scores_.max() == 1.0
+    assert sub.inlier_scores_[truth].min() > sub.inlier_scores_[~truth].mean()
+
+
+def test_regressor_memory_does_not_grow_with_trials_times_samples():
+    # 200,000 samples and 100 trials: keeping every trial's float64 losses
+    # would take 160 MB; the subsampled affinity keeps 100 x 4000.
+    import tracemalloc
+
+    X, y, _ = _noisy_line(200_000, seed=1)
+    reg = SCGPRegressor(residual_threshold=0.2, max_trials=100, stop_n_inliers=10**9,
+                        stop_probability=1.0, random_state=0)
+    tracemalloc.start()
+    reg.fit(X, y)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert reg.n_trials_ >= 50
+    assert peak < 40 * X.nbytes, f"peak {peak / 2**20:.0f} MiB for {X.nbytes / 2**20:.1f} MiB of X"
