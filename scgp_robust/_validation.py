@@ -9,6 +9,7 @@ return new arrays.
 from __future__ import annotations
 
 import contextlib
+import math
 import numbers
 import re
 from collections.abc import Iterator
@@ -19,6 +20,7 @@ import numpy as np
 __all__ = [
     "as_points",
     "as_point_pairs",
+    "as_image_point_pairs",
     "as_matrix",
     "check_threshold",
     "check_int",
@@ -238,6 +240,116 @@ def as_point_pairs(
     if a.shape[0] < min_points:
         raise ValueError(f"at least {min_points} correspondences are needed, got {a.shape[0]}.")
     return a, b
+
+
+_FLOAT_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
+# cv2's convertPointsFromHomogeneous takes a last coordinate at or below
+# FLT_EPSILON in magnitude as 1 (the point is left undivided).
+_HOMOGENEOUS_EPS = float(np.finfo(np.float32).eps)
+
+
+def _image_point_layout(x: Any, homogeneous: bool) -> Any:
+    """OpenCV's other layouts of 2-D points as ``(N, 2)``; anything else unchanged.
+
+    A 1 x N two-channel Mat (``(1, N, 2)``, as ``cv2.perspectiveTransform``
+    returns it) and an N x 1 one (``(N, 1, 2)``) are N points. With
+    ``homogeneous``, ``(N, 3)``, ``(N, 1, 3)`` and ``(1, N, 3)`` are
+    homogeneous points, divided by their last coordinate as cv2's
+    ``convertPointsFromHomogeneous`` does. Malformed input is returned as it
+    is, for `as_point_pairs` to describe.
+    """
+    try:
+        arr = np.asarray(x)
+    except Exception:  # noqa: BLE001 - ragged lists and the like: as_points says what
+        return x
+    if arr.dtype == object or not np.issubdtype(arr.dtype, np.number) or arr.ndim not in (2, 3):
+        return x
+    c = arr.shape[-1]
+    if c not in (2, 3):
+        return x
+    if arr.ndim == 3:
+        if arr.shape[0] == 1:
+            arr = arr[0]
+        elif arr.shape[1] == 1:
+            arr = arr[:, 0]
+        else:
+            return x
+    if c == 2:
+        return arr
+    if not homogeneous or np.issubdtype(arr.dtype, np.complexfloating):
+        return x
+    pts = arr.astype(np.float64)
+    w = pts[:, 2:3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(np.abs(w) > _HOMOGENEOUS_EPS, 1.0 / w, 1.0)
+    return pts[:, 0:2] * scale
+
+
+def as_image_point_pairs(
+    src: Any,
+    dst: Any,
+    *,
+    homogeneous: bool = False,
+    names: tuple[str, str] = ("src", "dst"),
+) -> tuple[np.ndarray, np.ndarray]:
+    """Two corresponding sets of 2-D image points, in any of OpenCV's layouts, as ``(N, 2)``.
+
+    The one conversion of image points for the paired 2-D models: the
+    OpenCV adapters and `scgp_robust.SCGPEstimator` both call it.
+
+    Parameters
+    ----------
+    src, dst : array-like
+        Points of shape ``(N, 2)``, ``(N, 1, 2)`` (OpenCV's N x 1 two-channel
+        Mat) or ``(1, N, 2)`` (a 1 x N Mat, as ``cv2.perspectiveTransform``
+        returns it); lists and integer arrays too. With ``homogeneous``, also
+        ``(N, 3)``, ``(N, 1, 3)`` or ``(1, N, 3)`` homogeneous points,
+        divided by their last coordinate (one of at most ``FLT_EPSILON`` in
+        magnitude is taken as 1), as cv2's ``findHomography`` and
+        ``findFundamentalMat`` do. Each set is converted on its own.
+    homogeneous : bool, default=False
+        Accept homogeneous 3-column points.
+    names : tuple of str
+        Argument names for the error messages.
+
+    Returns
+    -------
+    src, dst : ndarray of shape (N, 2)
+        Finite values. float32 and float64 arrays in the 2-column layouts
+        are returned as views of the input (never write to them); anything
+        else as a new float64 array.
+
+    Raises
+    ------
+    ValueError
+        For NaN or infinite values, other shapes, mismatched lengths and
+        non-numeric input, naming the argument.
+    """
+    a, b = _image_view(src), _image_view(dst)
+    if a is not None and b is not None and a.shape[0] == b.shape[0]:
+        # One reduction per set checks every value (inf - inf is NaN here,
+        # not a warning); non-finite input gets as_points' message below.
+        with np.errstate(over="ignore", invalid="ignore"):
+            if math.isfinite(float(a.sum())) and math.isfinite(float(b.sum())):
+                return a, b
+    return as_point_pairs(
+        _image_point_layout(src, homogeneous),
+        _image_point_layout(dst, homogeneous),
+        dim=2,
+        min_points=0,
+        names=names,
+    )
+
+
+def _image_view(x: Any) -> np.ndarray | None:
+    """``x`` as an ``(N, 2)`` view when it is a float array in a 2-column layout, else None."""
+    if type(x) is not np.ndarray or x.dtype not in _FLOAT_DTYPES:
+        return None
+    if x.ndim == 2 and x.shape[1] == 2:
+        return x
+    if x.ndim == 3 and x.shape[2] == 2 and (x.shape[1] == 1 or x.shape[0] == 1):
+        return x.reshape(-1, 2)
+    return None
 
 
 def as_matrix(A: Any, name: str = "A", *, square: bool = False) -> Any:

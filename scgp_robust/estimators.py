@@ -13,6 +13,7 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 
 from ._validation import (
     NoModelFoundError,
+    as_image_point_pairs,
     check_magnitude,
     check_numeric,
     make_rng,
@@ -97,6 +98,33 @@ def _is_finite_float64_matrix(X: Any) -> bool:
     # sum that overflows only sends the array through the full validation.
     with np.errstate(over="ignore", invalid="ignore"):
         return math.isfinite(float(X.sum()))
+
+
+def _image_pairs(model: GeometricModel, X: Any, Y: Any) -> np.ndarray | None:
+    """``[X | Y]`` as one new ``(N, 4)`` float64 array for the paired 2-D image models, else None.
+
+    Their points come in every layout the OpenCV adapters take (``(N, 2)``,
+    ``(N, 1, 2)``, ``(1, N, 2)``; homogeneous ``(N, 3)`` for homographies
+    and fundamental matrices), through the adapters' own conversion
+    (`scgp_robust._validation.as_image_point_pairs`), so both entry points
+    read a point set the same way. Values are finite.
+    """
+    if not (model.paired and model.n_columns == 4):
+        return None
+    check_numeric(X, "X")
+    check_numeric(Y, "y")
+    # scikit-learn takes object arrays of numbers (check_numeric vetted them).
+    X, Y = (
+        v.astype(np.float64) if isinstance(v, np.ndarray) and v.dtype == object else v
+        for v in (X, Y)
+    )
+    a, b = as_image_point_pairs(
+        X, Y, homogeneous=isinstance(model, (Homography, FundamentalMatrix)), names=("X", "y")
+    )
+    data = np.empty((a.shape[0], 4))
+    data[:, 0:2] = a
+    data[:, 2:4] = b
+    return data
 
 
 def _stack_pairs(model: GeometricModel, X: np.ndarray, Y: Any) -> np.ndarray:
@@ -314,19 +342,25 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         self._validate_params()
         check_numeric(X, "X")
         model = get_model(self.model)
-        if _is_finite_float64_matrix(X):
-            # What validate_data does to such an array (it returns it as is):
-            # its bookkeeping alone costs as much as a small homography fit.
-            self.n_features_in_ = X.shape[1]
+        data = _image_pairs(model, X, y) if y is not None else None
+        if data is not None:
+            # Validated and converted (any of OpenCV's layouts): what
+            # validate_data would record for the stacked (N, 4) array.
+            self.n_features_in_ = 4
             self.__dict__.pop("feature_names_in_", None)
         else:
-            with naming_arguments("X"):
-                X = validate_data(self, X, dtype=np.float64, reset=True)
-        if model.paired and y is not None:
-            data = _stack_pairs(model, X, y)
-            self.n_features_in_ = data.shape[1]
-        else:
+            if _is_finite_float64_matrix(X):
+                # What validate_data does to such an array (it returns it as
+                # is): its bookkeeping alone costs as much as a small fit.
+                self.n_features_in_ = X.shape[1]
+                self.__dict__.pop("feature_names_in_", None)
+            else:
+                with naming_arguments("X"):
+                    X = validate_data(self, X, dtype=np.float64, reset=True)
             data = X
+            if model.paired and y is not None:
+                data = _stack_pairs(model, X, y)
+                self.n_features_in_ = data.shape[1]
         model = resolve_model(self.model, data.shape[1])
         model.validate_data(data)
         check_magnitude(data, "X" if data is X else "X and y")
@@ -441,6 +475,10 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         check_is_fitted(self)
         check_numeric(X, "X")
         model = self.geometric_model_
+        pairs = _image_pairs(model, X, y) if y is not None else None
+        if pairs is not None:
+            with naming_arguments("X", "y"):
+                return validate_data(self, pairs, dtype=np.float64, reset=False)
         if model.paired and y is not None:
             X = np.asarray(X, dtype=np.float64)
             if X.ndim == 3 and X.shape[1] == 1:

@@ -36,6 +36,8 @@ The fitting itself is the engine's loop for correspondences
 too for these models); this module only keeps cv2's conventions: argument
 parsing and validation, ``(None, zero mask)`` when no model exists, and
 ``(N, 1)`` uint8 masks. See `scgp_robust.engine_fast` for the loop's steps.
+Point layouts are converted by `scgp_robust._validation.as_image_point_pairs`,
+the conversion `SCGPEstimator` uses too.
 
 ``cv2`` itself is imported lazily: the array functions work without it.
 Helpers that have to build cv2 objects raise an ``ImportError`` naming the
@@ -51,7 +53,7 @@ from typing import Any
 import numpy as np
 
 from ._validation import (
-    as_point_pairs,
+    as_image_point_pairs,
     as_sample_scores,
     check_fraction,
     check_int,
@@ -101,64 +103,11 @@ def _zeros_mask(n: int) -> np.ndarray:
     return np.zeros((n, 1), dtype=np.uint8)
 
 
-def _as_xy(x: Any) -> np.ndarray | None:
-    """``x`` as an ``(N, 2)`` float array view, or None when it needs the full checks.
-
-    The fast path of the validation: float32/float64 arrays in cv2's
-    ``(N, 2)`` or ``(N, 1, 2)`` layouts (everything else, lists included, goes
-    through `_cv2_layout` and `as_point_pairs` and their error messages).
-    Finiteness is checked later on the working copy, in one reduction.
-    """
-    if type(x) is not np.ndarray or x.dtype not in _FAST_DTYPES:
-        return None
-    if x.ndim == 2 and x.shape[1] == 2:
-        return x
-    if x.ndim == 3 and x.shape[1] == 1 and x.shape[2] == 2:
-        return x.reshape(x.shape[0], 2)
-    return None
-
-
-def _cv2_layout(x: Any, homogeneous: bool) -> Any:
-    """cv2's other point layouts as ``(N, 2)``; anything else is returned unchanged.
-
-    A 1 x N two-channel Mat (``(1, N, 2)``, as ``cv2.perspectiveTransform``
-    returns it) is N points, as in cv2. With ``homogeneous`` (``findHomography``,
-    ``findFundamentalMat``), ``(N, 3)``, ``(N, 1, 3)`` and ``(1, N, 3)`` are
-    homogeneous points, divided by their last coordinate as cv2's
-    ``convertPointsFromHomogeneous`` does (a last coordinate at rounding
-    level is taken as 1). Malformed input is left for `as_point_pairs` to
-    describe.
-    """
-    try:
-        arr = np.asarray(x)
-    except Exception:  # noqa: BLE001 - ragged lists and the like: the checks below say what
-        return x
-    if arr.dtype == object or not np.issubdtype(arr.dtype, np.number) or arr.ndim not in (2, 3):
-        return x
-    c = arr.shape[-1]
-    if arr.ndim == 3:
-        if arr.shape[0] == 1 and c in (2, 3):
-            arr = arr[0]
-        elif arr.shape[1] == 1 and c in (2, 3):
-            arr = arr[:, 0]
-        else:
-            return x
-    if c == 3 and homogeneous:
-        pts = arr.astype(np.float64)
-        w = pts[:, 2:3]
-        scale = np.where(np.abs(w) > np.finfo(np.float32).eps, 1.0 / np.where(w == 0, 1.0, w), 1.0)
-        return pts[:, 0:2] * scale
-    return arr if c == 2 else x
-
-
 def _usac_params(method: Any) -> tuple[float, float, int] | None:
     """``(threshold, confidence, maxIterations)`` of a ``cv2.UsacParams``, else None."""
     if all(hasattr(method, k) for k in ("threshold", "confidence", "maxIterations")):
         return float(method.threshold), float(method.confidence), int(method.maxIterations)
     return None
-
-
-_FAST_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 
 
 def _fit(
@@ -180,13 +129,9 @@ def _fit(
     ``least_squares`` is cv2's ``method=0``: one fit on every point, all of
     them reported as inliers.
     """
-    a, b = _as_xy(src), _as_xy(dst)
-    if a is None or b is None or a.shape[0] != b.shape[0]:
-        homogeneous = model in ("homography", "fundamental")
-        a, b = as_point_pairs(
-            _cv2_layout(src, homogeneous), _cv2_layout(dst, homogeneous), dim=2, min_points=0,
-            names=names,
-        )
+    a, b = as_image_point_pairs(
+        src, dst, homogeneous=model in ("homography", "fundamental"), names=names
+    )
     n = a.shape[0]
     if type(threshold) is float and 0.0 < threshold < math.inf:
         t = threshold

@@ -438,7 +438,8 @@ EXPECTED: dict[str, dict[str, str]] = {
     "SCGPEstimator('line')": _row(mismatched_lengths=NA, all_collinear=NA, **_sklearn),
     "SCGPEstimator('plane')": _row(mismatched_lengths=NA, **_sklearn),
     "SCGPEstimator('circle')": _row(mismatched_lengths=NA, **_sklearn),
-    "SCGPEstimator('homography')": _row(**_sklearn),
+    # Three columns are cv2's homogeneous layout (the adapters' conversion), not an error.
+    "SCGPEstimator('homography')": _row(wrong_dimensionality=NA, **_sklearn),
     "SCGPEstimator('rigid')": _row(**_sklearn),
     # RANSACRegressor accepts residual_threshold=0 (exact fits only).
     "SCGPRegressor": _row(

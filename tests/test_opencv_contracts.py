@@ -96,3 +96,99 @@ def test_confidence_outside_the_unit_interval_is_an_error(confidence) -> None:
     src, dst = _matches(7)
     with pytest.raises(ValueError, match="confidence"):
         find_homography(src, dst, 8, 3.0, confidence=confidence)
+
+
+# --------------------------------------------------------------------------
+# SCGPEstimator reads image points through the adapters' conversion
+# --------------------------------------------------------------------------
+
+A_TRUE = np.array([[0.9, -0.2, 15.0], [0.25, 1.1, -8.0]])
+S_TRUE = np.array([[0.95, -0.3, 12.0], [0.3, 0.95, 4.0]])
+
+
+def _model_matches(model: str, seed: int = 8, n: int = 120):
+    """Matches of ``model`` with a third of them replaced by uniform outliers."""
+    rng = np.random.default_rng(seed)
+    src = rng.uniform(0, 500, (n, 2))
+    if model == "affine":
+        dst = src @ A_TRUE[:, :2].T + A_TRUE[:, 2]
+    elif model == "similarity":
+        dst = src @ S_TRUE[:, :2].T + S_TRUE[:, 2]
+    elif model == "homography":
+        q = np.c_[src, np.ones(n)] @ H_TRUE.T
+        dst = q[:, :2] / q[:, 2:]
+    else:  # two views of a random scene
+        X = np.c_[rng.uniform(-2, 2, (n, 2)), rng.uniform(4, 8, n)]
+        K = np.array([[500.0, 0, 250], [0, 500, 250], [0, 0, 1]])
+        a = 0.15
+        R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+        x1, x2 = X @ K.T, (X @ R.T + [-1.0, 0.1, 0.2]) @ K.T
+        src, dst = x1[:, :2] / x1[:, 2:], x2[:, :2] / x2[:, 2:]
+    dst = dst + rng.normal(0, 0.3, dst.shape)
+    dst[: n // 3] = rng.uniform(0, 500, (n // 3, 2))
+    return src, dst
+
+
+_ADAPTER_OF = {
+    "homography": lambda s, d: find_homography(s, d, 8, 1.0),
+    "fundamental": lambda s, d: find_fundamental_mat(s, d, 8, 1.0),
+    "affine": lambda s, d: _affine()[0](s, d, None, 8, 1.0),
+    "similarity": lambda s, d: _affine()[1](s, d, None, 8, 1.0),
+}
+
+
+def _affine():
+    from scgp_robust.opencv import estimate_affine_2d, estimate_affine_partial_2d
+
+    return estimate_affine_2d, estimate_affine_partial_2d
+
+
+@pytest.mark.parametrize("model", ["homography", "fundamental", "affine", "similarity"])
+@pytest.mark.parametrize("layout", ["1xNx2", "Nx1x2", "list", "homogeneous"])
+def test_estimator_takes_the_adapters_layouts(model: str, layout: str) -> None:
+    """SCGPEstimator's paired 2-D models read every layout the adapters read, alike."""
+    from scgp_robust import SCGPEstimator
+
+    src, dst = _model_matches(model)
+    if layout == "homogeneous" and model in ("affine", "similarity"):
+        # cv2's estimateAffine2D has no homogeneous layout; neither has the model.
+        with pytest.raises(ValueError, match="X"):
+            SCGPEstimator(model=model, residual_threshold=1.0).fit(
+                np.c_[src, np.ones(len(src))], dst
+            )
+        return
+    convert = {
+        "1xNx2": lambda a: a.reshape(1, -1, 2),
+        "Nx1x2": lambda a: a.reshape(-1, 1, 2),
+        "list": lambda a: a.tolist(),
+        "homogeneous": lambda a: np.c_[a, np.ones(len(a))] * 3.0,
+    }[layout]
+
+    def fitted(a, b):
+        return SCGPEstimator(model=model, residual_threshold=1.0, random_state=0).fit(a, b)
+
+    ref = fitted(src, dst)
+    est = fitted(convert(src), convert(dst))
+    np.testing.assert_allclose(est.model_, ref.model_, rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(est.inlier_mask_, ref.inlier_mask_)
+    np.testing.assert_array_equal(est.predict(convert(src), convert(dst)), ref.predict(src, dst))
+    assert est.n_features_in_ == 4
+    # The same loop and seed as the adapter: its mask, from the same points.
+    M, mask = _ADAPTER_OF[model](convert(src), convert(dst))
+    np.testing.assert_array_equal(mask.ravel().astype(bool), est.inlier_mask_)
+    assert est.inlier_mask_[len(src) // 3 :].mean() > 0.9
+
+
+def test_estimator_layout_errors_name_the_argument() -> None:
+    from scgp_robust import SCGPEstimator
+
+    src, dst = _model_matches("homography")
+    est = SCGPEstimator(model="homography", residual_threshold=1.0)
+    with pytest.raises(ValueError, match="y"):
+        est.fit(src, dst[:-1])
+    with pytest.raises(ValueError, match="X"):
+        est.fit(np.stack([src, src]), dst)  # (2, N, 2) is two point sets, not one
+    bad = dst.copy()
+    bad[3, 0] = np.nan
+    with pytest.raises(ValueError, match="y"):
+        est.fit(src, bad)
