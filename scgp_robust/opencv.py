@@ -18,24 +18,34 @@ the rest of the script: the result is ``(matrix, mask)`` with a float64
 matrix (3x3 with ``H[2, 2] = 1``, or 2x3 for the affine maps) and an
 ``(N, 1)`` uint8 mask of 0/1, or ``(None, zero mask)`` when no model exists.
 
-Differences from cv2, all deliberate:
+``method`` means what it means in cv2:
 
-* ``method`` selects least squares on every point (``0``, homographies)
-  or the robust estimator, which is always SCGP (every robust flag).
-* The optional keyword ``scores`` (one quality per match, higher is
-  better, e.g. the third output of `points_from_matches`) feeds the
-  progressive sampler of the first round.
+* the robust flags that take a threshold (``RANSAC``, ``RHO``, the
+  ``USAC_*`` flags, a ``cv2.UsacParams``) run SCGP at that threshold;
+* ``LMEDS`` (and what cv2 runs as least median of squares:
+  ``findFundamentalMat``'s ``FM_LMEDS``, ``FM_7POINT`` beyond 7 points,
+  ``FM_RANSAC`` below 15 points) uses no threshold: the inlier threshold
+  is cv2's, ``max(2.5 * 1.4826 * (1 + 5 / (N - m)) * sqrt(median), 0.001)``
+  from the least median of squared residuals over minimal samples, and
+  SCGP runs at it;
+* ``0`` (``findHomography``) and ``FM_8POINT`` are least squares on every
+  point; with exactly the minimal number of points (4, 3, 2 and 7) every
+  method solves them exactly, as cv2 does (the 7-point algorithm returns
+  each of its 1 or 3 solutions, stacked, as cv2).
 
-* Malformed input (NaN, wrong shapes, mismatched lengths, non-positive
-  threshold) raises ``ValueError`` instead of ``cv2.error``; too few points
-  or hard data give ``(None, zero mask)`` instead of an exception.
-* Results are deterministic (``random_state=0`` by default), like cv2's.
+The optional keyword ``scores`` (one quality per match, higher is better,
+e.g. the third output of `points_from_matches`) feeds the progressive
+sampler of the first round. Malformed input (NaN, wrong shapes, mismatched
+lengths, non-positive threshold) raises ``ValueError`` instead of
+``cv2.error``; too few points or degenerate data give ``(None, zero
+mask)``. Results are deterministic (``random_state=0`` by default), like
+cv2's. The README lists every remaining difference from cv2 and why.
 
 The fitting itself is the engine's loop for correspondences
 (`scgp_robust.engine_fast.fit_correspondences`, which `SCGPEstimator` runs
 too for these models); this module only keeps cv2's conventions: argument
-parsing and validation, ``(None, zero mask)`` when no model exists, and
-``(N, 1)`` uint8 masks. See `scgp_robust.engine_fast` for the loop's steps.
+parsing and validation, the choice of estimator by ``method``,
+``(None, zero mask)`` when no model exists, and ``(N, 1)`` uint8 masks.
 Point layouts are converted by `scgp_robust._validation.as_image_point_pairs`,
 the conversion `SCGPEstimator` uses too.
 
@@ -48,6 +58,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -58,9 +69,10 @@ from ._validation import (
     check_fraction,
     check_int,
     check_threshold,
+    make_rng,
 )
 from .engine_fast import DEFAULT_SCHEDULE, fit_correspondences
-from .models._kernels2d import _LEAN_MODELS
+from .models._kernels2d import _LEAN_MODELS, _scale_like_cv2
 
 __all__ = [
     "find_homography",
@@ -78,14 +90,36 @@ __all__ = [
 
 # cv2's method constants, so that defaults need no cv2 import.
 _RANSAC = 8
-_FM_RANSAC = 8
 _LMEDS = 4
+_FM_7POINT = 1
+_FM_8POINT = 2
+_FM_RANSAC = 8
+# cv2 hands USAC_DEFAULT (32) ... USAC_MAGSAC (38) to its USAC framework.
+_USAC_FLAGS = range(32, 39)
 
 _EXTRA_HINT = "pip install scgp_robust[opencv]"
 
 # Minimal sample of each model: with fewer points there is no model to find,
 # so ``n_hypotheses`` (only a cap on the draws) is not even looked at.
 _MIN_SAMPLES = {name: lm.min_samples for name, lm in _LEAN_MODELS.items()}
+
+# The estimators an adapter can run (see `_run`).
+_SCGP = "scgp"
+_LEAST_MEDIAN = "lmeds"
+_LEAST_SQUARES = "least_squares"
+
+# Least median of squares, cv2's rule (ptsetreg.cpp, LMeDSPointSetRegistrator):
+# the outlier share its sample count assumes, and the floor of its threshold.
+_LMEDS_OUTLIERS = 0.45
+_LMEDS_MIN_THRESHOLD = 0.001
+# cv2 draws RANSACUpdateNumIters(confidence, 0.45, m, maxIters) samples: 55
+# for homographies at 0.995, 25 for affine maps at 0.99. The adapters draw at
+# least this many (within maxIters): the threshold is only as good as the
+# best sample, and a sample costs one row of residuals.
+_LMEDS_MIN_DRAWS = 200
+# The median is taken over a seeded subsample of larger sets (its relative
+# error there is about 1 / sqrt(4000), under 2 %).
+_LMEDS_MAX_POINTS = 4000
 
 
 def _require_cv2() -> Any:
@@ -110,7 +144,25 @@ def _usac_params(method: Any) -> tuple[float, float, int] | None:
     return None
 
 
-def _fit(
+@dataclass
+class _Args:
+    """cv2's arguments of one call, validated."""
+
+    model: str
+    src: np.ndarray  # (N, 2), float32 or float64, never written
+    dst: np.ndarray
+    threshold: float
+    max_iters: int
+    confidence: float
+    scores: np.ndarray | None
+    names: tuple[str, str]
+
+    @property
+    def n(self) -> int:
+        return self.src.shape[0]
+
+
+def _parse(
     model: str,
     src: Any,
     dst: Any,
@@ -118,17 +170,10 @@ def _fit(
     max_iters: Any,
     confidence: Any,
     scores: Any,
-    random_state: Any,
     n_hypotheses: int | None,
     names: tuple[str, str],
-    spatial_prior: bool = True,
-    least_squares: bool = False,
-) -> tuple[np.ndarray | None, np.ndarray]:
-    """Validate cv2's arguments, run the engine's loop, and map failure to ``(None, zeros)``.
-
-    ``least_squares`` is cv2's ``method=0``: one fit on every point, all of
-    them reported as inliers.
-    """
+) -> _Args:
+    """Validate cv2's arguments (the fast checks first: a call can take 0.2 ms)."""
     a, b = as_image_point_pairs(
         src, dst, homogeneous=model in ("homography", "fundamental"), names=names
     )
@@ -159,23 +204,214 @@ def _fit(
             s = as_sample_scores(scores, n, "scores")
     if n_hypotheses is not None and n >= _MIN_SAMPLES[model]:
         iters = min(iters, check_int(n_hypotheses, "n_hypotheses", minimum=1))
+    return _Args(model, a, b, t, iters, confidence, s, names)
+
+
+def _run(args: _Args, estimator: str, random_state: Any) -> tuple[np.ndarray | None, np.ndarray]:
+    """Fit as cv2 would with this estimator; ``(None, zeros)`` when no model exists.
+
+    ``estimator`` is ``"scgp"`` (SCGP at the threshold), ``"lmeds"`` (SCGP
+    at cv2's least-median-of-squares threshold) or ``"least_squares"`` (one
+    fit on every point, all reported inliers). With exactly the minimal
+    number of points every estimator solves them exactly, as cv2 does.
+    """
+    n = args.n
+    if n < _MIN_SAMPLES[args.model]:
+        return None, _zeros_mask(n)
+    if n == _MIN_SAMPLES[args.model] or (
+        estimator == _LEAST_SQUARES and args.model != "homography"
+    ):
+        params = _solve_all(args)
+        if params is None or _no_fundamental(args, np.ones(n, dtype=bool)):
+            return None, _zeros_mask(n)
+        return params, np.ones((n, 1), dtype=np.uint8)
+    if args.model == "partial_affine" and _coincident(args.dst):
+        # Every point maps to one point: the zero-scale similarity
+        # [[0, 0, x], [0, 0, y]] fits them all exactly, and cv2 finds it (its
+        # 2-point samples have no collinearity test). The loop's samplers
+        # reject a destination without spread, so it is solved here.
+        params = _solve_all(args)
+        if params is not None:
+            return params, np.ones((n, 1), dtype=np.uint8)
+    threshold = args.threshold
+    if estimator == _LEAST_MEDIAN:
+        lmeds = _lmeds_threshold(args, random_state)
+        if lmeds is None:
+            return None, _zeros_mask(n)
+        threshold = lmeds
     fit = fit_correspondences(
-        model,
-        a,
-        b,
-        threshold=t,
-        max_iters=iters,
-        confidence=confidence,
-        scores=s,
+        args.model,
+        args.src,
+        args.dst,
+        threshold=threshold,
+        max_iters=args.max_iters,
+        confidence=args.confidence,
+        scores=args.scores,
         random_state=random_state,
-        least_squares=least_squares,
-        spatial_prior=spatial_prior,
+        least_squares=estimator == _LEAST_SQUARES,
         diagnostics=False,  # cv2 returns no indicator: skip its cost
-        names=names,
+        names=args.names,
     )
-    if fit.params is None:
+    if fit.params is None or _no_fundamental(args, fit.inlier_mask):
         return None, _zeros_mask(n)
     return fit.params, fit.inlier_mask.view(np.uint8).reshape(n, 1)
+
+
+def _no_fundamental(args: _Args, inliers: np.ndarray) -> bool:
+    """A fundamental matrix whose inliers lie on one 3-D line: an arbitrary answer.
+
+    The loop's 7-point samples are only checked for coincident points, so
+    points near one line in both images (20 collinear matches with a little
+    noise) still give a matrix; cv2 returns one too. The README promises
+    ``(None, zero mask)`` for degenerate data.
+    """
+    if args.model != "fundamental" or args.n <= 7:
+        return False  # 7 points: the 7-point solver's own sample test has run
+    from .models.fundamental import FundamentalMatrix
+
+    return FundamentalMatrix().is_degenerate_set(np.hstack([args.src, args.dst])[inliers])
+
+
+def _coincident(p: np.ndarray) -> bool:
+    """Every point of ``p`` is the same point."""
+    return bool(np.all(p == p[0]))
+
+
+def _solve_all(args: _Args) -> np.ndarray | None:
+    """The model of every point: cv2's ``runKernel`` on the whole set.
+
+    Exact for the minimal number of points (cv2 solves them without its
+    sample checks, so a near-singular but valid map is still found);
+    least squares for more (``FM_8POINT``, or the zero-scale similarity
+    of `_run`). None when the points determine no model: coincident or
+    collinear source points (cv2 would divide by zero), or a degenerate
+    7- or 8-point set.
+    """
+    a = np.asarray(args.src, dtype=np.float64)
+    b = np.asarray(args.dst, dtype=np.float64)
+    if args.model == "homography":  # exactly 4 points: the DLT fits them exactly
+        fit = fit_correspondences(
+            "homography", a, b, threshold=args.threshold, max_iters=1, confidence=1.0,
+            least_squares=True, diagnostics=False, names=args.names,
+        )
+        return fit.params
+    if args.model == "fundamental":
+        return _fundamental_all(a, b)
+    if args.model == "partial_affine":
+        return _similarity_all(a, b)
+    return _affine_all(a, b)
+
+
+def _affine_all(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """Least-squares affine map (exact on 3 points); None for collinear sources."""
+    ca = a - a.mean(axis=0)
+    # Collinear up to rounding (the smaller singular value of the centred
+    # source points at rounding level of the larger) determine no map.
+    sv = np.linalg.svd(ca, compute_uv=False)
+    if not sv[0] > 0 or sv[1] <= 16 * np.finfo(float).eps * sv[0]:
+        return None
+    X = np.c_[a, np.ones(a.shape[0])]
+    At, *_ = np.linalg.lstsq(X, b, rcond=None)
+    A = np.ascontiguousarray(At.T)
+    return A if np.all(np.isfinite(A)) else None
+
+
+def _similarity_all(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """Least-squares similarity (exact on 2 points); None for coincident sources.
+
+    In complex numbers ``w = alpha z + beta``: ``alpha`` is the least-squares
+    ratio of the centred coordinates, 0 when every destination coincides.
+    """
+    z = a[:, 0] + 1j * a[:, 1]
+    w = b[:, 0] + 1j * b[:, 1]
+    dz = z - z.mean()
+    den = float(np.real(np.vdot(dz, dz)))
+    if not den > 0:
+        return None
+    alpha = np.vdot(dz, w - w.mean()) / den
+    beta = w.mean() - alpha * z.mean()
+    A = np.array([[alpha.real, -alpha.imag, beta.real], [alpha.imag, alpha.real, beta.imag]])
+    return A if np.all(np.isfinite(A)) else None
+
+
+def _fundamental_all(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """cv2's F of a whole set: every 7-point solution stacked ``(3k, 3)``, or the 8-point fit.
+
+    Each matrix is scaled to ``F[2, 2] = 1`` as cv2 does. None for a
+    degenerate set (coincident points, points on a line in both images,
+    a null space the data do not pin down).
+    """
+    from .models.fundamental import FundamentalMatrix
+
+    data = np.hstack([a, b])
+    if data.shape[0] == 7:
+        flat = FundamentalMatrix("7point").solve_minimal(data[None])
+    else:
+        one = FundamentalMatrix("8point").fit(data)
+        flat = np.empty((0, 9)) if one is None else one[None]
+    out = [_scale_like_cv2(f) for f in flat]
+    kept = [f.reshape(3, 3) for f in out if f is not None]
+    return np.vstack(kept) if kept else None
+
+
+def _lmeds_threshold(args: _Args, random_state: Any) -> float | None:
+    """cv2's least-median-of-squares inlier threshold, or None without a model.
+
+    As cv2's ``LMeDSPointSetRegistrator``: over minimal samples, the least
+    median (the ``N // 2``-th smallest) of the squared residuals; its
+    Rousseeuw scale ``2.5 * 1.4826 * (1 + 5 / (N - m)) * sqrt(median)``,
+    at least 0.001. The residuals are the ones the threshold applies to
+    (forward error; Sampson distance for F).
+    """
+    from .hypotheses import draw_hypotheses
+
+    geo = _geometric_model(args.model)
+    n, m = args.n, geo.min_samples
+    # cv2's count of samples for LMedS (RANSACUpdateNumIters, at least 3),
+    # raised to _LMEDS_MIN_DRAWS within maxIters.
+    miss = math.log(max(1.0 - args.confidence, np.finfo(float).tiny))
+    clean = math.log(1.0 - (1.0 - _LMEDS_OUTLIERS) ** m)
+    cv2_draws = args.max_iters if -miss >= args.max_iters * -clean else round(miss / clean)
+    draws = min(max(cv2_draws, 3, _LMEDS_MIN_DRAWS), max(args.max_iters, 3))
+    rng = random_state if isinstance(random_state, np.random.Generator) else make_rng(
+        random_state
+    )
+    data = np.hstack([args.src, args.dst]).astype(np.float64)
+    if n > _LMEDS_MAX_POINTS:
+        data = data[np.sort(rng.choice(n, size=_LMEDS_MAX_POINTS, replace=False))]
+    hyp = draw_hypotheses(geo, data, draws, rng)
+    if hyp.shape[0] == 0:
+        return None
+    k = data.shape[0] // 2
+    least = math.inf
+    for i in range(0, hyp.shape[0], 256):  # bounded memory: 256 rows of residuals
+        r = geo.residuals(hyp[i : i + 256], data)
+        r *= r
+        least = min(least, float(np.partition(r, k, axis=1)[:, k].min()))
+    if not math.isfinite(least):
+        return None
+    sigma = 2.5 * 1.4826 * (1.0 + 5.0 / (n - m)) * math.sqrt(least)
+    return max(sigma, _LMEDS_MIN_THRESHOLD)
+
+
+def _geometric_model(name: str) -> Any:
+    """The model whose residual the adapter thresholds (cv2's error measure)."""
+    from .models.affine import Affine2D, PartialAffine2D
+    from .models.fundamental import FundamentalMatrix
+    from .models.homography import Homography
+
+    if name == "homography":
+        return Homography(residual="reprojection")
+    if name == "fundamental":
+        return FundamentalMatrix()
+    if name == "affine":
+        return Affine2D()
+    return PartialAffine2D()
+
+
+def _robust(method: Any) -> str:
+    """The estimator cv2 runs for ``findHomography`` / ``estimateAffine*``'s ``method``."""
+    return _LEAST_MEDIAN if method == _LMEDS else _SCGP
 
 
 def find_homography(
@@ -200,10 +436,14 @@ def find_homography(
         ``(N, 3)`` points are divided by their last coordinate, as in cv2.
     method : int or cv2.UsacParams, default=0
         ``0`` is cv2's least squares on every point (the mask is all ones);
-        any robust method (``cv2.RANSAC``, ``cv2.LMEDS``, ``cv2.RHO``, the
-        ``cv2.USAC_*`` flags) runs SCGP. A ``cv2.UsacParams`` in this place
-        (cv2's overload ``findHomography(src, dst, params)``) runs SCGP with
-        its ``threshold``, ``confidence`` and ``maxIterations``.
+        ``cv2.LMEDS`` is least median of squares: the threshold is not used,
+        the inliers are the points within cv2's median-based threshold
+        (module docstring); every other robust method (``cv2.RANSAC``,
+        ``cv2.RHO``, the ``cv2.USAC_*`` flags) runs SCGP at
+        ``ransacReprojThreshold``. A ``cv2.UsacParams`` in this place (cv2's
+        overload ``findHomography(src, dst, params)``) runs SCGP with its
+        ``threshold``, ``confidence`` and ``maxIterations``. Four points are
+        solved exactly whatever the method, as in cv2.
     ransacReprojThreshold : float, default=3.0
         Largest forward reprojection error ``||dst - H src||`` (pixels) of an
         inlier, as in cv2; also sets the kernel width.
@@ -253,28 +493,19 @@ def find_homography(
         # confidence and iteration bound apply.
         ransacReprojThreshold, confidence, maxIters = usac
         method = _RANSAC
-    params, m = _fit(
-        "homography",
-        srcPoints,
-        dstPoints,
-        ransacReprojThreshold,
-        maxIters,
-        confidence,
-        scores,
-        random_state,
-        n_hypotheses,
-        ("srcPoints", "dstPoints"),
-        least_squares=method == 0,
+    args = _parse(
+        "homography", srcPoints, dstPoints, ransacReprojThreshold, maxIters, confidence,
+        scores, n_hypotheses, ("srcPoints", "dstPoints"),
     )
-    if params is None:
-        return None, m
-    return params, m
+    estimator = _LEAST_SQUARES if method == 0 else _robust(method)
+    return _run(args, estimator, random_state)
 
 
 def _estimate_affine(
     model: str,
     from_: Any,
     to: Any,
+    method: Any,
     ransacReprojThreshold: float,
     maxIters: int,
     confidence: float,
@@ -284,18 +515,11 @@ def _estimate_affine(
     n_hypotheses: int | None,
 ) -> tuple[np.ndarray | None, np.ndarray]:
     check_int(refineIters, "refineIters", minimum=0)
-    params, m = _fit(
-        model,
-        from_,
-        to,
-        ransacReprojThreshold,
-        maxIters,
-        confidence,
-        scores,
-        random_state,
-        n_hypotheses,
+    args = _parse(
+        model, from_, to, ransacReprojThreshold, maxIters, confidence, scores, n_hypotheses,
         ("from_", "to"),
     )
+    params, m = _run(args, _robust(method), random_state)
     if params is None:
         return None, m
     return params.reshape(2, 3).copy(), m
@@ -319,12 +543,17 @@ def estimate_affine_2d(
 
     Parameters
     ----------
-    from_, to : array-like of shape (N, 2) or (N, 1, 2)
+    from_, to : array-like of shape (N, 2), (N, 1, 2) or (1, N, 2)
         Corresponding points.
-    inliers : ignored
-        cv2's optional output array; the mask is returned instead.
+    inliers : ignored, or cv2.UsacParams
+        cv2's optional output array; the mask is returned instead. A
+        ``cv2.UsacParams`` here (cv2's overload
+        ``estimateAffine2D(from_, to, params)``) runs SCGP with its
+        ``threshold``, ``confidence`` and ``maxIterations``.
     method : int, default=cv2.RANSAC
-        Accepted for drop-in compatibility and ignored (always SCGP).
+        ``cv2.LMEDS`` is least median of squares (no threshold used, see
+        `find_homography`); every other method runs SCGP at
+        ``ransacReprojThreshold``. Three points are solved exactly.
     ransacReprojThreshold : float, default=3.0
         Largest reprojection error ``||to - A [from_; 1]||`` of an inlier.
     maxIters : int, default=2000
@@ -348,18 +577,15 @@ def estimate_affine_2d(
     ValueError
         For malformed input.
     """
-    del inliers, method
+    usac = _usac_params(inliers)
+    if usac is None:
+        usac = _usac_params(method)
+    if usac is not None:
+        ransacReprojThreshold, confidence, maxIters = usac
+        method = _RANSAC
     return _estimate_affine(
-        "affine",
-        from_,
-        to,
-        ransacReprojThreshold,
-        maxIters,
-        confidence,
-        refineIters,
-        scores,
-        random_state,
-        n_hypotheses,
+        "affine", from_, to, method, ransacReprojThreshold, maxIters, confidence, refineIters,
+        scores, random_state, n_hypotheses,
     )
 
 
@@ -379,23 +605,34 @@ def estimate_affine_partial_2d(
 ) -> tuple[np.ndarray | None, np.ndarray]:
     """4-dof similarity (rotation, scale, translation), like ``cv2.estimateAffinePartial2D``.
 
-    Parameters and returns as `estimate_affine_2d`; the 2x3 matrix is
-    ``[[s cos a, -s sin a, tx], [s sin a, s cos a, ty]]``. None with fewer
-    than 2 points or no model.
+    Parameters and returns as `estimate_affine_2d` (cv2 has no
+    ``cv2.UsacParams`` overload of this one); the 2x3 matrix is
+    ``[[s cos a, -s sin a, tx], [s sin a, s cos a, ty]]``, with ``s = 0``
+    when every destination point coincides (cv2 finds that map too). None
+    with fewer than 2 points or no model.
     """
-    del inliers, method
+    del inliers
     return _estimate_affine(
-        "partial_affine",
-        from_,
-        to,
-        ransacReprojThreshold,
-        maxIters,
-        confidence,
-        refineIters,
-        scores,
-        random_state,
-        n_hypotheses,
+        "partial_affine", from_, to, method, ransacReprojThreshold, maxIters, confidence,
+        refineIters, scores, random_state, n_hypotheses,
     )
+
+
+def _fundamental_estimator(method: Any, n: int) -> str:
+    """What cv2's ``findFundamentalMat`` runs for ``method`` on ``n`` points.
+
+    fundam.cpp: ``FM_8POINT`` is the 8-point fit of every point; the USAC
+    flags take the threshold; ``FM_RANSAC`` (alone or with the 8-point bit)
+    does too from 15 points on; everything else (``FM_LMEDS``, ``FM_7POINT``
+    beyond 7 points, ``FM_RANSAC`` below 15) is least median of squares.
+    """
+    if method == _FM_8POINT:
+        return _LEAST_SQUARES
+    if method in _USAC_FLAGS:
+        return _SCGP
+    if isinstance(method, (int, np.integer)) and (int(method) & ~3) == _FM_RANSAC and n >= 15:
+        return _SCGP
+    return _LEAST_MEDIAN
 
 
 def find_fundamental_mat(
@@ -419,10 +656,15 @@ def find_fundamental_mat(
         Corresponding points, ``[p2, 1] F [p1, 1]^T = 0``; homogeneous
         ``(N, 3)`` points are divided by their last coordinate, as in cv2.
     method : int or cv2.UsacParams, default=cv2.FM_RANSAC
-        Accepted for drop-in compatibility (always SCGP with the 7-point
-        solver). A ``cv2.UsacParams`` (cv2's overload
-        ``findFundamentalMat(p1, p2, params)``) sets the threshold, the
-        confidence and the iteration bound.
+        As in cv2: ``FM_7POINT`` with 7 points and ``FM_8POINT`` fit every
+        point (all inliers); ``FM_RANSAC`` from 15 points on and the
+        ``USAC_*`` flags run SCGP at ``ransacReprojThreshold``;
+        ``FM_LMEDS``, and what cv2 runs as least median of squares
+        (``FM_7POINT`` beyond 7 points, ``FM_RANSAC`` below 15), use no
+        threshold (see `find_homography`). Seven points are solved exactly
+        whatever the method. A ``cv2.UsacParams`` (cv2's overload
+        ``findFundamentalMat(p1, p2, params)``) runs SCGP with its
+        threshold, confidence and iteration bound.
     ransacReprojThreshold : float, default=3.0
         Largest Sampson distance (pixels) of an inlier.
     confidence : float, default=0.99
@@ -439,10 +681,12 @@ def find_fundamental_mat(
     Returns
     -------
     F : ndarray of shape (3, 3), float64, or None
-        Rank 2, scaled to ``F[2, 2] = 1`` like cv2's RANSAC (unit Frobenius
-        norm when ``F[2, 2]`` is ~0); None with fewer than 7 points or no
-        model. (cv2 returns ``(None, None)`` below 7 points; the adapter
-        returns a zero mask so the mask is always an array.)
+        Rank 2, scaled to ``F[2, 2] = 1`` like cv2 (unit Frobenius norm when
+        ``F[2, 2]`` is ~0); with exactly 7 points, each of the 1 or 3
+        solutions of the 7-point algorithm, stacked ``(3k, 3)`` as cv2.
+        None with fewer than 7 points or no model. (cv2 returns ``(None,
+        None)`` below 7 points; the adapter returns a zero mask so the mask
+        is always an array.)
     mask : ndarray of shape (N, 1), uint8
 
     Raises
@@ -457,21 +701,13 @@ def find_fundamental_mat(
     if usac is not None:
         # cv2's overload findFundamentalMat(p1, p2, params).
         ransacReprojThreshold, confidence, maxIters = usac
-    params, m = _fit(
-        "fundamental",
-        points1,
-        points2,
-        ransacReprojThreshold,
-        maxIters,
-        confidence,
-        scores,
-        random_state,
-        n_hypotheses,
-        ("points1", "points2"),
+        method = min(_USAC_FLAGS)
+    args = _parse(
+        "fundamental", points1, points2, ransacReprojThreshold, confidence=confidence,
+        max_iters=maxIters, scores=scores, n_hypotheses=n_hypotheses,
+        names=("points1", "points2"),
     )
-    if params is None:
-        return None, m
-    return params, m
+    return _run(args, _fundamental_estimator(method, args.n), random_state)
 
 
 # cv2 spellings.

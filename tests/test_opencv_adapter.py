@@ -127,15 +127,16 @@ def test_fundamental_same_outputs_as_cv2():
     assert np.median(sampson[inl]) < 0.5
 
 
-def test_cv2_spellings_and_method_ignored():
+def test_cv2_spellings_and_thresholded_methods_alike():
     assert so.findHomography is so.find_homography
     assert so.estimateAffine2D is so.estimate_affine_2d
     assert so.estimateAffinePartial2D is so.estimate_affine_partial_2d
     assert so.findFundamentalMat is so.find_fundamental_mat
     src, dst, _ = paired(3)
     a = so.findHomography(src, dst, cv2.RANSAC, 3.0)
-    # Every robust flag runs SCGP (method 0 is cv2's least squares, b497667).
-    for method in (cv2.LMEDS, cv2.RHO, cv2.USAC_MAGSAC):
+    # Every robust flag that takes a threshold runs SCGP at it (method 0 is
+    # cv2's least squares, LMEDS takes no threshold: tests/test_opencv_contracts.py).
+    for method in (cv2.RHO, cv2.USAC_MAGSAC):
         b = so.findHomography(src, dst, method, 3.0)
         np.testing.assert_array_equal(a[0], b[0])
         np.testing.assert_array_equal(a[1], b[1])

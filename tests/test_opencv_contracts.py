@@ -192,3 +192,194 @@ def test_estimator_layout_errors_name_the_argument() -> None:
     bad[3, 0] = np.nan
     with pytest.raises(ValueError, match="y"):
         est.fit(src, bad)
+
+
+# --------------------------------------------------------------------------
+# method: what cv2 runs for each flag
+# --------------------------------------------------------------------------
+
+_LMEDS_CALLS = {
+    "homography": lambda s, d, t: find_homography(s, d, 4, t),
+    "affine": lambda s, d, t: _affine()[0](s, d, None, 4, t),
+    "similarity": lambda s, d, t: _affine()[1](s, d, None, 4, t),
+    "fundamental": lambda s, d, t: find_fundamental_mat(s, d, 4, t),
+}
+
+
+def _lmeds_scale(r2: np.ndarray, m: int) -> float:
+    """cv2's LMedS threshold (ptsetreg.cpp) from the squared residuals of one model."""
+    n = len(r2)
+    med = float(np.partition(r2, n // 2)[n // 2])
+    return max(2.5 * 1.4826 * (1 + 5.0 / (n - m)) * np.sqrt(med), 0.001)
+
+
+@pytest.mark.parametrize("model", ["homography", "affine", "similarity", "fundamental"])
+def test_lmeds_uses_no_threshold(model: str) -> None:
+    """cv2.LMEDS ignores ransacReprojThreshold: 0.2 px and 50 px give one answer."""
+    src, dst = _model_matches(model, seed=11)
+    M1, m1 = _LMEDS_CALLS[model](src, dst, 0.2)
+    M2, m2 = _LMEDS_CALLS[model](src, dst, 50.0)
+    np.testing.assert_array_equal(M1, M2)
+    np.testing.assert_array_equal(m1, m2)
+    assert m1[len(src) // 3 :].mean() > 0.9 and m1[: len(src) // 3].mean() < 0.1
+
+
+@pytest.mark.parametrize("model", ["homography", "affine", "similarity"])
+def test_lmeds_inliers_are_within_cv2s_median_threshold(model: str) -> None:
+    """The mask is cv2's rule: residual within 2.5 * 1.4826 * (1 + 5 / (N - m)) * sqrt(median).
+
+    Measured against the threshold that rule gives for the true model: every
+    point well inside it is an inlier, none far outside it is.
+    """
+    from scgp_robust.models.affine import Affine2D, PartialAffine2D
+    from scgp_robust.models.homography import Homography
+
+    geo = {"homography": Homography(residual="reprojection"), "affine": Affine2D(),
+           "similarity": PartialAffine2D()}[model]
+    truth = {"homography": H_TRUE.ravel(), "affine": A_TRUE.ravel(),
+             "similarity": S_TRUE.ravel()}[model]
+    for seed in range(3):
+        src, dst = _model_matches(model, seed=seed)
+        # A threshold of 0.2 px would drop most inliers, were it used.
+        M, mask = _LMEDS_CALLS[model](src, dst, 0.2)
+        r_true = geo.residuals(truth, np.c_[src, dst])
+        t_true = _lmeds_scale(r_true**2, geo.min_samples)
+        assert 1.0 < t_true < 3.0  # 0.3 px noise: a threshold of a few noise widths
+        r = geo.residuals(M.ravel(), np.c_[src, dst])
+        inl = mask.ravel().astype(bool)
+        assert r[inl].max() <= 1.5 * t_true
+        assert inl[r <= 0.7 * t_true].all()
+
+
+@pytest.mark.parametrize("model", ["homography", "affine", "similarity", "fundamental"])
+def test_lmeds_mask_matches_cv2(model: str) -> None:
+    """On the same float32 matches cv2's LMEDS keeps the same points (F: within 5 %)."""
+    cv2 = pytest.importorskip("cv2")
+    theirs = {
+        "homography": lambda s, d: cv2.findHomography(s, d, cv2.LMEDS),
+        "affine": lambda s, d: cv2.estimateAffine2D(s, d, method=cv2.LMEDS),
+        "similarity": lambda s, d: cv2.estimateAffinePartial2D(s, d, method=cv2.LMEDS),
+        "fundamental": lambda s, d: cv2.findFundamentalMat(s, d, cv2.FM_LMEDS),
+    }[model]
+    for seed in range(3):
+        src, dst = (a.astype(np.float32) for a in _model_matches(model, seed=seed))
+        _, mask = _LMEDS_CALLS[model](src, dst, 3.0)
+        _, ref = theirs(src, dst)
+        differ = int(np.count_nonzero(mask.ravel() != ref.ravel()))
+        # cv2's F error is the larger epipolar distance, ours the Sampson one.
+        assert differ <= (0.05 * len(src) if model == "fundamental" else 1), (seed, differ)
+
+
+def _stereo7(seed: int, n: int = 7):
+    src, dst = _model_matches("fundamental", seed=seed, n=3 * n)
+    return src[n : 2 * n].astype(np.float32), dst[n : 2 * n].astype(np.float32)  # inliers only
+
+
+@pytest.mark.parametrize("method", [1, 2, 4, 8])
+def test_seven_points_give_every_solution_like_cv2(method: int) -> None:
+    """findFundamentalMat on 7 points returns each 7-point solution, stacked (3k, 3), as cv2."""
+    cv2 = pytest.importorskip("cv2")
+    shapes = set()
+    for seed in range(6):
+        src, dst = _stereo7(seed)
+        F, mask = find_fundamental_mat(src, dst, method, 3.0)
+        Fc, _ = cv2.findFundamentalMat(src, dst, method, 3.0)
+        assert F.shape == Fc.shape and mask.shape == (7, 1) and mask.all()
+        shapes.add(F.shape)
+        ours, ref = F.reshape(-1, 3, 3), Fc.reshape(-1, 3, 3)
+        for f in ours:  # the order of the roots may differ
+            assert min(np.abs(f - g).max() for g in ref) <= 1e-9 * np.abs(f).max()
+            x1, x2 = np.c_[src, np.ones(7)], np.c_[dst, np.ones(7)]
+            assert np.abs(np.einsum("ij,jk,ik->i", x2, f, x1)).max() < 1e-6 * np.abs(f).max()
+    assert (9, 3) in shapes  # three real roots occur on these seeds
+
+
+def test_eight_point_method_is_least_squares_like_cv2() -> None:
+    cv2 = pytest.importorskip("cv2")
+    src, dst = _model_matches("fundamental", seed=2)
+    src, dst = src[40:].astype(np.float32), dst[40:].astype(np.float32)  # inliers, 0.3 px noise
+    F, mask = find_fundamental_mat(src, dst, cv2.FM_8POINT)
+    Fc, _ = cv2.findFundamentalMat(src, dst, cv2.FM_8POINT)
+    np.testing.assert_allclose(F, Fc, rtol=0, atol=1e-9 * np.abs(Fc).max())
+    assert mask.all() and F[2, 2] == 1.0
+
+
+def test_fm_ransac_below_15_points_is_least_median_as_in_cv2() -> None:
+    """fundam.cpp runs LMedS for FM_RANSAC with fewer than 15 points (and FM_7POINT beyond 7)."""
+    src, dst = _model_matches("fundamental", seed=3, n=36)
+    src, dst = src[:14], dst[:14]
+    lmeds = find_fundamental_mat(src, dst, 4, 3.0)
+    for method, thr in ((8, 0.05), (8, 30.0), (1, 3.0), (10, 3.0)):  # 10 = FM_RANSAC | FM_8POINT
+        F, mask = find_fundamental_mat(src, dst, method, thr)
+        np.testing.assert_array_equal(F, lmeds[0])
+        np.testing.assert_array_equal(mask, lmeds[1])
+    # From 15 points on FM_RANSAC takes the threshold.
+    src, dst = _model_matches("fundamental", seed=3)
+    assert find_fundamental_mat(src, dst, 8, 0.3)[1].sum() < find_fundamental_mat(
+        src, dst, 8, 3.0
+    )[1].sum()
+
+
+def test_estimate_affine_2d_usac_params_overload() -> None:
+    """cv2's estimateAffine2D(from_, to, params): threshold, confidence, maxIterations."""
+    cv2 = pytest.importorskip("cv2")
+    from scgp_robust.opencv import estimate_affine_2d
+
+    src, dst = _model_matches("affine", seed=5)
+    params = cv2.UsacParams()
+    params.threshold, params.confidence, params.maxIterations = 0.4, 0.999, 700
+    M, mask = estimate_affine_2d(src, dst, params)
+    ref, ref_mask = estimate_affine_2d(src, dst, None, 8, 0.4, 700, 0.999)
+    np.testing.assert_array_equal(M, ref)
+    np.testing.assert_array_equal(mask, ref_mask)
+    assert mask.sum() < estimate_affine_2d(src, dst, None, 8, 3.0)[1].sum()
+
+
+def test_minimal_sets_are_solved_exactly_as_cv2() -> None:
+    """With exactly the minimal number of points cv2 solves them without sample checks."""
+    cv2 = pytest.importorskip("cv2")
+    from scgp_robust.opencv import estimate_affine_2d, estimate_affine_partial_2d
+
+    src = np.array([[1.2, 5.7], [3.4, 3.1], [1.9, 3.6]], np.float32)
+    # |det| = 1e-3: the destination triangle is nearly flat, the map is still exact.
+    A = np.array([[1.0, 2.0, 0.5], [1.0, 2.001, -0.3]])
+    dst = (src @ A[:, :2].T + A[:, 2]).astype(np.float32)
+    for method in (8, 4):
+        M, mask = estimate_affine_2d(src, dst, None, method)
+        Mc, _ = cv2.estimateAffine2D(src, dst, method=method)
+        np.testing.assert_allclose(M, Mc, atol=1e-6)
+        np.testing.assert_allclose(M, A, atol=1e-3)
+        assert mask.all()
+    # A zero-scale similarity (every point to one point) is cv2's answer too.
+    src3 = np.array([[1, 5], [3, 3], [2, 4]], np.int32)
+    dst3 = np.array([[2, -1]] * 3, np.int32)
+    for method in (8, 4):
+        M, mask = estimate_affine_partial_2d(src3, dst3, None, method)
+        Mc, maskc = cv2.estimateAffinePartial2D(src3, dst3, method=method)
+        np.testing.assert_allclose(M, [[0, 0, 2], [0, 0, -1]], atol=1e-12)
+        np.testing.assert_allclose(Mc, M, atol=1e-6)
+        assert mask.all() and maskc.all()
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.01, 0.1])
+@pytest.mark.parametrize("method", [8, 4, 2])
+def test_fundamental_on_collinear_pairs_is_none(noise: float, method: int) -> None:
+    """20 matches on one 3-D line (collinear in both images) determine no F: (None, zero mask)."""
+    rng = np.random.default_rng(0)
+    t = rng.uniform(0, 100, 20)
+    p1 = np.c_[t, 0.5 * t + 3] + rng.normal(0, noise, (20, 2))
+    p2 = np.c_[2 * t + 1, -t + 50] + rng.normal(0, noise, (20, 2))
+    F, mask = find_fundamental_mat(p1, p2, method, 3.0)
+    assert F is None
+    assert mask.shape == (20, 1) and not mask.any()
+
+
+def test_affine_on_collinear_points_is_none() -> None:
+    """Collinear sources fix no affine map; cv2 returns a non-finite matrix for three of them."""
+    from scgp_robust.opencv import estimate_affine_2d
+
+    line = np.c_[np.arange(3.0), 2 * np.arange(3.0) + 1]
+    for n_points, src in ((3, line), (20, np.c_[np.arange(20.0), 2 * np.arange(20.0)])):
+        for method in (8, 4):
+            M, mask = estimate_affine_2d(src, src + 5.0, None, method)
+            assert M is None and mask.shape == (n_points, 1) and not mask.any()

@@ -113,6 +113,31 @@ class FundamentalMatrix(GeometricModel):
         on_3d_line = (np.count_nonzero(on_line, axis=2) >= 4).any(axis=1)
         return ~ok_s | ~ok_d | coincident | on_3d_line
 
+    def is_degenerate_set(self, data: np.ndarray) -> bool:
+        """Whether a whole set of correspondences lies on one 3-D line (it determines no F).
+
+        The set-level form of `is_degenerate`'s line test, for an inlier set
+        of any size: in *both* images the RMS distance of the points from
+        their best-fitting line is below ``degeneracy_tol`` times their RMS
+        distance from the centroid (unit free). Points on one 3-D line, seen
+        by two cameras, satisfy the epipolar constraint of a whole family of
+        matrices; a fit to them is arbitrary however small the noise. Sets
+        of fewer than ``min_samples`` points are degenerate too.
+
+        Parameters
+        ----------
+        data : ndarray of shape (N, 4)
+
+        Returns
+        -------
+        bool
+        """
+        data = np.asarray(data, dtype=np.float64)
+        if data.shape[0] < self.min_samples:
+            return True
+        src, dst = pj.split_pairs(data)
+        return _off_line(src) < self.degeneracy_tol and _off_line(dst) < self.degeneracy_tol
+
     def solve_minimal(self, samples: np.ndarray) -> np.ndarray:
         """Fundamental matrices of a batch of minimal samples.
 
@@ -355,6 +380,19 @@ def seven_point_roots(F1: np.ndarray, F2: np.ndarray) -> tuple[np.ndarray, np.nd
     tt = t[owner, which][:, None]
     fo = flip[owner][:, None]
     return np.where(fo, 1.0, tt) * F1[owner] + np.where(fo, tt, 1.0) * F2[owner], owner
+
+
+def _off_line(p: np.ndarray) -> float:
+    """RMS distance of the points ``p`` (N, 2) from their best line, over their RMS radius.
+
+    0 for coincident points (no spread: no line to be off).
+    """
+    c = p - p.mean(axis=0)
+    radius = float(np.sqrt(np.einsum("ij,ij->", c, c) / p.shape[0]))
+    if not radius > 0:
+        return 0.0
+    smallest = float(np.linalg.svd(c / radius, compute_uv=False)[-1])
+    return smallest / float(np.sqrt(p.shape[0]))
 
 
 def _rank2(F: np.ndarray) -> np.ndarray:
