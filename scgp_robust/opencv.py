@@ -96,6 +96,7 @@ _FM_8POINT = 2
 _FM_RANSAC = 8
 # cv2 hands USAC_DEFAULT (32) ... USAC_MAGSAC (38) to its USAC framework.
 _USAC_FLAGS = range(32, 39)
+_DBL_EPSILON = float(np.finfo(np.float64).eps)
 
 _EXTRA_HINT = "pip install scgp_robust[opencv]"
 
@@ -343,15 +344,55 @@ def _fundamental_all(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
     """
     from .models.fundamental import FundamentalMatrix
 
-    data = np.hstack([a, b])
-    if data.shape[0] == 7:
-        flat = FundamentalMatrix("7point").solve_minimal(data[None])
+    if a.shape[0] == 7:
+        flat = _seven_point(a, b)
     else:
-        one = FundamentalMatrix("8point").fit(data)
+        one = FundamentalMatrix("8point").fit(np.hstack([a, b]))
         flat = np.empty((0, 9)) if one is None else one[None]
     out = [_scale_like_cv2(f) for f in flat]
     kept = [f.reshape(3, 3) for f in out if f is not None]
     return np.vstack(kept) if kept else None
+
+
+# Relative singular value / determinant below which 7 matches fix no finite set of F.
+_SEVEN_POINT_RANK_TOL = 1e-9
+
+
+def _seven_point(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Every 7-point solution ``(k, 9)``, as cv2's ``run7Point``; none for degenerate matches.
+
+    cv2 solves 7 points without a sample test. The adapter returns nothing
+    when the matches do not determine finitely many matrices: the 7 x 9
+    system (Hartley-normalized images) has rank below 7 (a duplicated
+    match, identical images), or every matrix of its 2-D null space is
+    singular (several matches at one point of an image), so the cubic
+    vanishes. Well-posed sets with one far point are still solved (a sample
+    test on normalized distances would call the others coincident).
+    """
+    from .models import _projective as pj
+    from .models.fundamental import _rank2, seven_point_roots
+
+    src_n, Ts, ok_s = pj.hartley_normalize(a)
+    dst_n, Td, ok_d = pj.hartley_normalize(b)
+    if not (ok_s and ok_d):
+        return np.empty((0, 9))
+    V, sv = pj.null_vectors(pj.fundamental_rows(src_n, dst_n)[None], 2)
+    if not sv[0, 6] > _SEVEN_POINT_RANK_TOL * sv[0, 0]:
+        return np.empty((0, 9))
+    F1, F2 = V[:, 0], V[:, 1]
+    # det(cos t F1 + sin t F2) for unit F1, F2 orthogonal: at most ~0.2 in size;
+    # identically ~0 when the whole pencil is singular.
+    t = np.linspace(0.0, np.pi, 7)[:, None]
+    pencil = (np.cos(t) * F1 + np.sin(t) * F2).reshape(-1, 3, 3)
+    if not np.abs(pj.det3(pencil)).max() > _SEVEN_POINT_RANK_TOL:
+        return np.empty((0, 9))
+    Fn, _ = seven_point_roots(F1, F2)
+    if Fn.shape[0] == 0:
+        return Fn
+    # Each root is rank 2 up to rounding (_rank2 removes that); back to pixels.
+    F = np.swapaxes(Td, -1, -2) @ _rank2(Fn.reshape(-1, 3, 3)) @ Ts
+    F = F.reshape(-1, 9)
+    return F[np.all(np.isfinite(F), axis=1)]
 
 
 def _lmeds_threshold(args: _Args, random_state: Any) -> float | None:
@@ -668,7 +709,8 @@ def find_fundamental_mat(
     ransacReprojThreshold : float, default=3.0
         Largest Sampson distance (pixels) of an inlier.
     confidence : float, default=0.99
-        RANSAC's confidence bound for stopping (see `find_homography`).
+        RANSAC's confidence bound for stopping (see `find_homography`);
+        0 and 1 mean 0.99, as in cv2's ``findFundamentalMat``.
     maxIters : int, default=1000
         Upper bound on the minimal samples drawn. An array in this position is
         taken as cv2's older ``mask`` argument (the overload
@@ -702,6 +744,14 @@ def find_fundamental_mat(
         # cv2's overload findFundamentalMat(p1, p2, params).
         ransacReprojThreshold, confidence, maxIters = usac
         method = min(_USAC_FLAGS)
+    elif (
+        isinstance(confidence, (int, float, np.floating))
+        and not isinstance(confidence, bool)
+        and (0.0 <= confidence < _DBL_EPSILON or 1.0 - _DBL_EPSILON < confidence <= 1.0)
+    ):
+        # fundam.cpp: "if (confidence < DBL_EPSILON || confidence > 1 - DBL_EPSILON)
+        # confidence = 0.99" (its own tests pass 0). Outside [0, 1] stays an error.
+        confidence = 0.99
     args = _parse(
         "fundamental", points1, points2, ransacReprojThreshold, confidence=confidence,
         max_iters=maxIters, scores=scores, n_hypotheses=n_hypotheses,

@@ -383,3 +383,20 @@ def test_affine_on_collinear_points_is_none() -> None:
         for method in (8, 4):
             M, mask = estimate_affine_2d(src, src + 5.0, None, method)
             assert M is None and mask.shape == (n_points, 1) and not mask.any()
+
+
+def test_fundamental_confidence_0_and_1_mean_0_99_as_in_cv2() -> None:
+    """fundam.cpp replaces a confidence outside (DBL_EPSILON, 1 - DBL_EPSILON) by 0.99."""
+    src, dst = _model_matches("fundamental", seed=11, n=200)
+    dst[:140] = np.random.default_rng(11).uniform(0, 500, (140, 2))  # 30 % inliers
+    ref = find_fundamental_mat(src, dst, 8, 1.0, 0.99)
+    assert ref[1][140:].all()
+    for confidence in (0, 0.0, 1, 1.0):
+        F, mask = find_fundamental_mat(src, dst, 8, 1.0, confidence)
+        np.testing.assert_array_equal(F, ref[0])
+        np.testing.assert_array_equal(mask, ref[1])
+    # Elsewhere in (0, 1) it is the confidence asked for: one round of samples
+    # (1e-6) misses these inliers. Outside [0, 1] it is an error.
+    assert find_fundamental_mat(src, dst, 8, 1.0, 1e-6)[1][140:].sum() < 30
+    with pytest.raises(ValueError, match="confidence"):
+        find_fundamental_mat(src, dst, 8, 1.0, 1.5)
