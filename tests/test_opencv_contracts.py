@@ -400,3 +400,16 @@ def test_fundamental_confidence_0_and_1_mean_0_99_as_in_cv2() -> None:
     assert find_fundamental_mat(src, dst, 8, 1.0, 1e-6)[1][140:].sum() < 30
     with pytest.raises(ValueError, match="confidence"):
         find_fundamental_mat(src, dst, 8, 1.0, 1.5)
+
+
+def test_estimator_fundamental_on_collinear_pairs_finds_no_model() -> None:
+    """SCGPEstimator('fundamental') follows the adapter: inliers on one 3-D line, no model."""
+    from scgp_robust import SCGPEstimator
+    from scgp_robust._validation import NoModelFoundError
+
+    rng = np.random.default_rng(0)
+    t = rng.uniform(0, 100, 20)
+    p1 = np.c_[t, 0.5 * t + 3] + rng.normal(0, 0.1, (20, 2))
+    p2 = np.c_[2 * t + 1, -t + 50] + rng.normal(0, 0.1, (20, 2))
+    with pytest.raises(NoModelFoundError):
+        SCGPEstimator(model="fundamental", residual_threshold=3.0, random_state=0).fit(p1, p2)
