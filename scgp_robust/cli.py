@@ -213,7 +213,9 @@ def _image_problem(
     from .opencv import find_fundamental_mat, find_homography
 
     img1, img2 = load_image(paths[0]), load_image(paths[1])
-    need = 4 if kind == "homography" else 7
+    # 7 matches give up to three fundamental matrices (cv2's 7-point rule,
+    # which the adapter follows): a unique F needs 8.
+    need = 4 if kind == "homography" else 8
     thr = float(threshold if threshold is not None else (3.0 if kind == "homography" else 1.0))
     p1, p2, scores = _sift(img1, img2, ratio, n_features)
     if len(p1) < need:
@@ -224,7 +226,9 @@ def _image_problem(
 
     fn = find_homography if kind == "homography" else find_fundamental_mat
     # A robust method constant: like cv2, method 0 means least squares on all points.
-    method = cv2.RANSAC if kind == "homography" else cv2.FM_RANSAC
+    # USAC_DEFAULT for F: cv2's FM_RANSAC is least median of squares below 15
+    # matches, which would ignore --threshold.
+    method = cv2.RANSAC if kind == "homography" else cv2.USAC_DEFAULT
     t0 = time.perf_counter()
     M, mask = fn(p1, p2, method, thr, scores=scores, random_state=seed)
     elapsed = time.perf_counter() - t0
