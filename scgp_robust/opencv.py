@@ -925,9 +925,11 @@ def filter_matches(
     kept, scores = _select_matches(matches, ratio)
     pts1, pts2, _ = points_from_matches(xy1, xy2, kept)
     fn = _FILTER_MODELS[model]
-    # Filtering is robust fitting: find_homography's default (cv2's method=0)
-    # is least squares on every match, which would keep them all.
-    kwargs.setdefault("method", _RANSAC)
+    # Filtering is robust fitting at ransacReprojThreshold: find_homography's
+    # default (cv2's method=0) is least squares on every match, which would
+    # keep them all, and cv2's FM_RANSAC is least median of squares (no
+    # threshold) below 15 matches.
+    kwargs.setdefault("method", min(_USAC_FLAGS) if model == "fundamental" else _RANSAC)
     M, mask = fn(
         pts1,
         pts2,
