@@ -385,22 +385,33 @@ def test_affine_on_collinear_points_is_none() -> None:
             assert M is None and mask.shape == (n_points, 1) and not mask.any()
 
 
-def test_fundamental_confidence_0_and_1_mean_0_99_as_in_cv2() -> None:
+def test_fundamental_confidence_0_and_1_mean_0_99_as_in_cv2(monkeypatch) -> None:
     """fundam.cpp replaces a confidence outside (DBL_EPSILON, 1 - DBL_EPSILON) by 0.99."""
+    import scgp_robust.opencv as so
+
     src, dst = _model_matches("fundamental", seed=11, n=200)
     dst[:140] = np.random.default_rng(11).uniform(0, 500, (140, 2))  # 30 % inliers
     ref = find_fundamental_mat(src, dst, 8, 1.0, 0.99)
     assert ref[1][140:].all()
+    seen = []
+    loop = so.fit_correspondences
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs["confidence"])
+        return loop(*args, **kwargs)
+
+    monkeypatch.setattr(so, "fit_correspondences", spy)
     for confidence in (0, 0.0, 1, 1.0):
         F, mask = find_fundamental_mat(src, dst, 8, 1.0, confidence)
         np.testing.assert_array_equal(F, ref[0])
         np.testing.assert_array_equal(mask, ref[1])
-    # Elsewhere in (0, 1) it is the confidence asked for: one round of samples
-    # (1e-6) misses these inliers. Outside [0, 1] it is an error.
-    assert find_fundamental_mat(src, dst, 8, 1.0, 1e-6)[1][140:].sum() < 30
+    # Elsewhere in [0, 1] it is the confidence asked for (and findHomography
+    # keeps 0 as one round); outside [0, 1] it is an error.
+    find_fundamental_mat(src, dst, 8, 1.0, 1e-6)
+    find_homography(src, dst, 8, 1.0, confidence=0.0)
+    assert seen == [0.99] * 4 + [1e-6, 0.0]
     with pytest.raises(ValueError, match="confidence"):
         find_fundamental_mat(src, dst, 8, 1.0, 1.5)
-
 
 def test_estimator_fundamental_on_collinear_pairs_finds_no_model() -> None:
     """SCGPEstimator('fundamental') follows the adapter: inliers on one 3-D line, no model."""
