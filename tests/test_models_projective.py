@@ -511,11 +511,15 @@ def test_affine_and_similarity_degenerate_samples():
     tri = np.array([[[0.0, 0, 1, 1], [10, 0, 11, 1], [0, 10, 1, 11]]])
     col = np.array([[[0.0, 0, 1, 1], [10, 0, 11, 1], [20, 0.001, 1, 11]]])
     dup = np.array([[[0.0, 0, 1, 1], [0, 0, 11, 1], [0, 10, 1, 11]]])
-    dcol = np.array([[[0.0, 0, 1, 1], [10, 0, 2, 2], [0, 10, 3, 3]]])  # dst collinear
+    # dst collinear: a singular map, still determined by the sample.
+    dcol = np.array([[[0.0, 0, 1, 1], [10, 0, 2, 2], [0, 10, 3, 3]]])
     np.testing.assert_array_equal(
-        a.is_degenerate(np.concatenate([tri, col, dup, dcol])), [False, True, True, True]
+        a.is_degenerate(np.concatenate([tri, col, dup, dcol])), [False, True, True, False]
     )
-    assert a.solve_minimal(np.concatenate([tri, col, dup, dcol])).shape == (1, 6)
+    maps = a.solve_minimal(np.concatenate([tri, col, dup, dcol]))
+    assert maps.shape == (2, 6)
+    L = maps[1].reshape(2, 3)[:, :2]
+    assert abs(np.linalg.det(L)) < 1e-12 and np.linalg.matrix_rank(L) == 1
     s = PartialAffine2D()
     pts = np.array([[[0.0, 0, 1, 1], [10, 0, 11, 1]], [[5.0, 5, 1, 1], [5, 5, 11, 1]],
                     [[0.0, 0, 1, 1], [10, 0, 1, 1]]])

@@ -26,8 +26,9 @@ Deliberate adaptations:
 * numpy's seeded generator replaces cv2's ``theRNG()``; the recipes are
   upstream's, including its affine scale matrix ``Matx33d(a, 0, 0, b, 0, 0,
   0, 0, 1)``, whose linear part has rank 1: every inlier destination lies
-  on one line through the origin, a singular but valid map (see the xfail
-  below);
+  on one line through the origin, a singular but valid map (the 3-point
+  solver tests only the source triangle for degeneracy, so such samples
+  are solved);
 * upstream loops over the USAC flags (``USAC_DEFAULT``, ``USAC_ACCURATE``,
   ``USAC_PROSAC``, ``USAC_FAST``, ``USAC_MAGSAC``, and ``USAC_FM_8PTS``
   for F); the adapter runs one estimator for every flag, so it is called
@@ -237,16 +238,7 @@ def test_usac_affine2d_inliers_within_threshold(name: str) -> None:
     assert beyond == {}
 
 
-@pytest.mark.parametrize("name", [
-    "cv2",
-    pytest.param("scgp_robust", marks=pytest.mark.xfail(strict=True, reason=(
-        "engine: upstream's affine maps are singular (rank-1 linear part, every inlier "
-        "destination on one line), and the loop's 3-point solver (_kernels2d._a_minimal; "
-        "affine maps always run the numpy loop) rejects samples whose destination triangle "
-        "is flat, so clean samples are never scored; measured on this data: at ratios 0.4, "
-        "0.5, 0.7 and 0.8 the model keeps 5 / 800, 4 / 1000, 10 / 1400 and 6 / 1599 inliers "
-        "(cv2, every flag: over 80 %)"))),
-])
+@pytest.mark.parametrize("name", ["cv2", "scgp_robust"])
 def test_usac_affine2d_accuracy(name: str) -> None:
     """usac_Affine2D.accuracy as upstream states it: also > 80 % of the inliers found."""
     if name == "cv2":

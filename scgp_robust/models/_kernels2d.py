@@ -445,10 +445,13 @@ def _f_to_pixels(f: np.ndarray, frame: tuple[np.ndarray, ...]) -> np.ndarray | N
 
 # ------------------------------------------------------------------- affine
 def _a_minimal(c: np.ndarray) -> np.ndarray:
-    """Affine maps of the samples ``c`` (``(4, M, 3)``; non-collinear in both images), ``(K, 6)``.
+    """Affine maps of the samples ``c`` (``(4, M, 3)``; non-collinear sources), ``(K, 6)``.
 
-    A triangle is degenerate when its area is below ``_DEGENERACY_TOL``
-    relative to its mean squared spread (unit free).
+    A source triangle is degenerate when its area is below
+    ``_DEGENERACY_TOL`` relative to its mean squared spread (unit free).
+    The destination is not tested: a singular map (rank 1 or 0, as in
+    OpenCV's ``usac_Affine2D`` data) sends every triangle to a flat one, and
+    is still the map the points determine.
     """
     src = np.moveaxis(c[0:2], 0, -1)
     dst = np.moveaxis(c[2:4], 0, -1)
@@ -456,7 +459,7 @@ def _a_minimal(c: np.ndarray) -> np.ndarray:
     d = p - p.mean(axis=2, keepdims=True)
     spread = np.einsum("ikjl,ikjl->ik", d, d) * (1.0 / 3.0)
     a = np.abs(pj.triangle_areas(d, np.array([[0, 1, 2]]))[..., 0])
-    keep = (a * 2.0 >= _DEGENERACY_TOL * spread).all(axis=0) & (spread > 0).all(axis=0)
+    keep = (a[0] * 2.0 >= _DEGENERACY_TOL * spread[0]) & (spread[0] > 0)
     if not keep.any():
         return np.empty((0, 6))
     X = np.ones((int(keep.sum()), 3, 3))

@@ -94,7 +94,10 @@ class Affine2D(_AffineBase):
         return f"Affine2D(degeneracy_tol={self.degeneracy_tol!r})"
 
     def is_degenerate(self, samples: np.ndarray) -> np.ndarray:
-        """Flag 3-point samples that are collinear or coincident in either image.
+        """Flag 3-point samples whose source points are collinear or coincident.
+
+        The destination is not tested: a singular map sends every triangle
+        to a flat one (or a point) and is still determined by the sample.
 
         Parameters
         ----------
@@ -108,11 +111,8 @@ class Affine2D(_AffineBase):
         src, dst = pj.split_pairs(samples)
         tri = np.array([[0, 1, 2]])
         src_n, _, ok_s = pj.hartley_normalize(src)
-        dst_n, _, ok_d = pj.hartley_normalize(dst)
         a_s = np.abs(pj.triangle_areas(src_n, tri)[..., 0])
-        a_d = np.abs(pj.triangle_areas(dst_n, tri)[..., 0])
-        tol = self.degeneracy_tol
-        return ~ok_s | ~ok_d | (a_s < tol) | (a_d < tol)
+        return ~ok_s | (a_s < self.degeneracy_tol)
 
     def solve_minimal(self, samples: np.ndarray) -> np.ndarray:
         """Exact affine maps of a batch of 3-point samples.
