@@ -73,6 +73,7 @@ from ._validation import (
 )
 from .engine_fast import DEFAULT_SCHEDULE, fit_correspondences
 from .models._kernels2d import _LEAN_MODELS, _scale_like_cv2
+from .models.fundamental import lies_on_one_line
 
 __all__ = [
     "find_homography",
@@ -268,9 +269,9 @@ def _no_fundamental(args: _Args, inliers: np.ndarray) -> bool:
     """
     if args.model != "fundamental" or args.n <= 7:
         return False  # 7 points: the 7-point solver's own sample test has run
-    from .models.fundamental import FundamentalMatrix
-
-    return FundamentalMatrix().is_degenerate_set(np.hstack([args.src, args.dst])[inliers])
+    if np.count_nonzero(inliers) < 7:
+        return True
+    return lies_on_one_line(args.src[inliers], args.dst[inliers])
 
 
 def _coincident(p: np.ndarray) -> bool:

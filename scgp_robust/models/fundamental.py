@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from . import _projective as pj
@@ -136,7 +138,7 @@ class FundamentalMatrix(GeometricModel):
         if data.shape[0] < self.min_samples:
             return True
         src, dst = pj.split_pairs(data)
-        return _off_line(src) < self.degeneracy_tol and _off_line(dst) < self.degeneracy_tol
+        return lies_on_one_line(src, dst, self.degeneracy_tol)
 
     def solve_minimal(self, samples: np.ndarray) -> np.ndarray:
         """Fundamental matrices of a batch of minimal samples.
@@ -385,14 +387,28 @@ def seven_point_roots(F1: np.ndarray, F2: np.ndarray) -> tuple[np.ndarray, np.nd
 def _off_line(p: np.ndarray) -> float:
     """RMS distance of the points ``p`` (N, 2) from their best line, over their RMS radius.
 
-    0 for coincident points (no spread: no line to be off).
+    ``sqrt(λ_min / (λ_min + λ_max))`` of their 2x2 covariance, in closed
+    form (``λ_min = det / λ_max``, free of cancellation): the adapters run
+    it on every fundamental matrix's inliers. 0 for coincident points (no
+    spread: no line to be off).
     """
     c = p - p.mean(axis=0)
-    radius = float(np.sqrt(np.einsum("ij,ij->", c, c) / p.shape[0]))
-    if not radius > 0:
+    sxx, sxy, syy = (c.T @ c).ravel()[[0, 1, 3]].tolist()
+    trace = sxx + syy
+    if not trace > 0:
         return 0.0
-    smallest = float(np.linalg.svd(c / radius, compute_uv=False)[-1])
-    return smallest / float(np.sqrt(p.shape[0]))
+    big = 0.5 * trace + math.hypot(0.5 * (sxx - syy), sxy)
+    small = max(sxx * syy - sxy * sxy, 0.0) / big
+    return math.sqrt(small / trace)
+
+
+def lies_on_one_line(src: np.ndarray, dst: np.ndarray, tol: float = 1e-2) -> bool:
+    """Whether correspondences lie near one line in both images (one 3-D line: no unique F).
+
+    See `FundamentalMatrix.is_degenerate_set`; this is its test without the
+    model object, for the adapters' per-call check.
+    """
+    return _off_line(src) < tol and _off_line(dst) < tol
 
 
 def _rank2(F: np.ndarray) -> np.ndarray:
