@@ -840,41 +840,53 @@ def _record_pass(
 
 
 
+_NATIVE_CONSTANTS: dict[tuple[str, int, int], dict[str, Any]] = {}
+
+
 def _native_config(
     name: str, t2: float, log_miss: float, max_iters: int, schedule: dict[str, int]
 ) -> dict[str, Any]:
-    """The loop's constants, for the compiled port (one source of truth: this module)."""
-    return {
-        "t2": t2,
-        "score_width": _SCORE_WIDTH,
-        "log_miss": log_miss,
-        "degeneracy_tol": _DEGENERACY_TOL,
-        "max_iters": max_iters,
-        "first": schedule["first"],
-        "stage": schedule["stage"],
-        "spectral_rows": _SPECTRAL_ROWS,
-        "max_empty_draws": _MAX_EMPTY_DRAWS,
-        "max_refits": _MAX_REFITS,
-        "lo_inner": _LO_INNER,
-        "lo_sample_factor": _LO_SAMPLE_FACTOR,
-        "lo_widening": list(_LO_WIDENING),
-        "polish_domain_min": _POLISH_DOMAIN_MIN,
-        "polish_domain_max": _POLISH_DOMAIN_MAX,
-        "polish_tukey": _POLISH_TUKEY,
-        "polish_steps": _POLISH_STEPS,
-        "widen_maps": _WIDEN_MAPS,
-        "widen_sigmas": _WIDEN_SIGMAS,
-        "widen_f_max": _WIDEN_F_MAX,
-        "noise_window": _NOISE_WINDOW,
-        "noise_em_steps": _NOISE_EM_STEPS,
-        "widen_inner": _WIDEN_INNER.get(name, 1),
-        "hard_share": _HARD_SHARE,
-        "round_growth": _ROUND_GROWTH,
-        "parallax_h_samples": _PARALLAX_H_SAMPLES,
-        "parallax_pairs": _PARALLAX_PAIRS,
-        "parallax_plane_share": _PARALLAX_PLANE_SHARE,
-        "guide_share": _GUIDED_SHARE,
-    }
+    """The loop's constants, for the compiled port (one source of truth: this module).
+
+    The per-model part is built once (a 30-entry dict cost a few percent of
+    an easy problem's time); the call's threshold and budget are added.
+    """
+    key = (name, schedule["first"], schedule["stage"])
+    constants = _NATIVE_CONSTANTS.get(key)
+    if constants is None:
+        constants = _NATIVE_CONSTANTS[key] = {
+            "score_width": _SCORE_WIDTH,
+            "degeneracy_tol": _DEGENERACY_TOL,
+            "first": schedule["first"],
+            "stage": schedule["stage"],
+            "spectral_rows": _SPECTRAL_ROWS,
+            "max_empty_draws": _MAX_EMPTY_DRAWS,
+            "max_refits": _MAX_REFITS,
+            "lo_inner": _LO_INNER,
+            "lo_sample_factor": _LO_SAMPLE_FACTOR,
+            "lo_widening": list(_LO_WIDENING),
+            "polish_domain_min": _POLISH_DOMAIN_MIN,
+            "polish_domain_max": _POLISH_DOMAIN_MAX,
+            "polish_tukey": _POLISH_TUKEY,
+            "polish_steps": _POLISH_STEPS,
+            "widen_maps": _WIDEN_MAPS,
+            "widen_sigmas": _WIDEN_SIGMAS,
+            "widen_f_max": _WIDEN_F_MAX,
+            "noise_window": _NOISE_WINDOW,
+            "noise_em_steps": _NOISE_EM_STEPS,
+            "widen_inner": _WIDEN_INNER.get(name, 1),
+            "hard_share": _HARD_SHARE,
+            "round_growth": _ROUND_GROWTH,
+            "parallax_h_samples": _PARALLAX_H_SAMPLES,
+            "parallax_pairs": _PARALLAX_PAIRS,
+            "parallax_plane_share": _PARALLAX_PLANE_SHARE,
+            "guide_share": _GUIDED_SHARE,
+        }
+    config = dict(constants)
+    config["t2"] = t2
+    config["log_miss"] = log_miss
+    config["max_iters"] = max_iters
+    return config
 
 
 def _prior_order(
@@ -948,7 +960,7 @@ def _run_native(
     if np.count_nonzero(mask) < lm.min_samples:
         return none
     px = lm.to_pixels(params, frame)
-    if px is None or not np.all(np.isfinite(px)):
+    if px is None or not math.isfinite(float(px.sum())):
         return none
     return px, mask
 
@@ -1177,7 +1189,7 @@ def _lean_scgp(
     if np.count_nonzero(mask) < m:
         return none
     out = lm.to_pixels(best.params, frame)
-    if out is None or not np.all(np.isfinite(out)):
+    if out is None or not math.isfinite(float(out.sum())):
         return none
     return out, mask
 
