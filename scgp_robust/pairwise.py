@@ -41,8 +41,10 @@ summation order.
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import os
-from collections.abc import Callable
+import sys
+from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -61,6 +63,8 @@ __all__ = [
     "pairwise_scgp",
     "shuffled_chance_level",
     "single_threaded_blas",
+    "limit_threads",
+    "pairwise_threads",
 ]
 
 #: Default memory budget for the pairwise affinity, in bytes (512 MiB).
@@ -92,11 +96,128 @@ _GEMM_MAX_EXTENT_RATIO = 2000.0
 _MAX_EXTENT_RATIO = 1e18
 
 
-def _n_threads() -> int:
-    return max(1, min(4, os.cpu_count() or 1))
+# At most this many block threads, whatever the limits allow (the pool's
+# size before it followed any limit).
+_MAX_THREADS = 4
+
+# A per-thread (per-context) cap set by `limit_threads`: a ContextVar, so that
+# batch problems running in threads of one process each keep their own.
+_THREAD_LIMIT: contextvars.ContextVar[int | None] = contextvars.ContextVar(
+    "scgp_pairwise_threads", default=None
+)
+
+
+@contextlib.contextmanager
+def limit_threads(n: int | None) -> Iterator[None]:
+    """Cap the block threads of the pairwise affinity inside a ``with`` block.
+
+    The cap holds for the calling thread (and the contexts copied from it),
+    so concurrent callers in other threads keep theirs. Without it the
+    pool follows the OpenMP limits, as threadpoolctl and ``OMP_NUM_THREADS``
+    set them (see `pairwise_threads`).
+
+    Parameters
+    ----------
+    n : int or None
+        Most threads a pairwise product may use; 1 runs the blocks in the
+        calling thread. None lifts the cap.
+
+    Examples
+    --------
+    >>> from scgp_robust.pairwise import limit_threads, pairwise_threads
+    >>> with limit_threads(1):
+    ...     pairwise_threads()
+    1
+    """
+    if n is not None:
+        n = check_int(n, "n", minimum=1)
+    token = _THREAD_LIMIT.set(n)
+    try:
+        yield
+    finally:
+        _THREAD_LIMIT.reset(token)
+
+
+def _cpu_count() -> int:
+    try:
+        return len(os.sched_getaffinity(0))  # honours taskset and cgroup cpusets
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def _env_threads() -> int | None:
+    """``OMP_NUM_THREADS`` as an int (its first level, as OpenMP reads a list)."""
+    text = os.environ.get("OMP_NUM_THREADS", "").split(",")[0].strip()
+    try:
+        value = int(text)
+    except ValueError:
+        return None
+    return value if value >= 1 else None
+
+
+# OpenMP libraries of the process and the number of modules loaded when they
+# were listed: a library loaded later (scikit-learn brings libgomp) is found
+# by listing again once more modules are loaded, which stops happening once a
+# program has imported what it uses.
+_OPENMP_SCAN: tuple[int, list] = (-1, [])
+
+
+def _openmp_threads() -> int | None:
+    """The calling thread's OpenMP limit (``omp_get_max_threads``), via threadpoolctl.
+
+    ``threadpool_limits(n)`` and ``OMP_NUM_THREADS`` both end up there, so
+    the pool follows what a user set for the OpenMP code of the process.
+    Reading a limit costs about a microsecond; listing the libraries (about
+    25 ms) happens only when modules were imported since the last listing.
+    """
+    global _OPENMP_SCAN
+    n_modules, libs = _OPENMP_SCAN
+    if n_modules != len(sys.modules):
+        try:
+            from threadpoolctl import ThreadpoolController
+
+            libs = list(ThreadpoolController().select(user_api="openmp").lib_controllers)
+        except Exception:  # pragma: no cover - threadpoolctl missing or broken
+            libs = []
+        _OPENMP_SCAN = (len(sys.modules), libs)
+    limits = []
+    for lib in libs:
+        try:
+            limits.append(int(lib.get_num_threads()))
+        except Exception:  # pragma: no cover - a library that cannot report
+            continue
+    limits = [n for n in limits if n >= 1]
+    return min(limits) if limits else None
+
+
+def pairwise_threads() -> int:
+    """Threads the pairwise affinity's block products use in the calling thread.
+
+    The smallest of: 4, the CPUs this process may run on, the cap of
+    `limit_threads`, ``OMP_NUM_THREADS`` and the OpenMP limit that
+    threadpoolctl reports (``threadpool_limits(1)`` gives 1).
+
+    Returns
+    -------
+    int
+    """
+    n = min(_MAX_THREADS, _cpu_count())
+    for limit in (_THREAD_LIMIT.get(), _env_threads(), _openmp_threads()):
+        if limit is not None:
+            n = min(n, limit)
+    return max(1, n)
 
 
 _CONTROLLER = None
+
+
+def _controller():
+    global _CONTROLLER
+    if _CONTROLLER is None:
+        from threadpoolctl import ThreadpoolController
+
+        _CONTROLLER = ThreadpoolController()
+    return _CONTROLLER
 
 
 def single_threaded_blas() -> contextlib.AbstractContextManager:
@@ -107,18 +228,16 @@ def single_threaded_blas() -> contextlib.AbstractContextManager:
     and it competes with our own block threads. threadpoolctl ships with
     scikit-learn; without it this is a no-op.
     """
-    global _CONTROLLER
     try:
-        if _CONTROLLER is None:
-            from threadpoolctl import ThreadpoolController
-
-            _CONTROLLER = ThreadpoolController()
-        return _CONTROLLER.limit(limits=1, user_api="blas")
+        return _controller().limit(limits=1, user_api="blas")
     except Exception:  # pragma: no cover - threadpoolctl missing or broken
         return contextlib.nullcontext()
 
 
-_POOL: ThreadPoolExecutor | None = None
+# One pool per thread count: a pool cannot shrink, and callers under
+# different limits (threads of one process) must not share more threads
+# than their own limit allows.
+_POOLS: dict[int, ThreadPoolExecutor] = {}
 # Below this many matrix entries in a call, threads cost more than they save.
 _THREAD_MIN_ENTRIES = 1 << 22
 
@@ -126,18 +245,24 @@ _THREAD_MIN_ENTRIES = 1 << 22
 def _map_blocks(fn: Callable[[int, int], object], n_rows: int, block: int) -> list:
     """Apply ``fn(start, stop)`` to row blocks, results in block order.
 
-    Large calls (by rows x rows entries) run in a persistent thread pool:
-    numpy's ufuncs and BLAS release the GIL, so the blocks overlap;
-    collecting results in block order keeps every reduction deterministic.
+    Large calls (by rows x rows entries) run in a persistent thread pool of
+    `pairwise_threads` threads: numpy's ufuncs and BLAS release the GIL, so
+    the blocks overlap; collecting results in block order keeps every
+    reduction deterministic, whatever the number of threads.
     """
-    global _POOL
     bounds = [(s, min(n_rows, s + block)) for s in range(0, n_rows, block)]
-    n_threads = _n_threads()
-    if n_threads == 1 or len(bounds) == 1 or n_rows * n_rows < _THREAD_MIN_ENTRIES:
+    if len(bounds) == 1 or n_rows * n_rows < _THREAD_MIN_ENTRIES:
         return [fn(s, e) for s, e in bounds]
-    if _POOL is None:
-        _POOL = ThreadPoolExecutor(max_workers=n_threads, thread_name_prefix="scgp-pairwise")
-    return list(_POOL.map(lambda se: fn(*se), bounds))
+    n_threads = pairwise_threads()
+    if n_threads == 1:
+        return [fn(s, e) for s, e in bounds]
+    pool = _POOLS.get(n_threads)
+    if pool is None:
+        pool = _POOLS.setdefault(
+            n_threads,
+            ThreadPoolExecutor(max_workers=n_threads, thread_name_prefix="scgp-pairwise"),
+        )
+    return list(pool.map(lambda se: fn(*se), bounds))
 
 
 class _KernelRows:
