@@ -10,6 +10,8 @@ and one line on stderr".
 * Point clouds (`load_point_cloud`): ``.ply`` (ascii, binary little or big
   endian), ``.pcd`` (Open3D), ``.xyz`` / ``.txt`` / ``.csv`` (text, the first
   three columns are x, y, z).
+* Correspondences (`load_correspondences`): ``.npz`` with arrays ``src``,
+  ``dst`` and optionally ``scores``, or a CSV of coordinates.
 * `save_point_cloud` writes a binary PLY with optional colours and labels,
   with numpy only (so ``plane --out`` works without Open3D).
 
@@ -37,6 +39,8 @@ __all__ = [
     "check_point_cloud_suffix",
     "POINT_CLOUD_SUFFIXES",
     "IMAGE_BACKENDS",
+    "load_correspondences",
+    "CORRESPONDENCE_SUFFIXES",
 ]
 
 #: File name endings `load_point_cloud` reads and `save_point_cloud` writes.
@@ -806,3 +810,187 @@ def _write_text(
     with open(out, "w", encoding="utf-8", newline="\n") as fh:
         fh.write(("" if delimiter == "," else "# ") + head + "\n")
         _write_columns(fh, table, delimiter)
+
+
+# --------------------------------------------------------------------------- correspondences
+
+#: File name endings `load_correspondences` reads.
+CORRESPONDENCE_SUFFIXES = (".npz", ".csv")
+
+# Column names of a correspondence CSV with a header, for 2D and 3D points.
+_CORRESPONDENCE_COLUMNS = {
+    2: ("x1", "y1", "x2", "y2"),
+    3: ("x1", "y1", "z1", "x2", "y2", "z2"),
+}
+_SCORE_COLUMNS = ("score", "scores")
+
+
+def load_correspondences(
+    path: str | os.PathLike, *, dim: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Read putative correspondences (matches) from a ``.npz`` or ``.csv`` file.
+
+    Parameters
+    ----------
+    path : str or path-like
+        ``.npz``: arrays ``src`` and ``dst`` of shape (N, dim) (or OpenCV's
+        (N, 1, dim)), row ``i`` of ``src`` matched to row ``i`` of ``dst``,
+        and optionally ``scores`` of shape (N,), higher is better (e.g. the
+        negated descriptor distance or a matcher's confidence). Written by
+        ``numpy.savez(path, src=..., dst=..., scores=...)``; read without
+        pickles.
+
+        ``.csv``: one match per line, comma-separated: ``x1,y1,x2,y2`` (dim
+        2) or ``x1,y1,z1,x2,y2,z2`` (dim 3), then optionally a score. A
+        header line naming the columns (these names and ``score``, in any
+        order) is allowed; lines starting with ``#`` and blank lines are
+        skipped.
+    dim : {2, 3}
+        Coordinates per point: 2 for image points (homography, fundamental
+        matrix), 3 for 3-D points (rigid registration).
+
+    Returns
+    -------
+    src, dst : ndarray of shape (N, dim), float64
+    scores : ndarray of shape (N,), float64, or None
+
+    Raises
+    ------
+    LoadError
+        A missing, empty or unreadable file, another extension, missing
+        arrays or columns, wrong shapes, mismatched lengths, or values that
+        are not finite numbers.
+
+    Examples
+    --------
+    >>> import numpy as np, tempfile, os
+    >>> path = os.path.join(tempfile.mkdtemp(), "m.npz")
+    >>> np.savez(path, src=np.zeros((5, 2)), dst=np.ones((5, 2)))
+    >>> src, dst, scores = load_correspondences(path, dim=2)
+    >>> src.shape, dst[0].tolist(), scores
+    ((5, 2), [1.0, 1.0], None)
+    """
+    if dim not in _CORRESPONDENCE_COLUMNS:
+        raise ValueError(f"dim must be 2 or 3, got {dim!r}")
+    p = _check_file(path)
+    suffix = p.suffix.lower()
+    if suffix == ".npz":
+        src, dst, scores = _read_npz_matches(p)
+    elif suffix == ".csv":
+        src, dst, scores = _read_csv_matches(p, dim)
+    else:
+        raise LoadError(
+            f"{p}: correspondences are read from {' or '.join(CORRESPONDENCE_SUFFIXES)} "
+            f"files, not {suffix or '(no extension)'!r}"
+        )
+    src = _match_points(src, "src", dim, p)
+    dst = _match_points(dst, "dst", dim, p)
+    if len(src) != len(dst):
+        raise LoadError(f"{p}: src has {len(src)} points but dst has {len(dst)}; "
+                        "one dst point is expected per src point")
+    if scores is not None:
+        scores = _numeric(scores, "scores", p)
+        if scores.ndim == 2 and scores.shape[1] == 1:
+            scores = scores[:, 0]
+        if scores.shape != (len(src),):
+            raise LoadError(f"{p}: scores has shape {scores.shape}; expected ({len(src)},), "
+                            "one per match")
+    return src, dst, scores
+
+
+def _numeric(values: Any, name: str, p: Path) -> np.ndarray:
+    a = np.asarray(values)
+    if a.dtype == bool or not (np.issubdtype(a.dtype, np.integer)
+                               or np.issubdtype(a.dtype, np.floating)):
+        raise LoadError(f"{p}: {name} holds {a.dtype} values; expected numbers")
+    a = a.astype(np.float64)
+    if not np.all(np.isfinite(a)):
+        raise LoadError(f"{p}: {name} holds NaN or infinite values")
+    return a
+
+
+def _match_points(values: Any, name: str, dim: int, p: Path) -> np.ndarray:
+    a = _numeric(values, name, p)
+    if a.ndim == 3 and a.shape[1] == 1:  # OpenCV's (N, 1, dim)
+        a = a[:, 0, :]
+    if a.ndim != 2 or a.shape[1] != dim:
+        raise LoadError(f"{p}: {name} has shape {a.shape}; expected (N, {dim}), "
+                        f"{dim} coordinates per point")
+    return a
+
+
+def _read_npz_matches(p: Path) -> tuple[Any, Any, Any]:
+    try:
+        with np.load(p, allow_pickle=False) as npz:
+            names = set(npz.files)
+            missing = [k for k in ("src", "dst") if k not in names]
+            if missing:
+                raise LoadError(
+                    f"{p}: the .npz file has no array {' or '.join(map(repr, missing))} "
+                    f"(it holds {', '.join(sorted(names)) or 'no arrays'}); expected src, dst "
+                    "and optionally scores"
+                )
+            return npz["src"], npz["dst"], npz["scores"] if "scores" in names else None
+    except LoadError:
+        raise
+    except Exception as exc:  # BadZipFile, pickled object arrays, truncated members
+        raise LoadError(f"{p}: not a readable .npz file ({_one_line(exc)})") from None
+
+
+def _read_csv_matches(p: Path, dim: int) -> tuple[Any, Any, Any]:
+    import csv
+
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (UnicodeDecodeError, OSError) as exc:
+        raise LoadError(f"{p}: not a readable CSV file ({_one_line(exc)})") from None
+    columns = _CORRESPONDENCE_COLUMNS[dim]
+    rows = []
+    for lineno, cells in enumerate(csv.reader(text.splitlines()), 1):
+        cells = [c.strip() for c in cells]
+        if not any(cells) or cells[0].startswith("#"):
+            continue
+        rows.append((lineno, cells))
+    if not rows:
+        return np.zeros((0, dim)), np.zeros((0, dim)), None
+    order = list(range(2 * dim))
+    score_col = None
+    first_line, first = rows[0]
+    if not _all_numbers(first):
+        names = [c.lower() for c in first]
+        unknown = [c for c in names if c not in columns + _SCORE_COLUMNS]
+        if unknown or not set(columns) <= set(names):
+            raise LoadError(
+                f"{p}: line {first_line} is a header naming {', '.join(first)}; expected "
+                f"the columns {','.join(columns)} and optionally score"
+            )
+        order = [names.index(c) for c in columns]
+        score_col = next((names.index(c) for c in _SCORE_COLUMNS if c in names), None)
+        width = len(names)
+        rows = rows[1:]
+    else:
+        width = len(first)
+        if width not in (2 * dim, 2 * dim + 1):
+            raise LoadError(
+                f"{p}: line {first_line} has {width} columns; expected {2 * dim} "
+                f"({','.join(columns)}) or {2 * dim + 1} (with a score)"
+            )
+        score_col = 2 * dim if width == 2 * dim + 1 else None
+    table = np.empty((len(rows), width))
+    for k, (lineno, cells) in enumerate(rows):
+        if len(cells) != width:
+            raise LoadError(f"{p}: line {lineno} has {len(cells)} columns; expected {width}")
+        try:
+            table[k] = [float(c) for c in cells]
+        except ValueError:
+            raise LoadError(f"{p}: line {lineno} holds a value that is not a number") from None
+    src, dst = table[:, order[:dim]], table[:, order[dim:]]
+    return src, dst, None if score_col is None else table[:, score_col]
+
+
+def _all_numbers(cells: list[str]) -> bool:
+    try:
+        [float(c) for c in cells]
+    except ValueError:
+        return False
+    return True

@@ -208,3 +208,78 @@ def test_fuzz_corrupted_ply_header(tmp_path_factory, files, pos, byte):
     except LoadError:
         return
     assert out.shape[1] == 3
+
+
+# --------------------------------------------------------------------------- correspondences
+
+
+def test_correspondences_npz_and_csv(tmp_path):
+    from scgp_robust.io import load_correspondences
+
+    rng = np.random.default_rng(3)
+    src, dst, scores = rng.uniform(0, 100, (20, 2)), rng.uniform(0, 100, (20, 2)), rng.random(20)
+    np.savez(tmp_path / "m.npz", src=src.astype(np.float32), dst=dst[:, None, :], scores=scores)
+    np.savez(tmp_path / "plain.npz", src=src.astype(int), dst=dst)
+    np.savetxt(tmp_path / "m.csv", np.c_[src, dst, scores], delimiter=",")
+    np.savetxt(tmp_path / "plain.csv", np.c_[src, dst], delimiter=",")
+    # A header names the columns, in any order.
+    np.savetxt(tmp_path / "named.csv", np.c_[scores, dst, src], delimiter=",",
+               header="score,x2,y2,x1,y1", comments="")
+    (tmp_path / "empty.csv").write_text("# nothing matched\n")
+    a, b, s = load_correspondences(tmp_path / "m.npz", dim=2)
+    assert a.dtype == b.dtype == s.dtype == np.float64
+    np.testing.assert_array_equal(a, src.astype(np.float32))
+    np.testing.assert_array_equal(b, dst)
+    np.testing.assert_array_equal(s, scores)
+    a, b, s = load_correspondences(tmp_path / "plain.npz", dim=2)
+    np.testing.assert_array_equal(a, src.astype(int))
+    assert s is None
+    for name, with_scores in (("m.csv", True), ("plain.csv", False), ("named.csv", True)):
+        a, b, s = load_correspondences(tmp_path / name, dim=2)
+        np.testing.assert_allclose(a, src, rtol=1e-15)
+        np.testing.assert_allclose(b, dst, rtol=1e-15)
+        assert (s is not None) == with_scores
+    a, b, s = load_correspondences(tmp_path / "empty.csv", dim=2)
+    assert a.shape == b.shape == (0, 2) and s is None
+    P = rng.normal(size=(9, 3))
+    np.savetxt(tmp_path / "p.csv", np.c_[P, P + 1], delimiter=",",
+               header="x1,y1,z1,x2,y2,z2", comments="")
+    a, b, _ = load_correspondences(tmp_path / "p.csv", dim=3)
+    np.testing.assert_allclose(b - a, 1.0, rtol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("name", "content", "match"),
+    [
+        ("missing.npz", None, "no such file"),
+        ("garbage.npz", b"\x00 not a zip", "not a readable .npz"),
+        ("nodst.npz", {"src": np.zeros((4, 2))}, "no array 'dst'"),
+        ("pickled.npz", {"src": np.array([None] * 4), "dst": np.zeros((4, 2))},
+         "not a readable .npz"),
+        ("shape.npz", {"src": np.zeros((4, 3)), "dst": np.zeros((4, 3))}, r"expected \(N, 2\)"),
+        ("lengths.npz", {"src": np.zeros((4, 2)), "dst": np.zeros((5, 2))}, "src has 4 points"),
+        ("nan.npz", {"src": np.full((4, 2), np.nan), "dst": np.zeros((4, 2))}, "NaN"),
+        ("text.npz", {"src": np.array([["a", "b"]] * 4), "dst": np.zeros((4, 2))}, "numbers"),
+        ("scores.npz", {"src": np.zeros((4, 2)), "dst": np.zeros((4, 2)),
+                        "scores": np.zeros(3)}, "one per match"),
+        ("width.csv", "1,2,3\n", "has 3 columns"),
+        ("ragged.csv", "1,2,3,4\n1,2,3\n", "line 2 has 3 columns"),
+        ("word.csv", "1,2,3,4\n1,2,x,4\n", "line 2 holds a value that is not a number"),
+        ("header.csv", "a,b,c,d\n1,2,3,4\n", "expected the columns x1,y1,x2,y2"),
+        ("latin1.csv", "x1,y1,x2,y2\n\xe9".encode("latin-1"), "not a readable CSV"),
+        ("m.txt", "1,2,3,4\n", "not '.txt'"),
+    ],
+)
+def test_bad_correspondence_files(tmp_path, name, content, match):
+    from scgp_robust.io import load_correspondences
+
+    path = tmp_path / name
+    if isinstance(content, dict):
+        with open(path, "wb") as fh:  # object arrays need pickles, which the reader refuses
+            np.savez(fh, **content)
+    elif isinstance(content, bytes):
+        path.write_bytes(content)
+    elif content is not None:
+        path.write_text(content)
+    with pytest.raises(LoadError, match=match):
+        load_correspondences(path, dim=2)
