@@ -23,9 +23,10 @@ Isolation
     times: the jobs only caught in another's crash succeed, and a job whose
     worker also dies when it runs alone is reported, ``{"status": "error",
     "error": "worker failed: ..."}``. The jobs not yet dispatched go on in
-    parallel. Dask names the job (``KilledWorker``, after it killed
-    ``distributed.scheduler.allowed-failures + 1`` workers), which is then
-    reported, after ``retries`` more submissions. Ten jobs in a row failing
+    parallel. Dask fails the tasks a dying worker took down once they
+    were on ``distributed.scheduler.allowed-failures + 1`` dead workers
+    (``KilledWorker``), innocent ones too; they are run alone the same way,
+    once the others are done. Ten jobs in a row failing
     that way mean the backend itself is broken: `BatchError`, without
     reporting them, so that a resumed run tries them again.
 Threads
@@ -236,10 +237,12 @@ def _dask_session(stack: contextlib.ExitStack, n_jobs: int, workers: int,
             workers = min(n_jobs, total) if n_jobs > 0 else max(total, 1)
         else:
             # One single-threaded worker process per job: the jobs limit their
-            # own threads, and a crash takes down one job's process only.
+            # own threads, and a crash takes down one job's process only. The
+            # scheduler's HTTP server starts whatever the dashboard setting:
+            # on a free port of this machine only, not 8787 on every interface.
             cluster = stack.enter_context(LocalCluster(
                 n_workers=workers, threads_per_worker=1, processes=True,
-                dashboard_address=None, silence_logs=logging.CRITICAL,
+                dashboard_address="127.0.0.1:0", silence_logs=logging.CRITICAL,
             ))
             client = stack.enter_context(Client(cluster, set_as_default=False))
             par_n = -1
@@ -380,18 +383,18 @@ def _run_job(fn: Callable[..., dict], index: int, args: tuple, threads: int,
 
 
 def _round(fn: Callable[..., dict], queue: Sequence[Job], session: Session, threads: int,
-           warm: Sequence[str], retries: int,
-           dispatched: list[int]) -> Iterator[tuple[int, dict, bool]]:
+           warm: Sequence[str], dispatched: list[int]) -> Iterator[tuple[int, dict, bool]]:
     """Run ``queue`` in parallel, yielding ``(index, result, died)``.
 
     Records in ``dispatched`` each job handed to the backend. Through
     joblib a dead worker raises out of the whole round (loky and Ray cannot
-    tell which job it ran); Dask tells, so there ``died`` marks that job.
+    tell which jobs it took down); Dask fails the futures it took down,
+    which come out with ``died`` set and ``{"cause": exception}``.
     """
     import joblib
 
     if session.backend == "dask":
-        yield from _dask_round(fn, queue, session, threads, warm, retries, dispatched)
+        yield from _dask_round(fn, queue, session, threads, warm, dispatched)
         return
 
     def tasks(jobs: Iterable[Job]) -> Iterator[Any]:
@@ -418,8 +421,7 @@ def _round(fn: Callable[..., dict], queue: Sequence[Job], session: Session, thre
 
 
 def _dask_round(fn: Callable[..., dict], queue: Sequence[Job], session: Session, threads: int,
-                warm: Sequence[str], retries: int,
-                dispatched: list[int]) -> Iterator[tuple[int, dict, bool]]:
+                warm: Sequence[str], dispatched: list[int]) -> Iterator[tuple[int, dict, bool]]:
     """The jobs as Dask futures, twice the workers in flight.
 
     Not joblib's Dask backend: when a task kills its workers (Dask's
@@ -429,46 +431,52 @@ def _dask_round(fn: Callable[..., dict], queue: Sequence[Job], session: Session,
     distributed 2026.11, with ``return_as="list"`` too). Dask's own futures
     report the error on the job that caused it.
     """
-    import uuid
     from itertools import islice
 
     from dask.distributed import as_completed
 
     client = session.client
     pending = iter(queue)
-    futures: dict[Any, tuple[Job, int]] = {}
+    futures: dict[Any, Job] = {}
     done: Any = None
 
-    def submit(job: Job, attempt: int) -> None:
-        future = client.submit(_run_job, fn, job.index, job.args, threads, tuple(warm),
-                               key=f"scgp-row-{job.index}-{uuid.uuid4().hex}", pure=False)
-        futures[future] = (job, attempt)
+    def submit(job: Job) -> None:
+        future = _dask_submit(client, fn, job, threads, warm)
+        futures[future] = job
         if done is not None:
             done.add(future)
 
     try:
         for job in islice(pending, 2 * session.workers):
             dispatched.append(job.index)
-            submit(job, 0)
+            submit(job)
         done = as_completed(list(futures), loop=client.loop)  # our client, not a default one
         for future in done:
-            job, attempt = futures.pop(future)
+            job = futures.pop(future)
             try:
                 index, result = future.result()
-            except Exception as exc:  # KilledWorker: Dask ran it on several workers already
-                if attempt < retries:
-                    submit(job, attempt + 1)
-                    continue
-                yield job.index, _failed(exc, attempt + 1, "on Dask's workers"), True
+            except Exception as exc:  # KilledWorker
+                # Not necessarily this job's fault: the tasks waiting on a
+                # worker die with it, and with few workers an innocent one
+                # can share all of a crasher's deaths. It runs alone later.
+                yield job.index, {"cause": exc}, True
             else:
                 yield index, result, False
             for job in islice(pending, 1):
                 dispatched.append(job.index)
-                submit(job, 0)
+                submit(job)
     finally:
         if futures:  # an early stop: nobody will read them
             with contextlib.suppress(Exception):
                 client.cancel(list(futures))
+
+
+def _dask_submit(client: Any, fn: Callable[..., dict], job: Job, threads: int,
+                 warm: Sequence[str]) -> Any:
+    import uuid
+
+    return client.submit(_run_job, fn, job.index, job.args, threads, tuple(warm),
+                         key=f"scgp-row-{job.index}-{uuid.uuid4().hex}", pure=False)
 
 
 def _failed(cause: BaseException, runs: int, where: str) -> dict:
@@ -487,9 +495,12 @@ def _alone(fn: Callable[..., dict], job: Job, session: Session, threads: int,
     cause: BaseException | None = None
     for _attempt in range(1 + retries):
         try:
-            [(index, result)] = joblib.Parallel(n_jobs=session.isolation_n_jobs, batch_size=1)(
-                [joblib.delayed(_run_job)(fn, job.index, job.args, threads, tuple(warm))]
-            )
+            if session.backend == "dask":
+                index, result = _dask_submit(session.client, fn, job, threads, warm).result()
+            else:
+                [(index, result)] = joblib.Parallel(
+                    n_jobs=session.isolation_n_jobs, batch_size=1
+                )([joblib.delayed(_run_job)(fn, job.index, job.args, threads, tuple(warm))])
         except Exception as exc:  # the worker died again
             cause = exc
             continue
@@ -506,26 +517,34 @@ def _results(fn: Callable[..., dict], jobs: Sequence[Job], session: Session, thr
     while queue:
         dispatched: list[int] = []
         received: set[int] = set()
+        crashed: dict[int, BaseException] = {}  # Dask's failed futures
         failure: Exception | None = None
         try:
-            for index, result, died in _round(fn, queue, session, threads, warm, retries,
-                                              dispatched):
+            for index, result, died in _round(fn, queue, session, threads, warm, dispatched):
+                if died:
+                    crashed[index] = result["cause"]
+                    continue
                 received.add(index)
-                yield index, result, died
+                yield index, result, False
         except Exception as exc:  # a worker died (the jobs themselves never raise)
             failure = exc
-        if failure is None:
-            return
         taken = set(dispatched)
-        suspects = [job for job in queue if job.index in taken and job.index not in received]
-        if not suspects:
-            raise BatchError(f"the {session.backend} backend failed before running a problem: "
-                             f"{describe(failure, 300)}") from failure
-        if on_worker_death is not None:
-            on_worker_death(failure, len(suspects))
+        if failure is None:
+            suspects = [job for job in queue if job.index in crashed]
+            rest: list[Job] = []
+        else:
+            suspects = [job for job in queue if job.index in taken and job.index not in received]
+            if not suspects:
+                raise BatchError(f"the {session.backend} backend failed before running a "
+                                 f"problem: {describe(failure, 300)}") from failure
+            rest = [job for job in queue if job.index not in taken]
+        if suspects and on_worker_death is not None:
+            on_worker_death(failure or next(iter(crashed.values())), len(suspects))
         for job in suspects:
+            # Alone, so that a death can only be this job's; while the rest
+            # waits, which a crash-free batch never does.
             yield _alone(fn, job, session, threads, warm, retries)
-        queue = [job for job in queue if job.index not in taken]
+        queue = rest
 
 
 def run_jobs(
