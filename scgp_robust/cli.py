@@ -56,6 +56,7 @@ problem ``i`` is always seeded with ``--seed + i``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import os
@@ -68,10 +69,13 @@ from typing import Any
 import numpy as np
 
 from ._validation import NoModelFoundError
+from .batch import BACKENDS
 from .io import (
+    CORRESPONDENCE_SUFFIXES,
     POINT_CLOUD_SUFFIXES,
     LoadError,
     check_point_cloud_suffix,
+    load_correspondences,
     load_image,
     load_point_cloud,
     save_point_cloud,
@@ -101,6 +105,15 @@ CHANCE_FACTOR = 2.0
 MAX_AMBIGUITY = 0.95
 # Shuffles of the matches that measure the chance level of the consensus.
 _N_SHUFFLES = 5
+# cv2.RANSAC == cv2.FM_RANSAC == 8: any robust method runs SCGP; the number
+# keeps correspondence files free of an OpenCV import.
+_ROBUST = 8
+# Default inlier thresholds of the match tasks, in pixels.
+_DEFAULT_THRESHOLD = {"homography": 3.0, "fundamental": 1.0}
+# Default registration distance of correspondence files, as a fraction of the
+# target points' bounding-box diagonal: what the cloud command's default
+# (1.5 voxels of 2 %) amounts to.
+_REGISTER_FRACTION = 0.03
 
 
 class CLIError(Exception):
@@ -209,36 +222,78 @@ def _image_problem(
     n_features: int = 4000,
     keep: bool = False,
     with_points: bool = False,
+    masks: bool = False,
 ) -> dict:
+    img1, img2 = load_image(paths[0]), load_image(paths[1])
+    p1, p2, scores = _sift(img1, img2, ratio, n_features)
+    return _fit_matches(
+        kind, paths, p1, p2, scores, threshold=threshold, seed=seed, keep=keep,
+        with_points=with_points, masks=masks, images=(img1, img2),
+        noun="feature matches", where="between the images",
+    )
+
+
+def _matches_problem(
+    kind: str,
+    path: str,
+    *,
+    threshold: float | None,
+    seed: int,
+    keep: bool = False,
+    with_points: bool = False,
+    masks: bool = False,
+) -> dict:
+    """A homography or fundamental matrix from a correspondence file (.npz / .csv)."""
+    p1, p2, scores = load_correspondences(path, dim=2)
+    return _fit_matches(
+        kind, [path], p1, p2, scores, threshold=threshold, seed=seed, keep=keep,
+        with_points=with_points, masks=masks, noun="matches", where=f"in {path}",
+    )
+
+
+def _fit_matches(
+    kind: str,
+    inputs: Sequence[str],
+    p1: np.ndarray,
+    p2: np.ndarray,
+    scores: np.ndarray | None,
+    *,
+    threshold: float | None,
+    seed: int,
+    keep: bool,
+    with_points: bool,
+    masks: bool,
+    noun: str,
+    where: str,
+    images: tuple | None = None,
+) -> dict:
+    """Fit and judge a homography / fundamental matrix on matches (images or a file).
+
+    The result dict of the single-problem command's ``--json``; ``_arrays``
+    (with ``keep``) for its pictures and matrix file, ``_masks`` (with
+    ``masks``) for ``batch --save-masks``.
+    """
     from .opencv import find_fundamental_mat, find_homography
 
-    img1, img2 = load_image(paths[0]), load_image(paths[1])
     need = 4 if kind == "homography" else 7
-    thr = float(threshold if threshold is not None else (3.0 if kind == "homography" else 1.0))
-    p1, p2, scores = _sift(img1, img2, ratio, n_features)
+    thr = float(threshold if threshold is not None else _DEFAULT_THRESHOLD[kind])
     if len(p1) < need:
-        raise NoModelFoundError(
-            f"only {len(p1)} feature matches between the images; a {kind} needs at least {need}"
-        )
-    import cv2
-
+        raise NoModelFoundError(f"only {len(p1)} {noun} {where}; a {kind} needs at least {need}")
     fn = find_homography if kind == "homography" else find_fundamental_mat
-    # A robust method constant: like cv2, method 0 means least squares on all points.
-    method = cv2.RANSAC if kind == "homography" else cv2.FM_RANSAC
     t0 = time.perf_counter()
-    M, mask = fn(p1, p2, method, thr, scores=scores, random_state=seed)
+    M, mask = fn(p1, p2, _ROBUST, thr, scores=scores, random_state=seed)
     elapsed = time.perf_counter() - t0
     if M is None:
-        raise NoModelFoundError(f"no {kind} found among {len(p1)} feature matches")
+        raise NoModelFoundError(f"no {kind} found among {len(p1)} {noun}")
     mask = mask.ravel().astype(bool)
     inliers = int(mask.sum())
     quality = _quality(
-        inliers, _chance_inliers(fn, method, p1, p2, scores, thr, seed),
+        inliers, _chance_inliers(fn, _ROBUST, p1, p2, scores, thr, seed),
         _ambiguity(kind, p1, p2, scores, thr, seed), len(p1),
     )
     out: dict[str, Any] = {
         "task": kind,
-        "inputs": [str(p) for p in paths],
+        "inputs": [str(p) for p in inputs],
         "status": "ok",
         "matrix": np.asarray(M).tolist(),
         "matches": int(len(p1)),
@@ -251,9 +306,14 @@ def _image_problem(
     if with_points:
         out["points1"] = p1.tolist()
         out["points2"] = p2.tolist()
-        out["match_scores"] = np.asarray(scores).tolist()
+        out["match_scores"] = None if scores is None else np.asarray(scores).tolist()
     if keep:
+        img1, img2 = images if images is not None else (None, None)
         out["_arrays"] = (img1, img2, p1, p2, mask, np.asarray(M, dtype=np.float64))
+    if masks:
+        out["_masks"] = {"mask": mask, "src": np.asarray(p1, dtype=np.float64),
+                         "dst": np.asarray(p2, dtype=np.float64),
+                         "matrix": np.asarray(M, dtype=np.float64)}
     if quality["verdict"] != "reliable":
         out["status"] = "no_model"
         raise NoReliableModel(f"no reliable {kind}: {quality['reason']}", out)
@@ -269,7 +329,7 @@ def _auto_scale(points: np.ndarray, fraction: float) -> float:
 
 def _plane_problem(
     paths: Sequence[str], *, threshold: float | None, seed: int, planes: int = 1,
-    keep: bool = False,
+    keep: bool = False, masks: bool = False,
 ) -> dict:
     from .open3d import segment_planes
 
@@ -299,6 +359,8 @@ def _plane_problem(
     }
     if keep:
         out["_arrays"] = (points, attrs, labels)
+    if masks:
+        out["_masks"] = {"mask": labels >= 0, "labels": labels}
     return out
 
 
@@ -350,6 +412,46 @@ def _register_problem(
     return out
 
 
+def _register_matches_problem(
+    path: str, *, threshold: float | None, seed: int, keep: bool = False, masks: bool = False,
+) -> dict:
+    """A rigid motion from a file of 3-D correspondences (.npz / .csv)."""
+    from .registration import register_correspondences
+
+    P, Q, _scores = load_correspondences(path, dim=3)  # no scores: the affinity is pairwise
+    if len(P) < 3:
+        raise NoModelFoundError(f"only {len(P)} matches in {path}; a rigid motion needs 3")
+    thr = float(threshold) if threshold is not None else _auto_scale(Q, _REGISTER_FRACTION)
+    t0 = time.perf_counter()
+    res = register_correspondences(P, Q, max_correspondence_distance=thr, random_state=seed)
+    elapsed = time.perf_counter() - t0
+    T = np.asarray(res.transformation, dtype=np.float64)
+    out: dict[str, Any] = {
+        "task": "register",
+        "inputs": [str(path)],
+        "status": "ok",
+        "transformation": T.tolist(),
+        "fitness": float(res.fitness),
+        "inlier_rmse": float(res.inlier_rmse),
+        "matches": int(len(P)),
+        "inliers": int(np.count_nonzero(res.inlier_mask)),
+        "inlier_indices": np.flatnonzero(res.inlier_mask).tolist(),
+        "max_correspondence_distance": thr,
+        "ambiguity": float(res.ambiguity),
+        "time_s": elapsed,
+    }
+    if keep:
+        out["_arrays"] = (P, Q, T)
+    if masks:
+        out["_masks"] = {"mask": np.asarray(res.inlier_mask, dtype=bool), "src": P, "dst": Q,
+                         "transformation": T}
+    return out
+
+
+def _is_correspondence_file(path: str) -> bool:
+    return Path(path).suffix.lower() in CORRESPONDENCE_SUFFIXES
+
+
 def solve(task: str, paths: Sequence[str], *, seed: int = 0, **options: Any) -> dict:
     """Solve one problem of ``task`` on files: what ``batch`` runs for each CSV row.
 
@@ -357,15 +459,20 @@ def solve(task: str, paths: Sequence[str], *, seed: int = 0, **options: Any) -> 
     ----------
     task : {"homography", "fundamental", "plane", "register"}
     paths : sequence of str
-        Two images, one cloud (plane) or two clouds (register).
+        Two images (homography, fundamental), one cloud (plane), two clouds
+        (register), or, for homography, fundamental and register, one
+        correspondence file (``.npz`` with ``src``, ``dst`` and optionally
+        ``scores``, or ``.csv``; see `scgp_robust.io.load_correspondences`).
     seed : int
     **options
-        ``threshold``; ``planes`` (plane); ``voxel`` (register).
+        ``threshold``; ``planes`` (plane); ``voxel`` (register of clouds);
+        ``masks``: add ``_masks``, the arrays ``batch --save-masks`` writes.
 
     Returns
     -------
     dict
-        JSON-serialisable result (matrix or planes, inlier counts, timing).
+        JSON-serialisable result (matrix or planes, inlier counts, timing),
+        and ``_masks`` (arrays) when asked for.
 
     Raises
     ------
@@ -377,25 +484,41 @@ def solve(task: str, paths: Sequence[str], *, seed: int = 0, **options: Any) -> 
     CLIError
         A missing optional dependency.
     """
+    masks = bool(options.get("masks"))
+    if task in ("homography", "fundamental", "register") and len(paths) == 1:
+        if not _is_correspondence_file(paths[0]):
+            raise LoadError(f"{paths[0]}: --task {task} takes two files, or one correspondence "
+                            f"file ({', '.join(CORRESPONDENCE_SUFFIXES)})")
+        if task == "register":
+            return _register_matches_problem(
+                paths[0], threshold=options.get("threshold"), seed=seed, masks=masks
+            )
+        return _matches_problem(
+            task, paths[0], threshold=options.get("threshold"), seed=seed, masks=masks
+        )
     if task in ("homography", "fundamental"):
-        return _image_problem(task, paths, threshold=options.get("threshold"), seed=seed)
+        return _image_problem(
+            task, paths, threshold=options.get("threshold"), seed=seed, masks=masks
+        )
     if task == "plane":
         return _plane_problem(
             paths, threshold=options.get("threshold"), seed=seed,
-            planes=int(options.get("planes") or 1),
+            planes=int(options.get("planes") or 1), masks=masks,
         )
     if task == "register":
+        # No masks: its FPFH matches are internal, on voxel-down-sampled clouds.
         return _register_problem(
             paths, voxel=options.get("voxel"), threshold=options.get("threshold"), seed=seed
         )
     raise ValueError(f"unknown task {task!r}; expected one of {', '.join(TASKS)}")
 
 
-def _batch_item(index: int, task: str, paths: list[str], seed: int, options: dict) -> dict:
+def _batch_item(index: int, task: str, paths: list[str], seed: int, options: dict,
+                masks: bool = False) -> dict:
     """One batch problem; never raises, so one bad row does not stop the batch."""
     head = {"index": index, "inputs": paths}
     try:
-        result = solve(task, paths, seed=seed, **options)
+        result = solve(task, paths, seed=seed, masks=masks, **options)
     except NoReliableModel as exc:
         result = {k: v for k, v in exc.result.items() if k not in ("inputs", "_arrays")}
         return {**head, **result, "status": "no_model", "error": _one_line(exc)}
@@ -403,7 +526,9 @@ def _batch_item(index: int, task: str, paths: list[str], seed: int, options: dic
         return {**head, "task": task, "status": "no_model", "error": _one_line(exc)}
     except (LoadError, CLIError, ValueError, ImportError) as exc:
         return {**head, "status": "error", "error": _one_line(exc)}
-    except Exception as exc:  # a bug on one problem must not lose the thousands of others
+    except (KeyboardInterrupt, GeneratorExit):
+        raise
+    except BaseException as exc:  # a bug on one problem must not lose the thousands of others
         return {**head, "status": "error",
                 "error": f"internal error: {type(exc).__name__}: {_one_line(exc)}"}
     result.pop("inputs", None)
@@ -523,10 +648,17 @@ def cmd_images(args: argparse.Namespace) -> int:
     kind = args.command
     status, message = EXIT_OK, None
     try:
-        res = _image_problem(
-            kind, [args.img1, args.img2], threshold=args.threshold, seed=args.seed,
-            ratio=args.ratio, keep=bool(args.out or args.save_matrix), with_points=args.points,
-        )
+        if args.img2 is None:  # a correspondence file (checked by _check_args)
+            res = _matches_problem(
+                kind, args.img1, threshold=args.threshold, seed=args.seed,
+                keep=bool(args.save_matrix), with_points=args.points,
+            )
+        else:
+            res = _image_problem(
+                kind, [args.img1, args.img2], threshold=args.threshold, seed=args.seed,
+                ratio=args.ratio, keep=bool(args.out or args.save_matrix),
+                with_points=args.points,
+            )
     except NoReliableModel as exc:
         res, status, message = exc.result, EXIT_NO_MODEL, _one_line(exc)
     arrays = res.pop("_arrays", None)
@@ -630,6 +762,16 @@ def transform_attributes(points: np.ndarray, attrs: dict, T: np.ndarray) -> tupl
 
 
 def cmd_register(args: argparse.Namespace) -> int:
+    if args.dst is None:  # a correspondence file (checked by _check_args)
+        res = _register_matches_problem(args.src, threshold=args.threshold, seed=args.seed)
+        if args.json:
+            _emit_json(res)
+        else:
+            print(f"T (source -> target) =\n{_fmt_matrix(res['transformation'])}")
+            print(f"inliers: {res['inliers']} of {res['matches']} matches, inlier RMSE "
+                  f"{res['inlier_rmse']:.4g} (distance {res['max_correspondence_distance']:.4g}, "
+                  f"{1000 * res['time_s']:.0f} ms)")
+        return EXIT_OK
     res = _register_problem(
         [args.src, args.dst], voxel=args.voxel, threshold=args.threshold, seed=args.seed,
         keep=args.out is not None,
@@ -657,14 +799,29 @@ def cmd_register(args: argparse.Namespace) -> int:
     return _report(res, errors, EXIT_OK)
 
 
+def _absolute(base: Path, name: str) -> str:
+    """``name`` (``~`` expanded) resolved against ``base``, as an absolute path.
+
+    Workers of a cluster run in other folders (a Dask worker in its scratch
+    space), so a relative path would name another file, or none, there.
+    Symbolic links are kept: the path is the one the user wrote.
+    """
+    return os.path.abspath(base / os.path.expanduser(name))
+
+
 def _folder_problems(folder: Path, task: str, pairing: str) -> list[list[str]]:
-    """The problems of a folder: every cloud (plane) or every pair of files, by name."""
+    """The problems of a folder: every cloud (plane) or pair of files, and every .npz."""
+    folder = Path(os.path.abspath(folder))
     suffixes = POINT_CLOUD_SUFFIXES if task in ("plane", "register") else IMAGE_SUFFIXES
-    files = sorted(
-        (f for f in folder.iterdir()
-         if f.is_file() and not f.name.startswith(".") and f.suffix.lower() in suffixes),
-        key=lambda f: f.name,
-    )
+
+    def listed(wanted: Sequence[str]) -> list[Path]:
+        return sorted(
+            (f for f in folder.iterdir()
+             if f.is_file() and not f.name.startswith(".") and f.suffix.lower() in wanted),
+            key=lambda f: f.name,
+        )
+
+    files = listed(suffixes)
     kind = "point clouds" if task in ("plane", "register") else "images"
     if task == "plane":
         problems = [[str(f)] for f in files]
@@ -672,16 +829,23 @@ def _folder_problems(folder: Path, task: str, pairing: str) -> list[list[str]]:
         problems = [[str(a), str(b)] for a, b in zip(files[:-1], files[1:], strict=True)]
     else:
         problems = [[str(a), str(b)] for i, a in enumerate(files) for b in files[i + 1:]]
+    matches = [] if task == "plane" else listed((".npz",))
+    problems += [[str(f)] for f in matches]
     if not problems:
+        also = "" if task == "plane" else " and no .npz correspondence files"
         raise LoadError(
-            f"{folder}: the folder holds {len(files)} {kind} ({', '.join(suffixes)}); "
+            f"{folder}: the folder holds {len(files)} {kind} ({', '.join(suffixes)}){also}; "
             f"--task {task} needs at least {1 if task == 'plane' else 2}"
         )
     return problems
 
 
+_HEADER_NAMES = {"img1", "img2", "src", "dst", "cloud", "image1", "image2", "source", "target",
+                 "matches", "correspondences", "file", "path"}
+
+
 def _read_problems(path: str, task: str, pairing: str = "all") -> list[list[str]]:
-    """Rows of file paths from the batch CSV (resolved against its folder), or a folder's."""
+    """Rows of absolute file paths from the batch CSV (relative to its folder), or a folder's."""
     p = Path(path)
     if p.is_dir():
         return _folder_problems(p, task, pairing)
@@ -694,101 +858,157 @@ def _read_problems(path: str, task: str, pairing: str = "all") -> list[list[str]
     width = 1 if task == "plane" else 2
     rows = [r for r in csv.reader(text.splitlines()) if r and any(c.strip() for c in r)]
     rows = [r for r in rows if not r[0].lstrip().startswith("#")]
-    if rows and all(c.strip().lower() in {"img1", "img2", "src", "dst", "cloud", "image1",
-                                         "image2", "source", "target"} for c in rows[0][:width]):
+    if rows and all(c.strip().lower() in _HEADER_NAMES for c in rows[0][:width] if c.strip()):
         rows = rows[1:]  # header line
     if not rows:
         raise LoadError(f"{p}: the CSV file lists no problems")
+    base = Path(os.path.abspath(p.parent))
+    files = "clouds" if task == "register" else "images"
     problems = []
     for lineno, r in enumerate(rows, 1):
         cells = [c.strip() for c in r[:width]]
-        if len(cells) < width or not all(cells):
+        while len(cells) > 1 and not cells[-1]:
+            cells.pop()  # "matches.npz," has one path
+        if not all(cells):
+            raise LoadError(f"{p}: row {lineno} has an empty path")
+        if width == 2 and len(cells) == 1 and not _is_correspondence_file(cells[0]):
             raise LoadError(
-                f"{p}: row {lineno} has {len(cells)} path(s); --task {task} needs {width} per row"
+                f"{p}: row {lineno} has 1 path; --task {task} needs two {files} per row, or "
+                f"one correspondence file ({', '.join(CORRESPONDENCE_SUFFIXES)})"
             )
-        problems.append([str(c if Path(c).is_absolute() else p.parent / c) for c in cells])
+        problems.append([_absolute(base, c) for c in cells])
     return problems
 
 
-def _backend_context(backend: str, scheduler: str | None, n_jobs: int):
-    """joblib configuration for ``backend`` (lazy imports of Dask and Ray)."""
-    import contextlib
-
-    import joblib
-
-    if backend == "dask":
+def _batch_line(index: int, paths: list[str], result: dict, masks_dir: Path | None,
+                timing: bool) -> dict:
+    """The JSON line of one row (index and inputs first); writes its mask file first."""
+    body = {k: v for k, v in result.items() if k not in ("index", "inputs", "_masks")}
+    if not timing:
+        body.pop("time_s", None)
+    line = {"index": index, "inputs": paths, **body}
+    arrays = result.get("_masks")
+    if masks_dir is not None and arrays:
+        target = masks_dir / f"{index:06d}.npz"
+        # Written before its line, through a temporary name: a line in --out
+        # means its complete mask file exists, which --resume relies on.
+        part = target.with_name(target.name + ".part")
         try:
-            from dask.distributed import Client
-        except ImportError:
+            with open(part, "wb") as fh:
+                np.savez(fh, **arrays)
+            os.replace(part, target)
+        except OSError as exc:
+            raise CLIError(f"cannot write the mask file {target}: "
+                           f"{exc.strerror or _one_line(exc)}") from None
+        line["mask_file"] = str(target)
+    return line
+
+
+def _check_resumed(done: dict[int, dict], problems: list[list[str]], out: Path,
+                   source: str) -> None:
+    """Refuse to resume into a results file of another batch."""
+    for index, row in sorted(done.items()):
+        if index >= len(problems):
+            raise CLIError(f"--resume: {out} has a result for row {index}, but {source} lists "
+                           f"{len(problems)} problems; the file belongs to another batch")
+        if row["inputs"] != problems[index]:
             raise CLIError(
-                "--backend dask needs dask.distributed: pip install 'dask[distributed]'"
-            ) from None
-        stack = contextlib.ExitStack()
-        client = Client(scheduler) if scheduler else Client(n_workers=max(n_jobs, 1))
-        stack.callback(client.close)
-        stack.enter_context(joblib.parallel_config(backend="dask"))
-        return stack, -1
-    if backend == "ray":
-        try:
-            import ray
-            from ray.util.joblib import register_ray
-        except ImportError:
-            raise CLIError("--backend ray needs ray: pip install ray") from None
-        register_ray()
-        if not ray.is_initialized():
-            ray.init(address=scheduler)
-        stack = contextlib.ExitStack()
-        stack.enter_context(joblib.parallel_config(backend="ray"))
-        return stack, -1
-    return joblib.parallel_config(backend=backend), n_jobs
+                f"--resume: row {index} of {out} is for {row['inputs']}, but problem {index} "
+                f"of {source} is {problems[index]}; the file belongs to another batch (or the "
+                "list changed)"
+            )
+
+
+def _warm_modules(task: str, problems: Sequence[Sequence[str]]) -> tuple[str, ...]:
+    """Modules a worker imports before limiting its threads (their native libraries)."""
+    pairs = any(len(p) == 2 for p in problems)
+    extra = {"homography": ("cv2",), "fundamental": ("cv2",), "register": ("open3d",)}
+    return ("sklearn", *(extra.get(task, ()) if pairs else ()))
+
+
+def _progress(total: int, done: int, task: str, enabled: bool) -> Any:
+    if not enabled:
+        return None
+    try:
+        from tqdm.auto import tqdm
+    except ImportError:
+        return None
+    return tqdm(total=total, initial=done, desc=f"batch {task}", unit="problem")
 
 
 def cmd_batch(args: argparse.Namespace) -> int:
     try:
-        import joblib
+        import joblib  # noqa: F401 - the runner's base
     except ImportError:
         raise _missing("joblib", "demo") from None
-    problems = _read_problems(args.pairs, args.task, args.pairing)
-    options = {"threshold": args.threshold, "planes": args.planes, "voxel": args.voxel}
-    jobs = (
-        joblib.delayed(_batch_item)(i, args.task, paths, args.seed + i, options)
-        for i, paths in enumerate(problems)
+    from .batch import (
+        BatchError,
+        Job,
+        LineWriter,
+        backend_session,
+        describe,
+        read_results,
+        run_jobs,
     )
-    ctx, n_jobs = _backend_context(args.backend, args.scheduler, args.n_jobs)
-    out = open(args.out, "w") if args.out else sys.stdout  # noqa: SIM115 - closed below
-    bar = None
-    if not args.no_progress:
-        try:
-            from tqdm.auto import tqdm
 
-            bar = tqdm(total=len(problems), desc=f"batch {args.task}", unit="problem")
-        except ImportError:
-            bar = None
-    n_error = 0
+    problems = _read_problems(args.pairs, args.task, args.pairing)
+    out = Path(args.out) if args.out else None
+    done: dict[int, dict] = {}
     try:
-        with ctx:
-            # return_as="generator" keeps the input order while results stream in.
-            results = joblib.Parallel(n_jobs=n_jobs, return_as="generator")(jobs)
-            try:
-                for item in results:
-                    n_error += item["status"] == "error"
-                    out.write(json.dumps(item, default=_json_default) + "\n")
-                    out.flush()
-                    if bar is not None:
-                        bar.update(1)
-            finally:
-                # Closing the generator (also on a broken pipe) stops the workers.
-                close = getattr(results, "close", None)
-                if close is not None:
-                    close()
-    finally:
-        if bar is not None:
-            bar.close()
-        if out is not sys.stdout:
-            out.close()
+        if out is not None:
+            _check_writable(out)
+            if args.resume:
+                done = read_results(out)
+                _check_resumed(done, problems, out, args.pairs)
+        masks_dir = None
+        if args.save_masks:
+            masks_dir = Path(os.path.abspath(args.save_masks))
+            masks_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CLIError(_one_line(exc)) from None
+    except BatchError as exc:
+        raise CLIError(_one_line(exc)) from None
+    options = {"threshold": args.threshold, "planes": args.planes, "voxel": args.voxel}
+    todo = [Job(i, (i, args.task, paths, args.seed + i, options, masks_dir is not None))
+            for i, paths in enumerate(problems) if i not in done]
+    n_error = sum(row["status"] == "error" for row in done.values())
+    if todo:
+        bar = None
+
+        def notice(exc: BaseException, n: int) -> None:
+            print(f"{PROG}: a worker failed ({describe(exc, 200)}); running its {n} "
+                  f"unfinished problem{'s' if n > 1 else ''} again, each alone", file=sys.stderr)
+
+        writer = LineWriter(out, append=args.resume)
+        try:
+            with backend_session(args.backend, n_jobs=args.n_jobs,
+                                 scheduler=args.scheduler) as session:
+                bar = _progress(len(problems), len(done), args.task, not args.no_progress)
+                results = run_jobs(
+                    _batch_item, todo, session=session, threads=args.threads,
+                    retries=args.retries, ordered=args.ordered,
+                    warm=_warm_modules(args.task, [problems[j.index] for j in todo]),
+                    on_worker_death=notice,
+                )
+                with contextlib.closing(results):  # on a broken pipe too: stops the workers
+                    for index, result in results:
+                        line = _batch_line(index, problems[index], result, masks_dir,
+                                           not args.no_timing)
+                        n_error += line["status"] == "error"
+                        writer.write(json.dumps(line, default=_json_default))
+                        if bar is not None:
+                            bar.update(1)
+        except BatchError as exc:
+            raise CLIError(_one_line(exc)) from None
+        finally:
+            if bar is not None:
+                bar.close()
+            writer.close()
+    elif not args.no_progress:
+        print(f"{PROG}: all {len(problems)} problems are already in {out}", file=sys.stderr)
     if n_error:
-        print(f"{PROG}: error: {n_error} of {len(problems)} problems could not be read "
-              "(see their 'error' field)", file=sys.stderr)
+        print(f"{PROG}: error: {n_error} of {len(problems)} problems failed (see their "
+              "'error' field)", file=sys.stderr)
         return 1
     return 0
 
@@ -822,6 +1042,16 @@ def _positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
     if v < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return v
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
     return v
 
 
@@ -966,8 +1196,10 @@ def build_parser() -> argparse.ArgumentParser:
             formatter_class=_Formatter,
         )
         p.add_argument("img1", help="first image, read as cv2.imread(path, "
-                       "cv2.IMREAD_GRAYSCALE) reads it (EXIF orientation applied)")
-        p.add_argument("img2", help="second image")
+                       "cv2.IMREAD_GRAYSCALE) reads it (EXIF orientation applied); or, alone, "
+                       "a correspondence file: .npz with arrays src, dst (N x 2) and "
+                       "optionally scores (N,), or .csv with columns x1,y1,x2,y2[,score]")
+        p.add_argument("img2", nargs="?", help="second image")
         p.add_argument("--threshold", type=_positive, default=thr,
                        help="inlier threshold in pixels" + (
                            " (forward reprojection error)" if kind == "homography"
@@ -986,7 +1218,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="with --json: also the matched points (points1, points2) and "
                        "their match scores")
         _common(p)
-        p.set_defaults(func=cmd_images)
+        p.set_defaults(func=cmd_images, _parser=p)
 
     p = sub.add_parser(
         "plane", help="segment planes of a point cloud",
@@ -1016,17 +1248,20 @@ def build_parser() -> argparse.ArgumentParser:
         "  scgp-robust register src.pcd dst.pcd --voxel 0.05 --out aligned.ply --json",
         formatter_class=_Formatter,
     )
-    p.add_argument("src", help="source cloud (moved onto the target)")
-    p.add_argument("dst", help="target cloud")
+    p.add_argument("src", help="source cloud (moved onto the target); or, alone, a "
+                   "correspondence file: .npz with arrays src, dst (N x 3), or .csv with "
+                   "columns x1,y1,z1,x2,y2,z2")
+    p.add_argument("dst", nargs="?", help="target cloud")
     p.add_argument("--voxel", type=_positive, default=None,
                    help="voxel size (default: 2%% of the target's bounding-box diagonal)")
     p.add_argument("--threshold", type=_positive, default=None,
-                   help="inlier distance (default: 1.5 voxels)")
+                   help="inlier distance (default: 1.5 voxels; for a correspondence file 3%% "
+                   "of the target points' bounding-box diagonal)")
     p.add_argument("--out", type=_cloud_out,
                    help="write the aligned source cloud with its colours, normals (rotated) "
                    "and other attributes, in float64, as .ply, .pcd, .xyz, .txt or .csv")
     _common(p)
-    p.set_defaults(func=cmd_register)
+    p.set_defaults(func=cmd_register, _parser=p)
 
     p = sub.add_parser(
         "batch", help="many problems from a CSV, in parallel (joblib, Dask, Ray)",
@@ -1039,20 +1274,59 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pairing", choices=("all", "consecutive"), default="all",
                    help="with a folder: every pair of files, or each file with the next")
     p.add_argument("--task", required=True, choices=TASKS)
-    p.add_argument("--n-jobs", type=_n_jobs, default=1, help="parallel workers (-1: all cores)")
-    p.add_argument("--backend", default="loky",
-                   choices=("loky", "threading", "sequential", "dask", "ray"),
-                   help="joblib backend")
+    p.add_argument("--n-jobs", type=_n_jobs, default=-1,
+                   help="parallel workers (-1: all cores); with dask or ray and no "
+                   "--scheduler, the size of the local cluster")
+    p.add_argument("--backend", default="loky", choices=BACKENDS, help="joblib backend")
     p.add_argument("--scheduler", help="Dask scheduler or Ray cluster address")
     p.add_argument("--threshold", type=_positive, default=None,
                    help="inlier threshold (default: as in the single-problem command)")
     p.add_argument("--planes", type=_positive_int, default=1, help="planes per cloud (plane)")
     p.add_argument("--voxel", type=_positive, default=None, help="voxel size (register)")
     p.add_argument("--out", help="write the JSON lines to this file instead of stdout")
+    p.add_argument("--ordered", action="store_true",
+                   help="write the results in input order (default: as they complete)")
+    p.add_argument("--resume", action="store_true",
+                   help="append to --out, skipping the rows it already has")
+    p.add_argument("--no-timing", action="store_true",
+                   help="leave out time_s, so that the output depends only on the inputs "
+                   "and options")
+    p.add_argument("--save-masks", metavar="DIR",
+                   help="write each row's inlier mask to DIR/NNNNNN.npz (NNNNNN: the row "
+                   "index)")
+    p.add_argument("--threads", type=_positive_int, default=1,
+                   help="threads per problem (BLAS, OpenMP, OpenCV, the pairwise pool)")
+    p.add_argument("--retries", type=_non_negative_int, default=0,
+                   help="extra runs of a problem whose worker died when it ran alone")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     _common(p)
-    p.set_defaults(func=cmd_batch)
+    p.set_defaults(func=cmd_batch, _parser=p)
     return parser
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    """Usage errors argparse cannot see alone (exit 2 through ``parser.error``)."""
+    sub = getattr(args, "_parser", None)
+    if sub is None:
+        return
+    one = {"homography": ("img1", "img2"), "fundamental": ("img1", "img2"),
+           "register": ("src", "dst")}.get(args.command)
+    if one is not None and getattr(args, one[1]) is None:
+        first = getattr(args, one[0])
+        files = "clouds" if args.command == "register" else "images"
+        if not _is_correspondence_file(first):
+            sub.error(f"{args.command} needs two {files}, or one correspondence file "
+                      f"({', '.join(CORRESPONDENCE_SUFFIXES)}); got only {first}")
+        if getattr(args, "out", None) is not None:
+            sub.error(f"--out needs the two {files}; with a correspondence file use --json "
+                      "(inlier_indices)" + (" or --save-matrix" if files == "images" else ""))
+        if getattr(args, "voxel", None) is not None:
+            sub.error("--voxel down-samples clouds; a correspondence file is used as it is")
+    if args.command == "batch":
+        if args.resume and not args.out:
+            sub.error("--resume needs --out (the file to resume)")
+        if args.scheduler and args.backend not in ("dask", "ray"):
+            sub.error(f"--scheduler applies to --backend dask or ray, not {args.backend}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -1072,6 +1346,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(None if argv is None else list(argv))
+        _check_args(args)
     except SystemExit as exc:  # --help (0) and usage errors (2)
         return int(exc.code) if isinstance(exc.code, int) else EXIT_USAGE
     try:

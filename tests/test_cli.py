@@ -209,7 +209,9 @@ def test_batch_parallel_equals_sequential(capsys, files):
             *extra,
         )
         assert code == 0, err
-        results[label] = _strip_times([json.loads(line) for line in out.splitlines()])
+        # Written as they complete: the same lines, in any order.
+        lines = sorted((json.loads(line) for line in out.splitlines()), key=lambda r: r["index"])
+        results[label] = _strip_times(lines)
     one = results["one"]
     assert [r["status"] for r in one] == ["ok", "ok", "no_model", "ok"]
     assert [r["index"] for r in one] == [0, 1, 2, 3]
