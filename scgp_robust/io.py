@@ -921,6 +921,17 @@ def _match_points(values: Any, name: str, dim: int, p: Path) -> np.ndarray:
 
 def _read_npz_matches(p: Path) -> tuple[Any, Any, Any]:
     try:
+        with open(p, "rb") as fh:
+            magic = fh.read(6)
+    except OSError as exc:
+        raise LoadError(f"{p}: cannot read ({_one_line(exc)})") from None
+    if magic == b"\x93NUMPY":
+        raise LoadError(f"{p}: a single .npy array, not a .npz archive; expected "
+                        "numpy.savez(path, src=..., dst=...)")
+    if not magic.startswith(b"PK"):
+        raise LoadError(f"{p}: not a .npz file (not a zip archive); expected "
+                        "numpy.savez(path, src=..., dst=...)")
+    try:
         with np.load(p, allow_pickle=False) as npz:
             names = set(npz.files)
             missing = [k for k in ("src", "dst") if k not in names]

@@ -252,7 +252,8 @@ def test_correspondences_npz_and_csv(tmp_path):
     ("name", "content", "match"),
     [
         ("missing.npz", None, "no such file"),
-        ("garbage.npz", b"\x00 not a zip", "not a readable .npz"),
+        ("garbage.npz", b"\x00 not a zip", "not a zip archive"),
+        ("truncated.npz", b"PK\x03\x04 cut", "not a readable .npz"),
         ("nodst.npz", {"src": np.zeros((4, 2))}, "no array 'dst'"),
         ("pickled.npz", {"src": np.array([None] * 4), "dst": np.zeros((4, 2))},
          "not a readable .npz"),
