@@ -4,11 +4,14 @@ Subcommands::
 
     scgp-robust demo [--out DIR] [--quick]           # built-in data, no arguments needed
     scgp-robust homography IMG1 IMG2 [--threshold PX] [--out match.png]
+    scgp-robust homography MATCHES.npz|MATCHES.csv [--threshold PX]
     scgp-robust fundamental IMG1 IMG2 [--threshold PX] [--out match.png]
     scgp-robust plane CLOUD [--planes K] [--out labelled.ply]
     scgp-robust register SRC DST [--voxel V] [--out aligned.ply]
+    scgp-robust register MATCHES.npz|MATCHES.csv [--threshold D]
     scgp-robust batch PAIRS.csv --task homography|fundamental|plane|register
                       [--n-jobs N] [--backend loky|threading|sequential|dask|ray]
+                      [--out FILE [--resume]] [--ordered] [--save-masks DIR]
 
 Every subcommand takes ``--seed`` (default 0) and ``--json``. Exit codes:
 
@@ -16,7 +19,8 @@ Every subcommand takes ``--seed`` (default 0) and ``--json``. Exit codes:
 * 1: a one-line message on stderr (no traceback): an unreadable input file,
   a missing optional dependency, or an output (``--out``,
   ``--save-matrix``) that could not be written. In the last case the result
-  has been computed and printed first.
+  has been computed and printed first. ``batch``: some problem's status is
+  ``"error"``, or the batch stopped (a broken backend, an unwritable mask).
 * 2: bad usage (argparse's message), including an output file name whose
   extension names no format the command writes; checked before computing.
 * 3: no reliable model: the input admits none, or (homography,
@@ -26,31 +30,75 @@ Every subcommand takes ``--seed`` (default 0) and ``--json``. Exit codes:
   least 0.95 (two equally good answers) while the model holds less than
   half the matches. ``--json`` then prints an object
   with ``"status": "no_model"`` and the reason.
+* 130: interrupted (Ctrl-C); ``batch --resume`` continues.
 * 141: stdout was closed early (``scgp-robust batch ... | head``): the
   command stops quietly, as Unix tools killed by SIGPIPE do.
 
+Correspondence files
+--------------------
+Matches a user already has (their own features, another matcher, a learned
+one) go in instead of images or clouds: ``homography`` / ``fundamental`` /
+``register`` take one file in place of the two, and so does a ``batch``
+row. A ``.npz`` holds arrays ``src`` and ``dst`` of shape (N, 2), or (N, 3)
+for ``register``, and optionally ``scores`` (N,), higher is better, which
+guides the sampling (``numpy.savez(path, src=..., dst=..., scores=...)``;
+read without pickles). A ``.csv`` has one match per line,
+``x1,y1,x2,y2[,score]`` (``x1,y1,z1,x2,y2,z2`` for ``register``), with an
+optional header naming those columns in any order. ``register`` ignores
+scores (its consistency is pairwise) and defaults ``--threshold`` to 3 % of
+the target points' bounding-box diagonal.
+
 Running ``batch`` on a cluster
 ------------------------------
-``batch`` runs its problems through joblib, so the same command scales from
-a laptop to a cluster through joblib's backends:
+``batch`` runs its problems with `scgp_robust.batch`, on joblib's
+backends, so the same command scales from a laptop to a cluster:
 
 * ``--backend loky`` (default) or ``threading``: local processes / threads,
-  ``--n-jobs`` of them; ``sequential`` runs in the calling process.
-* ``--backend dask``: ``pip install "dask[distributed]"``; the command opens
-  ``dask.distributed.Client(ADDRESS)`` for ``--scheduler ADDRESS`` (e.g.
-  ``tcp://10.0.0.5:8786``, the scheduler of ``dask scheduler`` /
-  ``dask worker`` or of dask-jobqueue), or a local cluster without it, and
-  runs inside ``joblib.parallel_config(backend="dask")``.
-* ``--backend ray``: ``pip install ray``; the command calls
+  ``--n-jobs`` of them (default: all cores); ``sequential`` runs in the
+  calling process.
+* ``--backend dask``: ``pip install 'scgp_robust[dask]'``; the command
+  opens ``dask.distributed.Client(ADDRESS)`` for ``--scheduler ADDRESS``
+  (e.g. ``tcp://10.0.0.5:8786``, the scheduler of ``dask scheduler`` /
+  ``dask worker`` or of dask-jobqueue), or starts a local cluster of
+  ``--n-jobs`` single-thread worker processes, and submits the problems as
+  Dask futures (joblib's Dask backend waits forever once a worker dies).
+* ``--backend ray``: ``pip install 'scgp_robust[ray]'``; the command calls
   ``ray.init(address=ADDRESS)`` (``--scheduler auto`` joins a running
-  ``ray start`` cluster) and ``ray.util.joblib.register_ray()``, then runs
-  inside ``joblib.parallel_config(backend="ray")``.
+  ``ray start`` cluster; without it, a local instance of ``--n-jobs``
+  CPUs) and ``ray.util.joblib.register_ray()``, then runs inside
+  ``joblib.parallel_config(backend="ray")``. Its joblib backend returns
+  no generator, so results arrive in waves of twice the workers.
 
 Dask and Ray are imported only when asked for; without them the command
 exits with a one-line message naming the package to install. The input
 files must be readable at the same paths on every worker (a shared file
-system). Results are identical whatever the backend and ``--n-jobs``:
-problem ``i`` is always seeded with ``--seed + i``.
+system); relative paths are made absolute before dispatch. Results are
+identical whatever the backend, ``--n-jobs`` and the order of completion:
+problem ``i`` is always seeded with ``--seed + i`` and runs with
+``--threads`` threads (default 1) for BLAS, OpenMP, OpenCV and the pairwise
+pool.
+
+Failures and resuming
+---------------------
+Any exception in a problem is that row's ``"error"``. A worker that dies
+(``kill -9``, a segmentation fault, the out-of-memory killer) takes down
+the problems it and its pool were running; those are run again, one at a
+time, each alone, so that only a problem whose worker dies again (``1 +
+--retries`` times) is reported, and the rest of the batch goes on; ten
+such in a row stop the batch (a broken backend). With ``--n-jobs 1`` or
+the in-process backends a hard crash ends the batch itself.
+
+``--resume`` appends to ``--out`` the rows it lacks, whatever the status
+of those it has (delete a row's line to run it again); the file must come
+from the same list (each row's inputs are checked). Lines are written
+whole; an incomplete last line, which a kill in the middle of a write
+leaves, is removed, and no complete line is ever rewritten. What is
+guaranteed: with ``--no-timing`` each line depends only on its row and the
+options, so an interrupted run (``kill -9`` included) resumed, as often as
+needed, ends with exactly the lines of an uninterrupted run, each row
+once, in completion order; with ``--ordered`` in every run, the same
+bytes. Without ``--no-timing`` the same holds except for the ``time_s``
+values.
 """
 
 from __future__ import annotations
@@ -1096,41 +1144,70 @@ def _n_jobs(text: str) -> int:
 
 
 _BATCH_EPILOG = """\
-The CSV lists one problem per row: two paths (homography, fundamental,
-register: IMG1,IMG2 or SRC,DST) or one (plane: CLOUD); relative paths are
-relative to the CSV file; a header line (img1,img2 / src,dst / cloud) and
-lines starting with # are skipped.
+The CSV lists one problem per row: two paths (homography, fundamental:
+IMG1,IMG2; register: SRC,DST clouds) or one correspondence file (.npz with
+arrays src, dst and optionally scores; .csv with columns x1,y1,x2,y2[,score],
+for register x1,y1,z1,x2,y2,z2) for those three tasks, one cloud for plane.
+Relative paths are relative to the CSV file, made absolute before dispatch;
+a header line (img1,img2 / src,dst / cloud / matches) and lines starting
+with # are skipped.
 
 A folder instead of a CSV: its files (not sub-folders, not hidden files)
 sorted by name; images (.png .jpg .jpeg .tif .tiff .bmp .webp .pgm .ppm)
 for homography and fundamental, clouds (.ply .pcd .xyz .txt .csv) for plane
 and register. plane solves every cloud; the pair tasks solve every pair
 (a, b) with a before b in name order, or with --pairing consecutive each
-file with the next (scan_000 -> scan_001 -> ...).
+file with the next (scan_000 -> scan_001 -> ...), then each .npz file.
 
 Output: JSON lines (one JSON object per line, https://jsonlines.org), one
-per problem, in input order, on stdout or --out, whatever --json says.
-Each has "index" (0-based problem number), "inputs" (the paths), "status"
-("ok", "no_model": no model or no reliable one, with "error" saying why,
-or "error": unreadable file, with "error"), and for "ok" the fields of the
-single-problem command's --json output. Exit code 1 if some file could not
-be read, else 0 (also when some problems have no model); 141 when the
-reader closes the pipe early (| head), without a traceback.
+per problem, written as each completes (--ordered: in input order), on
+stdout or --out, whatever --json says. Each has "index" (0-based row),
+"inputs" (absolute paths), "status" ("ok"; "no_model": no model or no
+reliable one, with "error" saying why; "error": an unreadable file, an
+internal error, or a worker that died also when the problem ran alone,
+with "error"), for "ok" the fields of the single-problem command's --json
+output, and with --save-masks "mask_file". Exit code 1 if some problem has
+status "error", else 0 (also when some have no model); 141 when the reader
+closes the pipe early (| head), without a traceback; 130 on Ctrl-C.
 
-Parallel and distributed runs go through joblib:
-  --backend loky|threading|sequential   local, --n-jobs workers
+--save-masks DIR writes DIR/NNNNNN.npz for row NNNNNN, before its line:
+"mask" (bool, one per match or point); for matches "src", "dst" and
+"matrix" or "transformation"; for plane "labels" (plane index, -1 none).
+Registration of two clouds has none (its FPFH matches are internal).
+
+--resume appends to --out the rows it lacks (whatever the status of those
+it has: delete a line to run its row again), after checking the file is
+this list's; an incomplete last line (a kill in mid-write) is removed,
+complete lines are never rewritten. With --no-timing a resumed run ends
+with exactly the lines of an uninterrupted one, each row once; with
+--ordered in every run, the same bytes.
+
+Failures: any exception in a problem is its row's error. A dead worker
+(kill -9, segfault, out-of-memory killer) takes down the problems it was
+running: they are run again alone, one at a time, and only one whose worker
+dies again (1 + --retries times) is reported; the batch goes on. Ten in a
+row stop it (exit 1; fix the backend, then --resume). --n-jobs 1 and the
+in-process backends (sequential, threading) cannot survive a hard crash.
+
+Parallel and distributed runs:
+  --backend loky|threading|sequential   local, --n-jobs workers (all cores)
   --backend dask [--scheduler tcp://HOST:8786]
-        dask.distributed.Client(ADDRESS) (a local cluster without it) and
-        joblib.parallel_config(backend="dask"); needs dask[distributed]
+        dask.distributed.Client(ADDRESS), or a local cluster of --n-jobs
+        single-thread workers; the problems go as Dask futures (joblib's
+        Dask backend hangs when a worker dies); pip install 'scgp_robust[dask]'
   --backend ray [--scheduler auto|ray://HOST:10001]
-        ray.init(address=ADDRESS), ray.util.joblib.register_ray() and
-        joblib.parallel_config(backend="ray"); needs ray
+        ray.init(address=ADDRESS) (a local instance of --n-jobs CPUs
+        without it), ray.util.joblib.register_ray() and
+        joblib.parallel_config(backend="ray"); results in waves of twice
+        the workers (no generator there); pip install 'scgp_robust[ray]'
 Workers must see the files at the same paths. Problem i is seeded with
---seed + i, so results do not depend on the backend or --n-jobs.
+--seed + i and runs --threads threads, so results do not depend on the
+backend, --n-jobs or the order of completion.
 
 examples:
   scgp-robust batch pairs.csv --task homography --n-jobs 4 > results.jsonl
-  scgp-robust batch clouds.csv --task plane --planes 3 --out planes.jsonl
+  scgp-robust batch matches/ --task homography --save-masks masks --out h.jsonl
+  scgp-robust batch clouds.csv --task plane --planes 3 --out planes.jsonl --resume
   scgp-robust batch pairs.csv --task fundamental --backend dask --scheduler tcp://10.0.0.5:8786
   scgp-robust batch pairs.csv --task homography --backend ray --scheduler auto
 """
@@ -1186,7 +1263,8 @@ def build_parser() -> argparse.ArgumentParser:
             epilog=f"examples:\n  scgp-robust {kind} left.png right.png\n"
             f"  scgp-robust {kind} a.jpg b.jpg --threshold {thr * 2:g} --out matches.png\n"
             f"  scgp-robust {kind} a.jpg b.jpg --save-matrix {kind[0].upper()}.yml\n"
-            f"  scgp-robust {kind} a.jpg b.jpg --json | jq .inliers\n\n"
+            f"  scgp-robust {kind} a.jpg b.jpg --json | jq .inliers\n"
+            f"  scgp-robust {kind} matches.npz --json   # your own matches: src, dst[, scores]\n\n"
             "The JSON object has status ('ok' or 'no_model'), matrix, matches, inliers,\n"
             "inlier_indices, threshold, time_s and quality: verdict ('reliable' or\n"
             "'unreliable'), chance_inliers (most matches kept with the pairing shuffled),\n"
@@ -1245,7 +1323,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Global rigid registration: voxel down-sampling, FPFH features (Open3D), "
         "mutual feature matches, then pairwise SCGP on their length consistency.",
         epilog="examples:\n  scgp-robust register scan1.ply scan2.ply\n"
-        "  scgp-robust register src.pcd dst.pcd --voxel 0.05 --out aligned.ply --json",
+        "  scgp-robust register src.pcd dst.pcd --voxel 0.05 --out aligned.ply --json\n"
+        "  scgp-robust register matches.npz --threshold 0.05   # 3-D matches: src, dst",
         formatter_class=_Formatter,
     )
     p.add_argument("src", help="source cloud (moved onto the target); or, alone, a "
