@@ -221,8 +221,6 @@ def backend_session(
 
 def _dask_session(stack: contextlib.ExitStack, n_jobs: int, workers: int,
                   scheduler: str | None) -> Session:
-    import joblib
-
     try:
         from dask.distributed import Client, LocalCluster
     except ImportError:
@@ -248,9 +246,7 @@ def _dask_session(stack: contextlib.ExitStack, n_jobs: int, workers: int,
             par_n = -1
     except (OSError, TimeoutError) as exc:
         raise BatchError(f"cannot reach the Dask scheduler {scheduler}: {_one_line(exc)}") from None
-    # Code that calls joblib inside the session finds the cluster; the jobs
-    # themselves go to Dask's futures (see `_dask_round`).
-    stack.enter_context(joblib.parallel_config(backend="dask", client=client))
+    # The jobs go to Dask's futures, not joblib's Dask backend (see `_dask_round`).
     return Session("dask", par_n, workers, in_process=False, streaming=True, client=client)
 
 

@@ -500,3 +500,31 @@ def test_workers_run_one_thread_each():
             assert result["pairwise"] == 1
             assert {n for _api, n in result["libraries"]} == {1}, (backend, result)
         assert limits() == before  # restored once this process's jobs are done
+
+
+def test_a_backend_that_cannot_start_leaves_out_untouched(capsys, problems, tmp_path,
+                                                          monkeypatch):
+    out = tmp_path / "out.jsonl"
+    out.write_text("earlier results\n")
+    monkeypatch.setitem(sys.modules, "dask.distributed", None)  # import -> ImportError
+    code, err = _batch(capsys, problems, out, "--backend", "dask")
+    assert code == 1 and "pip install 'scgp_robust[dask]'" in err and err.count("\n") == 1
+    assert out.read_text() == "earlier results\n"
+
+
+def test_plane_masks(capsys, tmp_path):
+    from scgp_robust.io import save_point_cloud
+
+    rng = np.random.default_rng(0)
+    cloud = np.vstack([np.c_[rng.uniform(-1, 1, (200, 2)), rng.normal(0, 0.002, 200)],
+                       rng.uniform(-1, 1, (50, 3))])
+    save_point_cloud(tmp_path / "c.ply", cloud)
+    (tmp_path / "clouds.csv").write_text("cloud\nc.ply\n")
+    code = main(["batch", str(tmp_path / "clouds.csv"), "--task", "plane", "--threshold", "0.01",
+                 "--backend", "sequential", "--no-progress", "--save-masks",
+                 str(tmp_path / "m")])
+    row = json.loads(capsys.readouterr().out)
+    assert code == 0
+    with np.load(row["mask_file"]) as f:
+        assert f["labels"].shape == (250,) and f["mask"].sum() == row["inliers"] >= 200
+        np.testing.assert_array_equal(f["mask"], f["labels"] >= 0)
