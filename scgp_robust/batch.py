@@ -652,7 +652,8 @@ def read_results(path: str | os.PathLike) -> dict[int, dict]:
     Returns
     -------
     dict
-        ``index -> {"inputs": ..., "status": ...}`` of each row.
+        ``index -> {"inputs": ..., "status": ..., "task": ...}`` of each row
+        (None for a field the line lacks).
 
     Raises
     ------
@@ -679,7 +680,7 @@ def read_results(path: str | os.PathLike) -> dict[int, dict]:
             if isinstance(index, bool) or not isinstance(index, int) or index < 0:
                 raise BatchError(f"{p}: line {lineno} is not a batch result (a JSON object with "
                                  "an \"index\"); --resume appends only to such a file")
-            rows[index] = {"inputs": obj.get("inputs"), "status": obj.get("status")}
+            rows[index] = {k: obj.get(k) for k in ("inputs", "status", "task")}
     if end < p.stat().st_size:
         with open(p, "r+b") as fh:
             fh.truncate(end)

@@ -90,7 +90,8 @@ the in-process backends a hard crash ends the batch itself.
 
 ``--resume`` appends to ``--out`` the rows it lacks, whatever the status
 of those it has (delete a row's line to run it again); the file must come
-from the same list (each row's inputs are checked). Lines are written
+from the same list and task (each row's inputs and task are checked; the
+other options are not recorded, so give the same ones). Lines are written
 whole; an incomplete last line, which a kill in the middle of a write
 leaves, is removed, and no complete line is ever rewritten. What is
 guaranteed: with ``--no-timing`` each line depends only on its row and the
@@ -953,9 +954,12 @@ def _batch_line(index: int, paths: list[str], result: dict, masks_dir: Path | No
 
 
 def _check_resumed(done: dict[int, dict], problems: list[list[str]], out: Path,
-                   source: str) -> None:
-    """Refuse to resume into a results file of another batch."""
+                   source: str, task: str) -> None:
+    """Refuse to resume into a results file of another batch (its options are not recorded)."""
     for index, row in sorted(done.items()):
+        if row.get("task") not in (None, task):
+            raise CLIError(f"--resume: row {index} of {out} is a {row['task']} result, not "
+                           f"{task}; the file belongs to another batch")
         if index >= len(problems):
             raise CLIError(f"--resume: {out} has a result for row {index}, but {source} lists "
                            f"{len(problems)} problems; the file belongs to another batch")
@@ -1007,7 +1011,7 @@ def cmd_batch(args: argparse.Namespace) -> int:
             _check_writable(out)
             if args.resume:
                 done = read_results(out)
-                _check_resumed(done, problems, out, args.pairs)
+                _check_resumed(done, problems, out, args.pairs, args.task)
         masks_dir = None
         if args.save_masks:
             masks_dir = Path(os.path.abspath(args.save_masks))
@@ -1177,7 +1181,8 @@ Registration of two clouds has none (its FPFH matches are internal).
 
 --resume appends to --out the rows it lacks (whatever the status of those
 it has: delete a line to run its row again), after checking the file is
-this list's; an incomplete last line (a kill in mid-write) is removed,
+this list's and task's (give the same options: they are not recorded);
+an incomplete last line (a kill in mid-write) is removed,
 complete lines are never rewritten. With --no-timing a resumed run ends
 with exactly the lines of an uninterrupted one, each row once; with
 --ordered in every run, the same bytes.

@@ -333,12 +333,16 @@ def test_resume_after_a_kill_gives_the_uninterrupted_file(capsys, problems, expe
 def test_resume_refuses_another_batch(capsys, problems, expected, tmp_path):
     out = tmp_path / "out.jsonl"
     lines = expected.splitlines()
-    out.write_bytes(lines[1] + b"\n" + lines[0] + b"\n")  # rows 1 and 0, swapped inputs
-    row = json.loads(lines[1])
+    row = json.loads(lines[1])  # row 1's result, numbered 0
     row["index"] = 0
     out.write_bytes(json.dumps(row).encode() + b"\n")
     code, err = _batch(capsys, problems, out, "--resume", "--backend", "sequential")
     assert code == 1 and "belongs to another batch" in err and err.count("\n") == 1
+    row = json.loads(lines[0])
+    row["task"] = "fundamental"
+    out.write_bytes(json.dumps(row).encode() + b"\n")
+    code, err = _batch(capsys, problems, out, "--resume", "--backend", "sequential")
+    assert code == 1 and "is a fundamental result, not homography" in err
     out.write_text("not json\n")
     code, err = _batch(capsys, problems, out, "--resume", "--backend", "sequential")
     assert code == 1 and "line 1 is not a batch result" in err
@@ -350,7 +354,7 @@ def test_resume_refuses_another_batch(capsys, problems, expected, tmp_path):
 def test_read_results_cuts_only_a_torn_line(tmp_path):
     path = tmp_path / "r.jsonl"
     path.write_bytes(b'{"index": 3, "inputs": ["a"], "status": "ok"}\n\n{"index": 1')
-    assert read_results(path) == {3: {"inputs": ["a"], "status": "ok"}}
+    assert read_results(path) == {3: {"inputs": ["a"], "status": "ok", "task": None}}
     assert path.read_bytes() == b'{"index": 3, "inputs": ["a"], "status": "ok"}\n\n'
     assert read_results(tmp_path / "missing.jsonl") == {}
 
