@@ -53,8 +53,10 @@ from ._validation import (
     check_threshold,
     make_rng,
 )
+from .engine_points import PLANE, consensus_search
 from .models._linalg import canonical_signs
-from .registration import register_correspondences
+from .pairwise import single_threaded_blas
+from .registration import register_correspondences, register_in_clouds
 
 __all__ = [
     "segment_plane",
@@ -81,6 +83,11 @@ PLANE_SPECTRAL_POINTS = 1000
 #: between overlapping structures EM crawls (σ and π shrinking together), and
 #: more steps cost time without changing which candidate wins.
 PLANE_REFIT_ITER = 12
+#: The EM refit runs on a seeded subset of at most this many band points: the
+#: normal's statistical error from 50 000 points is far below what the
+#: refit corrects (the background's tilt), and a table top of a stereo scan
+#: holds several times more.
+PLANE_REFIT_POINTS = 50_000
 #: Points within this many thresholds of the plane enter the EM refit.
 _REFIT_REACH = 3.0
 #: The EM refit has converged when the plane moves by less than this many
@@ -355,6 +362,7 @@ def _mixture_refit(
     near: np.ndarray | None,
     params: np.ndarray,
     threshold: float,
+    rng: np.random.Generator | None = None,
 ) -> np.ndarray:
     """Maximum-likelihood plane near ``params`` under inliers-plus-background, over all points.
 
@@ -374,7 +382,10 @@ def _mixture_refit(
         band = _distances(params, points) < _REFIT_REACH * threshold
         if near is not None:
             band &= near
-        XT = np.ascontiguousarray(points[band].T)
+        idx = np.flatnonzero(band)
+        if rng is not None and idx.size > PLANE_REFIT_POINTS:
+            idx = np.sort(rng.choice(idx, size=PLANE_REFIT_POINTS, replace=False))
+        XT = np.ascontiguousarray(points[idx].T)
         if XT.shape[1] < 3:
             break
         center = XT.mean(axis=1)
@@ -500,6 +511,8 @@ def _segment_plane_array(
     n_hypotheses: int,
     rng: np.random.Generator,
     options: dict[str, Any],
+    max_iters: int = 1000,
+    confidence: float = 0.99999999,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Plane and strict-inlier mask of ``points``; zeros and an empty mask if none.
 
@@ -547,6 +560,7 @@ def _segment_plane_array(
     }
     density_prior = options.pop("density_prior", True)
     maximize = options.pop("maximize_consensus", False)
+    refit = options.pop("refit", "em")
     opts.update(options)
     scores = _check_sample_scores(opts.pop("sample_scores", None), n)
     if scores is not None:
@@ -564,7 +578,7 @@ def _segment_plane_array(
     near = _near_mask(points, center)
 
     def engine_plane(engine_scores: np.ndarray | None) -> np.ndarray | None:
-        """The engine's plane in the caller's coordinates, EM-refit on all points."""
+        """SCGP's plane, in the median-centred coordinates (a seed of the consensus loop)."""
         try:
             result = fit_model(
                 model, engine_points, residual_threshold=t, random_state=rng,
@@ -572,12 +586,10 @@ def _segment_plane_array(
             )
         except NoModelFoundError:
             return None
-        plane = np.asarray(result.params, dtype=np.float64).copy()
-        plane[3] -= plane[:3] @ center  # back to the caller's coordinates
-        return _mixture_refit(points, near, plane, t)
+        return np.asarray(result.params, dtype=np.float64).copy()
 
     if scores is not None:
-        candidates = [engine_plane(scores[pick])]
+        seeds = [engine_plane(scores[pick])]
     else:
         # Uniform samples first: on real scans point density follows the
         # sensor (near surfaces are dense), and drawing from dense voxels
@@ -586,28 +598,54 @@ def _segment_plane_array(
         # is what makes clean samples common. So when the plane found holds
         # fewer points than uniform sampling can rely on -- a fraction f
         # with f³ times the first round's hypotheses (half the budget) below
-        # one clean sample -- the density-ordered pass runs too, and the
-        # plane of greater kernel consensus over all points is kept.
-        candidates = [engine_plane(None)]
-        first = candidates[0]
+        # one clean sample -- the density-ordered pass seeds the loop too.
+        seeds = [engine_plane(None)]
+        first = seeds[0]
         cutoff = (2.0 / max(1, n_hypotheses)) ** (1.0 / 3.0)
         if density_prior and (
-            first is None or np.count_nonzero(_distances(first, points) < t) < cutoff * n
+            first is None
+            or np.count_nonzero(_distances(first, engine_points) < t) < cutoff * n_engine
         ):
             density = voxel_density(local, DENSITY_CELL * t)
-            candidates.append(engine_plane(density[pick]))
-    found = [c for c in candidates if c is not None]
-    if not found:
+            seeds.append(engine_plane(density[pick]))
+    seeds = [s for s in seeds if s is not None]
+    # SCGP's planes seed the consensus loop over the whole cloud (in the same
+    # centred coordinates; far points take no part): its budget is the
+    # caller's num_iterations and RANSAC's confidence bound.
+    with np.errstate(over="ignore", invalid="ignore"):
+        cloud = points - center if near is None else points[near] - center
+    found = consensus_search(
+        PLANE, cloud, t, max_iters=max_iters, confidence=confidence, rng=rng, seeds=seeds,
+    )
+    del cloud
+    if found.params is None:
         return none
-    if len(found) == 1:
-        params = found[0]
-    else:
-        # A far point's distance in thresholds may overflow: its kernel is 0.
-        with np.errstate(over="ignore"):
-            consensus = [
-                float(np.exp(-2.0 * np.square(_distances(c, points) / t)).sum()) for c in found
-            ]
-        params = found[int(np.argmax(consensus))]
+    params = found.params.copy()
+    params[3] -= params[:3] @ center  # back to the caller's coordinates
+    count = found.count
+    # The loop's local optimization ends near the count's maximum; a compass
+    # search over tilt and offset climbs to it (on a seeded subset of the
+    # band when it is large), so that every seed ends at the same plane.
+    band = np.flatnonzero(_distances(params, points) < _CONSENSUS_BAND * t)
+    if near is not None:
+        band = band[near[band]]
+    if band.size > PLANE_REFIT_POINTS:
+        band = np.sort(rng.choice(band, size=PLANE_REFIT_POINTS, replace=False))
+    if band.size >= 3:
+        climbed, _ = _maximize_consensus(points[band], params, t)
+        n_climbed = int(np.count_nonzero(_distances(climbed, points) < t))
+        if n_climbed > count:
+            params, count = climbed, n_climbed
+    if refit == "em":
+        # The EM refit is the efficient estimate when the inliers' noise is
+        # symmetric, and then it holds as many points as the consensus plane
+        # (within Poisson noise). On quantized or layered scans it slides
+        # towards the densest layer and loses the consensus: then the
+        # consensus plane stands.
+        em = _mixture_refit(points, near, params, t, rng)
+        n_em = int(np.count_nonzero(_distances(em, points) < t))
+        if n_em + _CONSENSUS_GAIN * np.sqrt(count) >= count:
+            params = em
     mask = _distances(params, points) < t
     if np.count_nonzero(mask) < 3:
         # Fewer points than a plane needs lie within the threshold (e.g. a
@@ -760,8 +798,13 @@ def segment_plane(
     num_iterations = check_int(num_iterations, "num_iterations", minimum=1)
     check_fraction(probability, "probability")
     rng = _open3d_rng(seed)
-    n_hyp = options.pop("n_hypotheses", min(num_iterations, PLANE_HYPOTHESES))
-    params, mask = _segment_plane_array(points, distance_threshold, n_hyp, rng, options)
+    n_hyp = options.pop("n_hypotheses", PLANE_HYPOTHESES)
+    # Every product here is thin ((k, 3) by (3, n)): a threaded BLAS spends
+    # more time waking its threads than computing, badly so on a busy machine.
+    with single_threaded_blas():
+        params, mask = _segment_plane_array(
+            points, distance_threshold, n_hyp, rng, options, num_iterations, float(probability)
+        )
     params = _open3d_sign(points, mask, params)
     if _is_tensor_cloud(pcd):
         return _tensor_result(pcd, params, np.flatnonzero(mask))
@@ -775,6 +818,7 @@ def segment_planes(
     min_inliers: int | None = None,
     ransac_n: int = 3,
     num_iterations: int = 1000,
+    probability: float = 0.99999999,
     *,
     seed: int | np.random.Generator | None = None,
     **options: Any,
@@ -814,7 +858,8 @@ def segment_planes(
         min_inliers = max(3, int(np.ceil(0.01 * n)))
     min_inliers = check_int(min_inliers, "min_inliers", minimum=3)
     rng = _open3d_rng(seed)
-    n_hyp = options.pop("n_hypotheses", min(num_iterations, PLANE_HYPOTHESES))
+    check_fraction(probability, "probability")
+    n_hyp = options.pop("n_hypotheses", PLANE_HYPOTHESES)
     scores = _check_sample_scores(options.pop("sample_scores", None), n)
     remaining = np.arange(n)
     planes: list[tuple[np.ndarray, list[int]]] = []
@@ -822,9 +867,11 @@ def segment_planes(
         opts = dict(options)
         if scores is not None:  # each plane's call sees the scores of the points left
             opts["sample_scores"] = scores[remaining]
-        params, mask = _segment_plane_array(
-            points[remaining], distance_threshold, n_hyp, rng, opts
-        )
+        with single_threaded_blas():
+            params, mask = _segment_plane_array(
+                points[remaining], distance_threshold, n_hyp, rng, opts, num_iterations,
+                float(probability),
+            )
         if np.count_nonzero(mask) < min_inliers:
             break
         params = _open3d_sign(points[remaining], mask, params)
@@ -895,7 +942,7 @@ def registration_based_on_correspondence(
     criteria: Any = None,
     *,
     seed: int | np.random.Generator | None = None,
-    result_correspondences: str = "input",
+    result_correspondences: str = "nearest",
     **options: Any,
 ) -> Any:
     """Global registration from putative correspondences, with pairwise SCGP.
@@ -951,14 +998,29 @@ def registration_based_on_correspondence(
     if c.shape[0] < 3:
         raise ValueError(f"at least 3 correspondences are needed, got {c.shape[0]}.")
     reg = o3d.pipelines.registration
+    max_iters, confidence = _criteria(criteria)
+    cloud_consensus = options.pop("cloud_consensus", True)
     try:
-        found = register_correspondences(
-            P_all[c[:, 0]],
-            Q_all[c[:, 1]],
-            max_correspondence_distance=threshold,
-            random_state=_open3d_rng(seed),
-            **options,
-        )
+        if cloud_consensus:
+            found = register_in_clouds(
+                P_all[c[:, 0]],
+                Q_all[c[:, 1]],
+                P_all,
+                Q_all,
+                max_correspondence_distance=threshold,
+                max_iters=max_iters,
+                confidence=confidence,
+                random_state=_open3d_rng(seed),
+                **options,
+            )
+        else:
+            found = register_correspondences(
+                P_all[c[:, 0]],
+                Q_all[c[:, 1]],
+                max_correspondence_distance=threshold,
+                random_state=_open3d_rng(seed),
+                **options,
+            )
     except NoModelFoundError:
         return reg.RegistrationResult()
     if result_correspondences == "nearest":
@@ -970,12 +1032,26 @@ def registration_based_on_correspondence(
         )
     result = reg.RegistrationResult()
     result.transformation = found.transformation
-    result.fitness = float(found.fitness)
-    result.inlier_rmse = float(found.inlier_rmse)
-    result.correspondence_set = o3d.utility.Vector2iVector(
-        c[found.inlier_mask].astype(np.int32)
+    mask = found.inlier_mask
+    n_in = int(np.count_nonzero(mask))
+    residual = np.linalg.norm(
+        P_all[c[:, 0]] @ found.transformation[:3, :3].T + found.transformation[:3, 3]
+        - Q_all[c[:, 1]],
+        axis=1,
     )
+    result.fitness = n_in / c.shape[0]
+    result.inlier_rmse = float(np.sqrt(np.mean(residual[mask] ** 2))) if n_in else 0.0
+    result.correspondence_set = o3d.utility.Vector2iVector(c[mask].astype(np.int32))
     return result
+
+
+def _criteria(criteria: Any) -> tuple[int, float]:
+    """``(max_iteration, confidence)`` of Open3D's criteria (its defaults when None)."""
+    if criteria is None:
+        return 100_000, 0.999
+    max_iters = check_int(getattr(criteria, "max_iteration", 100_000), "max_iteration", minimum=0)
+    confidence = check_fraction(float(getattr(criteria, "confidence", 0.999)), "confidence")
+    return max_iters, float(confidence)
 
 
 def _feature_matrix(feature: Any, n_points: int, name: str) -> np.ndarray:
@@ -1015,7 +1091,10 @@ def _nearest(queries: np.ndarray, base: np.ndarray, block_bytes: int = 32 * 2**2
 
 
 def match_features(
-    source_feature: np.ndarray, target_feature: np.ndarray, mutual_filter: bool
+    source_feature: np.ndarray,
+    target_feature: np.ndarray,
+    mutual_filter: bool,
+    mutual_consistency_ratio: float = 0.1,
 ) -> np.ndarray:
     """Nearest-neighbour feature matches, as Open3D's feature-matching RANSAC builds them.
 
@@ -1024,21 +1103,28 @@ def match_features(
     source_feature : ndarray of shape (N, dim)
     target_feature : ndarray of shape (M, dim)
     mutual_filter : bool
-        Keep only pairs that are each other's nearest neighbour (falling
-        back to all source → target matches when fewer than 9 survive, as
-        Open3D does with ``ransac_n = 3``).
+        Keep only pairs that are each other's nearest neighbour.
+    mutual_consistency_ratio : float, default 0.1
+        Open3D's fallback rule (``CorrespondencesFromFeatures`` in
+        ``cpp/open3d/pipelines/registration/Feature.cpp``, 0.18 to 0.20,
+        which ``registration_ransac_based_on_feature_matching`` calls with
+        this default): the mutual set is kept when it holds at least
+        ``int(ratio * N)`` pairs, otherwise every source → target match is
+        returned.
 
     Returns
     -------
     ndarray of shape (K, 2), int64
         ``(source index, target index)`` pairs.
     """
+    n_src = source_feature.shape[0]
     src_to_tgt = _nearest(source_feature, target_feature)
-    corres = np.column_stack([np.arange(source_feature.shape[0]), src_to_tgt])
+    corres = np.column_stack([np.arange(n_src), src_to_tgt])
     if mutual_filter:
         tgt_to_src = _nearest(target_feature, source_feature)
-        keep = tgt_to_src[src_to_tgt] == np.arange(source_feature.shape[0])
-        if np.count_nonzero(keep) >= 9:
+        keep = tgt_to_src[src_to_tgt] == np.arange(n_src)
+        # Open3D computes the bound in float32 and truncates it to an int.
+        if np.count_nonzero(keep) >= int(np.float32(mutual_consistency_ratio) * np.float32(n_src)):
             corres = corres[keep]
     return corres.astype(np.int64)
 
@@ -1056,7 +1142,7 @@ def registration_based_on_feature_matching(
     criteria: Any = None,
     *,
     seed: int | np.random.Generator | None = None,
-    result_correspondences: str = "input",
+    result_correspondences: str = "nearest",
     **options: Any,
 ) -> Any:
     """Global registration from feature matches (e.g. FPFH), with pairwise SCGP.

@@ -36,6 +36,7 @@ from ._validation import (
     check_threshold,
     make_rng,
 )
+from .models.rigid import COLLINEAR_RTOL as COLLINEAR
 from .models.rigid import Rigid3D, params_to_matrix
 from .pairwise import (
     DEFAULT_MEMORY_BUDGET,
@@ -44,7 +45,12 @@ from .pairwise import (
     single_threaded_blas,
 )
 
-__all__ = ["RigidRegistration", "register_correspondences"]
+__all__ = [
+    "RigidRegistration",
+    "register_correspondences",
+    "CloudRegistration",
+    "register_in_clouds",
+]
 
 
 @dataclass
@@ -243,4 +249,265 @@ def register_correspondences(
         inlier_scores=scores,
         n_spectral=size,
         storage=spectral.storage,
+    )
+
+
+# --------------------------------------------------------------------------
+# Candidates competing by consensus over the clouds
+# --------------------------------------------------------------------------
+
+#: Source points the cloud consensus is counted on (a seeded subset, so that
+#: scoring a candidate costs one bounded k-d tree query).
+CLOUD_SCORE_POINTS = 3000
+#: Triplets drawn per RANSAC batch.
+_TRIPLET_BATCH = 2048
+#: Open3D's ``CorrespondenceCheckerBasedOnEdgeLength(0.9)``: each edge of a
+#: triplet must keep 90 % of its length in the other cloud.
+_EDGE_SIMILARITY = 0.9
+#: Candidates (distinct motions of greatest correspondence consensus) judged
+#: by the consensus over the clouds.
+_CLOUD_CANDIDATES = 48
+#: ICP (point-to-point) steps of the local optimization over the clouds.
+_ICP_STEPS = 15
+#: Reach of the ICP steps, in thresholds, in order.
+_ICP_SCHEDULE = (3.0, 2.0, 1.5, 1.0)
+#: Candidates the ICP local optimization runs on.
+_ICP_CANDIDATES = 3
+
+
+@dataclass
+class CloudRegistration:
+    """Result of `register_in_clouds`.
+
+    Attributes
+    ----------
+    transformation : ndarray of shape (4, 4)
+    fitness : float
+        Share of source points whose nearest target point lies within
+        ``max_correspondence_distance`` after the motion (Open3D's
+        ``evaluate_registration``).
+    inlier_rmse : float
+        RMS distance of those nearest neighbours.
+    correspondence_set : ndarray of shape (M, 2), int64
+        ``(source index, nearest target index)`` of those points.
+    inlier_mask : ndarray of shape (K,), bool
+        Input correspondences within the threshold of the motion.
+    n_samples : int
+        Minimal samples (triplets) drawn.
+    seed_won : bool
+        Whether the winner descends from SCGP's motion.
+    """
+
+    transformation: np.ndarray
+    fitness: float
+    inlier_rmse: float
+    correspondence_set: np.ndarray
+    inlier_mask: np.ndarray
+    n_samples: int
+    seed_won: bool
+
+
+def _cloud_bound(share: float, confidence: float) -> float:
+    if confidence >= 1.0 or share <= 0.0:
+        return np.inf
+    clean = share**3
+    if clean >= 1.0:
+        return 1.0
+    return float(np.log1p(-confidence) / np.log1p(-clean))
+
+
+def _apply(R: np.ndarray, t: np.ndarray, X: np.ndarray) -> np.ndarray:
+    return X @ R.T + t
+
+
+def register_in_clouds(
+    P: np.ndarray,
+    Q: np.ndarray,
+    source: np.ndarray,
+    target: np.ndarray,
+    *,
+    max_correspondence_distance: float,
+    max_iters: int = 100_000,
+    confidence: float = 0.999,
+    random_state: int | np.random.Generator | None = None,
+    **spectral_options,
+) -> CloudRegistration:
+    """Rigid motion of greatest consensus over the clouds, seeded by SCGP.
+
+    SCGP's motion (`register_correspondences`) on the correspondences
+    ``(P, Q)`` is one candidate. RANSAC triplets of correspondences,
+    pre-checked by edge length as Open3D checks them, add candidates until
+    RANSAC's confidence bound on the best correspondence-inlier share is
+    met or ``max_iters`` triplets were drawn. The candidates of greatest
+    correspondence consensus then compete by the consensus over the
+    *clouds*: the share of source points whose nearest target point is
+    within the threshold, the measure Open3D reports as ``fitness``. With
+    few correct matches a wrong cluster of consistent matches can hold more
+    correspondences than the true motion, but it does not lay the source
+    on the target. The best candidates are locally optimized by
+    point-to-point ICP within the threshold, kept only when the consensus
+    grows.
+
+    Parameters
+    ----------
+    P, Q : ndarray of shape (K, 3)
+        Source and target points of the correspondences.
+    source, target : ndarray of shape (N, 3), (M, 3)
+        The whole clouds.
+    max_correspondence_distance : float
+    max_iters : int, default 100000
+        Upper bound on triplets (Open3D's ``max_iteration``).
+    confidence : float, default 0.999
+        RANSAC's stopping confidence (Open3D's ``confidence``).
+    random_state : int, numpy Generator or None
+    **spectral_options
+        Passed to `register_correspondences`.
+
+    Returns
+    -------
+    CloudRegistration
+
+    Raises
+    ------
+    NoModelFoundError
+        When no candidate motion exists.
+    """
+    from scipy.spatial import cKDTree
+
+    from .models.rigid import kabsch
+
+    P, Q = as_point_pairs(P, Q, dim=3, min_points=3, names=("P", "Q"))
+    threshold = check_threshold(max_correspondence_distance, "max_correspondence_distance")
+    max_iters = check_int(max_iters, "max_iters", minimum=0)
+    rng = make_rng(random_state)
+    k = P.shape[0]
+    data = np.hstack([P, Q])
+    tree = cKDTree(target)
+    n_src = source.shape[0]
+    score_idx = (
+        np.sort(rng.choice(n_src, size=CLOUD_SCORE_POINTS, replace=False))
+        if n_src > CLOUD_SCORE_POINTS
+        else np.arange(n_src)
+    )
+    S = source[score_idx]
+
+    def cloud_score(R: np.ndarray, t: np.ndarray, X: np.ndarray = S) -> tuple[int, float]:
+        d, _ = tree.query(_apply(R, t, X), distance_upper_bound=threshold)
+        inside = d < threshold
+        c = int(np.count_nonzero(inside))
+        rmse = float(np.sqrt(np.mean(d[inside] ** 2))) if c else np.inf
+        return c, -rmse
+
+    candidates: list[tuple[np.ndarray, np.ndarray, bool]] = []
+    try:
+        seed = register_correspondences(
+            P, Q, max_correspondence_distance=threshold, random_state=rng, **spectral_options
+        )
+        T0 = seed.transformation
+        candidates.append((T0[:3, :3], T0[:3, 3], True))
+        seed_count = int(np.count_nonzero(seed.inlier_mask))
+    except NoModelFoundError:
+        seed_count = 0
+
+    # RANSAC over triplets of correspondences, in vectorized batches.
+    drawn = 0
+    best_count = seed_count
+    pool_R: list[np.ndarray] = []
+    pool_t: list[np.ndarray] = []
+    pool_c: list[np.ndarray] = []
+    while drawn < max_iters and drawn < _cloud_bound(best_count / k, confidence):
+        b = min(_TRIPLET_BATCH, max_iters - drawn)
+        idx = rng.integers(0, k, size=(b, 3))
+        drawn += b
+        idx = idx[(idx[:, 0] != idx[:, 1]) & (idx[:, 0] != idx[:, 2]) & (idx[:, 1] != idx[:, 2])]
+        ps, qs = P[idx], Q[idx]
+        ok = np.ones(idx.shape[0], dtype=bool)
+        for a, c in ((0, 1), (0, 2), (1, 2)):
+            lp = np.linalg.norm(ps[:, a] - ps[:, c], axis=1)
+            lq = np.linalg.norm(qs[:, a] - qs[:, c], axis=1)
+            ok &= (lp > _EDGE_SIMILARITY * lq) & (lq > _EDGE_SIMILARITY * lp) & (lp > 0)
+        if not np.any(ok):
+            continue
+        R, t, spread = kabsch(ps[ok], qs[ok])
+        good = spread[:, 1] > COLLINEAR * np.maximum(spread[:, 0], 1e-300)
+        R, t = R[good], t[good]
+        if R.shape[0] == 0:
+            continue
+        moved = np.einsum("mij,kj->mki", R, P) + t[:, None, :]
+        counts = np.count_nonzero(np.sum((moved - Q) ** 2, axis=2) < threshold**2, axis=1)
+        best_count = max(best_count, int(counts.max()))
+        pool_R.append(R)
+        pool_t.append(t)
+        pool_c.append(counts)
+        # Only the strongest hypotheses can become candidates: keep the pool small.
+        if sum(c.size for c in pool_c) > 8 * _CLOUD_CANDIDATES:
+            R_all, t_all = np.concatenate(pool_R), np.concatenate(pool_t)
+            c_all = np.concatenate(pool_c)
+            keep = np.argsort(-c_all, kind="stable")[: 4 * _CLOUD_CANDIDATES]
+            pool_R, pool_t, pool_c = [R_all[keep]], [t_all[keep]], [c_all[keep]]
+    if pool_c:
+        R_all, t_all = np.concatenate(pool_R), np.concatenate(pool_t)
+        c_all = np.concatenate(pool_c)
+        for j in np.argsort(-c_all, kind="stable"):
+            if len(candidates) >= _CLOUD_CANDIDATES + 1:
+                break
+            # Refit on the hypothesis's correspondence inliers (a local
+            # optimization on the matches) before judging it on the clouds.
+            params = np.r_[R_all[j].ravel(), t_all[j]]
+            params, _, _ = _refit_loop(data, params, threshold, 5)
+            Rj, tj = params[:9].reshape(3, 3), params[9:]
+            if any(
+                np.linalg.norm(Rj - c[0]) < 1e-3 and np.linalg.norm(tj - c[1]) < 0.1 * threshold
+                for c in candidates
+            ):
+                continue
+            candidates.append((Rj, tj, False))
+    if not candidates:
+        raise NoModelFoundError(
+            "no rigid motion found: no three consistent, non-collinear correspondences."
+        )
+    scored = sorted(
+        ((cloud_score(R, t), i) for i, (R, t, _) in enumerate(candidates)), reverse=True
+    )
+    best = None
+    for s, i in scored[:_ICP_CANDIDATES]:
+        R, t, from_seed = candidates[i]
+        # ICP as the consensus-maximizing local optimization, through a
+        # widening-then-narrowing reach (as the correspondence loop's LO):
+        # a candidate slid along a wall is a few thresholds off, beyond
+        # the reach of ICP at the threshold itself. The result is kept
+        # only if its consensus at the threshold grows.
+        R1, t1 = R, t
+        for width in _ICP_SCHEDULE:
+            reach = width * threshold
+            for _ in range(_ICP_STEPS):
+                d, j = tree.query(_apply(R1, t1, S), distance_upper_bound=reach)
+                inside = d < reach
+                if np.count_nonzero(inside) < 3:
+                    break
+                R2, t2, _ = kabsch(S[inside][None], target[j[inside]][None])
+                step = np.linalg.norm(R2[0] - R1) + np.linalg.norm(t2[0] - t1) / threshold
+                R1, t1 = R2[0], t2[0]
+                if step < 1e-4:
+                    break
+        s1 = cloud_score(R1, t1)
+        if s1 > s:
+            R, t, s = R1, t1, s1
+        if best is None or s > best[0]:
+            best = (s, R, t, from_seed)
+    _, R, t, from_seed = best
+    d, j = tree.query(_apply(R, t, source), distance_upper_bound=threshold)
+    inside = d < threshold
+    n_in = int(np.count_nonzero(inside))
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    residual = np.linalg.norm(_apply(R, t, P) - Q, axis=1)
+    return CloudRegistration(
+        transformation=T,
+        fitness=n_in / max(1, n_src),
+        inlier_rmse=float(np.sqrt(np.mean(d[inside] ** 2))) if n_in else 0.0,
+        correspondence_set=np.column_stack([np.flatnonzero(inside), j[inside]]).astype(np.int64),
+        inlier_mask=residual < threshold,
+        n_samples=drawn,
+        seed_won=bool(from_seed),
     )

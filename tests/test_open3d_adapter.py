@@ -212,25 +212,26 @@ def two_layer_cloud(seed=0, n=6000):
 
 def test_maximize_consensus_follows_a_significant_consensus_like_open3d():
     pts, n_in = two_layer_cloud()
-    refit_plane, refit_inliers = so3d.segment_plane(pts, 0.01, seed=0)  # default: EM plane
+    default_plane, default_inliers = so3d.segment_plane(pts, 0.01, seed=0)
     model, inliers = so3d.segment_plane(pts, 0.01, seed=0, maximize_consensus=True)
     o3d.utility.random.seed(0)
     ref, ref_inliers = cloud(pts).segment_plane(0.01, 3, 1000)
-    # The EM refit holds the dominant layer; the plane of greatest count
-    # (Open3D's objective) lies between the layers and holds both, and is
-    # found more completely than by Open3D's 1000 iterations.
-    assert len(refit_inliers) < 0.7 * n_in
+    # The densest set is one layer (60 % of the plane's points); the plane of
+    # greatest count (Open3D's objective) lies between the layers and holds
+    # both. The default ends there too (the consensus loop; the EM refit,
+    # which slides to the dominant layer, loses the consensus and is not
+    # kept), and both find it more completely than Open3D's 1000 iterations.
+    assert len(default_inliers) > 0.85 * n_in and len(default_inliers) > len(ref_inliers)
     assert len(inliers) > 0.85 * n_in and len(inliers) > len(ref_inliers)
-    assert len(set(inliers) & set(refit_inliers)) > 0.9 * len(refit_inliers)
-    # Open3D's convention: the plane is the least-squares fit of the inliers.
-    # (The model's sign is canonical, Open3D's is along the axis of the
-    # largest scatter minor: here z, so the normal points up.)
-    lsq = get_model("plane").fit(pts[inliers])
-    assert np.allclose(model, lsq * np.sign(lsq[2]), atol=1e-9) and model[2] > 0
+    assert len(set(inliers) & set(default_inliers)) > 0.9 * len(default_inliers)
+    # The default already holds the consensus, so the compass search finds no
+    # significant gain and returns the same plane (Open3D's sign: the axis of
+    # the largest scatter minor is z here, so the normal points up).
+    assert np.array_equal(model, default_plane) and model[2] > 0
     assert angle_deg(model[:3], [0, 0, 1]) < 0.5 and 0.205 < abs(model[3]) < 0.21
     # Default: the inliers are exactly the points within the threshold of the plane.
-    dist = np.abs(pts @ refit_plane[:3] + refit_plane[3])
-    assert np.array_equal(np.flatnonzero(dist < 0.01), np.array(refit_inliers))
+    dist = np.abs(pts @ default_plane[:3] + default_plane[3])
+    assert np.array_equal(np.flatnonzero(dist < 0.01), np.array(default_inliers))
 
 
 def test_sample_scores_are_per_point_of_the_whole_cloud():

@@ -1,0 +1,376 @@
+"""The consensus loop of single-set point models (planes first).
+
+SCGP's selection is the *densest* mutually consistent set; on real scans
+that can be a compact wrong structure (one depth-quantization slice of a
+wall, a slab through people) while a larger one holds more points. This
+loop takes SCGP's planes as seeds and ends at the structure of greatest
+consensus the data support, with the steps the correspondence loop of
+`scgp_robust.engine_fast` uses for 2-D models:
+
+1. every seed (SCGP's plane) is locally optimized and becomes the first
+   best model;
+2. rounds of minimal samples drawn uniformly, scored in one float32 batch
+   against a seeded random subset of the points (scaled to the whole
+   cloud), until RANSAC's confidence bound on the best inlier share is met
+   or ``max_iters`` samples were drawn;
+3. LO-RANSAC: a sample whose raw consensus beats every raw one before it
+   is grown by local optimization (refits on its inliers, inner fits on
+   random subsets of them, a widening-then-narrowing threshold schedule);
+4. the best few distinct candidates are rescored on *all* points and the
+   winner refit there once more.
+
+Candidates compete by consensus: the number of points within the
+threshold (the objective of RANSAC and of Open3D's ``segment_plane``),
+ties broken by MSAC's truncated quadratic. A model plugs in through
+`PointModel` (minimal solver, batched distances, weighted fit); `PLANE`
+is the plane.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from .models._linalg import canonical_signs
+
+__all__ = ["PointModel", "PlaneModel", "PLANE", "PointFit", "consensus_search", "ransac_bound"]
+
+#: Points the candidates are scored on (a seeded uniform subset, scaled):
+#: at 20 000 the count of a plane holding 5 % of a cloud has a relative
+#: standard error of 3 %, and near ties are settled on all points at the end.
+SCORE_POINTS = 20_000
+#: Minimal samples scored per batch (one (batch, 3) x (3, SCORE_POINTS) product).
+BATCH = 256
+#: Inner random-subset fits per local optimization (LO-RANSAC's inner RANSAC).
+LO_INNER = 8
+#: Inner subset size: a small sample of the inliers moves the model more
+#: than a refit on all of them, which is what lets LO leave a compact part.
+LO_INNER_SIZE = 24
+#: The threshold schedule of the local optimization, in thresholds: wide
+#: reselections pull a seed on part of a structure towards all of it, the
+#: last one is at the caller's threshold.
+LO_SCHEDULE = (3.0, 2.0, 1.5, 1.0)
+#: Least-squares fits inside the local optimization use at most this many of
+#: the selected points (a random subset): beyond a few thousand the fit's
+#: statistical error is far below the threshold, and LO only has to move the
+#: model to the right structure; the final refit uses every inlier.
+LO_FIT_POINTS = 2000
+#: Distinct candidates rescored on all points at the end.
+FINAL_CANDIDATES = 4
+#: Two candidates are the same when their inlier sets (on the scoring subset)
+#: overlap by more than this share (IoU).
+_SAME = 0.9
+
+
+class PointModel(Protocol):
+    """What a single-set point model supplies to `consensus_search`.
+
+    Parameters are flat float64 vectors; every method is vectorized.
+    """
+
+    min_samples: int
+
+    def solve(self, samples: np.ndarray) -> np.ndarray:
+        """Models of minimal samples ``(B, m, d)`` as ``(B, P)``; NaN rows when degenerate."""
+
+    def distances(self, params: np.ndarray, XT: np.ndarray) -> np.ndarray:
+        """Absolute distances ``(B, n)`` of the columns of ``XT`` (d, n) to ``params`` (B, P)."""
+
+    def fit(self, X: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray | None:
+        """Weighted least-squares model of the rows of ``X``, or None when degenerate."""
+
+
+class PlaneModel:
+    """Planes ``[a, b, c, d]`` with unit normal, ``a x + b y + c z + d = 0``."""
+
+    min_samples = 3
+    #: A sample spans a plane when its cross product is at least this
+    #: fraction of the product of its edge lengths (sine of its smallest angle).
+    _COLLINEAR = 1e-6
+
+    def solve(self, samples: np.ndarray) -> np.ndarray:
+        """Planes through the three points of each sample (NaN rows when collinear)."""
+        a = samples[:, 1] - samples[:, 0]
+        b = samples[:, 2] - samples[:, 0]
+        n = np.cross(a, b)
+        norm = np.linalg.norm(n, axis=1)
+        scale = np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            n = n / norm[:, None]
+            ok = norm > self._COLLINEAR * scale
+        out = np.full((samples.shape[0], 4), np.nan)
+        out[ok, :3] = n[ok]
+        out[ok, 3] = -np.einsum("ij,ij->i", n[ok], samples[ok, 0])
+        return out
+
+    def distances(self, params: np.ndarray, XT: np.ndarray) -> np.ndarray:
+        """``|n · x + d|`` for every plane and point, in ``XT``'s dtype (inf, never a warning)."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            coef = params[:, :3].astype(XT.dtype)
+            d = coef @ XT
+            d += params[:, 3:].astype(XT.dtype)
+            np.abs(d, out=d)
+        return d
+
+    def fit(self, X: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray | None:
+        """Weighted total-least-squares plane, or None when the points span no plane."""
+        if X.shape[0] < 3:
+            return None
+        w = np.ones(X.shape[0]) if weights is None else np.asarray(weights, dtype=np.float64)
+        total = float(w.sum())
+        if not total > 0:
+            return None
+        c = (w @ X) / total
+        Y = X - c
+        evals, evecs = np.linalg.eigh((Y * w[:, None]).T @ Y)
+        if not evals[1] > 1e-20 * evals[2]:
+            return None
+        normal = evecs[:, 0] * canonical_signs(evecs[:, 0])
+        return np.r_[normal, -(normal @ c)] + 0.0
+
+
+PLANE = PlaneModel()
+
+
+@dataclass(frozen=True)
+class PointFit:
+    """What `consensus_search` found.
+
+    Attributes
+    ----------
+    params : ndarray of shape (P,) or None
+        The winner, in the caller's coordinates (None when no model exists).
+    count : int
+        Points of the whole cloud within the threshold of ``params``.
+    n_samples : int
+        Minimal samples drawn (RANSAC's bound counts these).
+    seed_won : bool
+        Whether the winner descends from a seed rather than a sample.
+    """
+
+    params: np.ndarray | None
+    count: int
+    n_samples: int
+    seed_won: bool
+
+
+def ransac_bound(inlier_share: float, min_samples: int, confidence: float) -> float:
+    """Samples RANSAC needs to draw one clean sample with probability ``confidence``.
+
+    ``log(1 - p) / log(1 - w^m)``; infinite for ``p = 1`` (no early stop, as
+    Open3D with ``probability=1``) and when no inlier is known yet.
+    """
+    if confidence >= 1.0 or inlier_share <= 0.0:
+        return np.inf
+    if confidence <= 0.0:
+        return 0.0
+    clean = inlier_share**min_samples
+    if clean >= 1.0:
+        return 1.0
+    return float(np.log1p(-confidence) / np.log1p(-clean))
+
+
+class _Scorer:
+    """Consensus of models on a fixed point set: count within ``t``, then MSAC."""
+
+    def __init__(self, model: PointModel, XT: np.ndarray, threshold: float) -> None:
+        self.model = model
+        self.XT = XT
+        self.t = XT.dtype.type(threshold)
+
+    def __call__(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # Distances of far points may overflow to inf: their gain is 0, not a warning.
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            d = self.model.distances(params, self.XT)
+            inside = d < self.t
+            count = np.count_nonzero(inside, axis=1)
+            d /= self.t
+            np.square(d, out=d)
+            np.subtract(1.0, d, out=d)
+            np.maximum(d, 0.0, out=d)
+        # MSAC's truncated quadratic as a gain in [0, 1] per point.
+        msac = d.sum(axis=1, dtype=np.float64)
+        return count, msac
+
+
+def _better(a: tuple[int, float], b: tuple[int, float]) -> bool:
+    return a[0] > b[0] or (a[0] == b[0] and a[1] > b[1])
+
+
+def consensus_search(
+    model: PointModel,
+    points: np.ndarray,
+    threshold: float,
+    *,
+    max_iters: int,
+    confidence: float,
+    rng: np.random.Generator,
+    seeds: Sequence[np.ndarray] = (),
+    score_points: int = SCORE_POINTS,
+) -> PointFit:
+    """The model of greatest consensus, seeded by ``seeds`` (e.g. SCGP's models).
+
+    Parameters
+    ----------
+    model : PointModel
+    points : ndarray of shape (N, d)
+        Finite float64 coordinates, ideally centred (not modified).
+    threshold : float
+        Inlier distance (> 0).
+    max_iters : int
+        Upper bound on minimal samples (``num_iterations``), honoured as given.
+    confidence : float
+        RANSAC's stopping confidence in [0, 1] (1: draw all ``max_iters``).
+    rng : numpy Generator
+    seeds : sequence of ndarray
+        Models to start from; each is locally optimized first.
+    score_points : int, default `SCORE_POINTS`
+        Size of the seeded subset candidates are scored on.
+
+    Returns
+    -------
+    PointFit
+    """
+    n = points.shape[0]
+    m = model.min_samples
+    t = float(threshold)
+    if n > score_points:
+        sub = np.sort(rng.choice(n, size=score_points, replace=False))
+        S = points[sub]
+    else:
+        S = points
+    # float32 halves the scoring's memory traffic; a threshold or extent
+    # beyond its range (exact or tiny data, huge coordinates) stays float64.
+    extent = float(np.max(np.abs(S))) if S.size else 0.0
+    dtype = np.float32 if 1e-30 < t < 1e30 and extent < 1e30 and extent / t < 1e30 else np.float64
+    XT = np.ascontiguousarray(S.T, dtype=dtype)
+    score = _Scorer(model, XT, t)
+    ns = S.shape[0]
+
+    def fit_selected(sel: np.ndarray) -> np.ndarray | None:
+        idx = np.flatnonzero(sel)
+        if idx.size > LO_FIT_POINTS:
+            idx = rng.choice(idx, size=LO_FIT_POINTS, replace=False)
+        return model.fit(S[idx])
+
+    def local_optimization(params: np.ndarray) -> tuple[np.ndarray, tuple[int, float]]:
+        """LO-RANSAC from ``params``: the best of refits, inner fits and the schedule."""
+        best_p = params
+        c, g = score(params[None])
+        best_s = (int(c[0]), float(g[0]))
+        trials: list[np.ndarray] = []
+        d = model.distances(params[None], XT)[0]
+        inl = np.flatnonzero(d < t)
+        if inl.size >= m:
+            for _ in range(LO_INNER):
+                k = min(inl.size, max(m, LO_INNER_SIZE))
+                pick = rng.choice(inl, size=k, replace=False)
+                p = model.fit(S[pick])
+                if p is not None:
+                    trials.append(p)
+        trials.append(params)
+        for start in trials:
+            p = start
+            for width in LO_SCHEDULE:
+                d = model.distances(p[None], XT)[0]
+                sel = d < width * t
+                if np.count_nonzero(sel) < m:
+                    break
+                q = fit_selected(sel)
+                if q is None:
+                    break
+                p = q
+            cand = np.vstack([start, p])
+            cs, gs = score(cand)
+            for j in range(2):
+                s = (int(cs[j]), float(gs[j]))
+                if _better(s, best_s):
+                    best_s, best_p = s, cand[j]
+        # Refit on the winner's own inliers until that stops helping.
+        for _ in range(3):
+            d = model.distances(best_p[None], XT)[0]
+            sel = d < t
+            if np.count_nonzero(sel) < m:
+                break
+            q = fit_selected(sel)
+            if q is None:
+                break
+            cq, gq = score(q[None])
+            s = (int(cq[0]), float(gq[0]))
+            if not _better(s, best_s):
+                break
+            best_s, best_p = s, q
+        return best_p, best_s
+
+    candidates: list[tuple[tuple[int, float], np.ndarray, bool]] = []
+    for s0 in seeds:
+        if s0 is None or not np.all(np.isfinite(s0)):
+            continue
+        p, s = local_optimization(np.asarray(s0, dtype=np.float64))
+        candidates.append((s, p, True))
+    best = max(candidates, key=lambda c: c[0], default=None)
+    best_raw = (-1, -np.inf)
+    drawn = 0
+    while drawn < max_iters:
+        share = best[0][0] / ns if best is not None else 0.0
+        bound = ransac_bound(share, m, confidence)
+        if drawn >= bound:
+            break
+        # No more samples than the bound still asks for (a batch is cheap,
+        # but a large clean structure needs only a few dozen).
+        b = int(min(BATCH, max_iters - drawn, max(16.0, np.ceil(bound - drawn))))
+        idx = rng.integers(0, ns, size=(b, m))
+        drawn += b
+        hyp = model.solve(S[idx])
+        ok = np.all(np.isfinite(hyp), axis=1)
+        if not np.any(ok):
+            continue
+        hyp = hyp[ok]
+        cs, gs = score(hyp)
+        # LO-RANSAC's trigger, in draw order: a sample beating every raw one before it.
+        order = np.lexsort((gs, cs))[::-1]
+        j = int(order[0])
+        s = (int(cs[j]), float(gs[j]))
+        if not _better(s, best_raw):
+            continue
+        best_raw = s
+        p, s = local_optimization(hyp[j])
+        candidates.append((s, p, False))
+        if best is None or _better(s, best[0]):
+            best = candidates[-1]
+    if best is None:
+        return PointFit(None, 0, drawn, False)
+
+    # The best distinct candidates, rescored on every point.
+    candidates.sort(key=lambda c: c[0], reverse=True)
+    finalists: list[tuple[np.ndarray, bool, np.ndarray]] = []
+    for _, p, from_seed in candidates:
+        mask = model.distances(p[None], XT)[0] < t
+        if any(
+            np.count_nonzero(mask & f[2]) > _SAME * np.count_nonzero(mask | f[2]) for f in finalists
+        ):
+            continue
+        finalists.append((p, from_seed, mask))
+        if len(finalists) == FINAL_CANDIDATES:
+            break
+    full = _Scorer(model, np.ascontiguousarray(points.T, dtype=np.float64), t)
+    params = np.vstack([f[0] for f in finalists])
+    cs, gs = full(params)
+    k = max(range(len(finalists)), key=lambda i: (int(cs[i]), float(gs[i])))
+    p, from_seed = finalists[k][0], finalists[k][1]
+    best_s = (int(cs[k]), float(gs[k]))
+    # A last refit on all the winner's inliers, kept only if it gains.
+    for _ in range(2):
+        sel = model.distances(p[None], full.XT)[0] < t
+        q = model.fit(points[sel]) if np.count_nonzero(sel) >= m else None
+        if q is None:
+            break
+        cq, gq = full(q[None])
+        s = (int(cq[0]), float(gq[0]))
+        if not _better(s, best_s):
+            break
+        best_s, p = s, q
+    return PointFit(p, best_s[0], drawn, from_seed)
