@@ -415,6 +415,27 @@ def test_match_features_mutual():
     assert c.tolist() == [[0, 1], [1, 0], [2, 2], [3, 4], [4, 3]]
 
 
+@pytest.mark.parametrize("n_mutual", [9, 10, 11, 40])
+def test_mutual_filter_falls_back_below_ten_percent_of_the_source_like_open3d(n_mutual):
+    """Open3D 0.18-0.20 keeps the mutual set when it holds >= int(0.1 N) pairs.
+
+    100 source points: the first ``n_mutual`` match a target point each way,
+    the others all match one target point whose nearest source is point 0.
+    """
+    reg = o3d.pipelines.registration
+    rng = np.random.default_rng(0)
+    n = 100
+    T = rng.normal(size=(n_mutual + 1, 8)) * 10
+    S = np.vstack([T[:n_mutual] + 0.01, T[n_mutual] + rng.normal(size=(n - n_mutual, 8)) * 0.1])
+    T[n_mutual] = T[n_mutual] + 50.0  # far from every source point but nearest to the crowd
+    ours = so3d.match_features(S, T, mutual_filter=True)
+    fs, ft = reg.Feature(), reg.Feature()
+    fs.data, ft.data = S.T.copy(), T.T.copy()
+    theirs = np.asarray(reg.correspondences_from_features(fs, ft, True))
+    assert ours.tolist() == theirs.tolist()
+    assert len(ours) == (n_mutual if n_mutual >= 10 else n)
+
+
 # --------------------------------------------------------------------------
 # Missing Open3D
 # --------------------------------------------------------------------------
