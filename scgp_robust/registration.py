@@ -266,9 +266,9 @@ _TRIPLET_BATCH = 2048
 _EDGE_SIMILARITY = 0.9
 #: Candidates (distinct motions of greatest correspondence consensus) judged
 #: by the consensus over the clouds.
-_CLOUD_CANDIDATES = 48
+_CLOUD_CANDIDATES = 24
 #: ICP (point-to-point) steps of the local optimization over the clouds.
-_ICP_STEPS = 15
+_ICP_STEPS = 10
 #: Reach of the ICP steps, in thresholds, in order.
 _ICP_SCHEDULE = (3.0, 2.0, 1.5, 1.0)
 #: Candidates the ICP local optimization runs on.
@@ -409,14 +409,23 @@ def register_in_clouds(
     except NoModelFoundError:
         seed_count = 0
 
-    # RANSAC over triplets of correspondences, in vectorized batches.
+    # RANSAC over triplets of correspondences, in vectorized batches, in
+    # coordinates centred on the matches (float32 keeps the residuals exact
+    # to far below the threshold there).
+    center = P.mean(axis=0)
+    PT = np.ascontiguousarray((P - center).T, dtype=np.float32)
+    QT = np.ascontiguousarray((Q - center).T, dtype=np.float32)
     drawn = 0
     best_count = seed_count
     pool_R: list[np.ndarray] = []
     pool_t: list[np.ndarray] = []
     pool_c: list[np.ndarray] = []
-    while drawn < max_iters and drawn < _cloud_bound(best_count / k, confidence):
-        b = min(_TRIPLET_BATCH, max_iters - drawn)
+    while drawn < max_iters:
+        bound = _cloud_bound(best_count / k, confidence)
+        if drawn >= bound:
+            break
+        # No more triplets than the bound still asks for.
+        b = int(min(_TRIPLET_BATCH, max_iters - drawn, max(64.0, np.ceil(bound - drawn))))
         idx = rng.integers(0, k, size=(b, 3))
         drawn += b
         idx = idx[(idx[:, 0] != idx[:, 1]) & (idx[:, 0] != idx[:, 2]) & (idx[:, 1] != idx[:, 2])]
@@ -430,11 +439,20 @@ def register_in_clouds(
             continue
         R, t, spread = kabsch(ps[ok], qs[ok])
         good = spread[:, 1] > COLLINEAR * np.maximum(spread[:, 0], 1e-300)
+        # Open3D's CorrespondenceCheckerBasedOnDistance: the triplet's own
+        # matches must lie within the threshold of its motion.
+        own = np.einsum("mij,mkj->mki", R, ps[ok]) + t[:, None, :] - qs[ok]
+        good &= np.all(np.sum(own**2, axis=2) < threshold**2, axis=1)
         R, t = R[good], t[good]
         if R.shape[0] == 0:
             continue
-        moved = np.einsum("mij,kj->mki", R, P) + t[:, None, :]
-        counts = np.count_nonzero(np.sum((moved - Q) ** 2, axis=2) < threshold**2, axis=1)
+        # Squared residuals of every match under every motion, in float32
+        # (one batched product): only their count within the threshold matters.
+        t_c = t + R @ center - center  # the same motion in the centred frame
+        moved = np.matmul(R.astype(np.float32), PT) + t_c.astype(np.float32)[:, :, None]
+        moved -= QT
+        np.square(moved, out=moved)
+        counts = np.count_nonzero(moved.sum(axis=1) < np.float32(threshold**2), axis=1)
         best_count = max(best_count, int(counts.max()))
         pool_R.append(R)
         pool_t.append(t)
@@ -445,21 +463,29 @@ def register_in_clouds(
             c_all = np.concatenate(pool_c)
             keep = np.argsort(-c_all, kind="stable")[: 4 * _CLOUD_CANDIDATES]
             pool_R, pool_t, pool_c = [R_all[keep]], [t_all[keep]], [c_all[keep]]
+    # Two motions are the same candidate when they move the source's points
+    # by less than a threshold (RMS over its extent) from each other.
+    radius = float(np.sqrt(np.mean(np.sum((P - P.mean(axis=0)) ** 2, axis=1))))
+
+    def same(R1: np.ndarray, t1: np.ndarray, R2: np.ndarray, t2: np.ndarray) -> bool:
+        return np.linalg.norm(R1 - R2) * radius + np.linalg.norm(t1 - t2) < threshold
+
     if pool_c:
         R_all, t_all = np.concatenate(pool_R), np.concatenate(pool_t)
         c_all = np.concatenate(pool_c)
+        seen: list[tuple[np.ndarray, np.ndarray]] = []
         for j in np.argsort(-c_all, kind="stable"):
-            if len(candidates) >= _CLOUD_CANDIDATES + 1:
+            if len(candidates) >= _CLOUD_CANDIDATES + 1 or c_all[j] < 3:
                 break
+            if any(same(R_all[j], t_all[j], a, b) for a, b in seen):
+                continue
+            seen.append((R_all[j], t_all[j]))
             # Refit on the hypothesis's correspondence inliers (a local
             # optimization on the matches) before judging it on the clouds.
             params = np.r_[R_all[j].ravel(), t_all[j]]
             params, _, _ = _refit_loop(data, params, threshold, 5)
             Rj, tj = params[:9].reshape(3, 3), params[9:]
-            if any(
-                np.linalg.norm(Rj - c[0]) < 1e-3 and np.linalg.norm(tj - c[1]) < 0.1 * threshold
-                for c in candidates
-            ):
+            if any(same(Rj, tj, c[0], c[1]) for c in candidates):
                 continue
             candidates.append((Rj, tj, False))
     if not candidates:
@@ -486,9 +512,9 @@ def register_in_clouds(
                 if np.count_nonzero(inside) < 3:
                     break
                 R2, t2, _ = kabsch(S[inside][None], target[j[inside]][None])
-                step = np.linalg.norm(R2[0] - R1) + np.linalg.norm(t2[0] - t1) / threshold
+                step = np.linalg.norm(R2[0] - R1) * radius + np.linalg.norm(t2[0] - t1)
                 R1, t1 = R2[0], t2[0]
-                if step < 1e-4:
+                if step < 1e-3 * threshold:
                     break
         s1 = cloud_score(R1, t1)
         if s1 > s:
