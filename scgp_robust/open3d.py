@@ -12,29 +12,32 @@ without it, and `segment_plane` on a plain ``(N, 3)`` array works without it.
 
 Differences from Open3D, on purpose
 -----------------------------------
-* Plane: ``num_iterations`` is an upper bound on the number of plane
-  hypotheses (SCGP needs a few hundred at most, each of which votes for
-  every point); ``probability`` is accepted and ignored (there is no
-  RANSAC stopping rule); ``ransac_n`` must be at least 3 like Open3D's, and
-  hypotheses are always minimal 3-point samples. ``seed`` makes the result
-  deterministic; with ``seed=None`` the result follows Open3D's global
-  seed, ``open3d.utility.random.seed``, as Open3D 0.20's does (see
-  `_open3d_rng`). The plane's sign is Open3D's (`_open3d_sign`). The
-  returned inliers are exactly the points within ``distance_threshold``
-  of the returned plane; Open3D 0.20 returns the inliers of its best
-  3-point plane together with a least-squares refit of them, so some of
-  its inliers lie beyond the threshold of its returned plane
-  (``maximize_consensus=True`` does the same, see `segment_plane`).
-* Registration: ``fitness``, ``inlier_rmse`` and ``correspondence_set``
-  refer to the *input* correspondences with residual below
-  ``max_correspondence_distance`` (as Open3D's RANSAC scores its
-  hypotheses). Open3D 0.20 re-evaluates its final answer with nearest
-  neighbours in the target cloud instead; pass
-  ``result_correspondences="nearest"`` for exactly that convention.
-  ``checkers`` and ``criteria`` are accepted for call compatibility and not
-  needed: the pairwise affinity already is an edge-length check over all
-  pairs. When no motion is found the result is Open3D's empty
-  ``RegistrationResult()`` (identity, fitness 0), as Open3D returns.
+* Plane: ``num_iterations`` bounds the minimal samples of the consensus
+  loop (`scgp_robust.engine_points`) and ``probability`` is RANSAC's
+  stopping confidence, as in Open3D (``probability=1``: all
+  ``num_iterations`` samples are drawn); SCGP's 100 hypotheses on a 1000-
+  point subsample are the loop's seeds, not its budget. ``ransac_n`` must
+  be at least 3 like Open3D's, and samples are always minimal 3-point
+  samples. ``seed`` makes the result deterministic; with ``seed=None`` the
+  result follows Open3D's global seed, ``open3d.utility.random.seed``, as
+  Open3D 0.20's does (see `_open3d_rng`). The plane's sign is Open3D's
+  (`_open3d_sign`). The returned inliers are exactly the points within
+  ``distance_threshold`` of the returned plane; Open3D 0.20 returns the
+  inliers of its best 3-point plane together with a least-squares refit of
+  them, so some of its inliers lie beyond the threshold of its returned
+  plane (``maximize_consensus=True`` does the same, see `segment_plane`).
+* Registration: candidates compete by the consensus over the clouds
+  (`scgp_robust.registration.register_in_clouds`) and ``criteria``'s
+  ``max_iteration`` and ``confidence`` bound the RANSAC triplets drawn
+  beside SCGP's motion. ``fitness``, ``inlier_rmse`` and
+  ``correspondence_set`` are Open3D's ``evaluate_registration`` of the
+  result (nearest target neighbour of every source point within
+  ``max_correspondence_distance``), as Open3D 0.20 reports them; pass
+  ``result_correspondences="input"`` to count the *input* correspondences
+  instead (the convention before 0.3). ``checkers`` are accepted for call
+  compatibility (the edge-length and distance checks are built in). When
+  no motion is found the result is Open3D's empty ``RegistrationResult()``
+  (identity, fitness 0), as Open3D returns.
 """
 
 from __future__ import annotations
@@ -716,10 +719,11 @@ def segment_plane(
         Accepted for compatibility (must be ≥ 3, as in Open3D); hypotheses
         are minimal 3-point samples.
     num_iterations : int, default 1000
-        Upper bound on the number of plane hypotheses (at most 100 are
-        drawn by default).
+        Upper bound on the minimal samples of the consensus loop, honoured
+        as given (20 000 draws 20 000 unless ``probability`` stops earlier).
     probability : float, default 0.99999999
-        Accepted for compatibility; SCGP has no RANSAC stopping rule.
+        RANSAC's stopping confidence on the best inlier share, as Open3D's
+        (1: no early stop).
     seed : int or numpy Generator, optional
         Makes the result deterministic (bit-identical for the same seed).
         None: follow Open3D's global seed (``open3d.utility.random.seed``)
@@ -764,26 +768,31 @@ def segment_plane(
        median-centred subsample of at most 20 000, with uniform samples.
        If the plane it finds holds so few points that uniform samples are
        rarely clean (a fraction f with 50 f³ < 1), a second pass draws its
-       first hypotheses from dense voxels (the density prior), and the
-       plane of greater kernel consensus over all points is kept.
-    2. At full resolution, the plane is refit by EM under MLESAC's model
-       (Gaussian inliers plus a uniform background, within 3 thresholds):
-       the weights fade out by the data's own noise and background level,
-       so the background inside the slab does not tilt the plane.
-    3. Only with ``maximize_consensus=True``: a compass search over tilt
-       and offset looks for a nearby plane with more points strictly within
-       the threshold (the count Open3D's RANSAC maximizes). If it holds
-       more than ``3 sqrt(count)`` more points than the refit plane, its
-       inliers are returned with their least-squares plane, as Open3D
-       returns them (some then lie beyond the threshold of that plane).
-       With symmetric noise nothing that large is found; on real scans at
-       a threshold near the noise (stereo depth is quantized) the set of
-       greatest consensus can differ: on the Motorcycle floor at 1 cm it
-       holds 5 % more points and agrees better with Open3D run to
-       convergence, worse with Open3D at 1000 iterations
-       (benchmarks/README.md).
-    4. Every point is classified by distance to the final plane (in 3, the
-       plane of greatest consensus).
+       first hypotheses from dense voxels (the density prior).
+    2. SCGP's planes seed the consensus loop
+       (`scgp_robust.engine_points.consensus_search`): local optimization
+       of every seed, then rounds of uniform minimal samples scored on a
+       seeded 20 000-point subset until RANSAC's bound at ``probability``
+       is met or ``num_iterations`` samples were drawn, LO-RANSAC on every
+       new best sample, and the best distinct candidates rescored on all
+       points. Candidates compete by the number of points within the
+       threshold (Open3D's objective), ties by MSAC's truncated quadratic:
+       the densest set (a depth slice, a slab through people) is a seed,
+       the answer is the greatest consensus around it.
+    3. A compass search over tilt and offset climbs to the count's local
+       maximum, so that every seed ends at the same plane.
+    4. At full resolution, the plane is refit by EM under MLESAC's model
+       (Gaussian inliers plus a uniform background, within 3 thresholds),
+       kept unless it holds ``3 sqrt(count)`` fewer points than the
+       consensus plane: with symmetric noise it is the more accurate
+       estimate and holds as many points; on quantized or layered scans it
+       slides to the densest layer and the consensus plane stands.
+    5. Only with ``maximize_consensus=True``: a compass search around the
+       result looks for a plane with significantly more points strictly
+       within the threshold; if it finds one, its inliers are returned
+       with their least-squares plane, as Open3D returns them (some then
+       lie beyond the threshold of that plane).
+    6. Every point is classified by distance to the final plane.
 
     Memory is bounded for any cloud size (temporaries of a few arrays of
     the points within 3 thresholds of the plane). Points farther than 1e75
@@ -952,7 +961,16 @@ def registration_based_on_correspondence(
     ``| ‖pᵢ − pⱼ‖ − ‖qᵢ − qⱼ‖ |`` with the chance level removed; its
     dominant eigenvector is discretized into the consistent set, a
     weighted Kabsch fit is made on it, and inliers are reselected by
-    residual and refit (see `scgp_robust.registration`).
+    residual and refit (see `scgp_robust.registration`). That motion seeds
+    the consensus over the clouds: with RANSAC triplets of the
+    correspondences (edge-length and distance checked as Open3D checks
+    them, until its confidence bound or ``criteria.max_iteration``), the
+    candidates compete by the share of source points whose nearest target
+    point lies within the threshold, and the best are locally optimized by
+    ICP (`scgp_robust.registration.register_in_clouds`). With few correct
+    matches a cluster of consistent wrong ones can hold more
+    correspondences than the true motion, but it does not lay the source
+    on the target.
 
     Parameters
     ----------
@@ -966,19 +984,31 @@ def registration_based_on_correspondence(
         Only point-to-point without scaling is supported.
     ransac_n : int, default 3
         Must be ≥ 3 (as in Open3D); the minimal set is always 3.
-    checkers, criteria
-        Accepted for call compatibility; not needed.
+    checkers : list, optional
+        Accepted for call compatibility (the edge-length and distance
+        checks are built in).
+    criteria : RANSACConvergenceCriteria, optional
+        Its ``max_iteration`` bounds the RANSAC triplets and its
+        ``confidence`` is their stopping confidence (default: Open3D's
+        100000 and 0.999).
     seed : int or numpy Generator, optional
         Seeds the spectral subsample (bit-identical results per seed).
         None follows Open3D's global seed (``open3d.utility.random.seed``),
         as Open3D's RANSAC registration does.
-    result_correspondences : {"input", "nearest"}, default "input"
-        ``"input"``: fitness, RMSE and ``correspondence_set`` over the input
-        correspondences. ``"nearest"``: Open3D 0.20's final evaluation
-        (nearest target neighbour of every transformed source point).
+    result_correspondences : {"nearest", "input"}, default "nearest"
+        ``"nearest"``: Open3D's evaluation (``evaluate_registration``: the
+        nearest target neighbour of every transformed source point within
+        the threshold), as Open3D 0.20 reports its result. ``"input"``:
+        fitness, RMSE and ``correspondence_set`` over the input
+        correspondences within the threshold.
     **options
-        Passed to `scgp_robust.registration.register_correspondences`
-        (``kernel``, ``initial_size``, ``memory_budget``, ...).
+        ``cloud_consensus`` (default True): candidates compete by the
+        consensus over the clouds (`scgp_robust.registration.register_in_clouds`:
+        SCGP's motion, RANSAC triplets within ``criteria``'s budget and
+        confidence, ICP local optimization); False: SCGP's motion alone,
+        as before. The rest is passed to
+        `scgp_robust.registration.register_correspondences` (``kernel``,
+        ``initial_size``, ``memory_budget``, ...).
 
     Returns
     -------
