@@ -112,6 +112,9 @@ _CONSENSUS_BAND = 3.0
 #: than the EM refit's to replace it (the search's gain on symmetric noise
 #: stays below 0.8; on the Motorcycle floor it is 8.2 at 1 cm, 2.6 at 2 cm).
 _CONSENSUS_GAIN = 3.0
+#: The EM refit is kept while it holds at least this share of the consensus
+#: plane's points (see `_segment_plane_array`).
+_EM_KEEP_SHARE = 0.95
 #: Bound on the steps of the consensus (compass) search.
 _CONSENSUS_MAX_STEPS = 200
 
@@ -639,15 +642,35 @@ def _segment_plane_array(
         n_climbed = int(np.count_nonzero(_distances(climbed, points) < t))
         if n_climbed > count:
             params, count = climbed, n_climbed
+    # The count's maximizer is not itself a good plane when the threshold is
+    # wide for the noise: it tilts inside the band to take in points at
+    # its edges (the mug's table at 2 cm: RMS 14 mm to it, 2 mm to the
+    # table). Its inliers are the consensus; their least-squares plane, as
+    # Open3D returns it, is the model.
+    inl = np.flatnonzero(_distances(params, points) < t)
+    if near is not None:
+        inl = inl[near[inl]]
+    if inl.size > PLANE_REFIT_POINTS:
+        inl = rng.choice(inl, size=PLANE_REFIT_POINTS, replace=False)
+    if refit != "none" and inl.size >= 3:
+        lsq = _weighted_plane(np.ascontiguousarray(points[inl].T), np.ones(inl.size))
+        if lsq is not None:
+            params, count = lsq, int(np.count_nonzero(_distances(lsq, points) < t))
     if refit == "em":
         # The EM refit is the efficient estimate when the inliers' noise is
-        # symmetric, and then it holds as many points as the consensus plane
-        # (within Poisson noise). On quantized or layered scans it slides
-        # towards the densest layer and loses the consensus: then the
-        # consensus plane stands.
+        # symmetric, and then it holds as many points as the least-squares
+        # plane (within Poisson noise). On quantized or layered scans it
+        # slides towards the densest layer and loses the consensus: then the
+        # least-squares plane of the consensus stands.
+        # "Loses" means more than a Poisson margin and more than
+        # `_EM_KEEP_SHARE` of the points: on real scans with asymmetric
+        # noise EM holds a few percent fewer points of the same surface (the
+        # Motorcycle floor at 1 cm: 2 %), a different layer or slice loses
+        # tens of percent (office1's wall at 5 cm: 32 %), and a gate at the
+        # Poisson margin alone flipped between the two from seed to seed.
         em = _mixture_refit(points, near, params, t, rng)
         n_em = int(np.count_nonzero(_distances(em, points) < t))
-        if n_em + _CONSENSUS_GAIN * np.sqrt(count) >= count:
+        if n_em + _CONSENSUS_GAIN * np.sqrt(count) >= count or n_em >= _EM_KEEP_SHARE * count:
             params = em
     mask = _distances(params, points) < t
     if np.count_nonzero(mask) < 3:
@@ -780,13 +803,16 @@ def segment_plane(
        the densest set (a depth slice, a slab through people) is a seed,
        the answer is the greatest consensus around it.
     3. A compass search over tilt and offset climbs to the count's local
-       maximum, so that every seed ends at the same plane.
+       maximum, so that every seed ends at the same consensus; the plane
+       is the least-squares fit of its inliers (as Open3D returns it: the
+       maximizer itself tilts inside a wide band to take in its edges).
     4. At full resolution, the plane is refit by EM under MLESAC's model
        (Gaussian inliers plus a uniform background, within 3 thresholds),
-       kept unless it holds ``3 sqrt(count)`` fewer points than the
-       consensus plane: with symmetric noise it is the more accurate
-       estimate and holds as many points; on quantized or layered scans it
-       slides to the densest layer and the consensus plane stands.
+       kept unless it holds both ``3 sqrt(count)`` and 5 % fewer points
+       than the least-squares plane: with symmetric noise it is the more
+       accurate estimate and holds as many points; on quantized or
+       layered scans it slides to the densest layer and the consensus
+       plane stands.
     5. Only with ``maximize_consensus=True``: a compass search around the
        result looks for a plane with significantly more points strictly
        within the threshold; if it finds one, its inliers are returned
