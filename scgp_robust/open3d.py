@@ -755,8 +755,11 @@ def segment_plane(
     **options
         ``density_prior`` (default True): draw the first hypotheses from
         points in dense voxels (`voxel_density`, cell = 3 thresholds);
-        ``maximize_consensus`` (default False): Open3D's objective and
-        return convention, stage 3 below;
+        ``maximize_consensus`` (default False): Open3D's return
+        convention, stage 5 below;
+        ``refit`` (default ``"em"``): the final plane, stage 4 below;
+        ``"ls"`` keeps the least-squares plane of the consensus,
+        ``"none"`` the climbed maximizer of the count itself;
         ``sample_scores``: one quality per point, replacing the density
         prior; everything else is passed to `scgp_robust.engine.fit_model`
         (e.g. ``kernel``, ``n_hypotheses``, ``max_spectral_points``).
