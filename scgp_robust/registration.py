@@ -259,6 +259,9 @@ def register_correspondences(
 #: Source points the cloud consensus is counted on (a seeded subset, so that
 #: scoring a candidate costs one bounded k-d tree query).
 CLOUD_SCORE_POINTS = 3000
+#: Source points the ICP steps use (the first of the scoring subset, which
+#: is in random order): each step is one k-d tree query of them.
+_ICP_POINTS = 1500
 #: Triplets drawn per RANSAC batch.
 _TRIPLET_BATCH = 2048
 #: Open3D's ``CorrespondenceCheckerBasedOnEdgeLength(0.9)``: each edge of a
@@ -268,11 +271,14 @@ _EDGE_SIMILARITY = 0.9
 #: by the consensus over the clouds.
 _CLOUD_CANDIDATES = 24
 #: ICP (point-to-point) steps of the local optimization over the clouds.
-_ICP_STEPS = 10
+_ICP_STEPS = 5
 #: Reach of the ICP steps, in thresholds, in order.
 _ICP_SCHEDULE = (3.0, 2.0, 1.5, 1.0)
+#: ICP's result replaces a candidate when its count exceeds the
+#: candidate's by this many sqrt(count) (see `register_in_clouds`).
+_ICP_GAIN = 3.0
 #: Candidates the ICP local optimization runs on.
-_ICP_CANDIDATES = 3
+_ICP_CANDIDATES = 2
 
 
 @dataclass
@@ -385,11 +391,12 @@ def register_in_clouds(
     tree = cKDTree(target)
     n_src = source.shape[0]
     score_idx = (
-        np.sort(rng.choice(n_src, size=CLOUD_SCORE_POINTS, replace=False))
+        rng.choice(n_src, size=CLOUD_SCORE_POINTS, replace=False)
         if n_src > CLOUD_SCORE_POINTS
-        else np.arange(n_src)
+        else rng.permutation(n_src)
     )
     S = source[score_idx]
+    S_icp = S[:_ICP_POINTS]
 
     def cloud_score(R: np.ndarray, t: np.ndarray, X: np.ndarray = S) -> tuple[int, float]:
         d, _ = tree.query(_apply(R, t, X), distance_upper_bound=threshold)
@@ -506,18 +513,24 @@ def register_in_clouds(
         R1, t1 = R, t
         for width in _ICP_SCHEDULE:
             reach = width * threshold
-            for _ in range(_ICP_STEPS):
-                d, j = tree.query(_apply(R1, t1, S), distance_upper_bound=reach)
+            # The wide reaches only have to bring the motion into the basin;
+            # the last one, at the threshold, converges.
+            for _ in range(_ICP_STEPS * (3 if width == _ICP_SCHEDULE[-1] else 1)):
+                d, j = tree.query(_apply(R1, t1, S_icp), distance_upper_bound=reach)
                 inside = d < reach
                 if np.count_nonzero(inside) < 3:
                     break
-                R2, t2, _ = kabsch(S[inside][None], target[j[inside]][None])
+                R2, t2, _ = kabsch(S_icp[inside][None], target[j[inside]][None])
                 step = np.linalg.norm(R2[0] - R1) * radius + np.linalg.norm(t2[0] - t1)
                 R1, t1 = R2[0], t2[0]
                 if step < 1e-3 * threshold:
                     break
+        # ICP replaces the candidate only for a significant gain (a Poisson
+        # margin of its count): when the candidate already lays the source
+        # on the target, its fit on the matches is the more accurate one
+        # (nearest neighbours within a widened reach pair wrong points).
         s1 = cloud_score(R1, t1)
-        if s1 > s:
+        if s1[0] > s[0] + _ICP_GAIN * np.sqrt(max(s[0], 1)):
             R, t, s = R1, t1, s1
         if best is None or s > best[0]:
             best = (s, R, t, from_seed)
