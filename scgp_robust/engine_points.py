@@ -45,7 +45,7 @@ SCORE_POINTS = 20_000
 #: Minimal samples scored per batch (one (batch, 3) x (3, SCORE_POINTS) product).
 BATCH = 256
 #: Inner random-subset fits per local optimization (LO-RANSAC's inner RANSAC).
-LO_INNER = 8
+LO_INNER = 4
 #: Inner subset size: a small sample of the inliers moves the model more
 #: than a refit on all of them, which is what lets LO leave a compact part.
 LO_INNER_SIZE = 24

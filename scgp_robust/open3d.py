@@ -87,10 +87,10 @@ PLANE_SPECTRAL_POINTS = 1000
 #: more steps cost time without changing which candidate wins.
 PLANE_REFIT_ITER = 12
 #: The EM refit runs on a seeded subset of at most this many band points: the
-#: normal's statistical error from 50 000 points is far below what the
+#: normal's statistical error from 20 000 points is far below what the
 #: refit corrects (the background's tilt), and a table top of a stereo scan
 #: holds several times more.
-PLANE_REFIT_POINTS = 50_000
+PLANE_REFIT_POINTS = 20_000
 #: Points within this many thresholds of the plane enter the EM refit.
 _REFIT_REACH = 3.0
 #: The EM refit has converged when the plane moves by less than this many
