@@ -45,7 +45,7 @@ SCORE_POINTS = 20_000
 #: Minimal samples scored per batch (one (batch, 3) x (3, SCORE_POINTS) product).
 BATCH = 256
 #: Inner random-subset fits per local optimization (LO-RANSAC's inner RANSAC).
-LO_INNER = 4
+LO_INNER = 8
 #: Inner subset size: a small sample of the inliers moves the model more
 #: than a refit on all of them, which is what lets LO leave a compact part.
 LO_INNER_SIZE = 24
@@ -253,7 +253,9 @@ def consensus_search(
     def fit_selected(sel: np.ndarray) -> np.ndarray | None:
         idx = np.flatnonzero(sel)
         if idx.size > LO_FIT_POINTS:
-            idx = rng.choice(idx, size=LO_FIT_POINTS, replace=False)
+            # With replacement: a least-squares fit does not mind, and it
+            # spares a permutation of every selected index.
+            idx = idx[rng.integers(0, idx.size, size=LO_FIT_POINTS)]
         return model.fit(S[idx])
 
     def local_optimization(params: np.ndarray) -> tuple[np.ndarray, tuple[int, float]]:
@@ -271,6 +273,12 @@ def consensus_search(
                 p = model.fit(S[pick])
                 if p is not None:
                     trials.append(p)
+        # The inner fits compete first (one batched score); the threshold
+        # schedule then runs from the start and from the best inner fit.
+        if trials:
+            ci, gi = score(np.vstack(trials))
+            k_best = max(range(len(trials)), key=lambda i: (int(ci[i]), float(gi[i])))
+            trials = [trials[k_best]]
         trials.append(params)
         for start in trials:
             p = start
@@ -306,13 +314,19 @@ def consensus_search(
         return best_p, best_s
 
     candidates: list[tuple[tuple[int, float], np.ndarray, bool]] = []
+    # Seeds are hypotheses too: a sample must beat their raw consensus
+    # before it earns a local optimization (LO-RANSAC's trigger).
+    best_raw = (-1, -np.inf)
     for s0 in seeds:
         if s0 is None or not np.all(np.isfinite(s0)):
             continue
-        p, s = local_optimization(np.asarray(s0, dtype=np.float64))
+        s0 = np.asarray(s0, dtype=np.float64)
+        c0, g0 = score(s0[None])
+        if _better((int(c0[0]), float(g0[0])), best_raw):
+            best_raw = (int(c0[0]), float(g0[0]))
+        p, s = local_optimization(s0)
         candidates.append((s, p, True))
     best = max(candidates, key=lambda c: c[0], default=None)
-    best_raw = (-1, -np.inf)
     drawn = 0
     while drawn < max_iters:
         share = best[0][0] / ns if best is not None else 0.0
