@@ -58,6 +58,9 @@ LO_SCHEDULE = (3.0, 2.0, 1.5, 1.0)
 #: statistical error is far below the threshold, and LO only has to move the
 #: model to the right structure; the final refit uses every inlier.
 LO_FIT_POINTS = 2000
+#: Points of the final refit (the statistical error of a plane from 20 000
+#: points is far below any threshold).
+FINAL_FIT_POINTS = 20_000
 #: Distinct candidates rescored on all points at the end.
 FINAL_CANDIDATES = 4
 #: Two candidates are the same when their inlier sets (on the scoring subset)
@@ -376,10 +379,13 @@ def consensus_search(
     k = max(range(len(finalists)), key=lambda i: (int(cs[i]), float(gs[i])))
     p, from_seed = finalists[k][0], finalists[k][1]
     best_s = (int(cs[k]), float(gs[k]))
-    # A last refit on all the winner's inliers, kept only if it gains.
+    # A last refit on the winner's inliers over the whole cloud (at most
+    # `FINAL_FIT_POINTS` of them, drawn at random), kept only if it gains.
     for _ in range(2):
-        sel = model.distances(p[None], full.XT)[0] < t
-        q = model.fit(points[sel]) if np.count_nonzero(sel) >= m else None
+        idx = np.flatnonzero(model.distances(p[None], full.XT)[0] < t)
+        if idx.size > FINAL_FIT_POINTS:
+            idx = idx[rng.integers(0, idx.size, size=FINAL_FIT_POINTS)]
+        q = model.fit(points[idx]) if idx.size >= m else None
         if q is None:
             break
         cq, gq = full(q[None])
