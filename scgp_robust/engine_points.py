@@ -373,7 +373,11 @@ def consensus_search(
         finalists.append((p, from_seed, mask))
         if len(finalists) == FINAL_CANDIDATES:
             break
-    full = _Scorer(model, np.ascontiguousarray(points.T, dtype=np.float64), t)
+    # The whole cloud in the subset's dtype (the extent test above holds for
+    # it too, up to the subset's sampling of the extremes: recheck).
+    if dtype == np.float32 and float(np.max(np.abs(points))) >= 1e30 * min(1.0, t):
+        dtype = np.float64
+    full = _Scorer(model, np.ascontiguousarray(points.T, dtype=dtype), t)
     params = np.vstack([f[0] for f in finalists])
     cs, gs = full(params)
     k = max(range(len(finalists)), key=lambda i: (int(cs[i]), float(gs[i])))
