@@ -51,8 +51,10 @@ LO_INNER = 8
 LO_INNER_SIZE = 24
 #: The threshold schedule of the local optimization, in thresholds: wide
 #: reselections pull a seed on part of a structure towards all of it, the
-#: last one is at the caller's threshold.
-LO_SCHEDULE = (3.0, 2.0, 1.5, 1.0)
+#: last one is at the caller's threshold. Starting at 5 (not 3) brings every
+#: seed of office1 at 5 cm to the same plane (10 of 10 on Open3D's
+#: converged one, against 9 of 10 and a different local maximum).
+LO_SCHEDULE = (5.0, 3.0, 2.0, 1.5, 1.0)
 #: Least-squares fits inside the local optimization use at most this many of
 #: the selected points (a random subset): beyond a few thousand the fit's
 #: statistical error is far below the threshold, and LO only has to move the
