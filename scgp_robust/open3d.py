@@ -12,29 +12,32 @@ without it, and `segment_plane` on a plain ``(N, 3)`` array works without it.
 
 Differences from Open3D, on purpose
 -----------------------------------
-* Plane: ``num_iterations`` is an upper bound on the number of plane
-  hypotheses (SCGP needs a few hundred at most, each of which votes for
-  every point); ``probability`` is accepted and ignored (there is no
-  RANSAC stopping rule); ``ransac_n`` must be at least 3 like Open3D's, and
-  hypotheses are always minimal 3-point samples. ``seed`` makes the result
-  deterministic; with ``seed=None`` the result follows Open3D's global
-  seed, ``open3d.utility.random.seed``, as Open3D 0.20's does (see
-  `_open3d_rng`). The plane's sign is Open3D's (`_open3d_sign`). The
-  returned inliers are exactly the points within ``distance_threshold``
-  of the returned plane; Open3D 0.20 returns the inliers of its best
-  3-point plane together with a least-squares refit of them, so some of
-  its inliers lie beyond the threshold of its returned plane
-  (``maximize_consensus=True`` does the same, see `segment_plane`).
-* Registration: ``fitness``, ``inlier_rmse`` and ``correspondence_set``
-  refer to the *input* correspondences with residual below
-  ``max_correspondence_distance`` (as Open3D's RANSAC scores its
-  hypotheses). Open3D 0.20 re-evaluates its final answer with nearest
-  neighbours in the target cloud instead; pass
-  ``result_correspondences="nearest"`` for exactly that convention.
-  ``checkers`` and ``criteria`` are accepted for call compatibility and not
-  needed: the pairwise affinity already is an edge-length check over all
-  pairs. When no motion is found the result is Open3D's empty
-  ``RegistrationResult()`` (identity, fitness 0), as Open3D returns.
+* Plane: ``num_iterations`` bounds the minimal samples of the consensus
+  loop (`scgp_robust.engine_points`) and ``probability`` is RANSAC's
+  stopping confidence, as in Open3D (``probability=1``: all
+  ``num_iterations`` samples are drawn); SCGP's 100 hypotheses on a 1000-
+  point subsample are the loop's seeds, not its budget. ``ransac_n`` must
+  be at least 3 like Open3D's, and samples are always minimal 3-point
+  samples. ``seed`` makes the result deterministic; with ``seed=None`` the
+  result follows Open3D's global seed, ``open3d.utility.random.seed``, as
+  Open3D 0.20's does (see `_open3d_rng`). The plane's sign is Open3D's
+  (`_open3d_sign`). The returned inliers are exactly the points within
+  ``distance_threshold`` of the returned plane; Open3D 0.20 returns the
+  inliers of its best 3-point plane together with a least-squares refit of
+  them, so some of its inliers lie beyond the threshold of its returned
+  plane (``maximize_consensus=True`` does the same, see `segment_plane`).
+* Registration: candidates compete by the consensus over the clouds
+  (`scgp_robust.registration.register_in_clouds`) and ``criteria``'s
+  ``max_iteration`` and ``confidence`` bound the RANSAC triplets drawn
+  beside SCGP's motion. ``fitness``, ``inlier_rmse`` and
+  ``correspondence_set`` are Open3D's ``evaluate_registration`` of the
+  result (nearest target neighbour of every source point within
+  ``max_correspondence_distance``), as Open3D 0.20 reports them; pass
+  ``result_correspondences="input"`` to count the *input* correspondences
+  instead (the convention before 0.3). ``checkers`` are accepted for call
+  compatibility (the edge-length and distance checks are built in). When
+  no motion is found the result is Open3D's empty ``RegistrationResult()``
+  (identity, fitness 0), as Open3D returns.
 """
 
 from __future__ import annotations
@@ -53,8 +56,10 @@ from ._validation import (
     check_threshold,
     make_rng,
 )
+from .engine_points import PLANE, consensus_search
 from .models._linalg import canonical_signs
-from .registration import register_correspondences
+from .pairwise import single_threaded_blas
+from .registration import register_correspondences, register_in_clouds
 
 __all__ = [
     "segment_plane",
@@ -81,6 +86,11 @@ PLANE_SPECTRAL_POINTS = 1000
 #: between overlapping structures EM crawls (σ and π shrinking together), and
 #: more steps cost time without changing which candidate wins.
 PLANE_REFIT_ITER = 12
+#: The EM refit runs on a seeded subset of at most this many band points: the
+#: normal's statistical error from 20 000 points is far below what the
+#: refit corrects (the background's tilt), and a table top of a stereo scan
+#: holds several times more.
+PLANE_REFIT_POINTS = 20_000
 #: Points within this many thresholds of the plane enter the EM refit.
 _REFIT_REACH = 3.0
 #: The EM refit has converged when the plane moves by less than this many
@@ -102,6 +112,9 @@ _CONSENSUS_BAND = 3.0
 #: than the EM refit's to replace it (the search's gain on symmetric noise
 #: stays below 0.8; on the Motorcycle floor it is 8.2 at 1 cm, 2.6 at 2 cm).
 _CONSENSUS_GAIN = 3.0
+#: The EM refit is kept while it holds at least this share of the consensus
+#: plane's points (see `_segment_plane_array`).
+_EM_KEEP_SHARE = 0.95
 #: Bound on the steps of the consensus (compass) search.
 _CONSENSUS_MAX_STEPS = 200
 
@@ -355,6 +368,7 @@ def _mixture_refit(
     near: np.ndarray | None,
     params: np.ndarray,
     threshold: float,
+    rng: np.random.Generator | None = None,
 ) -> np.ndarray:
     """Maximum-likelihood plane near ``params`` under inliers-plus-background, over all points.
 
@@ -374,7 +388,10 @@ def _mixture_refit(
         band = _distances(params, points) < _REFIT_REACH * threshold
         if near is not None:
             band &= near
-        XT = np.ascontiguousarray(points[band].T)
+        idx = np.flatnonzero(band)
+        if rng is not None and idx.size > PLANE_REFIT_POINTS:
+            idx = np.sort(rng.choice(idx, size=PLANE_REFIT_POINTS, replace=False))
+        XT = np.ascontiguousarray(points[idx].T)
         if XT.shape[1] < 3:
             break
         center = XT.mean(axis=1)
@@ -500,6 +517,8 @@ def _segment_plane_array(
     n_hypotheses: int,
     rng: np.random.Generator,
     options: dict[str, Any],
+    max_iters: int = 1000,
+    confidence: float = 0.99999999,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Plane and strict-inlier mask of ``points``; zeros and an empty mask if none.
 
@@ -547,6 +566,7 @@ def _segment_plane_array(
     }
     density_prior = options.pop("density_prior", True)
     maximize = options.pop("maximize_consensus", False)
+    refit = options.pop("refit", "em")
     opts.update(options)
     scores = _check_sample_scores(opts.pop("sample_scores", None), n)
     if scores is not None:
@@ -564,7 +584,7 @@ def _segment_plane_array(
     near = _near_mask(points, center)
 
     def engine_plane(engine_scores: np.ndarray | None) -> np.ndarray | None:
-        """The engine's plane in the caller's coordinates, EM-refit on all points."""
+        """SCGP's plane, in the median-centred coordinates (a seed of the consensus loop)."""
         try:
             result = fit_model(
                 model, engine_points, residual_threshold=t, random_state=rng,
@@ -572,12 +592,10 @@ def _segment_plane_array(
             )
         except NoModelFoundError:
             return None
-        plane = np.asarray(result.params, dtype=np.float64).copy()
-        plane[3] -= plane[:3] @ center  # back to the caller's coordinates
-        return _mixture_refit(points, near, plane, t)
+        return np.asarray(result.params, dtype=np.float64).copy()
 
     if scores is not None:
-        candidates = [engine_plane(scores[pick])]
+        seeds = [engine_plane(scores[pick])]
     else:
         # Uniform samples first: on real scans point density follows the
         # sensor (near surfaces are dense), and drawing from dense voxels
@@ -586,28 +604,74 @@ def _segment_plane_array(
         # is what makes clean samples common. So when the plane found holds
         # fewer points than uniform sampling can rely on -- a fraction f
         # with f³ times the first round's hypotheses (half the budget) below
-        # one clean sample -- the density-ordered pass runs too, and the
-        # plane of greater kernel consensus over all points is kept.
-        candidates = [engine_plane(None)]
-        first = candidates[0]
+        # one clean sample -- the density-ordered pass seeds the loop too.
+        seeds = [engine_plane(None)]
+        first = seeds[0]
         cutoff = (2.0 / max(1, n_hypotheses)) ** (1.0 / 3.0)
         if density_prior and (
-            first is None or np.count_nonzero(_distances(first, points) < t) < cutoff * n
+            first is None
+            or np.count_nonzero(_distances(first, engine_points) < t) < cutoff * n_engine
         ):
             density = voxel_density(local, DENSITY_CELL * t)
-            candidates.append(engine_plane(density[pick]))
-    found = [c for c in candidates if c is not None]
-    if not found:
+            seeds.append(engine_plane(density[pick]))
+    seeds = [s for s in seeds if s is not None]
+    # SCGP's planes seed the consensus loop over the whole cloud (in the same
+    # centred coordinates; far points take no part): its budget is the
+    # caller's num_iterations and RANSAC's confidence bound.
+    with np.errstate(over="ignore", invalid="ignore"):
+        cloud = points - center if near is None else points[near] - center
+    found = consensus_search(
+        PLANE, cloud, t, max_iters=max_iters, confidence=confidence, rng=rng, seeds=seeds,
+    )
+    del cloud
+    if found.params is None:
         return none
-    if len(found) == 1:
-        params = found[0]
-    else:
-        # A far point's distance in thresholds may overflow: its kernel is 0.
-        with np.errstate(over="ignore"):
-            consensus = [
-                float(np.exp(-2.0 * np.square(_distances(c, points) / t)).sum()) for c in found
-            ]
-        params = found[int(np.argmax(consensus))]
+    params = found.params.copy()
+    params[3] -= params[:3] @ center  # back to the caller's coordinates
+    count = found.count
+    # The loop's local optimization ends near the count's maximum; a compass
+    # search over tilt and offset climbs to it (on a seeded subset of the
+    # band when it is large), so that every seed ends at the same plane.
+    band = np.flatnonzero(_distances(params, points) < _CONSENSUS_BAND * t)
+    if near is not None:
+        band = band[near[band]]
+    if band.size > PLANE_REFIT_POINTS:
+        band = np.sort(rng.choice(band, size=PLANE_REFIT_POINTS, replace=False))
+    if band.size >= 3:
+        climbed, _ = _maximize_consensus(points[band], params, t)
+        n_climbed = int(np.count_nonzero(_distances(climbed, points) < t))
+        if n_climbed > count:
+            params, count = climbed, n_climbed
+    # The count's maximizer is not itself a good plane when the threshold is
+    # wide for the noise: it tilts inside the band to take in points at
+    # its edges (the mug's table at 2 cm: RMS 14 mm to it, 2 mm to the
+    # table). Its inliers are the consensus; their least-squares plane, as
+    # Open3D returns it, is the model.
+    inl = np.flatnonzero(_distances(params, points) < t)
+    if near is not None:
+        inl = inl[near[inl]]
+    if inl.size > PLANE_REFIT_POINTS:
+        inl = rng.choice(inl, size=PLANE_REFIT_POINTS, replace=False)
+    if refit != "none" and inl.size >= 3:
+        lsq = _weighted_plane(np.ascontiguousarray(points[inl].T), np.ones(inl.size))
+        if lsq is not None:
+            params, count = lsq, int(np.count_nonzero(_distances(lsq, points) < t))
+    if refit == "em":
+        # The EM refit is the efficient estimate when the inliers' noise is
+        # symmetric, and then it holds as many points as the least-squares
+        # plane (within Poisson noise). On quantized or layered scans it
+        # slides towards the densest layer and loses the consensus: then the
+        # least-squares plane of the consensus stands.
+        # "Loses" means more than a Poisson margin and more than
+        # `_EM_KEEP_SHARE` of the points: on real scans with asymmetric
+        # noise EM holds a few percent fewer points of the same surface (the
+        # Motorcycle floor at 1 cm: 2 %), a different layer or slice loses
+        # tens of percent (office1's wall at 5 cm: 32 %), and a gate at the
+        # Poisson margin alone flipped between the two from seed to seed.
+        em = _mixture_refit(points, near, params, t, rng)
+        n_em = int(np.count_nonzero(_distances(em, points) < t))
+        if n_em + _CONSENSUS_GAIN * np.sqrt(count) >= count or n_em >= _EM_KEEP_SHARE * count:
+            params = em
     mask = _distances(params, points) < t
     if np.count_nonzero(mask) < 3:
         # Fewer points than a plane needs lie within the threshold (e.g. a
@@ -678,10 +742,11 @@ def segment_plane(
         Accepted for compatibility (must be ≥ 3, as in Open3D); hypotheses
         are minimal 3-point samples.
     num_iterations : int, default 1000
-        Upper bound on the number of plane hypotheses (at most 100 are
-        drawn by default).
+        Upper bound on the minimal samples of the consensus loop, honoured
+        as given (20 000 draws 20 000 unless ``probability`` stops earlier).
     probability : float, default 0.99999999
-        Accepted for compatibility; SCGP has no RANSAC stopping rule.
+        RANSAC's stopping confidence on the best inlier share, as Open3D's
+        (1: no early stop).
     seed : int or numpy Generator, optional
         Makes the result deterministic (bit-identical for the same seed).
         None: follow Open3D's global seed (``open3d.utility.random.seed``)
@@ -690,8 +755,11 @@ def segment_plane(
     **options
         ``density_prior`` (default True): draw the first hypotheses from
         points in dense voxels (`voxel_density`, cell = 3 thresholds);
-        ``maximize_consensus`` (default False): Open3D's objective and
-        return convention, stage 3 below;
+        ``maximize_consensus`` (default False): Open3D's return
+        convention, stage 5 below;
+        ``refit`` (default ``"em"``): the final plane, stage 4 below;
+        ``"ls"`` keeps the least-squares plane of the consensus,
+        ``"none"`` the climbed maximizer of the count itself;
         ``sample_scores``: one quality per point, replacing the density
         prior; everything else is passed to `scgp_robust.engine.fit_model`
         (e.g. ``kernel``, ``n_hypotheses``, ``max_spectral_points``).
@@ -726,26 +794,34 @@ def segment_plane(
        median-centred subsample of at most 20 000, with uniform samples.
        If the plane it finds holds so few points that uniform samples are
        rarely clean (a fraction f with 50 f³ < 1), a second pass draws its
-       first hypotheses from dense voxels (the density prior), and the
-       plane of greater kernel consensus over all points is kept.
-    2. At full resolution, the plane is refit by EM under MLESAC's model
-       (Gaussian inliers plus a uniform background, within 3 thresholds):
-       the weights fade out by the data's own noise and background level,
-       so the background inside the slab does not tilt the plane.
-    3. Only with ``maximize_consensus=True``: a compass search over tilt
-       and offset looks for a nearby plane with more points strictly within
-       the threshold (the count Open3D's RANSAC maximizes). If it holds
-       more than ``3 sqrt(count)`` more points than the refit plane, its
-       inliers are returned with their least-squares plane, as Open3D
-       returns them (some then lie beyond the threshold of that plane).
-       With symmetric noise nothing that large is found; on real scans at
-       a threshold near the noise (stereo depth is quantized) the set of
-       greatest consensus can differ: on the Motorcycle floor at 1 cm it
-       holds 5 % more points and agrees better with Open3D run to
-       convergence, worse with Open3D at 1000 iterations
-       (benchmarks/README.md).
-    4. Every point is classified by distance to the final plane (in 3, the
-       plane of greatest consensus).
+       first hypotheses from dense voxels (the density prior).
+    2. SCGP's planes seed the consensus loop
+       (`scgp_robust.engine_points.consensus_search`): local optimization
+       of every seed, then rounds of uniform minimal samples scored on a
+       seeded 20 000-point subset until RANSAC's bound at ``probability``
+       is met or ``num_iterations`` samples were drawn, LO-RANSAC on every
+       new best sample, and the best distinct candidates rescored on all
+       points. Candidates compete by the number of points within the
+       threshold (Open3D's objective), ties by MSAC's truncated quadratic:
+       the densest set (a depth slice, a slab through people) is a seed,
+       the answer is the greatest consensus around it.
+    3. A compass search over tilt and offset climbs to the count's local
+       maximum, so that every seed ends at the same consensus; the plane
+       is the least-squares fit of its inliers (as Open3D returns it: the
+       maximizer itself tilts inside a wide band to take in its edges).
+    4. At full resolution, the plane is refit by EM under MLESAC's model
+       (Gaussian inliers plus a uniform background, within 3 thresholds),
+       kept unless it holds both ``3 sqrt(count)`` and 5 % fewer points
+       than the least-squares plane: with symmetric noise it is the more
+       accurate estimate and holds as many points; on quantized or
+       layered scans it slides to the densest layer and the consensus
+       plane stands.
+    5. Only with ``maximize_consensus=True``: a compass search around the
+       result looks for a plane with significantly more points strictly
+       within the threshold; if it finds one, its inliers are returned
+       with their least-squares plane, as Open3D returns them (some then
+       lie beyond the threshold of that plane).
+    6. Every point is classified by distance to the final plane.
 
     Memory is bounded for any cloud size (temporaries of a few arrays of
     the points within 3 thresholds of the plane). Points farther than 1e75
@@ -760,8 +836,13 @@ def segment_plane(
     num_iterations = check_int(num_iterations, "num_iterations", minimum=1)
     check_fraction(probability, "probability")
     rng = _open3d_rng(seed)
-    n_hyp = options.pop("n_hypotheses", min(num_iterations, PLANE_HYPOTHESES))
-    params, mask = _segment_plane_array(points, distance_threshold, n_hyp, rng, options)
+    n_hyp = options.pop("n_hypotheses", PLANE_HYPOTHESES)
+    # Every product here is thin ((k, 3) by (3, n)): a threaded BLAS spends
+    # more time waking its threads than computing, badly so on a busy machine.
+    with single_threaded_blas():
+        params, mask = _segment_plane_array(
+            points, distance_threshold, n_hyp, rng, options, num_iterations, float(probability)
+        )
     params = _open3d_sign(points, mask, params)
     if _is_tensor_cloud(pcd):
         return _tensor_result(pcd, params, np.flatnonzero(mask))
@@ -775,6 +856,7 @@ def segment_planes(
     min_inliers: int | None = None,
     ransac_n: int = 3,
     num_iterations: int = 1000,
+    probability: float = 0.99999999,
     *,
     seed: int | np.random.Generator | None = None,
     **options: Any,
@@ -814,7 +896,8 @@ def segment_planes(
         min_inliers = max(3, int(np.ceil(0.01 * n)))
     min_inliers = check_int(min_inliers, "min_inliers", minimum=3)
     rng = _open3d_rng(seed)
-    n_hyp = options.pop("n_hypotheses", min(num_iterations, PLANE_HYPOTHESES))
+    check_fraction(probability, "probability")
+    n_hyp = options.pop("n_hypotheses", PLANE_HYPOTHESES)
     scores = _check_sample_scores(options.pop("sample_scores", None), n)
     remaining = np.arange(n)
     planes: list[tuple[np.ndarray, list[int]]] = []
@@ -822,9 +905,11 @@ def segment_planes(
         opts = dict(options)
         if scores is not None:  # each plane's call sees the scores of the points left
             opts["sample_scores"] = scores[remaining]
-        params, mask = _segment_plane_array(
-            points[remaining], distance_threshold, n_hyp, rng, opts
-        )
+        with single_threaded_blas():
+            params, mask = _segment_plane_array(
+                points[remaining], distance_threshold, n_hyp, rng, opts, num_iterations,
+                float(probability),
+            )
         if np.count_nonzero(mask) < min_inliers:
             break
         params = _open3d_sign(points[remaining], mask, params)
@@ -895,7 +980,7 @@ def registration_based_on_correspondence(
     criteria: Any = None,
     *,
     seed: int | np.random.Generator | None = None,
-    result_correspondences: str = "input",
+    result_correspondences: str = "nearest",
     **options: Any,
 ) -> Any:
     """Global registration from putative correspondences, with pairwise SCGP.
@@ -905,7 +990,16 @@ def registration_based_on_correspondence(
     ``| ‖pᵢ − pⱼ‖ − ‖qᵢ − qⱼ‖ |`` with the chance level removed; its
     dominant eigenvector is discretized into the consistent set, a
     weighted Kabsch fit is made on it, and inliers are reselected by
-    residual and refit (see `scgp_robust.registration`).
+    residual and refit (see `scgp_robust.registration`). That motion seeds
+    the consensus over the clouds: with RANSAC triplets of the
+    correspondences (edge-length and distance checked as Open3D checks
+    them, until its confidence bound or ``criteria.max_iteration``), the
+    candidates compete by the share of source points whose nearest target
+    point lies within the threshold, and the best are locally optimized by
+    ICP (`scgp_robust.registration.register_in_clouds`). With few correct
+    matches a cluster of consistent wrong ones can hold more
+    correspondences than the true motion, but it does not lay the source
+    on the target.
 
     Parameters
     ----------
@@ -919,19 +1013,31 @@ def registration_based_on_correspondence(
         Only point-to-point without scaling is supported.
     ransac_n : int, default 3
         Must be ≥ 3 (as in Open3D); the minimal set is always 3.
-    checkers, criteria
-        Accepted for call compatibility; not needed.
+    checkers : list, optional
+        Accepted for call compatibility (the edge-length and distance
+        checks are built in).
+    criteria : RANSACConvergenceCriteria, optional
+        Its ``max_iteration`` bounds the RANSAC triplets and its
+        ``confidence`` is their stopping confidence (default: Open3D's
+        100000 and 0.999).
     seed : int or numpy Generator, optional
         Seeds the spectral subsample (bit-identical results per seed).
         None follows Open3D's global seed (``open3d.utility.random.seed``),
         as Open3D's RANSAC registration does.
-    result_correspondences : {"input", "nearest"}, default "input"
-        ``"input"``: fitness, RMSE and ``correspondence_set`` over the input
-        correspondences. ``"nearest"``: Open3D 0.20's final evaluation
-        (nearest target neighbour of every transformed source point).
+    result_correspondences : {"nearest", "input"}, default "nearest"
+        ``"nearest"``: Open3D's evaluation (``evaluate_registration``: the
+        nearest target neighbour of every transformed source point within
+        the threshold), as Open3D 0.20 reports its result. ``"input"``:
+        fitness, RMSE and ``correspondence_set`` over the input
+        correspondences within the threshold.
     **options
-        Passed to `scgp_robust.registration.register_correspondences`
-        (``kernel``, ``initial_size``, ``memory_budget``, ...).
+        ``cloud_consensus`` (default True): candidates compete by the
+        consensus over the clouds (`scgp_robust.registration.register_in_clouds`:
+        SCGP's motion, RANSAC triplets within ``criteria``'s budget and
+        confidence, ICP local optimization); False: SCGP's motion alone,
+        as before. The rest is passed to
+        `scgp_robust.registration.register_correspondences` (``kernel``,
+        ``initial_size``, ``memory_budget``, ...).
 
     Returns
     -------
@@ -951,14 +1057,29 @@ def registration_based_on_correspondence(
     if c.shape[0] < 3:
         raise ValueError(f"at least 3 correspondences are needed, got {c.shape[0]}.")
     reg = o3d.pipelines.registration
+    max_iters, confidence = _criteria(criteria)
+    cloud_consensus = options.pop("cloud_consensus", True)
     try:
-        found = register_correspondences(
-            P_all[c[:, 0]],
-            Q_all[c[:, 1]],
-            max_correspondence_distance=threshold,
-            random_state=_open3d_rng(seed),
-            **options,
-        )
+        if cloud_consensus:
+            found = register_in_clouds(
+                P_all[c[:, 0]],
+                Q_all[c[:, 1]],
+                P_all,
+                Q_all,
+                max_correspondence_distance=threshold,
+                max_iters=max_iters,
+                confidence=confidence,
+                random_state=_open3d_rng(seed),
+                **options,
+            )
+        else:
+            found = register_correspondences(
+                P_all[c[:, 0]],
+                Q_all[c[:, 1]],
+                max_correspondence_distance=threshold,
+                random_state=_open3d_rng(seed),
+                **options,
+            )
     except NoModelFoundError:
         return reg.RegistrationResult()
     if result_correspondences == "nearest":
@@ -970,12 +1091,26 @@ def registration_based_on_correspondence(
         )
     result = reg.RegistrationResult()
     result.transformation = found.transformation
-    result.fitness = float(found.fitness)
-    result.inlier_rmse = float(found.inlier_rmse)
-    result.correspondence_set = o3d.utility.Vector2iVector(
-        c[found.inlier_mask].astype(np.int32)
+    mask = found.inlier_mask
+    n_in = int(np.count_nonzero(mask))
+    residual = np.linalg.norm(
+        P_all[c[:, 0]] @ found.transformation[:3, :3].T + found.transformation[:3, 3]
+        - Q_all[c[:, 1]],
+        axis=1,
     )
+    result.fitness = n_in / c.shape[0]
+    result.inlier_rmse = float(np.sqrt(np.mean(residual[mask] ** 2))) if n_in else 0.0
+    result.correspondence_set = o3d.utility.Vector2iVector(c[mask].astype(np.int32))
     return result
+
+
+def _criteria(criteria: Any) -> tuple[int, float]:
+    """``(max_iteration, confidence)`` of Open3D's criteria (its defaults when None)."""
+    if criteria is None:
+        return 100_000, 0.999
+    max_iters = check_int(getattr(criteria, "max_iteration", 100_000), "max_iteration", minimum=0)
+    confidence = check_fraction(float(getattr(criteria, "confidence", 0.999)), "confidence")
+    return max_iters, float(confidence)
 
 
 def _feature_matrix(feature: Any, n_points: int, name: str) -> np.ndarray:
@@ -1015,7 +1150,10 @@ def _nearest(queries: np.ndarray, base: np.ndarray, block_bytes: int = 32 * 2**2
 
 
 def match_features(
-    source_feature: np.ndarray, target_feature: np.ndarray, mutual_filter: bool
+    source_feature: np.ndarray,
+    target_feature: np.ndarray,
+    mutual_filter: bool,
+    mutual_consistency_ratio: float = 0.1,
 ) -> np.ndarray:
     """Nearest-neighbour feature matches, as Open3D's feature-matching RANSAC builds them.
 
@@ -1024,21 +1162,28 @@ def match_features(
     source_feature : ndarray of shape (N, dim)
     target_feature : ndarray of shape (M, dim)
     mutual_filter : bool
-        Keep only pairs that are each other's nearest neighbour (falling
-        back to all source → target matches when fewer than 9 survive, as
-        Open3D does with ``ransac_n = 3``).
+        Keep only pairs that are each other's nearest neighbour.
+    mutual_consistency_ratio : float, default 0.1
+        Open3D's fallback rule (``CorrespondencesFromFeatures`` in
+        ``cpp/open3d/pipelines/registration/Feature.cpp``, 0.18 to 0.20,
+        which ``registration_ransac_based_on_feature_matching`` calls with
+        this default): the mutual set is kept when it holds at least
+        ``int(ratio * N)`` pairs, otherwise every source → target match is
+        returned.
 
     Returns
     -------
     ndarray of shape (K, 2), int64
         ``(source index, target index)`` pairs.
     """
+    n_src = source_feature.shape[0]
     src_to_tgt = _nearest(source_feature, target_feature)
-    corres = np.column_stack([np.arange(source_feature.shape[0]), src_to_tgt])
+    corres = np.column_stack([np.arange(n_src), src_to_tgt])
     if mutual_filter:
         tgt_to_src = _nearest(target_feature, source_feature)
-        keep = tgt_to_src[src_to_tgt] == np.arange(source_feature.shape[0])
-        if np.count_nonzero(keep) >= 9:
+        keep = tgt_to_src[src_to_tgt] == np.arange(n_src)
+        # Open3D computes the bound in float32 and truncates it to an int.
+        if np.count_nonzero(keep) >= int(np.float32(mutual_consistency_ratio) * np.float32(n_src)):
             corres = corres[keep]
     return corres.astype(np.int64)
 
@@ -1056,7 +1201,7 @@ def registration_based_on_feature_matching(
     criteria: Any = None,
     *,
     seed: int | np.random.Generator | None = None,
-    result_correspondences: str = "input",
+    result_correspondences: str = "nearest",
     **options: Any,
 ) -> Any:
     """Global registration from feature matches (e.g. FPFH), with pairwise SCGP.
