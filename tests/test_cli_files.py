@@ -327,7 +327,8 @@ def test_batch_folder(capsys, d, tmp_path):
     (folder / ".hidden.png").write_bytes(b"")
     code, out, err = run(capsys, "batch", folder, "--task", "homography", "--no-progress")
     assert code == 0, err
-    items = [json.loads(line) for line in out.splitlines()]
+    # Results stream as they complete: their row index gives the order.
+    items = sorted((json.loads(line) for line in out.splitlines()), key=lambda i: i["index"])
     pairs = [[Path(p).name for p in i["inputs"]] for i in items]
     assert pairs == [["a.png", "b.png"], ["a.png", "rocket.png"], ["b.png", "rocket.png"]]
     assert [i["status"] for i in items] == ["ok", "no_model", "no_model"]
