@@ -431,6 +431,19 @@ def test_ekcase_cv2() -> None:
     assert err <= EK_MAX_ERROR, f"cv2: inlier error {err:.3g}"
 
 
+def test_ekcase_scgp_as_upstream_runs_it() -> None:
+    """EKcase as upstream runs it: one call with the default seed, >= 10 inliers within 0.01.
+
+    Upstream's RANSAC draws from one fixed generator (``RNG((uint64)-1)`` in
+    ``ptsetreg.cpp``), so its test is one run, as this one is; the
+    every-seed version below is stricter than upstream.
+    """
+    H, mask = find_homography(EK_PT1, EK_PT2, cv2.RANSAC, EK_THRESHOLD)
+    n, err = _ek_check(H, mask)
+    assert n >= EK_MIN_INLIERS, f"{n} inliers"
+    assert err <= EK_MAX_ERROR, f"inlier error {err:.3g}"
+
+
 @pytest.mark.parametrize("random_state", range(10))
 def test_ekcase_scgp_floor(random_state: int) -> None:
     """EKcase regression floor: at least 9 inliers within 0.01 on every seed.
