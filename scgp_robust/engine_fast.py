@@ -61,6 +61,7 @@ from .models._kernels2d import (
     _LeanModel,
     _Points,
 )
+from .models.fundamental import lies_on_one_line
 
 __all__ = [
     "CorrespondenceFit",
@@ -1357,6 +1358,14 @@ def fit_correspondences(
             least_squares,
             stats=stats,
         )
+    if (
+        model_name == "fundamental"
+        and params is not None
+        and lies_on_one_line(src[mask], dst[mask])
+    ):
+        # Inliers on one 3-D line satisfy a whole family of F: the 7-point
+        # samples are only checked for coincident points, so the set is.
+        return CorrespondenceFit(None, np.zeros(n, dtype=bool))
     if stats is None:
         return CorrespondenceFit(params, mask)
     return CorrespondenceFit(params, mask, stats.indicator, stats.ambiguity, stats.n_samples)

@@ -440,11 +440,8 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
             random_state=random_state,
             names=("X", "y"),
         )
-        # Inliers on one 3-D line fix no F (the OpenCV adapter's rule too).
-        no_f = name == "fundamental" and fit.params is not None and (
-            model.is_degenerate_set(data[fit.inlier_mask])
-        )
-        if fit.params is None or fit.indicator is None or no_f:
+        # (The loop returns no F whose inliers lie on one 3-D line.)
+        if fit.params is None or fit.indicator is None:
             raise NoModelFoundError(
                 f"no {model.name} model was found: no minimal sample of {model.min_samples} "
                 "points gave a model with that many inliers within the residual threshold "

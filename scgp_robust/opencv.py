@@ -224,7 +224,7 @@ def _run(args: _Args, estimator: str, random_state: Any) -> tuple[np.ndarray | N
         estimator == _LEAST_SQUARES and args.model != "homography"
     ):
         params = _solve_all(args)
-        if params is None or _no_fundamental(args, np.ones(n, dtype=bool)):
+        if params is None or _no_fundamental(args):
             return None, _zeros_mask(n)
         return params, np.ones((n, 1), dtype=np.uint8)
     if args.model == "partial_affine" and _coincident(args.dst):
@@ -254,24 +254,21 @@ def _run(args: _Args, estimator: str, random_state: Any) -> tuple[np.ndarray | N
         diagnostics=False,  # cv2 returns no indicator: skip its cost
         names=args.names,
     )
-    if fit.params is None or _no_fundamental(args, fit.inlier_mask):
+    if fit.params is None:  # (the loop also rejects F on one 3-D line)
         return None, _zeros_mask(n)
     return fit.params, fit.inlier_mask.view(np.uint8).reshape(n, 1)
 
 
-def _no_fundamental(args: _Args, inliers: np.ndarray) -> bool:
-    """A fundamental matrix whose inliers lie on one 3-D line: an arbitrary answer.
+def _no_fundamental(args: _Args) -> bool:
+    """A fundamental matrix from points on one 3-D line: an arbitrary answer.
 
-    The loop's 7-point samples are only checked for coincident points, so
-    points near one line in both images (20 collinear matches with a little
-    noise) still give a matrix; cv2 returns one too. The README promises
+    For the direct solves (``FM_8POINT``, exactly 7 points); the loop
+    applies the same rule to its inliers. The README promises
     ``(None, zero mask)`` for degenerate data.
     """
     if args.model != "fundamental" or args.n <= 7:
         return False  # 7 points: the 7-point solver's own sample test has run
-    if np.count_nonzero(inliers) < 7:
-        return True
-    return lies_on_one_line(args.src[inliers], args.dst[inliers])
+    return lies_on_one_line(args.src, args.dst)
 
 
 def _coincident(p: np.ndarray) -> bool:
