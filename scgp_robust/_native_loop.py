@@ -20,7 +20,7 @@ try:  # pragma: no cover - depends on the build
 except ImportError:  # pragma: no cover - built without a compiler
     _lean_native = None
 
-__all__ = ["available", "run"]
+__all__ = ["available", "consistency_kernel", "run"]
 
 _MODELS = ("homography", "fundamental")
 
@@ -32,6 +32,13 @@ def available(model: str) -> bool:
         and model in _MODELS
         and os.environ.get("SCGP_ROBUST_NATIVE", "1") != "0"
     )
+
+
+def consistency_kernel() -> Callable[[np.ndarray, int], np.ndarray] | None:
+    """Compiled `scgp_robust.hypotheses.neighbourhood_consistency` of (N, 4) rows, if built."""
+    if _lean_native is None or os.environ.get("SCGP_ROBUST_NATIVE", "1") == "0":
+        return None
+    return _lean_native.consistency
 
 
 def run(

@@ -42,6 +42,7 @@ nothing of scikit-learn or of the adapters' calling conventions.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import math
 import threading
 from dataclasses import dataclass
@@ -212,6 +213,16 @@ _PARALLAX_PAIRS = 200
 # SCGP's point indicator: the spectral step's own say in hypothesis
 # generation (at 25 % it turned 6 of 10 homogr failures at 3 px into
 # successes; the bound below still counts every sample).
+# ``maxIters`` counts samples that give a hypothesis; this many times it
+# bounds every draw (cv2 tries up to 1000 subsets per iteration).
+_MAX_DRAW_FACTOR = 8
+# Near-collinear winners (`_complete_line`): scatter eigenvalue ratio, points
+# spread along the line, other matches tried, completions grown.
+_LINE_MODELS = ("homography", "affine")
+_LINE_RATIO = 0.05
+_LINE_SPREAD = 6
+_LINE_OTHERS = 64
+_LINE_GROWN = 3
 _GUIDED_SHARE = 0.25
 _GUIDE_EVERY = max(1, round(1 / _GUIDED_SHARE)) if _GUIDED_SHARE > 0 else 1
 
@@ -661,6 +672,82 @@ def _widen(
     return _polish(lm, pts, grown, wide2)
 
 
+def _thin(rows: np.ndarray) -> bool:
+    """Whether matches ``rows`` (``(k, 4)``) lie almost on one line in either image.
+
+    The scatter eigenvalue ratio against ``_LINE_RATIO``, in closed form
+    (this runs on every winner).
+    """
+    if rows.shape[0] < 2:
+        return False
+    d = rows - rows.mean(axis=0)
+    g = np.einsum("ki,kj->ij", d, d)
+    for i in (0, 2):
+        a, b, c = float(g[i, i]), float(g[i, i + 1]), float(g[i + 1, i + 1])
+        mean, dev = 0.5 * (a + c), math.hypot(0.5 * (a - c), b)
+        if not mean + dev > 0 or mean - dev < _LINE_RATIO * (mean + dev):
+            return True
+    return False
+
+
+def _complete_line(
+    lm: _LeanModel, pts: _Points, best: _Best, t2: float, rng: np.random.Generator
+) -> _Best:
+    """Complete a near-collinear winner with each point off its line (degeneracy-aware search).
+
+    A map fitted to matches that lie almost on one line is pinned down
+    along the line and guessed everywhere else, and a uniform minimal
+    sample rarely pairs the line with the few matches off it (OpenCV's
+    ``EKcase``: nine inliers on a line, the tenth far away, 16 of the 23751
+    four-samples give the model). When the winner's inliers are that thin
+    in either image (scatter eigenvalue ratio below ``_LINE_RATIO``), every
+    spread subset of ``m - 1`` of them (up to ``_LINE_SPREAD`` points along
+    the line) is completed by each other match in turn (at most
+    ``_LINE_OTHERS`` of them), as DEGENSAC completes a planar F with two
+    points off the plane; the strongest completions are grown like any
+    candidate and replace the winner only when their consensus is larger
+    (then polished and widened as the winner was).
+    """
+    if lm.name not in _LINE_MODELS:
+        return best
+    m = lm.min_samples
+    inl = np.flatnonzero(best.r2 <= t2)
+    out = np.flatnonzero(best.r2 > t2)
+    if inl.shape[0] < m or out.shape[0] == 0:
+        return best
+    if not _thin(pts.data[inl]):
+        return best
+    # Ordered along the line of the thinner image.
+    axis_of = None
+    for img in (0, 2):
+        xy = pts.data[inl, img : img + 2]
+        ev, vec = np.linalg.eigh(np.cov(xy.T))
+        if axis_of is None or ev[0] < _LINE_RATIO * ev[1]:
+            axis_of = xy @ vec[:, 1]
+    along = inl[np.argsort(axis_of, kind="stable")]
+    pick = np.unique(np.round(np.linspace(0, along.shape[0] - 1, _LINE_SPREAD)).astype(np.int64))
+    subsets = np.array(list(itertools.combinations(along[pick], m - 1)), dtype=np.int64)
+    if out.shape[0] > _LINE_OTHERS:
+        out = np.sort(rng.choice(out, size=_LINE_OTHERS, replace=False))
+    samples = np.concatenate(
+        [np.repeat(subsets, out.shape[0], axis=0), np.tile(out, subsets.shape[0])[:, None]], axis=1
+    )
+    hyps = lm.minimal(np.ascontiguousarray(pts.cols[:, samples]))
+    if hyps.shape[0] == 0:
+        return best
+    R = lm.score_sq(hyps, pts)
+    grown = best
+    raw = np.maximum(1.0 - R * (1.0 / (t2 * _SCORE_WIDTH**2)), 0.0).sum(axis=1)
+    for k in np.argsort(-raw, kind="stable")[:_LINE_GROWN]:
+        params, r2, _ = _refit_reselect(lm, pts, hyps[k], t2)
+        score = _consensus(r2, t2)
+        if score > grown.score:
+            grown = _local_optimize(lm, pts, _Best(score, params, r2), t2, rng)
+    if grown is best:
+        return best
+    return _widen(lm, pts, _polish(lm, pts, grown, t2), t2, rng)
+
+
 def _samples_needed(count: int, n: int, m: int, log_miss: float) -> float:
     """RANSAC's bound: samples for ``1 - exp(log_miss)`` confidence of one all-inlier sample."""
     if count <= 0:
@@ -786,7 +873,8 @@ class _LoopStats:
     Attributes
     ----------
     n_samples : int
-        Minimal samples drawn.
+        Minimal samples that gave a hypothesis (cv2's iterations; for F,
+        every sample drawn).
     indicator : ndarray of shape (N,) or None
         The last spectral pass's column indicator ``v`` (oriented positive,
         largest value 1), over every point; None without a spectral pass.
@@ -882,6 +970,7 @@ def _native_config(
             "parallax_pairs": _PARALLAX_PAIRS,
             "parallax_plane_share": _PARALLAX_PLANE_SHARE,
             "guide_share": _GUIDED_SHARE,
+            "max_draw_factor": _MAX_DRAW_FACTOR,
         }
     config = dict(constants)
     config["t2"] = t2
@@ -957,6 +1046,11 @@ def _run_native(
                 stats, lm, pts, spec_idx, gain, last["u"], last["v"], float(last["sigma"]),
                 last["G"], last["H"], _F32(last["chance"]),
             )
+    if lm.name in _LINE_MODELS and _thin(data[r2 <= t2]):
+        pts = _Points(data)
+        done = _Best(_consensus(r2, t2), params, r2)
+        done = _complete_line(lm, pts, done, t2, rng)
+        params, r2 = done.params, done.r2
     mask = r2 <= t2
     if np.count_nonzero(mask) < lm.min_samples:
         return none
@@ -1074,12 +1168,24 @@ def _lean_scgp(
     guide_cdf: np.ndarray | None = None
     # The last spectral pass (u, v, σ, Gram, hypotheses, chance) for `stats`.
     last_pass: tuple[Any, ...] | None = None
-    drawn = n_guided = 0
+    drawn = n_guided = valid = 0
+    one_solution = lm.name != "fundamental"
+    max_draws = _MAX_DRAW_FACTOR * max_iters
     size = first
-    while drawn < max_iters:
-        size = max(1, min(size, max_iters - drawn))
+    while valid < max_iters and drawn < max_draws:
+        # ``maxIters`` counts the samples that give a hypothesis, as cv2's
+        # RANSAC counts only subsets passing its checks: at 1 px on a hard
+        # pair, 85 % of uniform samples fail the orientation test.
+        rate = valid / drawn if drawn else 1.0
+        left = math.ceil((max_iters - valid) / max(rate, 1.0 / _MAX_DRAW_FACTOR))
+        size = max(1, min(size, left, max_draws - drawn))
         new = _draw(lm, spec, size, rng, pools, order, guide_cdf)
         drawn += size
+        if one_solution:
+            new = new[: max_iters - valid]
+            valid += new.shape[0]
+        else:
+            valid += size
         if guide_cdf is not None and pools is None:
             n_guided += len(range(0, size, _GUIDE_EVERY))
         pools = order = None  # later rounds are uniform: the bound below assumes it
@@ -1161,7 +1267,7 @@ def _lean_scgp(
         size = int(min(want, _ROUND_GROWTH * drawn))
 
     if stats is not None:
-        stats.n_samples = drawn
+        stats.n_samples = valid
         if last_pass is not None:
             _record_pass(stats, lm, pts, spec_idx, gain, *last_pass)
     if best is None:
@@ -1186,6 +1292,7 @@ def _lean_scgp(
                 if _consensus(r2[off], t2) > _consensus(best.r2[off], t2):
                     best = _Best(_consensus(r2, t2), params, r2)
     best = _widen(lm, pts, _polish(lm, pts, best, t2), t2, rng)
+    best = _complete_line(lm, pts, best, t2, rng)
     mask = best.r2 <= t2
     if np.count_nonzero(mask) < m:
         return none
@@ -1236,7 +1343,8 @@ class CorrespondenceFit:
         Second over first singular value of that pass's affinity, in [0, 1]:
         near 1 means two equally strong explanations of the data.
     n_samples : int
-        Minimal samples drawn.
+        Minimal samples that gave a hypothesis (cv2's iterations; for F,
+        every sample drawn).
     """
 
     params: np.ndarray | None

@@ -19,6 +19,8 @@ scores alone do not (repetitive texture, very few inliers).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from .models.base import GeometricModel
@@ -242,16 +244,37 @@ def neighbourhood_consistency(src: np.ndarray, dst: np.ndarray, k: int = 8) -> n
     ndarray of shape (N,), float64 in [0, 1]
         Zeros when ``N < 3``.
     """
-    from scipy.spatial import cKDTree
-
     n = src.shape[0]
     k = min(int(k), n - 1)
     if k < 2:
         return np.zeros(n)
-    # k + 1 neighbours: the first one is the point itself.
-    _, a = cKDTree(src).query(src, k=k + 1)
-    _, b = cKDTree(dst).query(dst, k=k + 1)
-    a = a[:, 1:]
-    b = b[:, 1:]
+    if src.shape[1] == 2 == dst.shape[1] and n <= _BRUTE_FORCE_MAX:
+        native = _native_consistency()
+        if native is not None:
+            return native(np.hstack([src, dst]).astype(np.float64), k)
+    from scipy.spatial import cKDTree
+
+    a = _other_neighbours(cKDTree(src).query(src, k=k + 1)[1])
+    b = _other_neighbours(cKDTree(dst).query(dst, k=k + 1)[1])
     shared = (a[:, :, None] == b[:, None, :]).any(axis=2).sum(axis=1)
     return shared / float(k)
+
+
+# Up to this many 2-D correspondences the compiled brute-force neighbours
+# (n² distance tests) beat two KD-trees (measured: equal near 500).
+_BRUTE_FORCE_MAX = 512
+
+
+def _native_consistency() -> Any:
+    from . import _native_loop
+
+    return _native_loop.consistency_kernel()
+
+
+def _other_neighbours(idx: np.ndarray) -> np.ndarray:
+    """Drop each row's own index from its ``k + 1`` nearest (an exact duplicate may
+    come first), or the farthest when the point itself is not among them."""
+    n, k1 = idx.shape
+    own = idx == np.arange(n)[:, None]
+    own[~own.any(axis=1), k1 - 1] = True
+    return idx[~own].reshape(n, k1 - 1)

@@ -462,13 +462,14 @@ def test_ekcase_scgp_floor(random_state: int) -> None:
     assert err <= EK_MAX_ERROR, f"random_state={random_state}: inlier error {err:.3g}"
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "upstream's bar (>= 10 inliers) is met on 8 of 10 seeds by the compiled loop and 5 of 10 "
-    "by the numpy one: the near-collinear support needs the rare samples through point 0"))
 def test_ekcase_scgp_every_seed() -> None:
-    """EKcase as upstream states it: at least 10 inliers within 0.01, on every seed."""
+    """EKcase as upstream states it: at least 10 inliers within 0.01, on every seed.
+
+    Before the loop completed near-collinear winners with the points off
+    their line (`engine_fast._complete_line`), 20 of 30 seeds reached 10.
+    """
     failures = []
-    for random_state in range(10):
+    for random_state in range(30):
         H, mask = find_homography(EK_PT1, EK_PT2, cv2.RANSAC, EK_THRESHOLD,
                                   random_state=random_state)
         n, err = _ek_check(H, mask)

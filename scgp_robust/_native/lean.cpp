@@ -220,11 +220,20 @@ bool smallest_eigvec9(const double* M, double* out) {
             x[i] = 1.0;
             y[i] = (i & 1) ? -1.0 : 1.0 + 0.1 * i;
         }
+        // Inverse iteration gains the gap ratio l1 / l2 per step: on a good
+        // fit two steps already agree to rounding, so it stops there.
         for (int it = 0; it < 4 && ok; ++it) {
+            double prev[9];
+            for (int i = 0; i < 9; ++i) prev[i] = x[i];
             solve(x);
             ok = unit(x);
+            double c = 0;
+            for (int i = 0; i < 9; ++i) c += x[i] * prev[i];
+            if (it > 0 && std::fabs(c) >= 1.0 - 1e-15) break;
         }
-        for (int it = 0; it < 4 && ok; ++it) {
+        // The second vector only has to show l2 > 0: against a (near) zero
+        // l2 it converges at l2 / l3 per step, so two steps show it.
+        for (int it = 0; it < 2 && ok; ++it) {
             double d = 0;
             for (int i = 0; i < 9; ++i) d += x[i] * y[i];
             for (int i = 0; i < 9; ++i) y[i] -= d * x[i];
@@ -653,7 +662,7 @@ double truncated_scale(double q) {
 // --------------------------------------------------------------------- loop
 struct Config {
     double t2, score_width, log_miss, degeneracy_tol;
-    int64_t max_iters, first, stage, spectral_rows, max_empty_draws, max_refits;
+    int64_t max_iters, max_draw_factor, first, stage, spectral_rows, max_empty_draws, max_refits;
     int64_t lo_inner, lo_sample_factor;
     std::vector<double> lo_widening;
     double polish_domain_min, polish_domain_max, polish_tukey;
@@ -1223,12 +1232,20 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
     bool have_chance = false;
     Best best;
     std::vector<double> v_last;
-    int64_t drawn = 0, size = cfg.first, n_guided = 0;
+    int64_t drawn = 0, size = cfg.first, n_guided = 0, valid = 0;
+    // max_iters counts the samples that give a hypothesis (cv2's
+    // iterations); F counts every sample. All draws are capped too.
+    constexpr bool one_solution = !std::is_same_v<Model, FModel>;
+    const int64_t max_draws = cfg.max_draw_factor * cfg.max_iters;
     std::vector<double> r2(pts.n);
     Vec9 sols[3];
     int64_t id[8];
-    while (drawn < cfg.max_iters) {
-        size = std::max<int64_t>(1, std::min(size, cfg.max_iters - drawn));
+    while (valid < cfg.max_iters && drawn < max_draws) {
+        const double rate = drawn ? static_cast<double>(valid) / static_cast<double>(drawn) : 1.0;
+        const double left = std::ceil(static_cast<double>(cfg.max_iters - valid) /
+                                      std::max(rate, 1.0 / static_cast<double>(cfg.max_draw_factor)));
+        size = std::max<int64_t>(
+            1, std::min<int64_t>({size, static_cast<int64_t>(left), max_draws - drawn}));
         std::vector<Vec9> hyps;
         for (int64_t r = 0; r < size; ++r) {
             if (!pools.empty()) {
@@ -1241,9 +1258,11 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
                 distinct(rng, n_spec, m, id);
             }
             const int ns = Model::minimal(spec, id, sols, cfg.degeneracy_tol);
+            if (one_solution && valid + static_cast<int64_t>(hyps.size()) >= cfg.max_iters) continue;
             for (int s = 0; s < ns; ++s) hyps.push_back(sols[s]);
         }
         drawn += size;
+        valid += one_solution ? static_cast<int64_t>(hyps.size()) : size;
         pools.clear();
         order.clear();
         if (!hyps.empty()) {
@@ -1406,7 +1425,7 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
             std::min(std::max((need - uniform) * per_uniform, static_cast<double>(cfg.stage)),
                      static_cast<double>(cfg.round_growth * drawn)));
     }
-    if (!best.valid) return py::make_tuple(py::none(), py::none(), py::none(), drawn);
+    if (!best.valid) return py::make_tuple(py::none(), py::none(), py::none(), valid);
     if constexpr (std::is_same_v<Model, FModel>) {
         parallax(pts, spec, spec_idx, cfg, rng, loop, best);
     }
@@ -1439,7 +1458,7 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
         last["H"] = H_out;
         last["chance"] = chance;
     }
-    return py::make_tuple(params, r2_out, last, drawn);
+    return py::make_tuple(params, r2_out, last, valid);
 }
 
 py::tuple run(const std::string& model, py::array_t<double, py::array::c_style | py::array::forcecast> data,
@@ -1453,6 +1472,7 @@ py::tuple run(const std::string& model, py::array_t<double, py::array::c_style |
     cfg.log_miss = c["log_miss"].cast<double>();
     cfg.degeneracy_tol = c["degeneracy_tol"].cast<double>();
     cfg.max_iters = c["max_iters"].cast<int64_t>();
+    cfg.max_draw_factor = c["max_draw_factor"].cast<int64_t>();
     cfg.first = c["first"].cast<int64_t>();
     cfg.stage = c["stage"].cast<int64_t>();
     cfg.spectral_rows = c["spectral_rows"].cast<int64_t>();
@@ -1491,9 +1511,82 @@ py::tuple run(const std::string& model, py::array_t<double, py::array::c_style |
     throw std::invalid_argument("model must be 'homography' or 'fundamental'");
 }
 
+// The k nearest other points of each of `n` points (`xy`, row stride
+// `stride`), by squared distance, ties to the lower index: row i of the
+// result. Brute force: up to a few thousand points it beats building a
+// KD-tree, and the candidate test against the current k-th is one compare.
+std::vector<int64_t> nearest(const double* xy, int64_t n, int64_t stride, int k) {
+    std::vector<int64_t> out(static_cast<size_t>(n * k));
+    std::vector<double> px(n), py(n), d(n);
+    for (int64_t j = 0; j < n; ++j) {
+        px[j] = xy[j * stride];
+        py[j] = xy[j * stride + 1];
+    }
+    std::vector<double> bd(k + 1);
+    std::vector<int64_t> bi(k + 1);
+    for (int64_t i = 0; i < n; ++i) {
+        const double x = px[i], y = py[i];
+        for (int64_t j = 0; j < n; ++j) {
+            const double dx = px[j] - x, dy = py[j] - y;
+            d[j] = dx * dx + dy * dy;
+        }
+        d[i] = kInf;
+        // A sorted list of the k best so far; a candidate enters only when
+        // strictly nearer than the k-th (ties keep the lower index).
+        int have = 0;
+        double worst = kInf;
+        for (int64_t j = 0; j < n; ++j) {
+            const double e = d[j];
+            if (!(e < worst) && have == k) continue;
+            if (j == i) continue;
+            int pos = have < k ? have++ : k - 1;
+            while (pos > 0 && bd[pos - 1] > e) {
+                bd[pos] = bd[pos - 1];
+                bi[pos] = bi[pos - 1];
+                --pos;
+            }
+            bd[pos] = e;
+            bi[pos] = j;
+            if (have == k) worst = bd[k - 1];
+        }
+        for (int q = 0; q < k; ++q) out[static_cast<size_t>(i * k + q)] = bi[q];
+    }
+    return out;
+}
+
+// neighbourhood_consistency of scgp_robust.hypotheses on (N, 4) rows
+// [x, y, u, v]: the share of each row's k nearest sources that are also
+// among its k nearest destinations.
+py::array_t<double> consistency(py::array_t<double, py::array::c_style | py::array::forcecast> data, int k) {
+    if (data.ndim() != 2 || data.shape(1) != 4) throw std::invalid_argument("data must be (N, 4)");
+    const int64_t n = data.shape(0);
+    if (k < 1 || k > n - 1) throw std::invalid_argument("k must be in [1, N - 1]");
+    const double* d = data.data();
+    std::vector<int64_t> a, b;
+    {
+        py::gil_scoped_release release;
+        a = nearest(d, n, 4, k);
+        b = nearest(d + 2, n, 4, k);
+    }
+    py::array_t<double> out(n);
+    double* o = out.mutable_data();
+    for (int64_t i = 0; i < n; ++i) {
+        int shared = 0;
+        for (int p = 0; p < k; ++p)
+            for (int q = 0; q < k; ++q)
+                if (a[static_cast<size_t>(i * k + p)] == b[static_cast<size_t>(i * k + q)]) {
+                    ++shared;
+                    break;
+                }
+        o[i] = static_cast<double>(shared) / static_cast<double>(k);
+    }
+    return out;
+}
+
 }  // namespace
 
 PYBIND11_MODULE(_lean_native, mod) {
+    mod.def("consistency", &consistency, py::arg("data"), py::arg("k"));
     mod.doc() = "Compiled SCGP loop of scgp_robust's OpenCV adapters (homography, fundamental).";
     mod.def("run", &run, py::arg("model"), py::arg("data"), py::arg("spec_idx"), py::arg("order"),
             py::arg("seed"), py::arg("prior_fn"), py::arg("config"));
