@@ -1046,7 +1046,7 @@ def _run_native(
                 stats, lm, pts, spec_idx, gain, last["u"], last["v"], float(last["sigma"]),
                 last["G"], last["H"], _F32(last["chance"]),
             )
-    if lm.name in _LINE_MODELS and _thin(data[r2 <= t2]):
+    if lm.name in _LINE_MODELS and _native_loop.thin(data, r2, t2, _LINE_RATIO):
         pts = _Points(data)
         done = _Best(_consensus(r2, t2), params, r2)
         done = _complete_line(lm, pts, done, t2, rng)

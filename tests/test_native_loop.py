@@ -137,3 +137,47 @@ def test_confidence_one_draws_max_iters() -> None:
     fit = fit_correspondences("homography", src, dst, threshold=3.0, max_iters=300,
                               confidence=0.99, random_state=0)
     assert fit.n_samples < 300
+
+
+_ISA_SCRIPT = """
+import json, sys
+import numpy as np
+sys.path.insert(0, {tests!r})
+from test_native_loop import _homography_matches, _fundamental_matches, _RANSAC
+from scgp_robust import _lean_native, opencv as so
+out = {{"avx2": bool(_lean_native.avx2)}}
+src, dst, _ = _homography_matches(3, 300, 0.5)
+H, m = so.find_homography(src, dst, _RANSAC, 3.0, random_state=1)
+out["H"], out["mH"] = H.ravel().tolist(), m.ravel().tolist()
+src, dst, _ = _fundamental_matches(2, 250, 0.4)
+F, m = so.find_fundamental_mat(src, dst, _RANSAC, 1.0, random_state=1)
+out["F"], out["mF"] = (F / np.linalg.norm(F)).ravel().tolist(), m.ravel().tolist()
+print(json.dumps(out))
+"""
+
+
+def test_avx2_build_agrees_with_the_baseline_build() -> None:
+    """The loop is compiled twice (baseline and AVX2+FMA, picked by the CPU):
+    on a clear problem both give the same masks and matrices to rounding."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = _ISA_SCRIPT.format(tests=str(Path(__file__).parent))
+    runs = []
+    for flag in ("1", "0"):
+        env = dict(os.environ, SCGP_ROBUST_NATIVE_AVX2=flag)
+        done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                              text=True, check=True)
+        runs.append(json.loads(done.stdout))
+    fast, base = runs
+    assert base["avx2"] is False
+    if not fast["avx2"]:
+        pytest.skip("this CPU (or compiler) has no AVX2 build to compare")
+    for key in ("mH", "mF"):
+        assert fast[key] == base[key]
+    np.testing.assert_allclose(fast["H"], base["H"], rtol=1e-6, atol=1e-9)
+    F1, F2 = np.array(fast["F"]), np.array(base["F"])
+    assert min(np.abs(F1 - F2).max(), np.abs(F1 + F2).max()) < 1e-6

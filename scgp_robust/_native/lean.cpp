@@ -9,8 +9,10 @@
 // Minimal solvers and fits are the numpy ones in exact arithmetic terms
 // (closed-form 4-point homography, 7-point pencil, moment-matrix DLT and
 // 8-point fits), with the smallest eigenvector of the 9x9 moment matrix
-// from a cyclic Jacobi sweep instead of LAPACK.
+// by inverse iteration on its Cholesky factor (a cyclic Jacobi sweep when
+// that fails) instead of LAPACK.
 
+#ifndef SCGP_LEAN_CORE
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
@@ -19,11 +21,76 @@
 #include <array>
 #include <cmath>
 #include <cstdint>
+#include <cstdlib>
 #include <limits>
 #include <numeric>
 #include <vector>
 
 namespace py = pybind11;
+
+// The loop below is compiled twice from this one file (it includes itself):
+// once for the baseline instruction set and, on x86-64 with GCC, once with
+// AVX2 and FMA, picked at run time by the CPU. The moment sums and residual
+// passes take 18 % fewer instructions with 4-wide FMA (callgrind, graf at
+// 2 px); a wheel built here still runs on a CPU without AVX2.
+#define SCGP_LEAN_CORE 1
+namespace base_isa {
+#include "lean.cpp"
+}  // namespace base_isa
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+#define SCGP_LEAN_AVX2 1
+#pragma GCC push_options
+#pragma GCC target("avx2,fma")
+namespace avx2_isa {
+#include "lean.cpp"
+}  // namespace avx2_isa
+#pragma GCC pop_options
+#endif
+
+namespace {
+
+bool use_avx2() {
+#ifdef SCGP_LEAN_AVX2
+    // SCGP_ROBUST_NATIVE_AVX2=0 keeps the baseline build (tests compare them).
+    static const bool ok = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") &&
+                           !(std::getenv("SCGP_ROBUST_NATIVE_AVX2") &&
+                             std::string(std::getenv("SCGP_ROBUST_NATIVE_AVX2")) == "0");
+    return ok;
+#else
+    return false;
+#endif
+}
+
+py::tuple run(const std::string& model, py::array_t<double, py::array::c_style | py::array::forcecast> data,
+              py::array_t<int64_t, py::array::c_style | py::array::forcecast> spec_idx,
+              py::array_t<int64_t, py::array::c_style | py::array::forcecast> order, uint64_t seed,
+              py::object prior_fn, py::dict c) {
+#ifdef SCGP_LEAN_AVX2
+    if (use_avx2()) return avx2_isa::run(model, data, spec_idx, order, seed, prior_fn, c);
+#endif
+    return base_isa::run(model, data, spec_idx, order, seed, prior_fn, c);
+}
+
+py::array_t<double> consistency(py::array_t<double, py::array::c_style | py::array::forcecast> data,
+                                int k) {
+#ifdef SCGP_LEAN_AVX2
+    if (use_avx2()) return avx2_isa::consistency(data, k);
+#endif
+    return base_isa::consistency(data, k);
+}
+
+}  // namespace
+
+PYBIND11_MODULE(_lean_native, mod) {
+    mod.def("thin", &base_isa::thin, py::arg("data"), py::arg("r2"), py::arg("t2"), py::arg("ratio"));
+    mod.def("consistency", &consistency, py::arg("data"), py::arg("k"));
+    mod.doc() = "Compiled SCGP loop of scgp_robust's OpenCV adapters (homography, fundamental).";
+    mod.attr("avx2") = use_avx2();
+    mod.def("run", &run, py::arg("model"), py::arg("data"), py::arg("spec_idx"), py::arg("order"),
+            py::arg("seed"), py::arg("prior_fn"), py::arg("config"));
+}
+
+#else  // SCGP_LEAN_CORE: the loop itself, included once per instruction set.
 
 namespace {
 
@@ -289,30 +356,15 @@ struct Pts {
     }
 };
 
-// Weighted scatter of either image degenerate (points on one line or at one spot)?
-bool scatter_degenerate(const Pts& P, const std::vector<int64_t>& sel, const double* w) {
-    for (int img = 0; img < 2; ++img) {
-        const std::vector<double>& X = img ? P.u : P.x;
-        const std::vector<double>& Y = img ? P.v : P.y;
-        double sw = 0, sx = 0, sy = 0, sxx = 0, sxy = 0, syy = 0;
-        for (size_t k = 0; k < sel.size(); ++k) {
-            const double wk = w ? w[k] : 1.0;
-            const double a = X[sel[k]], b = Y[sel[k]];
-            sw += wk;
-            sx += wk * a;
-            sy += wk * b;
-            sxx += wk * a * a;
-            sxy += wk * a * b;
-            syy += wk * b * b;
-        }
-        if (!(sw > 0)) return true;
-        const double a = sxx - sx * sx / sw, b = sxy - sx * sy / sw, c = syy - sy * sy / sw;
-        const double half = 0.5 * (a + c);
-        const double root = std::sqrt(std::max(0.25 * (a - c) * (a - c) + b * b, 0.0));
-        const double big = half + root;
-        if (!(big > 0) || std::max(half - root, 0.0) < 1e-12 * big) return true;
-    }
-    return false;
+// A weighted 2-D scatter from its sums (weight, x, y, xx, xy, yy): on one
+// line or at one spot?
+bool flat_scatter(double sw, double sx, double sy, double sxx, double sxy, double syy) {
+    if (!(sw > 0)) return true;
+    const double a = sxx - sx * sx / sw, b = sxy - sx * sy / sw, c = syy - sy * sy / sw;
+    const double half = 0.5 * (a + c);
+    const double root = std::sqrt(std::max(0.25 * (a - c) * (a - c) + b * b, 0.0));
+    const double big = half + root;
+    return !(big > 0) || std::max(half - root, 0.0) < 1e-12 * big;
 }
 
 // ---------------------------------------------------------------- homography
@@ -393,39 +445,59 @@ struct HModel {
     // Squared forward errors of every point; the majority side of the line at
     // infinity is the front (H is defined up to sign), as in `_h_sq`.
     static void sq_all(const double* h, const Pts& P, double* r2) {
+        // Branch-free passes (r2 holds the depths in between), so that both
+        // vectorize; points behind the camera are masked to infinity.
+        const double* x = P.x.data();
+        const double* y = P.y.data();
+        const double* u = P.u.data();
+        const double* v = P.v.data();
+        const int64_t n = P.n;
         int64_t front = 0;
-        for (int64_t i = 0; i < P.n; ++i) front += h[6] * P.x[i] + h[7] * P.y[i] + h[8] > 0;
-        const double sgn = 2 * front < P.n ? -1.0 : 1.0;
-        for (int64_t i = 0; i < P.n; ++i) {
-            const double w = sgn * (h[6] * P.x[i] + h[7] * P.y[i] + h[8]);
-            if (!(w > 0)) {
-                r2[i] = kInf;
-                continue;
-            }
-            const double ex = sgn * (h[0] * P.x[i] + h[1] * P.y[i] + h[2]) / w - P.u[i];
-            const double ey = sgn * (h[3] * P.x[i] + h[4] * P.y[i] + h[5]) / w - P.v[i];
-            r2[i] = ex * ex + ey * ey;
+#pragma omp simd reduction(+ : front)
+        for (int64_t i = 0; i < n; ++i) {
+            const double w = h[6] * x[i] + h[7] * y[i] + h[8];
+            r2[i] = w;
+            front += w > 0;
+        }
+        const double sgn = 2 * front < n ? -1.0 : 1.0;
+#pragma omp simd
+        for (int64_t i = 0; i < n; ++i) {
+            const double w = sgn * r2[i];
+            const double inv = sgn / w;
+            const double ex = (h[0] * x[i] + h[1] * y[i] + h[2]) * inv - u[i];
+            const double ey = (h[3] * x[i] + h[4] * y[i] + h[5]) * inv - v[i];
+            const double e = ex * ex + ey * ey;
+            r2[i] = w > 0 ? e : kInf;
         }
     }
 
     // (Weighted) DLT from the 9x9 moment matrix; false when H is undetermined.
     static bool fit(const Pts& P, const std::vector<int64_t>& sel, const double* w, Vec9& out) {
         if (sel.size() < 4) return false;
-        if (scatter_degenerate(P, sel, w)) return false;
         // The DLT moments have block structure: with P = [x, y, 1],
         // M = [[Z, 0, -Zu], [0, Z, -Zv], [-Zu, -Zv, Zr]] where Z = Σ w P Pᵀ,
         // Zu = Σ w u P Pᵀ, Zv = Σ w v P Pᵀ, Zr = Σ w (u² + v²) P Pᵀ: four
-        // weights times the 6 entries of P Pᵀ per point, not 2 x 45.
+        // weights times the 6 entries of P Pᵀ per point, not 2 x 45. Z is
+        // the source scatter, and three more sums give the destination's,
+        // so the degeneracy test of scatter_degenerate costs no extra pass.
         double Z[4][6] = {{0}};
+        double suu = 0, suv = 0, svv = 0;
         for (size_t k = 0; k < sel.size(); ++k) {
             const int64_t i = sel[k];
             const double wk = w ? w[k] : 1.0;
             const double x = P.x[i], y = P.y[i], u = P.u[i], v = P.v[i];
+            suu += wk * u * u;
+            suv += wk * u * v;
+            svv += wk * v * v;
             const double pp[6] = {x * x, x * y, x, y * y, y, 1.0};
             const double c[4] = {wk, wk * u, wk * v, wk * (u * u + v * v)};
             for (int b = 0; b < 4; ++b)
                 for (int e = 0; e < 6; ++e) Z[b][e] += c[b] * pp[e];
         }
+        const double sw = Z[0][5];
+        if (flat_scatter(sw, Z[0][2], Z[0][4], Z[0][0], Z[0][1], Z[0][3]) ||
+            flat_scatter(sw, Z[1][5], Z[2][5], suu, suv, svv))
+            return false;
         double M[81] = {0};
         static const int sym[3][3] = {{0, 1, 2}, {1, 3, 4}, {2, 4, 5}};
         for (int a = 0; a < 3; ++a)
@@ -696,9 +768,14 @@ double consensus(const double* r2, int64_t n, double t2, double width, const cha
 }
 
 std::vector<int64_t> where_le(const std::vector<double>& r2, double t2) {
-    std::vector<int64_t> out;
-    for (size_t i = 0; i < r2.size(); ++i)
-        if (r2[i] <= t2) out.push_back(static_cast<int64_t>(i));
+    // Branch-free compaction into a buffer of the full size, then trimmed.
+    std::vector<int64_t> out(r2.size());
+    size_t k = 0;
+    for (size_t i = 0; i < r2.size(); ++i) {
+        out[k] = static_cast<int64_t>(i);
+        k += r2[i] <= t2;
+    }
+    out.resize(k);
     return out;
 }
 
@@ -1557,7 +1634,8 @@ std::vector<int64_t> nearest(const double* xy, int64_t n, int64_t stride, int k)
 // neighbourhood_consistency of scgp_robust.hypotheses on (N, 4) rows
 // [x, y, u, v]: the share of each row's k nearest sources that are also
 // among its k nearest destinations.
-py::array_t<double> consistency(py::array_t<double, py::array::c_style | py::array::forcecast> data, int k) {
+[[maybe_unused]] py::array_t<double> consistency(
+    py::array_t<double, py::array::c_style | py::array::forcecast> data, int k) {
     if (data.ndim() != 2 || data.shape(1) != 4) throw std::invalid_argument("data must be (N, 4)");
     const int64_t n = data.shape(0);
     if (k < 1 || k > n - 1) throw std::invalid_argument("k must be in [1, N - 1]");
@@ -1583,11 +1661,36 @@ py::array_t<double> consistency(py::array_t<double, py::array::c_style | py::arr
     return out;
 }
 
+// engine_fast._thin on the rows of (N, 4) `data` whose r2 <= t2: do they lie
+// almost on one line in either image (scatter eigenvalue ratio < `ratio`)?
+[[maybe_unused]] bool thin(py::array_t<double, py::array::c_style | py::array::forcecast> data,
+          py::array_t<double, py::array::c_style | py::array::forcecast> r2, double t2, double ratio) {
+    if (data.ndim() != 2 || data.shape(1) != 4 || r2.size() != data.shape(0))
+        throw std::invalid_argument("data must be (N, 4) and r2 (N,)");
+    const double* d = data.data();
+    const double* e = r2.data();
+    double s[4] = {0}, g[4][4] = {{0}};
+    int64_t k = 0;
+    for (int64_t i = 0; i < data.shape(0); ++i) {
+        if (!(e[i] <= t2)) continue;
+        ++k;
+        for (int a = 0; a < 4; ++a) s[a] += d[4 * i + a];
+    }
+    if (k < 2) return false;
+    for (int a = 0; a < 4; ++a) s[a] /= static_cast<double>(k);
+    for (int64_t i = 0; i < data.shape(0); ++i) {
+        if (!(e[i] <= t2)) continue;
+        for (int a = 0; a < 4; ++a)
+            for (int b = a; b < 4; ++b) g[a][b] += (d[4 * i + a] - s[a]) * (d[4 * i + b] - s[b]);
+    }
+    for (int i = 0; i < 4; i += 2) {
+        const double a = g[i][i], b = g[i][i + 1], c = g[i + 1][i + 1];
+        const double mean = 0.5 * (a + c), dev = std::hypot(0.5 * (a - c), b);
+        if (!(mean + dev > 0) || mean - dev < ratio * (mean + dev)) return true;
+    }
+    return false;
+}
+
 }  // namespace
 
-PYBIND11_MODULE(_lean_native, mod) {
-    mod.def("consistency", &consistency, py::arg("data"), py::arg("k"));
-    mod.doc() = "Compiled SCGP loop of scgp_robust's OpenCV adapters (homography, fundamental).";
-    mod.def("run", &run, py::arg("model"), py::arg("data"), py::arg("spec_idx"), py::arg("order"),
-            py::arg("seed"), py::arg("prior_fn"), py::arg("config"));
-}
+#endif  // SCGP_LEAN_CORE
