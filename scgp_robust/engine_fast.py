@@ -191,7 +191,7 @@ _POLISH_STEPS = 6
 # only to _WIDEN_SIGMAS noise scales estimated from the data, at most
 # _WIDEN_F_MAX thresholds. The noise scale is fitted on the residuals
 # within _NOISE_WINDOW thresholds (Gaussian inliers, uniform outliers).
-_WIDEN_MAPS = 3.0
+_WIDEN_MAPS = 4.0
 _WIDEN_SIGMAS = 3.0
 _WIDEN_F_MAX = 2.0
 _NOISE_WINDOW = 5.0
@@ -659,7 +659,8 @@ def _widen(
     the consensus at the threshold then prefers a model of a compact part
     of the scene (a few pixels off elsewhere) to the one explaining every
     match within a few noise scales. The widened comparison is only a
-    search: the mask stays at the caller's threshold.
+    search: the mask stays at the caller's threshold, and so does the
+    returned score.
     """
     k = _widening(lm, best.r2, t2)
     if not k > 1.0:
@@ -669,7 +670,14 @@ def _widen(
     grown = _local_optimize(lm, pts, seed, wide2, rng, _WIDEN_INNER.get(lm.name, 1))
     if not grown.score > seed.score:
         return best
-    return _polish(lm, pts, grown, wide2)
+    out = _polish(lm, pts, grown, wide2)
+    # A search near the winner, not a jump to another structure (a shifted
+    # copy of the inliers within the widened threshold, as in OpenCV's
+    # EstimateAffine2D.testNPoints): the result keeps at least half of the
+    # winner's support at the threshold, `_refit_reselect`'s rule.
+    if np.count_nonzero(out.r2 <= t2) < np.count_nonzero(best.r2 <= t2) // 2:
+        return best
+    return _Best(_consensus(out.r2, t2), out.params, out.r2)
 
 
 def _thin(rows: np.ndarray) -> bool:

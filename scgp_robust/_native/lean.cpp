@@ -978,7 +978,17 @@ Best widen(const Pts& pts, const Pts& spec, const Config& cfg, Rng& rng, const B
     seed.score = wl.score(best.r2);
     Best grown = wl.local_optimize(seed);
     if (!(grown.score > seed.score)) return best;
-    return wl.polish(grown);
+    Best out = wl.polish(grown);
+    // A search near the winner, not a jump to another structure: the
+    // result keeps at least half of the winner's support at the threshold
+    // (refit_reselect's rule).
+    int64_t had = 0, keeps = 0;
+    for (int64_t i = 0; i < pts.n; ++i) {
+        had += best.r2[i] <= cfg.t2;
+        keeps += out.r2[i] <= cfg.t2;
+    }
+    if (keeps < had / 2) return best;
+    return out;
 }
 
 // Raw dot products and sums of the kept affinity rows, kept across rounds:
