@@ -83,7 +83,11 @@ DEFAULT_SCHEDULE: dict[str, dict[str, int]] = {
     "affine": {"first": 16, "stage": 16},
     "partial_affine": {"first": 12, "stage": 12},
     "fundamental": {"first": 12, "stage": 12},
+    # Up to 10 five-point solutions per sample: fewer samples per round.
+    "essential": {"first": 8, "stage": 8},
 }
+# Models whose residual is a 1-D (epipolar) distance rather than a 2-D transfer error.
+_EPIPOLAR = ("fundamental", "essential")
 
 
 
@@ -199,7 +203,7 @@ _NOISE_EM_STEPS = 20
 # inlier, and for F one random subset too (it moved kusvod2's failures at
 # 0.75 px from 0.137 to 0.113; for the homographies it changed no result
 # and cost a tenth of the time).
-_WIDEN_INNER = {"fundamental": 2}
+_WIDEN_INNER = {"fundamental": 2, "essential": 2}
 # Krylov dimension of the ambiguity's second eigenvalue (its accuracy
 # grows fast with it: 10 gives about 1e-3 on the affinities of the loop).
 _AMBIGUITY_KRYLOV = 10
@@ -554,7 +558,7 @@ def _polish(lm: _LeanModel, pts: _Points, cand: _Best, t2: float) -> _Best:
     if inl.shape[0] >= 5:
         # The upper median, as the compiled port takes it.
         med = math.sqrt(float(np.partition(inl, inl.shape[0] // 2)[inl.shape[0] // 2]))
-        sigma = t * _truncated_scale(med / t, radial=lm.name != "fundamental")
+        sigma = t * _truncated_scale(med / t, radial=lm.name not in _EPIPOLAR)
         d = min(max(_POLISH_TUKEY * sigma, _POLISH_DOMAIN_MIN * t), _POLISH_DOMAIN_MAX * t)
     dom2 = d * d
 
@@ -630,7 +634,7 @@ def _noise_scale(r2: np.ndarray, t2: float, radial: bool) -> float | None:
 
 def _widening(lm: _LeanModel, r2: np.ndarray, t2: float) -> float:
     """How many thresholds the final search looks out to (1: not widened)."""
-    if lm.name != "fundamental":
+    if lm.name not in _EPIPOLAR:
         return _WIDEN_MAPS
     sigma = _noise_scale(r2, t2, radial=False)
     if sigma is None:
@@ -1007,6 +1011,9 @@ def _lean_scgp(
     # least-squares fits then need no normalization of their own, and the
     # float32 products lose nothing. Residuals scale with the destination
     # scale, and so does the threshold.
+    if not lm.normalize_frame:
+        # The essential matrix: normalized camera coordinates are the frame.
+        sums = np.zeros(4)
     cx, cy, cu, cv = (sums * (1.0 / n)).tolist()
     data -= sums * (1.0 / n)
     sq = np.einsum("ij,ij->j", data, data).tolist()
@@ -1017,6 +1024,8 @@ def _lean_scgp(
     sa, sb = 1.0 / ra, 1.0 / rb
     if lm.common_scale:
         sa = sb = 1.0 / max(ra, rb)
+    if not lm.normalize_frame:
+        sa = sb = 1.0
     data *= np.array([sa, sa, sb, sb])
     ta = np.array([[sa, 0.0, -sa * cx], [0.0, sa, -sa * cy], [0.0, 0.0, 1.0]])
     tb = np.array([[sb, 0.0, -sb * cu], [0.0, sb, -sb * cv], [0.0, 0.0, 1.0]])
@@ -1204,12 +1213,14 @@ LOOP_MODELS: tuple[str, ...] = tuple(_LEAN_MODELS)
 DEFAULT_MAX_ITERS: dict[str, int] = {
     "homography": 2000,
     "fundamental": 1000,
+    "essential": 1000,
     "affine": 2000,
     "partial_affine": 2000,
 }
 DEFAULT_CONFIDENCE: dict[str, float] = {
     "homography": 0.995,
     "fundamental": 0.99,
+    "essential": 0.999,
     "affine": 0.99,
     "partial_affine": 0.99,
 }

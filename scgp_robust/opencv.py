@@ -10,6 +10,8 @@ scgp_robust.opencv                 replaces
 ``estimate_affine_2d``             ``cv2.estimateAffine2D``
 ``estimate_affine_partial_2d``     ``cv2.estimateAffinePartial2D``
 ``find_fundamental_mat``           ``cv2.findFundamentalMat``
+``find_essential_mat``             ``cv2.findEssentialMat``
+``recover_pose``                   ``cv2.recoverPose``
 =================================  =========================================
 
 Swap ``cv2.findHomography(src, dst, cv2.RANSAC, 3.0)`` for
@@ -84,6 +86,10 @@ __all__ = [
     "estimateAffinePartial2D",
     "find_fundamental_mat",
     "findFundamentalMat",
+    "find_essential_mat",
+    "findEssentialMat",
+    "recover_pose",
+    "recoverPose",
     "points_from_matches",
     "filter_matches",
     "DEFAULT_SCHEDULE",
@@ -763,6 +769,13 @@ findHomography = find_homography
 estimateAffine2D = estimate_affine_2d
 estimateAffinePartial2D = estimate_affine_partial_2d
 findFundamentalMat = find_fundamental_mat
+
+# Calibrated two-view geometry (essential matrix, relative pose): the
+# implementation is in its own module, re-exported here.
+from ._opencv_calibrated import find_essential_mat, recover_pose  # noqa: E402
+
+findEssentialMat = find_essential_mat
+recoverPose = recover_pose
 
 
 # ------------------------------------------------------------------ matches

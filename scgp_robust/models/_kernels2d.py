@@ -31,6 +31,7 @@ import numpy as np
 from scipy.linalg import lapack as _lapack
 
 from . import _projective as pj
+from .essential import five_point, project_to_essential
 from .fundamental import seven_point_roots
 
 _F32 = np.float32
@@ -579,6 +580,41 @@ def _unit_alg_scale(a: np.ndarray, pts: _Points, mask: np.ndarray) -> np.ndarray
     return np.ones(int(np.count_nonzero(mask)))
 
 
+# ----------------------------------------------------------------- essential
+# Points are normalized camera coordinates (K⁻¹ x) and the frame is the
+# identity (`_LeanModel.normalize_frame`), so the fundamental matrix's
+# Sampson distance, its 8-point moment rows and algebraic scale serve E as
+# they are; only the minimal solver and the projection of a fit differ.
+def _e_minimal(c: np.ndarray) -> np.ndarray:
+    """Five-point essential matrices of the samples ``c`` (``(4, M, 5)``), ``(K, 9)``.
+
+    Up to 10 per sample.
+    """
+    x1 = np.stack([c[0], c[1]], axis=-1)
+    x2 = np.stack([c[2], c[3]], axis=-1)
+    return five_point(x1, x2)[0]
+
+
+def _e_fit(pts: _Points, mask: np.ndarray, w: np.ndarray | None = None) -> np.ndarray | None:
+    """(Weighted) 8-point fit on the selected points, projected to the nearest essential matrix."""
+    R = pts.epipolar_rows()[mask]
+    if R.shape[0] < 8:
+        return None
+    G = R.T @ R if w is None else (R.T * w) @ R
+    ev, V, info = _lapack.dsyevd(G)
+    if info != 0 or not ev[1] > 1e-12 * ev[-1]:
+        return None
+    return project_to_essential(V[:, 0])
+
+
+def _e_to_pixels(e: np.ndarray, frame: tuple[np.ndarray, ...]) -> np.ndarray | None:
+    """E is reported in normalized coordinates (as cv2 does): unit norm, ``(3, 3)``."""
+    E = e.reshape(3, 3)
+    nrm = math.sqrt(float(np.einsum("ij,ij->", E, E)))
+    if not (nrm > 0 and math.isfinite(nrm)):
+        return None
+    return E * (1.0 / nrm)
+
 
 # ----------------------------------------------------------------- registry
 @dataclass(frozen=True)
@@ -600,6 +636,11 @@ class _LeanModel:
     common_scale: bool = False
     #: Points a least-squares fit needs (the 8-point algorithm for F).
     min_fit: int = 0
+    #: Centre and scale the working frame. False for the essential matrix:
+    #: its constraints hold only in normalized camera coordinates, and any
+    #: non-rotational change of frame (a shift, a scale) would make the
+    #: model in the frame a general rank-2 matrix.
+    normalize_frame: bool = True
 
     @property
     def fit_size(self) -> int:
@@ -621,6 +662,18 @@ _LEAN_MODELS: dict[str, _LeanModel] = {
         _f_to_pixels,
         common_scale=True,
         min_fit=8,
+    ),
+    "essential": _LeanModel(
+        "essential",
+        5,
+        _e_minimal,
+        _f_score_sq,
+        _f_sq,
+        _e_fit,
+        _f_alg_scale,
+        _e_to_pixels,
+        min_fit=8,
+        normalize_frame=False,
     ),
     "affine": _LeanModel(
         "affine", 3, _a_minimal, _a_score_sq, _a_sq, _a_fit, _unit_alg_scale, _a_to_pixels

@@ -1,0 +1,273 @@
+"""Essential matrix: the five-point minimal solver, batched, and the essential projection.
+
+The essential matrix ``E = [t]ₓ R`` of two calibrated views relates
+normalized image points (``K⁻¹ x``, homogeneous) by ``x₂ᵀ E x₁ = 0``. It has
+5 degrees of freedom: rank 2 with two equal singular values, i.e.
+``det E = 0`` and ``2 E Eᵀ E - tr(E Eᵀ) E = 0`` (Demazure's cubic
+constraints).
+
+`five_point` solves the minimal problem for a batch of 5-point samples as
+Stewénius, Engels and Nistér do ("Recent developments on direct relative
+orientation", ISPRS 2006), with every step batched over samples in numpy:
+
+1. the 4-D null space ``E = x X + y Y + z Z + W`` of each ``5 x 9``
+   epipolar system (one batched SVD);
+2. the ten cubic constraints as a ``10 x 20`` coefficient matrix over the
+   monomials of degree <= 3 in ``x, y, z`` (polynomial products by fixed
+   multiplication tables, so the whole batch is a few einsums);
+3. Gauss-Jordan elimination of the ten cubic monomials (one batched
+   ``10 x 10`` solve), which gives the ``10 x 10`` action matrix of
+   multiplication by ``x`` on the quotient ring's basis
+   ``{x², xy, y², xz, yz, z², x, y, z, 1}``;
+4. its eigenvectors (batched ``numpy.linalg.eig``): each real eigenvector
+   is a monomial vector evaluated at one solution, so ``x, y, z`` are read
+   off it. Up to 10 real solutions per sample.
+
+OpenCV's ``five-point.cpp`` expands the same constraints into Nistér's
+tenth-degree polynomial instead; both find the same roots.
+
+This module imports only numpy; it knows nothing of the loop.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = [
+    "essential_from_rt",
+    "five_point",
+    "project_to_essential",
+]
+
+# Monomials of degree <= 3 in (x, y, z): the ten cubic ones first (they are
+# eliminated), then the quotient basis b = [x², xy, y², xz, yz, z², x, y, z, 1]
+# (GRevLex order, as Stewénius lays them out).
+_CUBIC = [
+    (3, 0, 0), (2, 1, 0), (1, 2, 0), (0, 3, 0), (2, 0, 1),
+    (1, 1, 1), (0, 2, 1), (1, 0, 2), (0, 1, 2), (0, 0, 3),
+]
+_BASIS = [
+    (2, 0, 0), (1, 1, 0), (0, 2, 0), (1, 0, 1), (0, 1, 1),
+    (0, 0, 2), (1, 0, 0), (0, 1, 0), (0, 0, 1), (0, 0, 0),
+]
+_MONO3 = _CUBIC + _BASIS
+_IDX3 = {e: i for i, e in enumerate(_MONO3)}
+# Degree <= 1: the coefficients of x, y, z, 1 (the null-space basis X, Y, Z, W).
+_LIN = [(1, 0, 0), (0, 1, 0), (0, 0, 1), (0, 0, 0)]
+# Degree <= 2 (the last ten of _MONO3).
+_MONO2 = _BASIS
+_IDX2 = {e: i for i, e in enumerate(_MONO2)}
+
+
+def _add(a: tuple[int, ...], b: tuple[int, ...]) -> tuple[int, int, int]:
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
+
+
+# Multiplication tables: (linear x linear -> quadratic) and (quadratic x linear -> cubic),
+# flattened so that a product is one matrix product of the outer coefficients.
+_T12 = np.zeros((4, 4, 10))
+for _p, _a in enumerate(_LIN):
+    for _q, _b in enumerate(_LIN):
+        _T12[_p, _q, _IDX2[_add(_a, _b)]] = 1.0
+_T12 = _T12.reshape(16, 10)
+_T23 = np.zeros((10, 4, 20))
+for _p, _a in enumerate(_MONO2):
+    for _q, _b in enumerate(_LIN):
+        _T23[_p, _q, _IDX3[_add(_a, _b)]] = 1.0
+_T23 = _T23.reshape(40, 20)
+del _p, _q, _a, _b
+
+# The action matrix of multiplication by x on the basis: x · b_i is either a
+# cubic monomial (its row after elimination) or another basis monomial.
+_ACT_FROM_CUBIC: list[tuple[int, int]] = []  # (basis row, cubic index)
+_ACT_FROM_BASIS: list[tuple[int, int]] = []  # (basis row, basis column)
+for _i, _e in enumerate(_BASIS):
+    _m = _add(_e, (1, 0, 0))
+    if _m in _IDX2 and sum(_m) <= 2:
+        _ACT_FROM_BASIS.append((_i, _IDX2[_m]))
+    else:
+        _ACT_FROM_CUBIC.append((_i, _IDX3[_m]))
+del _i, _e, _m
+_ACT_ROWS_C = np.array([r for r, _ in _ACT_FROM_CUBIC])
+_ACT_CUBIC = np.array([c for _, c in _ACT_FROM_CUBIC])
+_ACT_ROWS_B = np.array([r for r, _ in _ACT_FROM_BASIS])
+_ACT_BASIS = np.array([c for _, c in _ACT_FROM_BASIS])
+# Positions of x, y, z and 1 in the basis.
+_BX, _BY, _BZ, _B1 = 6, 7, 8, 9
+
+# A sample whose epipolar system has a 5th singular value below this share
+# of its largest is degenerate (coincident points, or fewer than five
+# independent constraints).
+_RANK_TOL = 1e-9
+# Eigenvalues whose imaginary part exceeds this share of their modulus are
+# complex roots.
+_IMAG_TOL = 1e-6
+
+
+def _lin_mul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Product of linear polynomials ``(..., 4)`` x ``(..., 4)`` -> quadratic ``(..., 10)``."""
+    outer = p[..., :, None] * q[..., None, :]
+    return outer.reshape(*outer.shape[:-2], 16) @ _T12
+
+
+def _quad_lin_mul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Product of a quadratic ``(..., 10)`` and a linear ``(..., 4)`` polynomial: ``(..., 20)``."""
+    outer = p[..., :, None] * q[..., None, :]
+    return outer.reshape(*outer.shape[:-2], 40) @ _T23
+
+
+def _constraint_matrix(basis: np.ndarray) -> np.ndarray:
+    """The ``(M, 10, 20)`` coefficients of ``det E`` and ``2 E Eᵀ E - tr(E Eᵀ) E``.
+
+    ``basis`` is ``(M, 4, 9)``: the null vectors ``X, Y, Z, W`` (row-major
+    3x3) of each sample, ``E = x X + y Y + z Z + W``.
+    """
+    M = basis.shape[0]
+    E = np.moveaxis(basis, 1, 2).reshape(M, 3, 3, 4)  # entry (i, j): linear polynomial
+    # E Eᵀ: (i, j) = Σ_k E_ik E_jk, quadratic.
+    EEt = _lin_mul(E[:, :, None, :, :], E[:, None, :, :, :]).sum(axis=3)  # (M, 3, 3, 10)
+    tr = EEt[:, 0, 0] + EEt[:, 1, 1] + EEt[:, 2, 2]  # (M, 10)
+    # (E Eᵀ E)_ij = Σ_k (E Eᵀ)_ik E_kj, cubic.
+    EEtE = _quad_lin_mul(EEt[:, :, :, None, :], E[:, None, :, :, :]).sum(axis=2)  # (M, 3, 3, 20)
+    trE = _quad_lin_mul(tr[:, None, None, :], E)  # (M, 3, 3, 20)
+    C = (2.0 * EEtE - trE).reshape(M, 9, 20)
+    # det E = row0 · (row1 x row2).
+    r0, r1, r2 = E[:, 0], E[:, 1], E[:, 2]  # (M, 3, 4)
+    cof = np.stack(
+        [
+            _lin_mul(r1[:, 1], r2[:, 2]) - _lin_mul(r1[:, 2], r2[:, 1]),
+            _lin_mul(r1[:, 2], r2[:, 0]) - _lin_mul(r1[:, 0], r2[:, 2]),
+            _lin_mul(r1[:, 0], r2[:, 1]) - _lin_mul(r1[:, 1], r2[:, 0]),
+        ],
+        axis=1,
+    )  # (M, 3, 10)
+    det = _quad_lin_mul(cof, r0).sum(axis=1)  # (M, 20)
+    return np.concatenate([det[:, None, :], C], axis=1)
+
+
+def five_point(x1: np.ndarray, x2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Essential matrices of a batch of 5-point samples (Stewénius' five-point solver).
+
+    Parameters
+    ----------
+    x1, x2 : ndarray of shape (M, 5, 2)
+        Normalized image coordinates (``K⁻¹ x``, without the trailing 1) of
+        each sample's five correspondences in the first and second view.
+
+    Returns
+    -------
+    E : ndarray of shape (K, 9)
+        Row-major essential matrices with unit Frobenius norm, up to 10 per
+        sample (the real roots), satisfying ``x2ᵀ E x1 = 0`` on the sample.
+    sample : ndarray of shape (K,), int
+        The sample each solution came from. Degenerate samples (fewer than
+        five independent epipolar constraints) give none.
+    """
+    x1 = np.asarray(x1, dtype=np.float64)
+    x2 = np.asarray(x2, dtype=np.float64)
+    if x1.ndim != 3 or x1.shape[1:] != (5, 2) or x2.shape != x1.shape:
+        raise ValueError(
+            f"x1 and x2 must both have shape (M, 5, 2); got {x1.shape} and {x2.shape}."
+        )
+    M = x1.shape[0]
+    empty = (np.empty((0, 9)), np.empty(0, dtype=np.int64))
+    if M == 0:
+        return empty
+    h1 = np.concatenate([x1, np.ones((M, 5, 1))], axis=2)
+    h2 = np.concatenate([x2, np.ones((M, 5, 1))], axis=2)
+    # Row of x2ᵀ E x1 = 0 for row-major E: kron(x2, x1).
+    Q = (h2[:, :, :, None] * h1[:, :, None, :]).reshape(M, 5, 9)
+    with np.errstate(all="ignore"):
+        _, s, Vt = np.linalg.svd(Q, full_matrices=True)
+    ok = np.isfinite(s).all(axis=1) & (s[:, 4] > _RANK_TOL * s[:, 0])
+    if not ok.all():
+        if not ok.any():
+            return empty
+        Vt, idx = Vt[ok], np.flatnonzero(ok)
+    else:
+        idx = np.arange(M)
+    basis = Vt[:, 5:9]  # (M, 4, 9): X, Y, Z, W
+    A = _constraint_matrix(basis)
+    B = _eliminate(A)
+    if B is None:
+        return empty
+    B, keep = B
+    basis, idx = basis[keep], idx[keep]
+    K = B.shape[0]
+    act = np.zeros((K, 10, 10))
+    act[:, _ACT_ROWS_C] = -B[:, _ACT_CUBIC]
+    act[:, _ACT_ROWS_B, _ACT_BASIS] = 1.0
+    with np.errstate(all="ignore"):
+        w, V = np.linalg.eig(act)  # V[:, :, k]: eigenvector of eigenvalue w[:, k]
+    real = np.abs(w.imag) <= _IMAG_TOL * np.maximum(np.abs(w), 1.0)
+    real &= np.abs(V[:, _B1, :]) > 1e-12 * np.abs(V).max(axis=1)
+    s_idx, r_idx = np.nonzero(real)
+    if s_idx.shape[0] == 0:
+        return empty
+    vec = V[s_idx, :, r_idx]  # (S, 10)
+    one = vec[:, _B1]
+    x = (vec[:, _BX] / one).real
+    y = (vec[:, _BY] / one).real
+    z = (vec[:, _BZ] / one).real
+    coef = np.stack([x, y, z, np.ones_like(x)], axis=1)  # (S, 4)
+    E = np.einsum("sk,skp->sp", coef, basis[s_idx])
+    nrm = np.sqrt(np.einsum("sp,sp->s", E, E))
+    good = np.isfinite(nrm) & (nrm > 0)
+    E = E[good] / nrm[good, None]
+    return E, idx[s_idx[good]]
+
+
+def _eliminate(A: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Gauss-Jordan on the cubic monomials: ``B`` with ``[I | B]`` row-equivalent to ``A``.
+
+    Batched solve of the ``10 x 10`` cubic block; a sample whose block is
+    singular (a non-generic configuration) is dropped. Returns ``(B,
+    kept)`` or None when every sample is dropped.
+    """
+    M = A.shape[0]
+    lhs, rhs = A[:, :, :10], A[:, :, 10:]
+    try:
+        B = np.linalg.solve(lhs, rhs)
+        keep = np.isfinite(B).all(axis=(1, 2))
+    except np.linalg.LinAlgError:
+        # One singular block spoils the batched call: solve one at a time.
+        B = np.full((M, 10, 10), np.nan)
+        keep = np.zeros(M, dtype=bool)
+        for i in range(M):
+            try:
+                B[i] = np.linalg.solve(lhs[i], rhs[i])
+                keep[i] = bool(np.isfinite(B[i]).all())
+            except np.linalg.LinAlgError:
+                continue
+    if not keep.any():
+        return None
+    kept = np.flatnonzero(keep)
+    return (B if keep.all() else B[kept]), kept
+
+
+def project_to_essential(F: np.ndarray) -> np.ndarray | None:
+    """The nearest essential matrix to ``F`` in Frobenius norm, unit norm, flat ``(9,)``.
+
+    The singular values ``(s₁, s₂, s₃)`` are replaced by ``(1, 1, 0)``
+    (Hartley and Zisserman, Result 9.18: the nearest matrix with two equal
+    singular values and a zero one has ``(s₁ + s₂)/2`` twice). None when
+    ``F`` is not finite or rank < 2.
+    """
+    F = np.asarray(F, dtype=np.float64).reshape(3, 3)
+    if not np.isfinite(F).all():
+        return None
+    U, s, Vt = np.linalg.svd(F)
+    if not s[1] > 1e-12 * max(s[0], 1e-300):
+        return None
+    E = (U[:, :2] @ Vt[:2]).reshape(9)
+    return E * (1.0 / math.sqrt(2.0))
+
+
+def essential_from_rt(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """``E = [t]ₓ R`` (unit Frobenius norm) for the motion ``X₂ = R X₁ + t``."""
+    t = np.asarray(t, dtype=np.float64).reshape(3)
+    tx = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+    E = tx @ np.asarray(R, dtype=np.float64).reshape(3, 3)
+    return E / np.linalg.norm(E)
