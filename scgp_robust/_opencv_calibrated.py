@@ -49,7 +49,7 @@ from ._validation import (
 )
 from .engine_fast import _distinct_in_pools, fit_correspondences
 from .models._kernels2d import _e_minimal, _f_sq, _Points
-from .models.essential import five_point
+from .models.essential import five_point, refine_essential, sampson_distances
 
 __all__ = [
     "decompose_essential",
@@ -369,7 +369,13 @@ def _estimate(
     )
     if fit.params is None:
         return None, zeros
-    return fit.params * scale, fit.inlier_mask.view(np.uint8).reshape(n, 1)
+    # The final polish on the essential manifold (the loop's refits are
+    # linear 8-point fits projected to it); the mask follows the polished E.
+    E = refine_essential(fit.params, x1, x2, threshold)
+    mask = np.abs(sampson_distances(E, x1, x2)) <= threshold
+    if np.count_nonzero(mask) < 5:
+        E, mask = fit.params.reshape(9), fit.inlier_mask
+    return E.reshape(3, 3) * scale, mask.view(np.uint8).reshape(n, 1)
 
 
 def _lmeds_threshold(

@@ -31,7 +31,7 @@ import numpy as np
 from scipy.linalg import lapack as _lapack
 
 from . import _projective as pj
-from .essential import five_point, project_to_essential
+from .essential import five_point
 from .fundamental import seven_point_roots
 
 _F32 = np.float32
@@ -601,10 +601,35 @@ def _e_fit(pts: _Points, mask: np.ndarray, w: np.ndarray | None = None) -> np.nd
     if R.shape[0] < 8:
         return None
     G = R.T @ R if w is None else (R.T * w) @ R
-    ev, V, info = _lapack.dsyevd(G)
+    # Hartley's normalization of the selected points, applied to the moment
+    # matrix: normalized camera coordinates (|x| ~ 0.3 against a third
+    # coordinate of 1) make a badly conditioned 8-point system, and the loop's
+    # frame must stay the identity for E. With x' = T x the rows become
+    # kron(T2, T1) rows, so G' = kron(T2, T1) G kron(T2, T1)ᵀ.
+    sel = pts.data[mask]
+    mu = sel.mean(axis=0)
+    d = sel - mu
+    sq = np.einsum("ij,ij->j", d, d)
+    n = sel.shape[0]
+    s1 = math.sqrt(2.0 * n / max(sq[0] + sq[1], 1e-300))
+    s2 = math.sqrt(2.0 * n / max(sq[2] + sq[3], 1e-300))
+    T1 = np.array([[s1, 0.0, -s1 * mu[0]], [0.0, s1, -s1 * mu[1]], [0.0, 0.0, 1.0]])
+    T2 = np.array([[s2, 0.0, -s2 * mu[2]], [0.0, s2, -s2 * mu[3]], [0.0, 0.0, 1.0]])
+    # In the normalized points x2'ᵀ F' x1' = 0 with F = T2ᵀ F' T1; their rows
+    # are kron(T2, T1) r, so the objective is f'ᵀ (Kr G Krᵀ) f'.
+    Kr = (T2[:, None, :, None] * T1[None, :, None, :]).reshape(9, 9)
+    Gn = Kr @ G @ Kr.T
+    ev, V, info = _lapack.dsyevd(Gn)
     if info != 0 or not ev[1] > 1e-12 * ev[-1]:
         return None
-    return project_to_essential(V[:, 0])
+    F = T2.T @ V[:, 0].reshape(3, 3) @ T1
+    # The nearest essential matrix: singular values (1, 1, 0) (LAPACK directly).
+    u, sv, vh, info = _lapack.dgesdd(F)
+    if info != 0 or not sv[1] > 1e-12 * sv[0]:
+        return None
+    E = (u[:, :2] @ vh[:2]).reshape(9)
+    E *= 1.0 / math.sqrt(2.0)
+    return E
 
 
 def _e_to_pixels(e: np.ndarray, frame: tuple[np.ndarray, ...]) -> np.ndarray | None:

@@ -271,3 +271,120 @@ def essential_from_rt(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     tx = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
     E = tx @ np.asarray(R, dtype=np.float64).reshape(3, 3)
     return E / np.linalg.norm(E)
+
+
+def sampson_distances(E: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
+    """Signed Sampson distances ``(N,)`` of normalized points ``(N, 2)`` under one ``E``."""
+    E = np.asarray(E, dtype=np.float64).reshape(3, 3)
+    l2 = x1 @ E[:, :2].T + E[:, 2]  # E x1, (N, 3)
+    l1 = x2 @ E[:2, :] + E[2, :]  # Eᵀ x2, (N, 3)
+    e = np.einsum("ij,ij->i", l2[:, :2], x2) + l2[:, 2]
+    den = l2[:, 0] ** 2 + l2[:, 1] ** 2 + l1[:, 0] ** 2 + l1[:, 1] ** 2
+    with np.errstate(all="ignore"):
+        return e / np.sqrt(den)
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _exp_so3(w: np.ndarray) -> np.ndarray:
+    th = math.sqrt(float(w @ w))
+    if th < 1e-12:
+        return np.eye(3) + _skew(w)
+    k = _skew(w / th)
+    return np.eye(3) + math.sin(th) * k + (1.0 - math.cos(th)) * (k @ k)
+
+
+def refine_essential(
+    E: np.ndarray,
+    x1: np.ndarray,
+    x2: np.ndarray,
+    threshold: float,
+    *,
+    iterations: int = 10,
+) -> np.ndarray:
+    """Polish ``E`` on the essential manifold: Levenberg-Marquardt on robust Sampson distances.
+
+    The linear 8-point refit (with the projection to two equal singular
+    values) is not the maximum-likelihood E; cv2's USAC ends with a
+    nonlinear polish too. Here ``E = [t]ₓ R`` is parametrized by a rotation
+    increment (3) and a tangent step of the unit ``t`` (2), and the sum of
+    Tukey's biweight of the Sampson distances is minimized by reweighted
+    Levenberg-Marquardt (forward-difference Jacobian; the weights reach zero
+    at ``c``, 4.685 noise scales estimated from the inliers' median
+    distance, within 1-3 thresholds). Each step is kept only if the robust
+    cost falls. Returns a unit-norm flat ``(9,)`` E (``E`` itself when no
+    step helped or too few points support it).
+    """
+    E = np.asarray(E, dtype=np.float64).reshape(3, 3)
+    r = sampson_distances(E, x1, x2)
+    inl = np.abs(r) <= threshold
+    if np.count_nonzero(inl) < 8:
+        return E.reshape(9) / np.linalg.norm(E)
+    med = float(np.median(np.abs(r[inl])))
+    c = min(max(4.685 * med / 0.6745, threshold), 3.0 * threshold)
+    U, _, Vt = np.linalg.svd(E)
+    if np.linalg.det(U) < 0:
+        U = -U
+    if np.linalg.det(Vt) < 0:
+        Vt = -Vt
+    W = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    R = U @ W @ Vt
+    t = U[:, 2].copy()
+    if np.einsum("ij,ij->", _skew(t) @ R, E) < 0:
+        t = -t
+
+    def build(R_: np.ndarray, t_: np.ndarray) -> np.ndarray:
+        return _skew(t_) @ R_
+
+    def cost(res: np.ndarray) -> float:
+        q = 1.0 - (res / c) ** 2
+        q = np.where(np.abs(res) < c, q, 0.0)
+        return float(np.sum(1.0 - q**3))
+
+    keep = np.abs(r) <= 2.0 * c  # the points that can matter during the polish
+    a, b = x1[keep], x2[keep]
+    res = sampson_distances(build(R, t), a, b)
+    f0 = cost(res)
+    lam = 1e-3
+    eps = 1e-7
+    for _ in range(iterations):
+        w = np.where(np.abs(res) < c, (1.0 - (res / c) ** 2) ** 2, 0.0)
+        if np.count_nonzero(w) < 8:
+            break
+        # Tangent basis of t.
+        B = np.linalg.svd(t.reshape(1, 3))[2][1:].T  # (3, 2)
+        J = np.empty((res.shape[0], 5))
+        for j in range(3):
+            dw = np.zeros(3)
+            dw[j] = eps
+            J[:, j] = (sampson_distances(build(_exp_so3(dw) @ R, t), a, b) - res) / eps
+        for j in range(2):
+            tj = t + eps * B[:, j]
+            J[:, 3 + j] = (sampson_distances(build(R, tj / np.linalg.norm(tj)), a, b) - res) / eps
+        Jw = J * w[:, None]
+        H = Jw.T @ J
+        g = Jw.T @ res
+        improved = False
+        for _ in range(4):
+            try:
+                step = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), g)
+            except np.linalg.LinAlgError:
+                break
+            R_new = _exp_so3(step[:3]) @ R
+            t_new = t + B @ step[3:]
+            t_new /= np.linalg.norm(t_new)
+            res_new = sampson_distances(build(R_new, t_new), a, b)
+            f_new = cost(res_new)
+            if np.isfinite(f_new) and f_new < f0:
+                R, t, res, improved = R_new, t_new, res_new, True
+                rel = (f0 - f_new) / max(f0, 1e-300)
+                f0 = f_new
+                lam = max(lam * 0.3, 1e-9)
+                break
+            lam *= 10.0
+        if not improved or rel < 1e-8:
+            break
+    out = build(R, t).reshape(9)
+    return out / np.linalg.norm(out)
