@@ -125,6 +125,14 @@ def _is_matrix3(x: Any) -> bool:
         return False
 
 
+def _looks_like_points(x: Any) -> bool:
+    try:
+        shape = np.shape(x)
+    except Exception:  # noqa: BLE001 - no shape: not points
+        return False
+    return len(shape) in (2, 3) and shape[-1] == 2
+
+
 def _is_usac_params(x: Any) -> bool:
     return all(hasattr(x, k) for k in ("threshold", "confidence", "maxIterations"))
 
@@ -186,10 +194,14 @@ def _parse_find_args(args: tuple[Any, ...], kwargs: dict[str, Any]) -> dict[str,
     ):
         form, names = "usac", names_u
     elif "cameraMatrix1" in kwargs or "distCoeffs1" in kwargs or (
-        len(args) >= 2 and _is_matrix3(args[0]) and not isinstance(args[1], numbers.Number)
+        len(args) >= 2
+        and _is_matrix3(args[0])
+        and (args[1] is None or not isinstance(args[1], (numbers.Number, str)))
     ):
         form, names = "two", names_2
-    elif "cameraMatrix" in kwargs or (len(args) >= 1 and _is_matrix3(args[0])):
+    elif "cameraMatrix" in kwargs or (
+        len(args) >= 1 and not isinstance(args[0], numbers.Real) and args[0] is not None
+    ):
         form, names = "camera", names_k
     else:
         form, names = "focal", names_f
@@ -484,7 +496,7 @@ def _parse_recover_args(args: tuple[Any, ...], kwargs: dict[str, Any]) -> dict[s
     """cv2's four overloads of ``recoverPose`` as named arguments."""
     first = args[0] if args else kwargs.get("E", kwargs.get("points1"))
     two = "cameraMatrix1" in kwargs or "distCoeffs1" in kwargs or (
-        first is not None and not _is_matrix3(first)
+        first is not None and not _is_matrix3(first) and _looks_like_points(first)
     )
     if two:
         names: tuple[str, ...] = (
@@ -574,7 +586,9 @@ def recover_pose(*args: Any, **kwargs: Any) -> tuple[Any, ...]:
     R : ndarray of shape (3, 3), float64
     t : ndarray of shape (3, 1), float64, unit length
     mask : ndarray of shape (N, 1), uint8
-        ``mask`` (all points when None) restricted to those points.
+        ``mask`` (all points when None) restricted to those points: as in
+        cv2, the passing points are 255 without an input mask and keep the
+        input's value (1 for findEssentialMat's masks) with one.
     triangulatedPoints : ndarray of shape (4, N), float64 (distance form only)
     E : ndarray of shape (3, 3) (two-camera form only)
 
@@ -628,24 +642,38 @@ def recover_pose(*args: Any, **kwargs: Any) -> tuple[Any, ...]:
 def _recover(
     E: np.ndarray, x1: np.ndarray, x2: np.ndarray, mask: Any, dist: float
 ) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The cheirality check on normalized points: cv2's own when installed, else numpy's."""
+    """The cheirality check on normalized points: cv2's own when installed, else numpy's.
+
+    The output mask follows cv2: without an input mask the points that pass
+    are 255 (cv2's comparison result), with one they keep its value (a 0/1
+    mask from findEssentialMat stays 0/1).
+    """
     n = x1.shape[0]
     m = _input_mask(mask, n)
+    # The caller's values as uint8 (bool masks as 0/1); never the caller's array.
+    raw = None if m is None else np.where(
+        m, np.asarray(mask).reshape(n).astype(np.int64) & 255, 0
+    ).astype(np.uint8)
+    if raw is not None and np.asarray(mask).dtype == bool:
+        raw = m.astype(np.uint8)
     cv2 = _cv2_or_none()
     if cv2 is not None:
-        mask_in = (
-            np.ones((n, 1), dtype=np.uint8) if m is None else m.astype(np.uint8).reshape(n, 1)
-        )
+        kw = {} if raw is None else {"mask": raw.reshape(n, 1).copy()}
         retval, R, t, mask_out, Q = cv2.recoverPose(
             np.ascontiguousarray(E, dtype=np.float64),
             np.ascontiguousarray(x1, dtype=np.float64),
             np.ascontiguousarray(x2, dtype=np.float64),
             np.eye(3),
             distanceThresh=dist,
-            mask=mask_in,
+            **kw,
         )
-        mask_out = (np.asarray(mask_out).reshape(n, 1) != 0).astype(np.uint8)
-        return int(retval), np.asarray(R, dtype=np.float64), np.asarray(t, dtype=np.float64), \
-            mask_out, np.asarray(Q, dtype=np.float64)
+        return (
+            int(retval),
+            np.asarray(R, dtype=np.float64),
+            np.asarray(t, dtype=np.float64),
+            np.asarray(mask_out, dtype=np.uint8).reshape(n, 1),
+            np.asarray(Q, dtype=np.float64),
+        )
     good, R, t, ok, Q = _recover_numpy(E, x1, x2, m, dist)
-    return good, R, t, ok.astype(np.uint8).reshape(n, 1), Q
+    out = np.where(ok, 255 if raw is None else raw, 0).astype(np.uint8).reshape(n, 1)
+    return good, R, t, out, Q
