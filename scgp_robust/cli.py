@@ -6,6 +6,7 @@ Subcommands::
     scgp-robust homography IMG1 IMG2 [--threshold PX] [--out match.png]
     scgp-robust homography MATCHES.npz|MATCHES.csv [--threshold PX]
     scgp-robust fundamental IMG1 IMG2 [--threshold PX] [--out match.png]
+    scgp-robust essential IMG1 IMG2 --camera K.yaml [--threshold PX] [--out match.png]
     scgp-robust plane CLOUD [--planes K] [--out labelled.ply]
     scgp-robust register SRC DST [--voxel V] [--out aligned.ply]
     scgp-robust register MATCHES.npz|MATCHES.csv [--threshold D]
@@ -1308,6 +1309,11 @@ def build_parser() -> argparse.ArgumentParser:
         _common(p)
         p.set_defaults(func=cmd_images, _parser=p)
 
+    # Calibrated two views (E and the relative pose): implemented in _cli_essential.
+    from ._cli_essential import add_parser as _add_essential_parser
+
+    _add_essential_parser(sub)
+
     p = sub.add_parser(
         "plane", help="segment planes of a point cloud",
         description="Segment the K largest planes of a point cloud (.ply, .pcd, .xyz, .txt, "
@@ -1399,7 +1405,7 @@ def _check_args(args: argparse.Namespace) -> None:
     if sub is None:
         return
     one = {"homography": ("img1", "img2"), "fundamental": ("img1", "img2"),
-           "register": ("src", "dst")}.get(args.command)
+           "essential": ("img1", "img2"), "register": ("src", "dst")}.get(args.command)
     if one is not None and getattr(args, one[1]) is None:
         first = getattr(args, one[0])
         files = "clouds" if args.command == "register" else "images"
