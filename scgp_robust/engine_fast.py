@@ -774,6 +774,29 @@ def _draw(
     return lm.minimal(spec.cols[:, idx])
 
 
+_PRESCORE_MIN_KEEP = 24
+
+
+def _prescore(lm: _LeanModel, H: np.ndarray, spec: _Points, t2: float) -> np.ndarray:
+    """The hypotheses worth scoring on every point: the best by MSAC on a strided subset.
+
+    A preemptive test (Nistér's preemptive RANSAC scores on a few points
+    first too): ``lm.prescore_points`` evenly spaced points of the spectral
+    set, the top ``lm.prescore_keep`` share of the hypotheses (at least
+    ``_PRESCORE_MIN_KEEP``) kept, in their drawn order. Draws no random
+    numbers. Only models that ask for it (``prescore_points > 0``) pass here.
+    """
+    k = H.shape[0]
+    keep = max(_PRESCORE_MIN_KEEP, int(math.ceil(lm.prescore_keep * k)))
+    if k <= keep or spec.n <= 2 * lm.prescore_points:
+        return H
+    sub = _Points(spec.data[:: spec.n // lm.prescore_points])
+    R = lm.score_sq(H, sub)
+    q = np.maximum(_F32(1.0) - R * _F32(1.0 / (t2 * _SCORE_WIDTH**2)), _F32(0.0)).sum(axis=1)
+    top = np.sort(np.argpartition(-q, keep - 1)[:keep])
+    return H[top]
+
+
 def _guide(v: np.ndarray) -> np.ndarray:
     """Cumulative sampling weights from SCGP's point indicator (a tenth spread uniformly)."""
     vp = np.maximum(v, 0.0)
@@ -1088,6 +1111,8 @@ def _lean_scgp(
     while drawn < max_iters:
         size = max(1, min(size, max_iters - drawn))
         new = _draw(lm, spec, size, rng, pools, order, guide_cdf)
+        if lm.prescore_points and new.shape[0]:
+            new = _prescore(lm, new, spec, t2)
         drawn += size
         if guide_cdf is not None and pools is None:
             n_guided += len(range(0, size, _GUIDE_EVERY))

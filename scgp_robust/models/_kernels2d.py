@@ -606,15 +606,20 @@ def _e_fit(pts: _Points, mask: np.ndarray, w: np.ndarray | None = None) -> np.nd
     # coordinate of 1) make a badly conditioned 8-point system, and the loop's
     # frame must stay the identity for E. With x' = T x the rows become
     # kron(T2, T1) rows, so G' = kron(T2, T1) G kron(T2, T1)ᵀ.
-    sel = pts.data[mask]
-    mu = sel.mean(axis=0)
-    d = sel - mu
-    sq = np.einsum("ij,ij->j", d, d)
-    n = sel.shape[0]
-    s1 = math.sqrt(2.0 * n / max(sq[0] + sq[1], 1e-300))
-    s2 = math.sqrt(2.0 * n / max(sq[2] + sq[3], 1e-300))
-    T1 = np.array([[s1, 0.0, -s1 * mu[0]], [0.0, s1, -s1 * mu[1]], [0.0, 0.0, 1.0]])
-    T2 = np.array([[s2, 0.0, -s2 * mu[2]], [0.0, s2, -s2 * mu[3]], [0.0, 0.0, 1.0]])
+    # The (weighted) moments it needs are entries of G itself: row entry
+    # 3 i + j is x2_i x1_j, so 8 is 1, 6 and 7 are x1, y1, 2 and 5 are x2, y2.
+    g = G.ravel()
+    n = g[80]
+    if not n > 0:
+        return None
+    inv = 1.0 / n
+    m1x, m1y, m2x, m2y = g[62] * inv, g[71] * inv, g[26] * inv, g[53] * inv
+    v1 = (g[60] + g[70]) * inv - m1x * m1x - m1y * m1y
+    v2 = (g[20] + g[50]) * inv - m2x * m2x - m2y * m2y
+    s1 = math.sqrt(2.0 / max(v1, 1e-300))
+    s2 = math.sqrt(2.0 / max(v2, 1e-300))
+    T1 = np.array([[s1, 0.0, -s1 * m1x], [0.0, s1, -s1 * m1y], [0.0, 0.0, 1.0]])
+    T2 = np.array([[s2, 0.0, -s2 * m2x], [0.0, s2, -s2 * m2y], [0.0, 0.0, 1.0]])
     # In the normalized points x2'ᵀ F' x1' = 0 with F = T2ᵀ F' T1; their rows
     # are kron(T2, T1) r, so the objective is f'ᵀ (Kr G Krᵀ) f'.
     Kr = (T2[:, None, :, None] * T1[None, :, None, :]).reshape(9, 9)
@@ -666,6 +671,12 @@ class _LeanModel:
     #: non-rotational change of frame (a shift, a scale) would make the
     #: model in the frame a general rank-2 matrix.
     normalize_frame: bool = True
+    #: Points of a cheap first scoring of each round's hypotheses (0: none):
+    #: only the best `_LeanModel.prescore_keep` of them by MSAC consensus on
+    #: that strided subset are scored on every point. For the five-point
+    #: solver (up to 10 hypotheses per sample) scoring dominates the loop.
+    prescore_points: int = 0
+    prescore_keep: float = 0.25
 
     @property
     def fit_size(self) -> int:
@@ -699,6 +710,7 @@ _LEAN_MODELS: dict[str, _LeanModel] = {
         _e_to_pixels,
         min_fit=8,
         normalize_frame=False,
+        prescore_points=128,
     ),
     "affine": _LeanModel(
         "affine", 3, _a_minimal, _a_score_sq, _a_sq, _a_fit, _unit_alg_scale, _a_to_pixels
