@@ -324,6 +324,15 @@ def refine_essential(
         return E.reshape(9) / np.linalg.norm(E)
     med = float(np.median(np.abs(r[inl])))
     c = min(max(4.685 * med / 0.6745, threshold), 3.0 * threshold)
+    return _refine_c(E, x1, x2, c, iterations)
+
+
+def _refine_c(
+    E: np.ndarray, x1: np.ndarray, x2: np.ndarray, c: float, iterations: int
+) -> np.ndarray:
+    """`refine_essential` at the Tukey width ``c``."""
+    E = np.asarray(E, dtype=np.float64).reshape(3, 3)
+    r = sampson_distances(E, x1, x2)
     U, _, Vt = np.linalg.svd(E)
     if np.linalg.det(U) < 0:
         U = -U
@@ -388,3 +397,117 @@ def refine_essential(
             break
     out = build(R, t).reshape(9)
     return out / np.linalg.norm(out)
+
+
+def _msac(E: np.ndarray, x1: np.ndarray, x2: np.ndarray, t2w: float) -> np.ndarray:
+    """Truncated-quadratic consensus of a batch ``(K, 9)`` of E (squared width ``t2w``)."""
+    Eb = E.reshape(-1, 3, 3)
+    h1 = np.c_[x1, np.ones(x1.shape[0])]
+    h2 = np.c_[x2, np.ones(x2.shape[0])]
+    l2 = np.einsum("kij,nj->kni", Eb, h1)  # E x1
+    l1 = np.einsum("kji,nj->kni", Eb, h2)  # Eᵀ x2
+    e = np.einsum("kni,ni->kn", l2, h2)
+    den = l2[..., 0] ** 2 + l2[..., 1] ** 2 + l1[..., 0] ** 2 + l1[..., 1] ** 2
+    with np.errstate(all="ignore"):
+        r2 = np.where(den > 0, e * e / den, np.inf)
+    return np.maximum(1.0 - r2 / t2w, 0.0).sum(axis=1)
+
+
+def local_five_point(
+    E: np.ndarray,
+    x1: np.ndarray,
+    x2: np.ndarray,
+    threshold: float,
+    rng: np.random.Generator,
+    *,
+    samples: int = 48,
+    polish: int = 1,
+    widen: float = 2.0,
+    width: float = 1.5,
+) -> np.ndarray:
+    """A last local search around ``E``: five-point models of its inliers, each polished.
+
+    The loop's refits are linear (8-point, projected): on a few dozen noisy
+    matches they can stop at an imprecise model holding half its support,
+    and the translation direction suffers most. Here ``samples`` random
+    5-subsets of the points within ``widen`` thresholds of ``E`` give
+    five-point models (mostly clean samples: those points are mostly
+    inliers); the one of greatest truncated-quadratic consensus (reaching
+    zero at ``width`` thresholds, the loop's comparison) and ``E`` itself are
+    polished by `refine_essential`, and the better by the same consensus is
+    returned (flat, unit norm).
+    """
+    E = np.asarray(E, dtype=np.float64).reshape(9)
+    t2w = (threshold * width) ** 2
+    start = refine_essential(E, x1, x2, threshold)
+    best, best_q = start, float(_msac(start, x1, x2, t2w)[0])
+    idx = np.flatnonzero(np.abs(sampson_distances(E, x1, x2)) <= widen * threshold)
+    if idx.shape[0] < 6:
+        return best
+    picks = np.argsort(rng.random((samples, idx.shape[0])), axis=1)[:, :5]
+    sub = idx[picks]
+    cand, _ = five_point(x1[sub], x2[sub])
+    if cand.shape[0] == 0:
+        return best
+    q = _msac(cand, x1, x2, t2w)
+    for i in np.argsort(-q)[:polish]:
+        polished = refine_essential(cand[i], x1, x2, threshold)
+        pq = float(_msac(polished, x1, x2, t2w)[0])
+        if pq > best_q:
+            best, best_q = polished, pq
+    return _wider_polish(best, x1, x2, threshold)
+
+
+def _mixture_fit(r: np.ndarray, window: float, steps: int = 30) -> tuple[float, float] | None:
+    """``(σ, inlier share)`` of 1-D residuals within ``window`` (Gaussian + uniform, by EM)."""
+    a = np.abs(r[np.abs(r) <= window])
+    if a.shape[0] < 8:
+        return None
+    var, share = (0.25 * window / 5.0) ** 2, 0.5
+    p_out = 1.0 / window
+    for _ in range(steps):
+        p_in = np.exp(-0.5 * a * a / var) * math.sqrt(2.0 / (math.pi * var))
+        w = share * p_in
+        w /= w + (1.0 - share) * p_out
+        tot = float(w.sum())
+        if not tot > 0:
+            return None
+        new = float(w @ (a * a)) / tot
+        share = min(max(tot / a.shape[0], 1e-3), 1.0 - 1e-3)
+        if abs(new - var) <= 1e-6 * var:
+            var = new
+            break
+        var = max(new, 1e-300)
+    return math.sqrt(var), share
+
+
+def _mixture_loglik(r: np.ndarray, sigma: float, share: float, window: float) -> float:
+    a = np.abs(r)
+    p = share * np.exp(-0.5 * (a / sigma) ** 2) * math.sqrt(2.0 / math.pi) / sigma
+    p = np.where(a <= window, p + (1.0 - share) / window, (1.0 - share) / window)
+    return float(np.log(p).sum())
+
+
+def _wider_polish(E: np.ndarray, x1: np.ndarray, x2: np.ndarray, threshold: float) -> np.ndarray:
+    """Polish again with Tukey's width from the fitted noise (not capped by the threshold).
+
+    `refine_essential` takes its width from the inliers' median, which a
+    tight threshold truncates; with few outliers a width of 4.685 real noise
+    scales (from a Gaussian-plus-uniform fit of the residuals within 5
+    thresholds, as MLESAC models them) is more accurate, with many it admits
+    outliers. The two are compared by that mixture's likelihood (its
+    parameters fitted once, at ``E``), and the more likely is kept.
+    """
+    window = 5.0 * threshold
+    r = sampson_distances(E, x1, x2)
+    fit = _mixture_fit(r, window)
+    if fit is None:
+        return E
+    sigma, share = fit
+    c = min(max(4.685 * sigma, threshold), window)
+    alt = _refine_c(E, x1, x2, c, 10)
+    if _mixture_loglik(sampson_distances(alt, x1, x2), sigma, share, window) > _mixture_loglik(
+        r, sigma, share, window
+    ):
+        return alt
+    return E
