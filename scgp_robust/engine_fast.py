@@ -1306,7 +1306,9 @@ def fit_correspondences(
 
     Parameters
     ----------
-    model_name : {"homography", "fundamental", "affine", "partial_affine"}
+    model_name : {"homography", "fundamental", "essential", "affine", "partial_affine"}
+        ``"essential"`` takes normalized camera coordinates (``K⁻¹ x``) and a
+        threshold in those units; its frame is the identity.
     src, dst : ndarray of shape (N, 2)
         Corresponding points, float32 or float64 (never written).
     threshold : float
