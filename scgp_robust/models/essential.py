@@ -126,13 +126,14 @@ def _constraint_matrix(basis: np.ndarray) -> np.ndarray:
     """
     M = basis.shape[0]
     E = np.moveaxis(basis, 1, 2).reshape(M, 3, 3, 4)  # entry (i, j): linear polynomial
-    # E Eᵀ: (i, j) = Σ_k E_ik E_jk, quadratic.
-    EEt = _lin_mul(E[:, :, None, :, :], E[:, None, :, :, :]).sum(axis=3)  # (M, 3, 3, 10)
+    # E Eᵀ: (i, j) = Σ_k E_ik E_jk, quadratic: the sum over k inside one
+    # contraction, then the multiplication table (fewer temporaries).
+    EEt = np.einsum("mikp,mjkq->mijpq", E, E).reshape(M, 3, 3, 16) @ _T12  # (M, 3, 3, 10)
     tr = EEt[:, 0, 0] + EEt[:, 1, 1] + EEt[:, 2, 2]  # (M, 10)
-    # (E Eᵀ E)_ij = Σ_k (E Eᵀ)_ik E_kj, cubic.
-    EEtE = _quad_lin_mul(EEt[:, :, :, None, :], E[:, None, :, :, :]).sum(axis=2)  # (M, 3, 3, 20)
-    trE = _quad_lin_mul(tr[:, None, None, :], E)  # (M, 3, 3, 20)
-    C = (2.0 * EEtE - trE).reshape(M, 9, 20)
+    # 2 (E Eᵀ E)_ij - tr(E Eᵀ) E_ij, cubic: (E Eᵀ E)_ij = Σ_k (E Eᵀ)_ik E_kj.
+    P = 2.0 * np.einsum("mikr,mkjq->mijrq", EEt, E)
+    P -= tr[:, None, None, :, None] * E[:, :, :, None, :]
+    C = P.reshape(M, 9, 40) @ _T23
     # det E = row0 · (row1 x row2).
     r0, r1, r2 = E[:, 0], E[:, 1], E[:, 2]  # (M, 3, 4)
     cof = np.stack(
@@ -179,16 +180,19 @@ def five_point(x1: np.ndarray, x2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     h2 = np.concatenate([x2, np.ones((M, 5, 1))], axis=2)
     # Row of x2ᵀ E x1 = 0 for row-major E: kron(x2, x1).
     Q = (h2[:, :, :, None] * h1[:, :, None, :]).reshape(M, 5, 9)
+    # The null space: the last 4 columns of the complete QR of Qᵀ (a batched
+    # QR costs a fifth of a batched SVD); the diagonal of R tests the rank.
     with np.errstate(all="ignore"):
-        _, s, Vt = np.linalg.svd(Q, full_matrices=True)
-    ok = np.isfinite(s).all(axis=1) & (s[:, 4] > _RANK_TOL * s[:, 0])
+        Qf, Rf = np.linalg.qr(np.swapaxes(Q, 1, 2), mode="complete")  # (M, 9, 9), (M, 9, 5)
+    d = np.abs(np.diagonal(Rf[:, :5, :5], axis1=1, axis2=2))
+    ok = np.isfinite(d).all(axis=1) & (d.min(axis=1) > _RANK_TOL * d.max(axis=1))
     if not ok.all():
         if not ok.any():
             return empty
-        Vt, idx = Vt[ok], np.flatnonzero(ok)
+        Qf, idx = Qf[ok], np.flatnonzero(ok)
     else:
         idx = np.arange(M)
-    basis = Vt[:, 5:9]  # (M, 4, 9): X, Y, Z, W
+    basis = np.swapaxes(Qf[:, :, 5:9], 1, 2)  # (M, 4, 9): X, Y, Z, W
     A = _constraint_matrix(basis)
     B = _eliminate(A)
     if B is None:
