@@ -258,7 +258,8 @@ def find_essential_mat(
         any other value (``cv2.LMEDS``) is least median of squares, whose
         threshold comes from the data as in cv2. ``prob`` is RANSAC's
         confidence bound for stopping; ``maxIters`` bounds the minimal
-        samples; ``mask`` is cv2's output argument (ignored).
+        samples (an array in its place is cv2 4.x's older ``mask``
+        argument); ``mask`` is cv2's output argument (ignored).
     random_state : int, numpy Generator or None, default=0
         Seed of the sampling (the same seed gives the same result).
     scores : array-like of shape (N,), optional
@@ -290,6 +291,8 @@ def find_essential_mat(
     prob: Any = opts.get("prob", 0.999)
     threshold: Any = opts.get("threshold", 1.0)
     max_iters: Any = opts.get("maxIters", 1000)
+    if isinstance(max_iters, np.ndarray) or max_iters is None:
+        max_iters = 1000  # cv2 4.x's overload (..., method, prob, threshold, mask)
     if form == "camera":
         K1 = K2 = _camera_matrix(opts["cameraMatrix"], "cameraMatrix")
         d1 = d2 = None

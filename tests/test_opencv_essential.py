@@ -259,6 +259,8 @@ def test_overloads_agree(problem) -> None:
         so.find_essential_mat(p1, p2, K, None, K, None),
         so.find_essential_mat(p1, p2, K, np.zeros(5), K, np.zeros(5), cv2.RANSAC, 0.999, 1.0),
         so.find_essential_mat(p1.reshape(-1, 1, 2), p2.reshape(-1, 1, 2), K),
+        # cv2 4.x's overload without maxIters: an array in its place is the mask.
+        so.find_essential_mat(p1, p2, K, cv2.RANSAC, 0.999, 1.0, np.zeros((len(p1), 1))),
     ):
         assert np.array_equal(E, E2) and np.array_equal(m, m2)
     # focal/pp defaults (1, (0, 0)) are cv2's: the points are taken as normalized.
