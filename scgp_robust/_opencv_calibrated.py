@@ -393,7 +393,7 @@ def _estimate(
     rng = random_state if isinstance(random_state, np.random.Generator) else make_rng(
         random_state
     )
-    E = local_five_point(fit.params, x1, x2, threshold, rng, samples=96, polish=3)
+    E = local_five_point(fit.params, x1, x2, threshold, rng, samples=64, polish=3, rounds=3)
     mask = np.abs(sampson_distances(E, x1, x2)) <= threshold
     if np.count_nonzero(mask) < 5:
         E, mask = fit.params.reshape(9), fit.inlier_mask

@@ -426,6 +426,7 @@ def local_five_point(
     *,
     samples: int = 48,
     polish: int = 1,
+    rounds: int = 1,
     widen: float = 2.0,
     width: float = 1.5,
 ) -> np.ndarray:
@@ -434,31 +435,38 @@ def local_five_point(
     The loop's refits are linear (8-point, projected): on a few dozen noisy
     matches they can stop at an imprecise model holding half its support,
     and the translation direction suffers most. Here ``samples`` random
-    5-subsets of the points within ``widen`` thresholds of ``E`` give
-    five-point models (mostly clean samples: those points are mostly
-    inliers); the one of greatest truncated-quadratic consensus (reaching
-    zero at ``width`` thresholds, the loop's comparison) and ``E`` itself are
-    polished by `refine_essential`, and the better by the same consensus is
-    returned (flat, unit norm).
+    5-subsets of the points within ``widen`` thresholds of the current best
+    give five-point models (mostly clean samples: those points are mostly
+    inliers); the ``polish`` of greatest truncated-quadratic consensus
+    (reaching zero at ``width`` thresholds, the loop's comparison) are
+    polished by `refine_essential` and replace the best when their
+    consensus is larger; up to ``rounds`` rounds, until one brings nothing.
+    The result gets a second polish at the fitted noise's width
+    (`_wider_polish`). Returns a flat, unit-norm E.
     """
     E = np.asarray(E, dtype=np.float64).reshape(9)
     t2w = (threshold * width) ** 2
     start = refine_essential(E, x1, x2, threshold)
     best, best_q = start, float(_msac(start, x1, x2, t2w)[0])
-    idx = np.flatnonzero(np.abs(sampson_distances(E, x1, x2)) <= widen * threshold)
-    if idx.shape[0] < 6:
-        return best
-    picks = np.argsort(rng.random((samples, idx.shape[0])), axis=1)[:, :5]
-    sub = idx[picks]
-    cand, _ = five_point(x1[sub], x2[sub])
-    if cand.shape[0] == 0:
-        return best
-    q = _msac(cand, x1, x2, t2w)
-    for i in np.argsort(-q)[:polish]:
-        polished = refine_essential(cand[i], x1, x2, threshold)
-        pq = float(_msac(polished, x1, x2, t2w)[0])
-        if pq > best_q:
-            best, best_q = polished, pq
+    for _ in range(rounds):
+        # Each round searches around the current best (LO until it stops improving).
+        idx = np.flatnonzero(np.abs(sampson_distances(best, x1, x2)) <= widen * threshold)
+        if idx.shape[0] < 6:
+            break
+        picks = np.argsort(rng.random((samples, idx.shape[0])), axis=1)[:, :5]
+        sub = idx[picks]
+        cand, _ = five_point(x1[sub], x2[sub])
+        if cand.shape[0] == 0:
+            break
+        q = _msac(cand, x1, x2, t2w)
+        improved = False
+        for i in np.argsort(-q)[:polish]:
+            polished = refine_essential(cand[i], x1, x2, threshold)
+            pq = float(_msac(polished, x1, x2, t2w)[0])
+            if pq > best_q:
+                best, best_q, improved = polished, pq, True
+        if not improved:
+            break
     return _wider_polish(best, x1, x2, threshold)
 
 
