@@ -357,29 +357,32 @@ def _refine_c(
         return float(np.sum(1.0 - q**3))
 
     keep = np.abs(r) <= 2.0 * c  # the points that can matter during the polish
-    a, b = x1[keep], x2[keep]
-    res = sampson_distances(build(R, t), a, b)
+    h1 = _homogeneous_rows(x1[keep])
+    h2 = _homogeneous_rows(x2[keep])
+    res = _sampson_batch(build(R, t)[None], h1, h2)[0]
     f0 = cost(res)
     lam = 1e-3
     eps = 1e-7
+    steps = np.zeros((5, 3, 3))
     for _ in range(iterations):
         w = np.where(np.abs(res) < c, (1.0 - (res / c) ** 2) ** 2, 0.0)
         if np.count_nonzero(w) < 8:
             break
-        # Tangent basis of t.
+        # Tangent basis of t; the five perturbed models scored in one batch.
         B = np.linalg.svd(t.reshape(1, 3))[2][1:].T  # (3, 2)
-        J = np.empty((res.shape[0], 5))
         for j in range(3):
             dw = np.zeros(3)
             dw[j] = eps
-            J[:, j] = (sampson_distances(build(_exp_so3(dw) @ R, t), a, b) - res) / eps
+            steps[j] = build(_exp_so3(dw) @ R, t)
         for j in range(2):
             tj = t + eps * B[:, j]
-            J[:, 3 + j] = (sampson_distances(build(R, tj / np.linalg.norm(tj)), a, b) - res) / eps
+            steps[3 + j] = build(R, tj / np.linalg.norm(tj))
+        J = ((_sampson_batch(steps, h1, h2) - res) * (1.0 / eps)).T  # (N, 5)
         Jw = J * w[:, None]
         H = Jw.T @ J
         g = Jw.T @ res
         improved = False
+        rel = 0.0
         for _ in range(4):
             try:
                 step = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), g)
@@ -388,7 +391,7 @@ def _refine_c(
             R_new = _exp_so3(step[:3]) @ R
             t_new = t + B @ step[3:]
             t_new /= np.linalg.norm(t_new)
-            res_new = sampson_distances(build(R_new, t_new), a, b)
+            res_new = _sampson_batch(build(R_new, t_new)[None], h1, h2)[0]
             f_new = cost(res_new)
             if np.isfinite(f_new) and f_new < f0:
                 R, t, res, improved = R_new, t_new, res_new, True
@@ -397,24 +400,35 @@ def _refine_c(
                 lam = max(lam * 0.3, 1e-9)
                 break
             lam *= 10.0
-        if not improved or rel < 1e-8:
+        if not improved or rel < 1e-7:
             break
     out = build(R, t).reshape(9)
     return out / np.linalg.norm(out)
 
 
+def _homogeneous_rows(x: np.ndarray) -> np.ndarray:
+    """``(N, 2)`` points as ``(3, N)`` homogeneous rows."""
+    h = np.ones((3, x.shape[0]))
+    h[0:2] = x.T
+    return h
+
+
+def _sampson_batch(Eb: np.ndarray, h1: np.ndarray, h2: np.ndarray) -> np.ndarray:
+    """Signed Sampson distances ``(K, N)`` of a batch ``(K, 3, 3)`` of E (two BLAS products)."""
+    K = Eb.shape[0]
+    n = h1.shape[1]
+    L2 = (Eb.reshape(3 * K, 3) @ h1).reshape(K, 3, n)  # E x1
+    L1 = (np.swapaxes(Eb, 1, 2).reshape(3 * K, 3) @ h2).reshape(K, 3, n)  # Eᵀ x2
+    e = np.einsum("kin,in->kn", L2, h2)
+    den = L2[:, 0] ** 2 + L2[:, 1] ** 2 + L1[:, 0] ** 2 + L1[:, 1] ** 2
+    with np.errstate(all="ignore"):
+        return np.where(den > 0, e / np.sqrt(den), np.inf)
+
+
 def _msac(E: np.ndarray, x1: np.ndarray, x2: np.ndarray, t2w: float) -> np.ndarray:
     """Truncated-quadratic consensus of a batch ``(K, 9)`` of E (squared width ``t2w``)."""
-    Eb = E.reshape(-1, 3, 3)
-    h1 = np.c_[x1, np.ones(x1.shape[0])]
-    h2 = np.c_[x2, np.ones(x2.shape[0])]
-    l2 = np.einsum("kij,nj->kni", Eb, h1)  # E x1
-    l1 = np.einsum("kji,nj->kni", Eb, h2)  # Eᵀ x2
-    e = np.einsum("kni,ni->kn", l2, h2)
-    den = l2[..., 0] ** 2 + l2[..., 1] ** 2 + l1[..., 0] ** 2 + l1[..., 1] ** 2
-    with np.errstate(all="ignore"):
-        r2 = np.where(den > 0, e * e / den, np.inf)
-    return np.maximum(1.0 - r2 / t2w, 0.0).sum(axis=1)
+    r = _sampson_batch(E.reshape(-1, 3, 3), _homogeneous_rows(x1), _homogeneous_rows(x2))
+    return np.maximum(1.0 - r * r / t2w, 0.0).sum(axis=1)
 
 
 def local_five_point(
@@ -458,7 +472,10 @@ def local_five_point(
         cand, _ = five_point(x1[sub], x2[sub])
         if cand.shape[0] == 0:
             break
-        q = _msac(cand, x1, x2, t2w)
+        # Ranked on (at most 256 of) the widened inliers: the candidates come
+        # from them, and points far from the best rarely count for any.
+        rank = idx[:: max(1, idx.shape[0] // 256)]
+        q = _msac(cand, x1[rank], x2[rank], t2w)
         improved = False
         for i in np.argsort(-q)[:polish]:
             polished = refine_essential(cand[i], x1, x2, threshold)
