@@ -406,6 +406,10 @@ def _refine_c(
     return out / np.linalg.norm(out)
 
 
+# Relative consensus gain of a round of `local_five_point` that earns another.
+_ROUND_GAIN = 5e-3
+
+
 def _homogeneous_rows(x: np.ndarray) -> np.ndarray:
     """``(N, 2)`` points as ``(3, N)`` homogeneous rows."""
     h = np.ones((3, x.shape[0]))
@@ -476,13 +480,15 @@ def local_five_point(
         # from them, and points far from the best rarely count for any.
         rank = idx[:: max(1, idx.shape[0] // 256)]
         q = _msac(cand, x1[rank], x2[rank], t2w)
-        improved = False
+        before = best_q
         for i in np.argsort(-q)[:polish]:
             polished = refine_essential(cand[i], x1, x2, threshold)
             pq = float(_msac(polished, x1, x2, t2w)[0])
             if pq > best_q:
-                best, best_q, improved = polished, pq, True
-        if not improved:
+                best, best_q = polished, pq
+        # Another round only after a real gain (rounding-level ones would
+        # otherwise buy every round).
+        if not best_q > before * (1.0 + _ROUND_GAIN):
             break
     return _wider_polish(best, x1, x2, threshold)
 
