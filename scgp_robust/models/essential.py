@@ -458,7 +458,8 @@ def local_five_point(
     inliers); the ``polish`` of greatest truncated-quadratic consensus
     (reaching zero at ``width`` thresholds, the loop's comparison) are
     polished by `refine_essential` and replace the best when their
-    consensus is larger; up to ``rounds`` rounds, until one brings nothing.
+    consensus is larger; up to ``rounds`` rounds, until one gains less than
+    0.5 %.
     The result gets a second polish at the fitted noise's width
     (`_wider_polish`). Returns a flat, unit-norm E.
     """
