@@ -31,6 +31,7 @@ import numpy as np
 from scipy.linalg import lapack as _lapack
 
 from . import _projective as pj
+from .essential import five_point
 from .fundamental import seven_point_roots
 
 _F32 = np.float32
@@ -579,6 +580,71 @@ def _unit_alg_scale(a: np.ndarray, pts: _Points, mask: np.ndarray) -> np.ndarray
     return np.ones(int(np.count_nonzero(mask)))
 
 
+# ----------------------------------------------------------------- essential
+# Points are normalized camera coordinates (K⁻¹ x) and the frame is the
+# identity (`_LeanModel.normalize_frame`), so the fundamental matrix's
+# Sampson distance, its 8-point moment rows and algebraic scale serve E as
+# they are; only the minimal solver and the projection of a fit differ.
+def _e_minimal(c: np.ndarray) -> np.ndarray:
+    """Five-point essential matrices of the samples ``c`` (``(4, M, 5)``), ``(K, 9)``.
+
+    Up to 10 per sample.
+    """
+    x1 = np.stack([c[0], c[1]], axis=-1)
+    x2 = np.stack([c[2], c[3]], axis=-1)
+    return five_point(x1, x2)[0]
+
+
+def _e_fit(pts: _Points, mask: np.ndarray, w: np.ndarray | None = None) -> np.ndarray | None:
+    """(Weighted) 8-point fit on the selected points, projected to the nearest essential matrix."""
+    R = pts.epipolar_rows()[mask]
+    if R.shape[0] < 8:
+        return None
+    G = R.T @ R if w is None else (R.T * w) @ R
+    # Hartley's normalization of the selected points, applied to the moment
+    # matrix: normalized camera coordinates (|x| ~ 0.3 against a third
+    # coordinate of 1) make a badly conditioned 8-point system, and the loop's
+    # frame must stay the identity for E. With x' = T x the rows become
+    # kron(T2, T1) rows, so G' = kron(T2, T1) G kron(T2, T1)ᵀ.
+    # The (weighted) moments it needs are entries of G itself: row entry
+    # 3 i + j is x2_i x1_j, so 8 is 1, 6 and 7 are x1, y1, 2 and 5 are x2, y2.
+    g = G.ravel()
+    n = g[80]
+    if not n > 0:
+        return None
+    inv = 1.0 / n
+    m1x, m1y, m2x, m2y = g[62] * inv, g[71] * inv, g[26] * inv, g[53] * inv
+    v1 = (g[60] + g[70]) * inv - m1x * m1x - m1y * m1y
+    v2 = (g[20] + g[50]) * inv - m2x * m2x - m2y * m2y
+    s1 = math.sqrt(2.0 / max(v1, 1e-300))
+    s2 = math.sqrt(2.0 / max(v2, 1e-300))
+    T1 = np.array([[s1, 0.0, -s1 * m1x], [0.0, s1, -s1 * m1y], [0.0, 0.0, 1.0]])
+    T2 = np.array([[s2, 0.0, -s2 * m2x], [0.0, s2, -s2 * m2y], [0.0, 0.0, 1.0]])
+    # In the normalized points x2'ᵀ F' x1' = 0 with F = T2ᵀ F' T1; their rows
+    # are kron(T2, T1) r, so the objective is f'ᵀ (Kr G Krᵀ) f'.
+    Kr = (T2[:, None, :, None] * T1[None, :, None, :]).reshape(9, 9)
+    Gn = Kr @ G @ Kr.T
+    ev, V, info = _lapack.dsyevd(Gn)
+    if info != 0 or not ev[1] > 1e-12 * ev[-1]:
+        return None
+    F = T2.T @ V[:, 0].reshape(3, 3) @ T1
+    # The nearest essential matrix: singular values (1, 1, 0) (LAPACK directly).
+    u, sv, vh, info = _lapack.dgesdd(F)
+    if info != 0 or not sv[1] > 1e-12 * sv[0]:
+        return None
+    E = (u[:, :2] @ vh[:2]).reshape(9)
+    E *= 1.0 / math.sqrt(2.0)
+    return E
+
+
+def _e_to_pixels(e: np.ndarray, frame: tuple[np.ndarray, ...]) -> np.ndarray | None:
+    """E is reported in normalized coordinates (as cv2 does): unit norm, ``(3, 3)``."""
+    E = e.reshape(3, 3)
+    nrm = math.sqrt(float(np.einsum("ij,ij->", E, E)))
+    if not (nrm > 0 and math.isfinite(nrm)):
+        return None
+    return E * (1.0 / nrm)
+
 
 # ----------------------------------------------------------------- registry
 @dataclass(frozen=True)
@@ -600,6 +666,17 @@ class _LeanModel:
     common_scale: bool = False
     #: Points a least-squares fit needs (the 8-point algorithm for F).
     min_fit: int = 0
+    #: Centre and scale the working frame. False for the essential matrix:
+    #: its constraints hold only in normalized camera coordinates, and any
+    #: non-rotational change of frame (a shift, a scale) would make the
+    #: model in the frame a general rank-2 matrix.
+    normalize_frame: bool = True
+    #: Points of a cheap first scoring of each round's hypotheses (0: none):
+    #: only the best `_LeanModel.prescore_keep` of them by MSAC consensus on
+    #: that strided subset are scored on every point. For the five-point
+    #: solver (up to 10 hypotheses per sample) scoring dominates the loop.
+    prescore_points: int = 0
+    prescore_keep: float = 0.25
 
     @property
     def fit_size(self) -> int:
@@ -621,6 +698,19 @@ _LEAN_MODELS: dict[str, _LeanModel] = {
         _f_to_pixels,
         common_scale=True,
         min_fit=8,
+    ),
+    "essential": _LeanModel(
+        "essential",
+        5,
+        _e_minimal,
+        _f_score_sq,
+        _f_sq,
+        _e_fit,
+        _f_alg_scale,
+        _e_to_pixels,
+        min_fit=8,
+        normalize_frame=False,
+        prescore_points=128,
     ),
     "affine": _LeanModel(
         "affine", 3, _a_minimal, _a_score_sq, _a_sq, _a_fit, _unit_alg_scale, _a_to_pixels
