@@ -739,8 +739,8 @@ def _parallax_fundamental(
 
 
 def _subset_points(pts: _Points, mask: np.ndarray) -> _Points:
-    """The selected correspondences as their own `_Points`."""
-    return _Points(pts.data[mask])
+    """The selected correspondences as their own `_Points` (or the model's own container)."""
+    return type(pts)(pts.data[mask])
 
 
 def _draw(
@@ -1000,8 +1000,14 @@ def _lean_scgp(
     mask are the same with or without it.
     """
     n = data.shape[0]
-    m = lm.min_samples
     none = (None, np.zeros(n, dtype=bool))
+    if lm.frame is not None:
+        # A model with a working frame of its own (the pose and 3-D models of
+        # `engine_pose`): the rest of the loop is the same.
+        return _lean_scgp_framed(
+            lm, data, sums, threshold, max_iters, confidence, scores, rng, spatial_prior,
+            stats=stats,
+        )
     # Working frame: each image centred and scaled to unit RMS spread
     # (Hartley's normalization of the whole set). The minimal solvers and
     # least-squares fits then need no normalization of their own, and the
@@ -1023,6 +1029,54 @@ def _lean_scgp(
     tb_inv = np.array([[1.0 / sb, 0.0, cu], [0.0, 1.0 / sb, cv], [0.0, 0.0, 1.0]])
     frame = (ta, tb, tb_inv)
     threshold = threshold * sb
+    return _lean_scgp_in_frame(
+        lm, data, frame, threshold, max_iters, confidence, scores, rng, spatial_prior,
+        least_squares, stats=stats,
+    )
+
+
+def _lean_scgp_framed(
+    lm: _LeanModel,
+    data: np.ndarray,
+    sums: np.ndarray,
+    threshold: float,
+    max_iters: int,
+    confidence: float,
+    scores: np.ndarray | None,
+    rng: np.random.Generator,
+    spatial_prior: bool,
+    *,
+    stats: _LoopStats | None = None,
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """`_lean_scgp` for a model with its own working frame (``lm.frame``)."""
+    framed = lm.frame(data, sums, threshold) if lm.frame is not None else None
+    if framed is None:
+        return None, np.zeros(data.shape[0], dtype=bool)
+    frame, threshold = framed
+    return _lean_scgp_in_frame(
+        lm, data, frame, threshold, max_iters, confidence, scores, rng, spatial_prior,
+        False, stats=stats,
+    )
+
+
+def _lean_scgp_in_frame(
+    lm: _LeanModel,
+    data: np.ndarray,
+    frame: tuple[Any, ...],
+    threshold: float,
+    max_iters: int,
+    confidence: float,
+    scores: np.ndarray | None,
+    rng: np.random.Generator,
+    spatial_prior: bool,
+    least_squares: bool = False,
+    *,
+    stats: _LoopStats | None = None,
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """The loop of `_lean_scgp` on ``data`` already in the working frame ``frame``."""
+    n = data.shape[0]
+    m = lm.min_samples
+    none = (None, np.zeros(n, dtype=bool))
     if least_squares:
         # cv2's method 0: the normalized DLT on every point, polished by
         # Levenberg-Marquardt on the reprojection error (the homography model
@@ -1049,7 +1103,7 @@ def _lean_scgp(
     # float32 (an infinite gain times a zero residual would be NaN).
     t2 = min(max(float(threshold) * float(threshold), 1e-38), 1e300)
     gain = _F32(min(-2.0 / t2, -1e-30))
-    schedule = DEFAULT_SCHEDULE[lm.name]
+    schedule = lm.schedule if lm.schedule is not None else DEFAULT_SCHEDULE[lm.name]
     log_miss = math.log1p(-confidence) if confidence < 1.0 else -math.inf
 
     order = _spec_order(scores, spec_idx) if scores is not None else None
@@ -1059,8 +1113,8 @@ def _lean_scgp(
             frame, spatial_prior, scores, stats,
         )
     # The numpy loop's working arrays (the compiled one builds its own).
-    pts = _Points(data)
-    spec = pts if spec_idx is None else _Points(data[spec_idx])
+    pts = lm.points(data)
+    spec = pts if spec_idx is None else lm.points(data[spec_idx])
     n_spec = spec.n
     first = schedule["first"]
     pools = _pool_sizes(n_spec, m, first) if order is not None else None

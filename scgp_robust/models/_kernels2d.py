@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.linalg import lapack as _lapack
@@ -600,6 +601,18 @@ class _LeanModel:
     common_scale: bool = False
     #: Points a least-squares fit needs (the 8-point algorithm for F).
     min_fit: int = 0
+    #: Container of the working-frame points, built from the ``(N, D)`` data
+    #: (the 2-D models' `_Points`; the pose and 3-D models bring their own).
+    points: Callable[[np.ndarray], Any] = _Points
+    #: A working frame of the model's own: ``frame(data, sums, threshold)``
+    #: normalizes the private ``data`` in place and returns ``(frame,
+    #: threshold in working units)`` for ``to_pixels``, or None when the data
+    #: are degenerate. None: the 2-D models' frame (each image centred and
+    #: scaled to unit RMS spread).
+    frame: Callable[[np.ndarray, np.ndarray, float], Any] | None = None
+    #: Sampling schedule (``{"first": ..., "stage": ...}``); None: the
+    #: engine's ``DEFAULT_SCHEDULE`` entry of ``name``.
+    schedule: dict[str, int] | None = None
 
     @property
     def fit_size(self) -> int:

@@ -1,0 +1,706 @@
+"""Absolute pose of a calibrated camera (PnP): P3P minimal solver, reprojection errors, refit.
+
+Parameters of a pose are a flat float64 ``(12,)`` vector: ``R`` row-major
+(9 values) then ``t`` (3), so that a world point ``X`` is seen at
+``Xc = R X + t`` in the camera frame (cv2's convention for ``rvec, tvec``).
+
+* `p3p`: Grunert's P3P (as reviewed by Haralick et al., IJCV 1994: the
+  quartic in the ratio of two depths), vectorized over samples in numpy:
+  the quartics' roots come from one batched companion-matrix eigenvalue
+  call, each real root gives the three depths, and the pose maps the
+  world triangle onto the camera one through two orthonormal frames (no
+  SVD). Up to 4 poses per sample. It is the same family of solvers as
+  cv2's ``SOLVEPNP_P3P`` (Gao et al. 2003: a quartic from the law of
+  cosines), not Lambda Twist.
+* `refine_pose`: Gauss-Newton / Levenberg-Marquardt on the rotation vector
+  and the translation, on (weighted) reprojection errors in pixels.
+* `fit_pose`: a pose from ``n >= 4`` points with no starting guess: the best
+  of the P3P poses of a few spread triples, refined by `refine_pose`; or
+  ``cv2.solvePnP(..., SOLVEPNP_ITERATIVE)`` when cv2 is installed (and
+  `refine_pose` from there when the points are weighted, which cv2 cannot).
+* `pnp_lean_model`: the `_LeanModel` of the engine's correspondence loop
+  for one camera (its focal lengths), with its own working frame.
+
+Image points are handled as *focal-scaled* normalized coordinates
+``(fx x_n, fy y_n)`` (``x_n`` = ``K⁻¹`` applied, or cv2's
+``undistortPoints``): residuals are then reprojection errors in pixels,
+as cv2 measures them, and the threshold needs no conversion. Points
+behind the camera (``Z <= 0``) have an infinite residual.
+
+Models know nothing of the loop: this module imports numpy, scipy and its
+sibling kernels only (cv2 lazily, for the optional refit).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from functools import partial
+from typing import Any
+
+import numpy as np
+
+from ._kernels2d import _F32, _LeanModel
+
+__all__ = [
+    "p3p",
+    "pose_residuals_sq",
+    "refine_pose",
+    "fit_pose",
+    "solve_pnp_iterative",
+    "rotation_to_rvec",
+    "rvec_to_rotation",
+    "pnp_lean_model",
+    "PosePoints",
+]
+
+# A sample is degenerate when its world triangle is flat: twice its area
+# over its summed squared sides below this (unit free; 0.433 for an
+# equilateral triangle), or two bearings nearly coincide.
+_P3P_FLAT_TOL = 1e-4
+# Imaginary parts of quartic roots below this (relative to 1 + |root|) are
+# rounding: the root is real (a double root splits into a complex pair).
+_ROOT_IMAG_TOL = 1e-6
+# Levenberg-Marquardt of `refine_pose`.
+_LM_MAX_ITER = 20
+_LM_TOL = 1e-10
+# Iterations of each reweighted step of the engine's polish.
+_POLISH_LM_ITER = 4
+# Spread triples tried by `fit_pose` without cv2.
+_FIT_TRIPLES = 4
+
+
+# ----------------------------------------------------------------- rotations
+def rvec_to_rotation(rvec: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula: rotation vectors ``(..., 3)`` to matrices ``(..., 3, 3)``."""
+    r = np.asarray(rvec, dtype=np.float64)
+    theta = np.sqrt(np.einsum("...i,...i->...", r, r))
+    small = theta < 1e-12
+    safe = np.where(small, 1.0, theta)
+    k = r / safe[..., None]
+    K = np.zeros(r.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2] = -k[..., 2], k[..., 1]
+    K[..., 1, 0], K[..., 1, 2] = k[..., 2], -k[..., 0]
+    K[..., 2, 0], K[..., 2, 1] = -k[..., 1], k[..., 0]
+    s = np.sin(theta)[..., None, None]
+    c = (1.0 - np.cos(theta))[..., None, None]
+    R = np.eye(3) + s * K + c * (K @ K)
+    if np.any(small):
+        # First order near the identity: I + [r]x.
+        Ks = np.zeros(r.shape[:-1] + (3, 3))
+        Ks[..., 0, 1], Ks[..., 0, 2] = -r[..., 2], r[..., 1]
+        Ks[..., 1, 0], Ks[..., 1, 2] = r[..., 2], -r[..., 0]
+        Ks[..., 2, 0], Ks[..., 2, 1] = -r[..., 1], r[..., 0]
+        R = np.where(small[..., None, None], np.eye(3) + Ks, R)
+    return R
+
+
+def rotation_to_rvec(R: np.ndarray) -> np.ndarray:
+    """Rotation matrix ``(3, 3)`` to its rotation vector ``(3,)`` (angle in [0, π])."""
+    R = np.asarray(R, dtype=np.float64)
+    cos = min(max(0.5 * (float(np.trace(R)) - 1.0), -1.0), 1.0)
+    theta = math.acos(cos)
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if theta < 1e-6:
+        return 0.5 * w
+    if math.pi - theta > 1e-4:
+        return w * (theta / (2.0 * math.sin(theta)))
+    # Near π the antisymmetric part vanishes: the axis is the dominant column of R + I.
+    B = 0.5 * (R + np.eye(3))
+    i = int(np.argmax(np.diag(B)))
+    axis = B[:, i] / math.sqrt(max(B[i, i], 1e-300))
+    axis /= np.linalg.norm(axis)
+    if float(axis @ w) < 0:
+        axis = -axis
+    return axis * theta
+
+
+# ---------------------------------------------------------------------- P3P
+def _bearings(xn: np.ndarray) -> np.ndarray:
+    """Unit bearing vectors ``(..., 3)`` of normalized image points ``(..., 2)``."""
+    b = np.concatenate([xn, np.ones(xn.shape[:-1] + (1,))], axis=-1)
+    return b / np.sqrt(np.einsum("...i,...i->...", b, b))[..., None]
+
+
+def _frames(P: np.ndarray) -> np.ndarray:
+    """Orthonormal frames ``(M, 3, 3)`` (columns e1, e2, n) of triangles ``(M, 3 points, xyz)``."""
+    d1 = P[:, 1] - P[:, 0]
+    d2 = P[:, 2] - P[:, 0]
+    e1 = d1 / np.sqrt(np.einsum("mi,mi->m", d1, d1))[:, None]
+    nrm = np.cross(d1, d2)
+    nrm /= np.sqrt(np.einsum("mi,mi->m", nrm, nrm))[:, None]
+    e2 = np.cross(nrm, e1)
+    return np.stack([e1, e2, nrm], axis=2)
+
+
+def _quartic_real_roots(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Real roots of quartics ``A (M, 5)`` (highest degree first): ``(sample index, root)``.
+
+    One batched eigenvalue call on the companion matrices, then two Newton
+    steps on each real root (the eigenvalues of a companion matrix lose a few
+    digits). Samples whose leading coefficient vanishes are dropped.
+    """
+    M = A.shape[0]
+    lead = A[:, 0]
+    ok = np.abs(lead) > 1e-12 * np.abs(A).max(axis=1)
+    idx = np.flatnonzero(ok)
+    if idx.shape[0] == 0:
+        return np.empty(0, dtype=np.int64), np.empty(0)
+    a = A[idx] / lead[idx, None]
+    C = np.zeros((idx.shape[0], 4, 4))
+    C[:, 0, :] = -a[:, 1:]
+    C[:, 1, 0] = C[:, 2, 1] = C[:, 3, 2] = 1.0
+    ev = np.linalg.eigvals(C)  # (K, 4)
+    real = np.abs(ev.imag) <= _ROOT_IMAG_TOL * (1.0 + np.abs(ev.real))
+    rows, cols = np.nonzero(real)
+    r = ev.real[rows, cols]
+    c = a[rows]
+    for _ in range(2):
+        f = (((r + c[:, 1]) * r + c[:, 2]) * r + c[:, 3]) * r + c[:, 4]
+        df = ((4.0 * r + 3.0 * c[:, 1]) * r + 2.0 * c[:, 2]) * r + c[:, 3]
+        step = np.where(np.abs(df) > 1e-300, f / np.where(df == 0, 1.0, df), 0.0)
+        r = r - step
+    del M
+    return idx[rows], r
+
+
+def p3p(world: np.ndarray, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Poses of calibrated cameras from 3 points each (Grunert's P3P), batched.
+
+    Parameters
+    ----------
+    world : ndarray of shape (M, 3, 3)
+        Three world points per sample (sample, point, xyz).
+    image : ndarray of shape (M, 3, 2)
+        Their normalized image coordinates (``K⁻¹`` applied).
+
+    Returns
+    -------
+    params : ndarray of shape (K, 12)
+        Up to 4 poses per sample, ``[R (row-major), t]`` with ``Xc = R X + t``
+        and every sample point in front of the camera. Degenerate samples
+        (collinear world points, coincident bearings) give none.
+    sample : ndarray of shape (K,), int
+        The sample each pose comes from.
+
+    Notes
+    -----
+    With ``a = |P2 - P3|``, ``b = |P1 - P3|``, ``c = |P1 - P2|``, the cosines
+    ``cos α = j2·j3``, ``cos β = j1·j3``, ``cos γ = j1·j2`` of the bearings
+    and depths ``s2 = u s1``, ``s3 = v s1``, the law of cosines gives a
+    quartic in ``v`` (Haralick et al. 1994, Grunert's solution), ``u`` from
+    ``v``, and ``s1² = b² / (1 + v² - 2 v cos β)``.
+    """
+    world = np.asarray(world, dtype=np.float64)
+    j = _bearings(np.asarray(image, dtype=np.float64))
+    P1, P2, P3 = world[:, 0], world[:, 1], world[:, 2]
+    a2 = np.einsum("mi,mi->m", P2 - P3, P2 - P3)
+    b2 = np.einsum("mi,mi->m", P1 - P3, P1 - P3)
+    c2 = np.einsum("mi,mi->m", P1 - P2, P1 - P2)
+    cross = np.cross(P2 - P1, P3 - P1)
+    area2 = np.sqrt(np.einsum("mi,mi->m", cross, cross))
+    ca = np.einsum("mi,mi->m", j[:, 1], j[:, 2])
+    cb = np.einsum("mi,mi->m", j[:, 0], j[:, 2])
+    cg = np.einsum("mi,mi->m", j[:, 0], j[:, 1])
+    keep = (area2 > _P3P_FLAT_TOL * (a2 + b2 + c2)) & (
+        np.maximum(np.maximum(ca, cb), cg) < 1.0 - 1e-12
+    )
+    if not keep.all():
+        sel = np.flatnonzero(keep)
+        world, j = world[sel], j[sel]
+        a2, b2, c2, ca, cb, cg = a2[sel], b2[sel], c2[sel], ca[sel], cb[sel], cg[sel]
+    else:
+        sel = None
+    if world.shape[0] == 0:
+        return np.empty((0, 12)), np.empty(0, dtype=np.int64)
+    p = (a2 - c2) / b2  # (a² - c²) / b²
+    q = (a2 + c2) / b2
+    ab = a2 / b2
+    cbb = c2 / b2
+    ca2, cb2, cg2 = ca * ca, cb * cb, cg * cg
+    A = np.empty((world.shape[0], 5))
+    A[:, 0] = (p - 1.0) ** 2 - 4.0 * cbb * ca2
+    A[:, 1] = 4.0 * (p * (1.0 - p) * cb - (1.0 - q) * ca * cg + 2.0 * cbb * ca2 * cb)
+    A[:, 2] = 2.0 * (
+        p * p
+        - 1.0
+        + 2.0 * p * p * cb2
+        + 2.0 * (1.0 - cbb) * ca2
+        - 4.0 * q * ca * cb * cg
+        + 2.0 * (1.0 - ab) * cg2
+    )
+    A[:, 3] = 4.0 * (-p * (1.0 + p) * cb + 2.0 * ab * cg2 * cb - (1.0 - q) * ca * cg)
+    A[:, 4] = (1.0 + p) ** 2 - 4.0 * ab * cg2
+    rows, v = _quartic_real_roots(A)
+    if rows.shape[0] == 0:
+        return np.empty((0, 12)), np.empty(0, dtype=np.int64)
+    pr, car, cbr, cgr = p[rows], ca[rows], cb[rows], cg[rows]
+    den = 2.0 * (cgr - v * car)
+    u = ((pr - 1.0) * v * v - 2.0 * pr * cbr * v + 1.0 + pr) / np.where(den == 0, 1.0, den)
+    s1sq = b2[rows] / (1.0 + v * v - 2.0 * v * cbr)
+    good = (v > 0) & (u > 0) & (s1sq > 0) & (den != 0) & np.isfinite(u) & np.isfinite(s1sq)
+    rows, u, v, s1sq = rows[good], u[good], v[good], s1sq[good]
+    if rows.shape[0] == 0:
+        return np.empty((0, 12)), np.empty(0, dtype=np.int64)
+    s1 = np.sqrt(s1sq)
+    depths = np.stack([s1, u * s1, v * s1], axis=1)  # (K, 3)
+    cam = j[rows] * depths[:, :, None]  # (K, 3 points, xyz)
+    W = world[rows]
+    R = _frames(cam) @ np.swapaxes(_frames(W), 1, 2)
+    t = cam.mean(axis=1) - np.einsum("kij,kj->ki", R, W.mean(axis=1))
+    params = np.concatenate([R.reshape(-1, 9), t], axis=1)
+    fin = np.isfinite(params).all(axis=1)
+    sample = rows if sel is None else sel[rows]
+    return params[fin], sample[fin]
+
+
+# -------------------------------------------------------------- residuals
+def pose_residuals_sq(
+    params: np.ndarray,
+    world: np.ndarray,
+    image: np.ndarray,
+    focal: tuple[float, float] = (1.0, 1.0),
+) -> np.ndarray:
+    """Squared reprojection errors ``(N,)`` of one pose, float64; inf behind the camera.
+
+    ``image`` holds focal-scaled normalized coordinates ``(fx x_n, fy y_n)``
+    (``focal = (fx, fy)``), so the errors are in pixels.
+    """
+    R = params[:9].reshape(3, 3)
+    Xc = world @ R.T + params[9:12]
+    z = Xc[:, 2]
+    front = z > 0
+    zs = np.where(front, z, 1.0)
+    ex = Xc[:, 0] * (focal[0] / zs) - image[:, 0]
+    ey = Xc[:, 1] * (focal[1] / zs) - image[:, 1]
+    r2 = ex * ex + ey * ey
+    r2[~front] = np.inf
+    return r2
+
+
+def _rotation_of(r: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula for one rotation vector ``(3,)`` (scalar arithmetic: ~10x the batched)."""
+    x, y, z = float(r[0]), float(r[1]), float(r[2])
+    theta = math.sqrt(x * x + y * y + z * z)
+    if theta < 1e-12:
+        return np.array([[1.0, -z, y], [z, 1.0, -x], [-y, x, 1.0]])
+    x, y, z = x / theta, y / theta, z / theta
+    s, c = math.sin(theta), math.cos(theta)
+    v = 1.0 - c
+    return np.array(
+        [
+            [c + x * x * v, x * y * v - z * s, x * z * v + y * s],
+            [y * x * v + z * s, c + y * y * v, y * z * v - x * s],
+            [z * x * v - y * s, z * y * v + x * s, c + z * z * v],
+        ]
+    )
+
+
+def _reprojection(
+    R: np.ndarray, t: np.ndarray, world: np.ndarray, image: np.ndarray, focal: tuple[float, float]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(RX (N, 3), Xc (N, 3), 1/z with 1 behind, errors (N, 2) with 0 behind)`` of a pose."""
+    RX = world @ R.T
+    Xc = RX + t
+    z = Xc[:, 2]
+    front = z > 0
+    inv = 1.0 / np.where(front, z, 1.0)
+    e = Xc[:, 0:2] * inv[:, None]
+    e *= focal
+    e -= image
+    e[~front] = 0.0
+    return RX, Xc, inv, e
+
+
+def refine_pose(
+    params: np.ndarray,
+    world: np.ndarray,
+    image: np.ndarray,
+    focal: tuple[float, float] = (1.0, 1.0),
+    weights: np.ndarray | None = None,
+    max_iter: int = _LM_MAX_ITER,
+) -> np.ndarray:
+    """Levenberg-Marquardt on the (weighted) squared reprojection errors of a pose.
+
+    The rotation is updated on the left, ``R <- exp([δω]x) R``, so the
+    Jacobian of ``Xc = R X + t`` is ``[-[R X]x, I]``; the image Jacobian is
+    the pinhole's, in pixels. Points behind the camera get no derivative and
+    a large constant cost. Returns the refined ``(12,)`` pose (the start when
+    no step lowers the cost).
+    """
+    fx, fy = float(focal[0]), float(focal[1])
+    fxy = np.array([fx, fy])
+    R = params[:9].reshape(3, 3).copy()
+    t = params[9:12].copy()
+    n = world.shape[0]
+    w = np.ones(n) if weights is None else np.asarray(weights, dtype=np.float64)
+    wsum = float(w.sum())
+
+    def cost_of(e: np.ndarray, inv: np.ndarray, Xc: np.ndarray) -> float:
+        behind = Xc[:, 2] <= 0
+        c = float(w @ np.einsum("ni,ni->n", e, e))
+        if behind.any():
+            c += 1e12 * float(w[behind].sum()) / max(wsum, 1e-300)
+        return c
+
+    RX, Xc, inv, e = _reprojection(R, t, world, image, fxy)
+    cost = cost_of(e, inv, Xc)
+    lam = 1e-4
+    J = np.zeros((2, n, 6))
+    for _ in range(max_iter):
+        a, b, c = RX[:, 0], RX[:, 1], RX[:, 2]
+        x, y = Xc[:, 0] * inv, Xc[:, 1] * inv  # projections
+        wf = w * (Xc[:, 2] > 0)
+        # du/d(ω, t) and dv/d(ω, t), closed form (δXc = δω x RX + δt).
+        J[0, :, 0] = -fx * x * b * inv
+        J[0, :, 1] = fx * (c + x * a) * inv
+        J[0, :, 2] = -fx * b * inv
+        J[0, :, 3] = fx * inv
+        J[0, :, 5] = -fx * x * inv
+        J[1, :, 0] = -fy * (c + y * b) * inv
+        J[1, :, 1] = fy * y * a * inv
+        J[1, :, 2] = fy * a * inv
+        J[1, :, 4] = fy * inv
+        J[1, :, 5] = -fy * y * inv
+        Jw = J * wf[None, :, None]
+        H = Jw[0].T @ J[0] + Jw[1].T @ J[1]
+        g = Jw[0].T @ e[:, 0] + Jw[1].T @ e[:, 1]
+        d = np.diag(H).copy()
+        improved = done = False
+        for _ in range(8):
+            A = H + np.diag(lam * (d + 1e-12 * (d.max() + 1e-300)))
+            try:
+                delta = -np.linalg.solve(A, g)
+            except np.linalg.LinAlgError:
+                lam *= 10.0
+                continue
+            R_new = _rotation_of(delta[0:3]) @ R
+            t_new = t + delta[3:6]
+            RX_n, Xc_n, inv_n, e_n = _reprojection(R_new, t_new, world, image, fxy)
+            c_new = cost_of(e_n, inv_n, Xc_n)
+            if c_new < cost:
+                done = cost - c_new <= _LM_TOL * max(cost, 1e-300)
+                R, t, cost, RX, Xc, inv, e = R_new, t_new, c_new, RX_n, Xc_n, inv_n, e_n
+                lam = max(lam * 0.1, 1e-12)
+                improved = True
+                break
+            lam *= 10.0
+        if not improved or done:
+            break
+    return np.concatenate([R.ravel(), t])
+
+
+def _spread_triples(world: np.ndarray, k: int) -> np.ndarray:
+    """``k`` deterministic triples of well-spread points ``(k, 3)`` of ``world`` ``(n, 3)``."""
+    n = world.shape[0]
+    c = world.mean(axis=0)
+    d0 = np.einsum("ni,ni->n", world - c, world - c)
+    a = int(np.argmax(d0))
+    da = np.einsum("ni,ni->n", world - world[a], world - world[a])
+    b = int(np.argmax(da))
+    cr = np.cross(world[b] - world[a], world - world[a])
+    c3 = int(np.argmax(np.einsum("ni,ni->n", cr, cr)))
+    triples = [(a, b, c3)]
+    # Evenly spaced triples of the points in input order: the extremes above
+    # may be outliers of a mostly-inlier set.
+    for i in range(1, k):
+        off = (i * n) // (2 * k)
+        triples.append((off % n, (off + n // 3) % n, (off + (2 * n) // 3) % n))
+    return np.array(triples, dtype=np.int64)
+
+
+def fit_pose(
+    world: np.ndarray,
+    image: np.ndarray,
+    focal: tuple[float, float] = (1.0, 1.0),
+    weights: np.ndarray | None = None,
+    *,
+    use_cv2: bool | None = None,
+    max_iter: int = _LM_MAX_ITER,
+) -> np.ndarray | None:
+    """A pose from ``n >= 4`` points with no starting guess, or None.
+
+    With cv2 (``use_cv2`` True, or None and cv2 importable): the start is
+    ``cv2.solvePnP(..., SOLVEPNP_SQPNP)`` (globally optimal for its
+    object-space error, ~20-40 us, planar or not); unweighted fits return it
+    as it is, weighted ones refine it by `refine_pose` (cv2 has no weights).
+    Without cv2: the P3P poses of `_FIT_TRIPLES` spread triples, the one of
+    least truncated reprojection cost on all points, refined by
+    `refine_pose`. ``image`` holds focal-scaled normalized coordinates.
+    """
+    n = world.shape[0]
+    if n < 4:
+        return None
+    start: np.ndarray | None = None
+    if use_cv2 is None or use_cv2:
+        cv2 = _cv2()
+        if cv2 is not None:
+            start = _cv2_pose(cv2, world, image, focal, "SOLVEPNP_SQPNP")
+        elif use_cv2:
+            raise ImportError(
+                "fit_pose(use_cv2=True) needs OpenCV: pip install scgp_robust[opencv]."
+            )
+        if start is not None and weights is None:
+            return start
+    if start is None:
+        start = _p3p_start(world, image, focal)
+        if start is None:
+            return None
+    out = refine_pose(start, world, image, focal, weights, max_iter)
+    return out if np.all(np.isfinite(out)) else None
+
+
+def _p3p_start(
+    world: np.ndarray, image: np.ndarray, focal: tuple[float, float]
+) -> np.ndarray | None:
+    """The P3P pose of a few spread triples of least truncated reprojection cost, or None."""
+    tri = _spread_triples(world, _FIT_TRIPLES)
+    xn = image / np.asarray(focal)
+    cand, _ = p3p(world[tri], xn[tri])
+    if cand.shape[0] == 0:
+        return None
+    R = cand[:, :9].reshape(-1, 3, 3)
+    Xc = np.einsum("kij,nj->kni", R, world) + cand[:, None, 9:12]
+    z = Xc[..., 2]
+    zs = np.where(z > 0, z, 1.0)
+    ex = Xc[..., 0] * (focal[0] / zs) - image[:, 0]
+    ey = Xc[..., 1] * (focal[1] / zs) - image[:, 1]
+    r2 = np.where(z > 0, ex * ex + ey * ey, np.inf)
+    # Truncated at a multiple of the best candidate's median: robust to the
+    # few outliers a loop's inlier set holds.
+    tau = max(float(np.min(np.median(r2, axis=1))), 1e-18) * 9.0
+    cost = np.minimum(r2, tau).sum(axis=1)
+    return cand[int(np.argmin(cost))]
+
+
+def solve_pnp_iterative(
+    world: np.ndarray,
+    image: np.ndarray,
+    focal: tuple[float, float],
+    start: np.ndarray,
+    *,
+    use_cv2: bool | None = None,
+) -> np.ndarray:
+    """Levenberg-Marquardt of the reprojection error from ``start`` on all points given.
+
+    ``cv2.solvePnP(..., useExtrinsicGuess=True, flags=SOLVEPNP_ITERATIVE)``
+    when cv2 is used (what cv2's ``solvePnPRansac`` runs on its inliers),
+    `refine_pose` otherwise; the start when the refinement fails.
+    """
+    cv2 = _cv2() if use_cv2 is None or use_cv2 else None
+    if use_cv2 and cv2 is None:
+        raise ImportError(
+            "solve_pnp_iterative(use_cv2=True) needs OpenCV: pip install scgp_robust[opencv]."
+        )
+    if cv2 is not None and world.shape[0] >= 4:
+        out = _cv2_pose(cv2, world, image, focal, "SOLVEPNP_ITERATIVE", start)
+        if out is not None:
+            return out
+        return start
+    out = refine_pose(start, world, image, focal)
+    return out if np.all(np.isfinite(out)) else start
+
+
+_CV2: Any = None
+
+
+def _cv2() -> Any:
+    """cv2 if importable (cached), else None."""
+    global _CV2
+    if _CV2 is None:
+        try:
+            import cv2
+        except ImportError:  # pragma: no cover - depends on the install
+            _CV2 = False
+        else:
+            _CV2 = cv2
+    return _CV2 or None
+
+
+def _cv2_pose(
+    cv2: Any,
+    world: np.ndarray,
+    image: np.ndarray,
+    focal: tuple[float, float],
+    method: str,
+    start: np.ndarray | None = None,
+) -> np.ndarray | None:
+    """``cv2.solvePnP`` with flag ``method`` for focal-scaled image points, or None.
+
+    With ``start`` (a ``(12,)`` pose) the call uses it as the extrinsic guess.
+    """
+    K = np.array([[focal[0], 0.0, 0.0], [0.0, focal[1], 0.0], [0.0, 0.0, 1.0]])
+    extra: tuple[Any, ...] = ()
+    if start is not None:
+        rvec = rotation_to_rvec(start[:9].reshape(3, 3)).reshape(3, 1)
+        extra = (rvec, start[9:12].reshape(3, 1).copy(), True)
+    try:
+        ok, rvec, tvec = cv2.solvePnP(
+            np.ascontiguousarray(world),
+            np.ascontiguousarray(image),
+            K,
+            None,
+            *extra,
+            flags=getattr(cv2, method),
+        )
+    except cv2.error:
+        return None
+    if not ok:
+        return None
+    out = np.concatenate([_rotation_of(rvec.reshape(3)).ravel(), tvec.reshape(3)])
+    return out if np.all(np.isfinite(out)) else None
+
+
+# ------------------------------------------------------ the loop's kernels
+class PosePoints:
+    """Working-frame 3-D/2-D correspondences: ``data = [X, Y, Z, fx x_n, fy y_n]``, ``(N, 5)``.
+
+    ``cols`` is the transpose, so that one gather ``cols[:, idx]`` gives every
+    coordinate of a batch of samples; ``wh32`` the homogeneous world points
+    ``(4, N)`` and ``img32`` the image points ``(2, N)`` in float32 for the
+    hypothesis-by-point products. Same constructor as `_kernels2d._Points`
+    (the loop builds subsets with ``type(pts)(data[mask])``).
+    """
+
+    __slots__ = ("data", "n", "cols", "wh32", "img32")
+
+    def __init__(self, data: np.ndarray) -> None:
+        self.data = data
+        self.n = n = data.shape[0]
+        self.cols = np.ascontiguousarray(data.T)
+        wh = np.ones((4, n), dtype=_F32)
+        wh[0:3] = self.cols[0:3]
+        self.wh32 = wh
+        self.img32 = self.cols[3:5].astype(_F32)
+
+
+def _pnp_minimal(c: np.ndarray, focal: tuple[float, float]) -> np.ndarray:
+    """P3P poses ``(K, 12)`` of samples ``c`` (``(5, M, 3)``: X, Y, Z, fx x_n, fy y_n planes)."""
+    world = np.moveaxis(c[0:3], 0, -1)
+    xn = np.moveaxis(c[3:5], 0, -1) / np.asarray(focal)
+    return p3p(world, xn)[0]
+
+
+def _pnp_score_sq(P: np.ndarray, pts: PosePoints, focal: tuple[float, float]) -> np.ndarray:
+    """Squared reprojection errors ``(K, S)`` of poses ``P`` in float32 pixels; inf behind."""
+    K = P.shape[0]
+    M = np.empty((K, 3, 4), dtype=_F32)
+    M[:, :, 0:3] = P[:, :9].reshape(K, 3, 3)
+    M[:, :, 3] = P[:, 9:12]
+    M[:, 0] *= _F32(focal[0])
+    M[:, 1] *= _F32(focal[1])
+    q = (M.reshape(3 * K, 4) @ pts.wh32).reshape(K, 3, pts.n)
+    w = q[:, 2]
+    e = q[:, 0:2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        e *= np.reciprocal(w)[:, None]
+    e -= pts.img32
+    r = np.einsum("kan,kan->kn", e, e)
+    r[~(w > 0)] = np.inf
+    return r
+
+
+def _pnp_sq(p: np.ndarray, pts: PosePoints, focal: tuple[float, float]) -> np.ndarray:
+    """Squared reprojection errors ``(N,)`` of one pose in pixels, float64; inf behind.
+
+    `pose_residuals_sq` on the container's coordinate rows (contiguous planes:
+    a few fused row operations instead of ``(N, 3)`` column arithmetic).
+    """
+    q = p[:9].reshape(3, 3) @ pts.cols[0:3]
+    q += p[9:12, None]
+    z = q[2]
+    inv = np.reciprocal(z)
+    ex = q[0] * inv
+    ex *= focal[0]
+    ex -= pts.cols[3]
+    ey = q[1] * inv
+    ey *= focal[1]
+    ey -= pts.cols[4]
+    ex *= ex
+    ey *= ey
+    ex += ey
+    ex[~(z > 0)] = np.inf
+    return ex
+
+
+def _pnp_fit(
+    pts: PosePoints,
+    mask: np.ndarray,
+    w: np.ndarray | None = None,
+    *,
+    focal: tuple[float, float],
+    use_cv2: bool | None,
+) -> np.ndarray | None:
+    sel = pts.data[mask]
+    # Weighted fits are the polish's reweighted steps, each a small move from
+    # the last: a few iterations suffice.
+    return fit_pose(
+        sel[:, 0:3],
+        sel[:, 3:5],
+        focal,
+        w,
+        use_cv2=use_cv2,
+        max_iter=_LM_MAX_ITER if w is None else _POLISH_LM_ITER,
+    )
+
+
+def _unit_scale(p: np.ndarray, pts: PosePoints, mask: np.ndarray) -> np.ndarray:
+    """The fit minimizes the reprojection error itself: unit algebraic scale."""
+    return np.ones(int(np.count_nonzero(mask)))
+
+
+def _pnp_frame(
+    data: np.ndarray, sums: np.ndarray, threshold: float
+) -> tuple[tuple[Any, ...], float] | None:
+    """Working frame of a pose problem: the world centred and scaled to unit RMS spread.
+
+    The image is left as it is (focal-scaled normalized coordinates, so the
+    threshold stays in pixels). A pose ``(R, t')`` there is ``(R, t'/s - R c)``
+    in the world (`_pnp_to_world`). None when every world point coincides.
+    """
+    n = data.shape[0]
+    c = sums[0:3] * (1.0 / n)
+    data[:, 0:3] -= c
+    rms = math.sqrt(float(np.einsum("ij,ij->", data[:, 0:3], data[:, 0:3])) / n)
+    if not rms > 0:
+        return None
+    data[:, 0:3] *= 1.0 / rms
+    return (c, 1.0 / rms), threshold
+
+
+def _pnp_to_world(p: np.ndarray, frame: tuple[Any, ...]) -> np.ndarray | None:
+    c, s = frame
+    R = p[:9].reshape(3, 3)
+    t = p[9:12] * (1.0 / s) - R @ c
+    out = np.concatenate([p[:9], t])
+    return out if np.all(np.isfinite(out)) else None
+
+
+def pnp_lean_model(
+    focal: tuple[float, float] = (1.0, 1.0), *, use_cv2: bool | None = None
+) -> _LeanModel:
+    """The engine loop's model of the absolute pose of a camera with focal lengths ``focal``.
+
+    ``use_cv2``: refit with ``cv2.solvePnP`` (True), with `fit_pose`'s own
+    start and Levenberg-Marquardt (False), or cv2 when importable (None).
+    """
+    f = (float(focal[0]), float(focal[1]))
+    fit: Callable[..., np.ndarray | None] = partial(_pnp_fit, focal=f, use_cv2=use_cv2)
+    return _LeanModel(
+        "pnp",
+        3,
+        partial(_pnp_minimal, focal=f),
+        partial(_pnp_score_sq, focal=f),
+        partial(_pnp_sq, focal=f),
+        fit,
+        _unit_scale,
+        _pnp_to_world,
+        min_fit=4,
+        points=PosePoints,
+        frame=_pnp_frame,
+        schedule=PNP_SCHEDULE,
+    )
+
+
+#: Samples of the first round and of each later one (see `engine_fast.DEFAULT_SCHEDULE`).
+PNP_SCHEDULE: dict[str, int] = {"first": 32, "stage": 32}
