@@ -10,7 +10,14 @@ scgp_robust.opencv                 replaces
 ``estimate_affine_2d``             ``cv2.estimateAffine2D``
 ``estimate_affine_partial_2d``     ``cv2.estimateAffinePartial2D``
 ``find_fundamental_mat``           ``cv2.findFundamentalMat``
+``solve_pnp_ransac``               ``cv2.solvePnPRansac`` (both overloads)
+``estimate_affine_3d``             ``cv2.estimateAffine3D`` (both overloads)
+``estimate_translation_3d``        ``cv2.estimateTranslation3D``
 =================================  =========================================
+
+The last three live in `scgp_robust._opencv_pnp` (their contracts are
+documented there) and run the same loop through
+`scgp_robust.engine_pose`.
 
 Swap ``cv2.findHomography(src, dst, cv2.RANSAC, 3.0)`` for
 ``scgp_robust.opencv.find_homography(src, dst, cv2.RANSAC, 3.0)`` and keep
@@ -63,6 +70,14 @@ from typing import Any
 
 import numpy as np
 
+from ._opencv_pnp import (
+    estimate_affine_3d,
+    estimate_translation_3d,
+    estimateAffine3D,
+    estimateTranslation3D,
+    solve_pnp_ransac,
+    solvePnPRansac,
+)
 from ._validation import (
     as_image_point_pairs,
     as_sample_scores,
@@ -87,6 +102,12 @@ __all__ = [
     "points_from_matches",
     "filter_matches",
     "DEFAULT_SCHEDULE",
+    "solve_pnp_ransac",
+    "solvePnPRansac",
+    "estimate_affine_3d",
+    "estimateAffine3D",
+    "estimate_translation_3d",
+    "estimateTranslation3D",
 ]
 
 # cv2's method constants, so that defaults need no cv2 import.
