@@ -1133,6 +1133,11 @@ def _lean_scgp_in_frame(
     while drawn < max_iters:
         size = max(1, min(size, max_iters - drawn))
         new = _draw(lm, spec, size, rng, pools, order, guide_cdf)
+        if lm.prefilter is not None and A_keep is not None and new.shape[0]:
+            # Preemptive verification (the model's own, e.g. the pose's): after
+            # the first round, which shows the chance level, only hypotheses
+            # that hold up on a small subset are scored on the spectral set.
+            new = lm.prefilter(new, spec, t2, rng)
         drawn += size
         if guide_cdf is not None and pools is None:
             n_guided += len(range(0, size, _GUIDE_EVERY))

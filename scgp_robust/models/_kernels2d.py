@@ -613,6 +613,10 @@ class _LeanModel:
     #: Sampling schedule (``{"first": ..., "stage": ...}``); None: the
     #: engine's ``DEFAULT_SCHEDULE`` entry of ``name``.
     schedule: dict[str, int] | None = None
+    #: Preemptive verification: ``prefilter(hypotheses, spec_points, t2, rng)``
+    #: keeps the hypotheses worth scoring on the whole spectral set (rounds
+    #: after the first); None: every hypothesis is scored.
+    prefilter: Callable[..., np.ndarray] | None = None
 
     @property
     def fit_size(self) -> int:

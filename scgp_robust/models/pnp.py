@@ -66,6 +66,8 @@ _LM_MAX_ITER = 20
 _LM_TOL = 1e-10
 # Iterations of each reweighted step of the engine's polish.
 _POLISH_LM_ITER = 4
+# Points of the preemptive verification of each round's poses.
+_PREEMPT_POINTS = 128
 # Spread triples tried by `fit_pose` without cv2.
 _FIT_TRIPLES = 4
 
@@ -136,32 +138,82 @@ def _frames(P: np.ndarray) -> np.ndarray:
 def _quartic_real_roots(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Real roots of quartics ``A (M, 5)`` (highest degree first): ``(sample index, root)``.
 
-    One batched eigenvalue call on the companion matrices, then two Newton
-    steps on each real root (the eigenvalues of a companion matrix lose a few
-    digits). Samples whose leading coefficient vanishes are dropped.
+    Ferrari's method, vectorized: the depressed quartic ``y⁴ + p y² + q y + r``
+    is split into two quadratics through the largest root ``m`` of the
+    resolvent cubic ``8m³ + 8p m² + (2p² - 8r) m - q² = 0`` (positive when
+    ``q != 0``). Quadratics whose discriminant is negative beyond rounding
+    give no root; each real root is then polished by two Newton steps on
+    the quartic. Quartics that are (nearly) biquadratic (``m`` ~ 0), where
+    the split divides by ``sqrt(2m)``, take the batched companion-matrix
+    eigenvalues instead. Samples whose leading coefficient vanishes are
+    dropped.
     """
-    M = A.shape[0]
     lead = A[:, 0]
     ok = np.abs(lead) > 1e-12 * np.abs(A).max(axis=1)
     idx = np.flatnonzero(ok)
     if idx.shape[0] == 0:
         return np.empty(0, dtype=np.int64), np.empty(0)
-    a = A[idx] / lead[idx, None]
-    C = np.zeros((idx.shape[0], 4, 4))
-    C[:, 0, :] = -a[:, 1:]
-    C[:, 1, 0] = C[:, 2, 1] = C[:, 3, 2] = 1.0
-    ev = np.linalg.eigvals(C)  # (K, 4)
-    real = np.abs(ev.imag) <= _ROOT_IMAG_TOL * (1.0 + np.abs(ev.real))
-    rows, cols = np.nonzero(real)
-    r = ev.real[rows, cols]
-    c = a[rows]
+    c = A[idx] / lead[idx, None]  # monic: x⁴ + a x³ + b x² + c x + d
+    a1, b1, c1, d1 = c[:, 1], c[:, 2], c[:, 3], c[:, 4]
+    aa = a1 * a1
+    p = b1 - 0.375 * aa
+    q = c1 - 0.5 * a1 * b1 + 0.125 * aa * a1
+    r = d1 - 0.25 * a1 * c1 + 0.0625 * aa * b1 - (3.0 / 256.0) * aa * aa
+    # Resolvent m³ + p m² + (p²/4 - r) m - q²/8 = 0; m = t - p/3 gives t³ + P t + Q.
+    c2, c1r, c0 = p, 0.25 * p * p - r, -0.125 * q * q
+    P = c1r - c2 * c2 / 3.0
+    Q = 2.0 * c2 * c2 * c2 / 27.0 - c2 * c1r / 3.0 + c0
+    disc = 0.25 * Q * Q + P * P * P / 27.0
+    sq = np.sqrt(np.maximum(disc, 0.0))
+    one = np.cbrt(-0.5 * Q + sq) + np.cbrt(-0.5 * Q - sq)
+    Pn = np.minimum(P, -1e-300)
+    with np.errstate(over="ignore", invalid="ignore"):
+        # Only where disc <= 0 (then P < 0 and the ratio is within [-1, 1]).
+        arg = np.clip((1.5 * Q / Pn) * np.sqrt(-3.0 / Pn), -1.0, 1.0)
+    three = 2.0 * np.sqrt(-Pn / 3.0) * np.cos(np.arccos(arg) / 3.0)
+    m = np.where(disc > 0, one, three) - c2 / 3.0
+    for _ in range(2):  # polish the resolvent root
+        f = ((m + c2) * m + c1r) * m + c0
+        df = (3.0 * m + 2.0 * c2) * m + c1r
+        m = m - np.where(np.abs(df) > 1e-300, f / np.where(df == 0, 1.0, df), 0.0)
+    scale = 1.0 + np.abs(p) + np.sqrt(np.abs(r))
+    split = m > 1e-10 * scale
+    s2 = np.sqrt(2.0 * np.where(split, m, 1.0))
+    h = 0.5 * p + m
+    g = q / (2.0 * s2)
+    roots = np.empty((idx.shape[0], 4))
+    valid = np.zeros((idx.shape[0], 4), dtype=bool)
+    tol = 1e-9 * scale * scale
+    for k, sign in enumerate((1.0, -1.0)):
+        # y² - sign s y + (h + sign g) = 0
+        dq = s2 * s2 - 4.0 * (h + sign * g)
+        real = dq >= -tol
+        rt = np.sqrt(np.maximum(dq, 0.0))
+        roots[:, 2 * k] = 0.5 * (sign * s2 + rt)
+        roots[:, 2 * k + 1] = 0.5 * (sign * s2 - rt)
+        valid[:, 2 * k] = valid[:, 2 * k + 1] = real & split
+    roots -= 0.25 * a1[:, None]
+    rows, cols = np.nonzero(valid)
+    x = roots[rows, cols]
+    rows_out = idx[rows]
+    cc = c[rows]
+    # Biquadratic-like quartics: the companion matrix.
+    rest = np.flatnonzero(~split)
+    if rest.shape[0]:
+        C = np.zeros((rest.shape[0], 4, 4))
+        C[:, 0, :] = -c[rest, 1:]
+        C[:, 1, 0] = C[:, 2, 1] = C[:, 3, 2] = 1.0
+        ev = np.linalg.eigvals(C)
+        real = np.abs(ev.imag) <= _ROOT_IMAG_TOL * (1.0 + np.abs(ev.real))
+        r2, c2i = np.nonzero(real)
+        x = np.concatenate([x, ev.real[r2, c2i]])
+        rows_out = np.concatenate([rows_out, idx[rest[r2]]])
+        cc = np.concatenate([cc, c[rest[r2]]])
     for _ in range(2):
-        f = (((r + c[:, 1]) * r + c[:, 2]) * r + c[:, 3]) * r + c[:, 4]
-        df = ((4.0 * r + 3.0 * c[:, 1]) * r + 2.0 * c[:, 2]) * r + c[:, 3]
-        step = np.where(np.abs(df) > 1e-300, f / np.where(df == 0, 1.0, df), 0.0)
-        r = r - step
-    del M
-    return idx[rows], r
+        f = (((x + cc[:, 1]) * x + cc[:, 2]) * x + cc[:, 3]) * x + cc[:, 4]
+        df = ((4.0 * x + 3.0 * cc[:, 1]) * x + 2.0 * cc[:, 2]) * x + cc[:, 3]
+        x = x - np.where(np.abs(df) > 1e-300, f / np.where(df == 0, 1.0, df), 0.0)
+    return rows_out, x
 
 
 def p3p(world: np.ndarray, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -600,6 +652,34 @@ def _pnp_score_sq(P: np.ndarray, pts: PosePoints, focal: tuple[float, float]) ->
     return r
 
 
+def _pnp_prefilter(
+    P: np.ndarray,
+    pts: PosePoints,
+    t2: float,
+    rng: np.random.Generator,
+    focal: tuple[float, float],
+) -> np.ndarray:
+    """The poses worth scoring on every point: preemptive verification on a random subset.
+
+    Each pose's inliers among `_PREEMPT_POINTS` random points are counted;
+    those with at least half the best count (and one inlier) are kept. At
+    10 % inliers a correct pose holds about 13 of 128 points and a pose of
+    a contaminated sample one or two, so the correct ones survive while the
+    hypothesis-by-point work of a round shrinks many times (Nistér's
+    preemptive RANSAC, 2003, with a count instead of a fixed budget).
+    """
+    if pts.n <= 2 * _PREEMPT_POINTS:
+        return P
+    sub = rng.choice(pts.n, size=_PREEMPT_POINTS, replace=False)
+    small = PosePoints.__new__(PosePoints)
+    small.n = _PREEMPT_POINTS
+    small.wh32 = pts.wh32[:, sub]
+    small.img32 = pts.img32[:, sub]
+    counts = np.count_nonzero(_pnp_score_sq(P, small, focal) <= t2, axis=1)
+    top = int(counts.max())
+    return P[counts >= max(1, (top + 1) // 2)]
+
+
 def _pnp_sq(p: np.ndarray, pts: PosePoints, focal: tuple[float, float]) -> np.ndarray:
     """Squared reprojection errors ``(N,)`` of one pose in pixels, float64; inf behind.
 
@@ -699,6 +779,7 @@ def pnp_lean_model(
         points=PosePoints,
         frame=_pnp_frame,
         schedule=PNP_SCHEDULE,
+        prefilter=partial(_pnp_prefilter, focal=f),
     )
 
 
