@@ -161,8 +161,9 @@ def main(argv: list[str] | None = None) -> None:
             ok_r = mine[0] <= summary["ITERATIVE"][0]
             ok_t = float(np.median(ratios)) <= 2.0
             verdict.append(
-                f"N={n} outliers={100 * share:.0f}% σ={sigma:g}: success {mine[2]:.2f}/{mine[3]:.2f} "
-                f"vs best cv2 {best5:.2f}/{best10:.2f} [{'ok' if ok_s else 'MISS'}]; rot. err. "
+                f"N={n} outliers={100 * share:.0f}% σ={sigma:g}: success "
+                f"{mine[2]:.2f}/{mine[3]:.2f} vs best cv2 {best5:.2f}/{best10:.2f} "
+                f"[{'ok' if ok_s else 'MISS'}]; rot. err. "
                 f"{mine[0]:.3f}° vs ITERATIVE {summary['ITERATIVE'][0]:.3f}° "
                 f"[{'ok' if ok_r else 'MISS'}]; time ratio {np.median(ratios):.2f} "
                 f"[{'ok' if ok_t else 'MISS'}]"
