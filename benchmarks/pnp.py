@@ -94,7 +94,13 @@ def run(method: str, X, uv, K, threshold: float, iters: int):
             X, uv, K, None, iterationsCount=iters, reprojectionError=threshold, confidence=0.99
         )
     return cv2.solvePnPRansac(
-        X, uv, K, None, iterationsCount=iters, reprojectionError=threshold, confidence=0.99,
+        X,
+        uv,
+        K,
+        None,
+        iterationsCount=iters,
+        reprojectionError=threshold,
+        confidence=0.99,
         flags=CV2_METHODS[method],
     )
 

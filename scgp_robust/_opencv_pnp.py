@@ -195,7 +195,8 @@ def solve_pnp_ransac(
         ``cv2.undistortPoints`` (which needs OpenCV).
     rvec, tvec : array-like of shape (3, 1), optional
         With ``useExtrinsicGuess``, a starting pose: kept as a candidate
-        next to the loop's (the one with more inliers is refined).
+        next to the loop's (the one with more inliers is refined); without
+        them the flag is ignored, as cv2 does. Returned unchanged on failure.
     useExtrinsicGuess : bool, default=False
     iterationsCount : int, default=100
         Upper bound on the minimal samples drawn (cv2's meaning).
@@ -264,9 +265,8 @@ def solve_pnp_ransac(
     K = _camera(cameraMatrix)
     dist = _distortion(distCoeffs)
     guess_pose = None
-    if guess:
-        if rvec is None or tvec is None:
-            raise ValueError("useExtrinsicGuess=True needs rvec and tvec (3 numbers each).")
+    if guess and rvec is not None and tvec is not None:
+        # cv2 ignores the flag when no guess is passed (empty rvec / tvec).
         r0, t0 = _vec3(rvec, "rvec"), _vec3(tvec, "tvec")
         guess_pose = np.concatenate([rvec_to_rotation(r0).ravel(), t0])
     fail_r = _vec3(rvec, "rvec").reshape(3, 1) if rvec is not None else np.zeros((3, 1))
