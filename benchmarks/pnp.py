@@ -17,8 +17,10 @@ Methods: ``cv2.solvePnPRansac`` with ``SOLVEPNP_ITERATIVE``,
 ``scgp_robust.opencv.solve_pnp_ransac``.
 
 Metrics over the runs of a setting: the rotation error (degrees, the
-angle of ``R_est R_trueᵀ``) and the relative translation error
-``|t_est - t_true| / |t_true|`` (medians; a failure counts as infinite),
+angle of ``R_est R_trueᵀ``) and the translation error relative to the
+scene's distance, ``|t_est - t_true| / median depth of the points``
+(medians; a failure counts as infinite; cv2's test style draws ``|t|`` as
+small as 0.01, so ``|Δt| / |t|`` would mostly measure how small ``t`` is),
 the success rates at 5 and 10 (rotation error below 5° and translation
 error below 5 %, resp. 10° and 10 %), the median time of one call and
 scgp_robust's time over USAC_MAGSAC's (median over runs of the per-run
@@ -105,14 +107,15 @@ def run(method: str, X, uv, K, threshold: float, iters: int):
     )
 
 
-def errors(res, R, t) -> tuple[float, float]:
+def errors(res, R, t, depth: float) -> tuple[float, float]:
+    """Rotation error (degrees) and translation error over the scene's median depth."""
     ok, rvec, tvec = res[0], res[1], res[2]
     if not ok or rvec is None or not np.all(np.isfinite(rvec)) or not np.all(np.isfinite(tvec)):
         return np.inf, np.inf
     Re = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))[0]
     cos = np.clip((np.trace(Re @ R.T) - 1.0) / 2.0, -1.0, 1.0)
     rot = float(np.degrees(np.arccos(cos)))
-    tr = float(np.linalg.norm(np.ravel(tvec) - t) / np.linalg.norm(t))
+    tr = float(np.linalg.norm(np.ravel(tvec) - t) / depth)
     return rot, tr
 
 
@@ -141,12 +144,13 @@ def main(argv: list[str] | None = None) -> None:
             for k in range(runs):
                 rng = np.random.default_rng([n, int(100 * share), int(10 * sigma), k])
                 X, uv, K, R, t, _ = scene(rng, n, share, sigma)
+                depth = float(np.median((X @ R.T + t)[:, 2]))
                 times = {}
                 for method in methods:
                     t0 = time.perf_counter()
                     res = run(method, X, uv, K, threshold, args.iters)
                     times[method] = time.perf_counter() - t0
-                    rec[method].append((*errors(res, R, t), times[method]))
+                    rec[method].append((*errors(res, R, t, depth), times[method]))
                 ratios.append(times[SCGP] / times["USAC_MAGSAC"])
             summary = {}
             for method in methods:

@@ -124,14 +124,25 @@ def _bearings(xn: np.ndarray) -> np.ndarray:
     return b / np.sqrt(np.einsum("...i,...i->...", b, b))[..., None]
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross products of ``(..., 3)`` arrays (``np.cross`` costs ~10x more on small batches)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
+
+
 def _frames(P: np.ndarray) -> np.ndarray:
     """Orthonormal frames ``(M, 3, 3)`` (columns e1, e2, n) of triangles ``(M, 3 points, xyz)``."""
     d1 = P[:, 1] - P[:, 0]
     d2 = P[:, 2] - P[:, 0]
     e1 = d1 / np.sqrt(np.einsum("mi,mi->m", d1, d1))[:, None]
-    nrm = np.cross(d1, d2)
+    nrm = _cross(d1, d2)
     nrm /= np.sqrt(np.einsum("mi,mi->m", nrm, nrm))[:, None]
-    e2 = np.cross(nrm, e1)
+    e2 = _cross(nrm, e1)
     return np.stack([e1, e2, nrm], axis=2)
 
 
@@ -249,7 +260,7 @@ def p3p(world: np.ndarray, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     a2 = np.einsum("mi,mi->m", P2 - P3, P2 - P3)
     b2 = np.einsum("mi,mi->m", P1 - P3, P1 - P3)
     c2 = np.einsum("mi,mi->m", P1 - P2, P1 - P2)
-    cross = np.cross(P2 - P1, P3 - P1)
+    cross = _cross(P2 - P1, P3 - P1)
     area2 = np.sqrt(np.einsum("mi,mi->m", cross, cross))
     ca = np.einsum("mi,mi->m", j[:, 1], j[:, 2])
     cb = np.einsum("mi,mi->m", j[:, 0], j[:, 2])
@@ -450,7 +461,7 @@ def _spread_triples(world: np.ndarray, k: int) -> np.ndarray:
     a = int(np.argmax(d0))
     da = np.einsum("ni,ni->n", world - world[a], world - world[a])
     b = int(np.argmax(da))
-    cr = np.cross(world[b] - world[a], world - world[a])
+    cr = _cross(np.broadcast_to(world[b] - world[a], world.shape), world - world[a])
     c3 = int(np.argmax(np.einsum("ni,ni->n", cr, cr)))
     triples = [(a, b, c3)]
     # Evenly spaced triples of the points in input order: the extremes above
@@ -581,26 +592,35 @@ def _cv2_pose(
 
     With ``start`` (a ``(12,)`` pose) the call uses it as the extrinsic guess.
     """
-    K = np.array([[focal[0], 0.0, 0.0], [0.0, focal[1], 0.0], [0.0, 0.0, 1.0]])
+    # The loop makes dozens of fits per call, each ~50 us in cv2: the
+    # Python around it is kept to a few cheap calls (a cached K, cv2's
+    # Rodrigues, no copies of contiguous points).
+    K = _K_CACHE.get(focal)
+    if K is None:
+        K = np.array([[focal[0], 0.0, 0.0], [0.0, focal[1], 0.0], [0.0, 0.0, 1.0]])
+        if len(_K_CACHE) < 64:
+            _K_CACHE[focal] = K
     extra: tuple[Any, ...] = ()
     if start is not None:
-        rvec = rotation_to_rvec(start[:9].reshape(3, 3)).reshape(3, 1)
+        rvec = cv2.Rodrigues(start[:9].reshape(3, 3))[0]
         extra = (rvec, start[9:12].reshape(3, 1).copy(), True)
+    if not world.flags.c_contiguous:
+        world = np.ascontiguousarray(world)
+    if not image.flags.c_contiguous:
+        image = np.ascontiguousarray(image)
     try:
-        ok, rvec, tvec = cv2.solvePnP(
-            np.ascontiguousarray(world),
-            np.ascontiguousarray(image),
-            K,
-            None,
-            *extra,
-            flags=getattr(cv2, method),
-        )
+        ok, rvec, tvec = cv2.solvePnP(world, image, K, None, *extra, flags=getattr(cv2, method))
     except cv2.error:
         return None
     if not ok:
         return None
-    out = np.concatenate([_rotation_of(rvec.reshape(3)).ravel(), tvec.reshape(3)])
-    return out if np.all(np.isfinite(out)) else None
+    out = np.empty(12)
+    out[:9] = cv2.Rodrigues(rvec)[0].ravel()
+    out[9:] = tvec.ravel()
+    return out if math.isfinite(float(out.sum())) else None
+
+
+_K_CACHE: dict[tuple[float, float], np.ndarray] = {}
 
 
 # ------------------------------------------------------ the loop's kernels
@@ -614,12 +634,16 @@ class PosePoints:
     (the loop builds subsets with ``type(pts)(data[mask])``).
     """
 
-    __slots__ = ("data", "n", "cols", "wh32", "img32")
+    __slots__ = ("data", "n", "cols", "wh32", "img32", "world", "image")
 
     def __init__(self, data: np.ndarray) -> None:
         self.data = data
         self.n = n = data.shape[0]
         self.cols = np.ascontiguousarray(data.T)
+        # Contiguous (N, 3) / (N, 2) copies: a fit's masked rows are then
+        # contiguous for cv2 without a further copy.
+        self.world = np.ascontiguousarray(data[:, 0:3])
+        self.image = np.ascontiguousarray(data[:, 3:5])
         wh = np.ones((4, n), dtype=_F32)
         wh[0:3] = self.cols[0:3]
         self.wh32 = wh
@@ -711,12 +735,12 @@ def _pnp_fit(
     focal: tuple[float, float],
     use_cv2: bool | None,
 ) -> np.ndarray | None:
-    sel = pts.data[mask]
+    world, image = pts.world[mask], pts.image[mask]
     # Weighted fits are the polish's reweighted steps, each a small move from
     # the last: a few iterations suffice.
     return fit_pose(
-        sel[:, 0:3],
-        sel[:, 3:5],
+        world,
+        image,
         focal,
         w,
         use_cv2=use_cv2,
