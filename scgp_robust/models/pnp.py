@@ -65,7 +65,7 @@ _ROOT_IMAG_TOL = 1e-6
 _LM_MAX_ITER = 20
 _LM_TOL = 1e-10
 # Iterations of each reweighted step of the engine's polish.
-_POLISH_LM_ITER = 4
+_POLISH_LM_ITER = 2
 # Points of the preemptive verification of each round's poses.
 _PREEMPT_POINTS = 128
 # Spread triples tried by `fit_pose` without cv2.
@@ -120,8 +120,11 @@ def rotation_to_rvec(R: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------- P3P
 def _bearings(xn: np.ndarray) -> np.ndarray:
     """Unit bearing vectors ``(..., 3)`` of normalized image points ``(..., 2)``."""
-    b = np.concatenate([xn, np.ones(xn.shape[:-1] + (1,))], axis=-1)
-    return b / np.sqrt(np.einsum("...i,...i->...", b, b))[..., None]
+    b = np.empty(xn.shape[:-1] + (3,))
+    b[..., 0:2] = xn
+    b[..., 2] = 1.0
+    b *= (1.0 / np.sqrt(1.0 + np.einsum("...i,...i->...", xn, xn)))[..., None]
+    return b
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
