@@ -655,8 +655,10 @@ class PosePoints:
 
 def _pnp_minimal(c: np.ndarray, focal: tuple[float, float]) -> np.ndarray:
     """P3P poses ``(K, 12)`` of samples ``c`` (``(5, M, 3)``: X, Y, Z, fx x_n, fy y_n planes)."""
-    world = np.moveaxis(c[0:3], 0, -1)
-    xn = np.moveaxis(c[3:5], 0, -1) / np.asarray(focal)
+    # Contiguous (M, 3, k) copies: the solver's many small operations run
+    # several times faster on them than on the gathered planes' views.
+    world = np.ascontiguousarray(np.moveaxis(c[0:3], 0, -1))
+    xn = np.moveaxis(c[3:5], 0, -1) * (1.0 / np.asarray(focal))
     return p3p(world, xn)[0]
 
 
