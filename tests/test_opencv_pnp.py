@@ -561,3 +561,42 @@ def test_3d_bad_input(call, word):
     X = np.random.default_rng(0).uniform(-1, 1, (20, 3))
     with pytest.raises(ValueError, match=word):
         call(X)
+
+
+def test_pnp_without_cv2_own_refit_and_distortion_names_the_extra():
+    """Without OpenCV the pose is found with the own P3P start and LM; distortion needs cv2."""
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent(
+        """
+        import sys
+        sys.modules["cv2"] = None
+        import numpy as np
+        from scgp_robust.models.pnp import rvec_to_rotation
+        import scgp_robust.opencv as so
+        rng = np.random.default_rng(0)
+        X = np.c_[rng.uniform(-1, 1, (150, 2)), rng.uniform(5, 10, 150)]
+        R, t = rvec_to_rotation(np.array([0.2, -0.3, 0.1])), np.array([0.1, -0.2, 0.5])
+        K = np.array([[700.0, 0, 320], [0, 700, 240], [0, 0, 1]])
+        q = (X @ R.T + t) @ K.T
+        uv = q[:, :2] / q[:, 2:] + rng.normal(0, 0.5, (150, 2))
+        uv[:50] = rng.uniform(0, 640, (50, 2))
+        ok, rvec, tvec, inl = so.solve_pnp_ransac(X, uv, K, None, iterationsCount=500)
+        Re = rvec_to_rotation(rvec.ravel())
+        err = np.degrees(np.arccos(np.clip((np.trace(Re @ R.T) - 1) / 2, -1, 1)))
+        assert ok and err < 0.5 and inl.dtype == np.int32, (ok, err)
+        try:
+            so.solve_pnp_ransac(X, uv, K, np.array([0.1, 0, 0, 0, 0]))
+        except ImportError as exc:
+            assert "scgp_robust[opencv]" in str(exc), str(exc)
+        else:
+            raise AssertionError("no ImportError for distortion without cv2")
+        assert sys.modules["cv2"] is None
+        print("ok")
+        """
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=240)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert res.stdout.startswith("ok")
