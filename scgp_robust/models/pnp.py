@@ -6,18 +6,23 @@ Parameters of a pose are a flat float64 ``(12,)`` vector: ``R`` row-major
 
 * `p3p`: Grunert's P3P (as reviewed by Haralick et al., IJCV 1994: the
   quartic in the ratio of two depths), vectorized over samples in numpy:
-  the quartics' roots come from one batched companion-matrix eigenvalue
-  call, each real root gives the three depths, and the pose maps the
+  the quartics' roots come from Ferrari's formula (polished by Newton
+  steps; the companion-matrix eigenvalues where the formula divides by
+  ~0), each real root gives the three depths, and the pose maps the
   world triangle onto the camera one through two orthonormal frames (no
   SVD). Up to 4 poses per sample. It is the same family of solvers as
   cv2's ``SOLVEPNP_P3P`` (Gao et al. 2003: a quartic from the law of
   cosines), not Lambda Twist.
 * `refine_pose`: Gauss-Newton / Levenberg-Marquardt on the rotation vector
   and the translation, on (weighted) reprojection errors in pixels.
-* `fit_pose`: a pose from ``n >= 4`` points with no starting guess: the best
-  of the P3P poses of a few spread triples, refined by `refine_pose`; or
-  ``cv2.solvePnP(..., SOLVEPNP_ITERATIVE)`` when cv2 is installed (and
-  `refine_pose` from there when the points are weighted, which cv2 cannot).
+* `fit_pose`: a pose from ``n >= 4`` points with no starting guess (the
+  loop's refits): ``cv2.solvePnP(..., SOLVEPNP_SQPNP)`` when cv2 is
+  installed (and `refine_pose` from there when the points are weighted,
+  which cv2 cannot); without cv2 the best of the P3P poses of a few spread
+  triples, refined by `refine_pose`.
+* `solve_pnp_iterative`: the final refit on the inliers from the loop's
+  pose, ``cv2.solvePnP(..., SOLVEPNP_ITERATIVE, useExtrinsicGuess=True)``
+  or `refine_pose`.
 * `pnp_lean_model`: the `_LeanModel` of the engine's correspondence loop
   for one camera (its focal lengths), with its own working frame.
 
@@ -631,13 +636,14 @@ class PosePoints:
     """Working-frame 3-D/2-D correspondences: ``data = [X, Y, Z, fx x_n, fy y_n]``, ``(N, 5)``.
 
     ``cols`` is the transpose, so that one gather ``cols[:, idx]`` gives every
-    coordinate of a batch of samples; ``wh32`` the homogeneous world points
-    ``(4, N)`` and ``img32`` the image points ``(2, N)`` in float32 for the
-    hypothesis-by-point products. Same constructor as `_kernels2d._Points`
+    coordinate of a batch of samples; ``wh`` the homogeneous world points
+    ``(4, N)`` (``wh32`` and the image points ``img32`` ``(2, N)`` in float32
+    for the hypothesis-by-point products); ``world`` and ``image`` contiguous
+    ``(N, 3)`` / ``(N, 2)`` rows for the fits. Same constructor as `_kernels2d._Points`
     (the loop builds subsets with ``type(pts)(data[mask])``).
     """
 
-    __slots__ = ("data", "n", "cols", "wh32", "img32", "world", "image")
+    __slots__ = ("data", "n", "cols", "wh", "wh32", "img32", "world", "image")
 
     def __init__(self, data: np.ndarray) -> None:
         self.data = data
@@ -647,9 +653,10 @@ class PosePoints:
         # contiguous for cv2 without a further copy.
         self.world = np.ascontiguousarray(data[:, 0:3])
         self.image = np.ascontiguousarray(data[:, 3:5])
-        wh = np.ones((4, n), dtype=_F32)
+        wh = np.ones((4, n))
         wh[0:3] = self.cols[0:3]
-        self.wh32 = wh
+        self.wh = wh
+        self.wh32 = wh.astype(_F32)
         self.img32 = self.cols[3:5].astype(_F32)
 
 
@@ -715,21 +722,21 @@ def _pnp_sq(p: np.ndarray, pts: PosePoints, focal: tuple[float, float]) -> np.nd
     `pose_residuals_sq` on the container's coordinate rows (contiguous planes:
     a few fused row operations instead of ``(N, 3)`` column arithmetic).
     """
-    q = p[:9].reshape(3, 3) @ pts.cols[0:3]
-    q += p[9:12, None]
+    M = np.empty((3, 4))
+    M[:, 0:3] = p[:9].reshape(3, 3)
+    M[:, 3] = p[9:12]
+    M[0] *= focal[0]
+    M[1] *= focal[1]
+    q = M @ pts.wh  # (3, N): [fx X, fy Y, Z] in the camera
     z = q[2]
-    inv = np.reciprocal(z)
-    ex = q[0] * inv
-    ex *= focal[0]
-    ex -= pts.cols[3]
-    ey = q[1] * inv
-    ey *= focal[1]
-    ey -= pts.cols[4]
-    ex *= ex
-    ey *= ey
-    ex += ey
-    ex[~(z > 0)] = np.inf
-    return ex
+    e = q[0:2]
+    e /= z
+    e -= pts.cols[3:5]
+    e *= e
+    r2 = e[0]
+    r2 += e[1]
+    r2[~(z > 0)] = np.inf
+    return r2
 
 
 def _pnp_fit(
