@@ -70,7 +70,7 @@ _ROOT_IMAG_TOL = 1e-6
 _LM_MAX_ITER = 20
 _LM_TOL = 1e-10
 # Iterations of each reweighted step of the engine's polish.
-_POLISH_LM_ITER = 2
+_POLISH_LM_ITER = 1
 # Points of the preemptive verification of each round's poses.
 _PREEMPT_POINTS = 128
 # Spread triples tried by `fit_pose` without cv2.
@@ -368,18 +368,23 @@ def _rotation_of(r: np.ndarray) -> np.ndarray:
 
 
 def _reprojection(
-    R: np.ndarray, t: np.ndarray, world: np.ndarray, image: np.ndarray, focal: tuple[float, float]
+    R: np.ndarray, t: np.ndarray, WT: np.ndarray, IT: np.ndarray, focal: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """``(RX (N, 3), Xc (N, 3), 1/z with 1 behind, errors (N, 2) with 0 behind)`` of a pose."""
-    RX = world @ R.T
-    Xc = RX + t
-    z = Xc[:, 2]
+    """``(RX (3, N), Xc (3, N), 1/z with 1 behind, errors (2, N) with 0 behind)`` of a pose.
+
+    Planes (``WT`` the world points ``(3, N)``, ``IT`` the image ``(2, N)``):
+    every operation runs on contiguous rows.
+    """
+    RX = R @ WT
+    Xc = RX + t[:, None]
+    z = Xc[2]
     front = z > 0
     inv = 1.0 / np.where(front, z, 1.0)
-    e = Xc[:, 0:2] * inv[:, None]
-    e *= focal
-    e -= image
-    e[~front] = 0.0
+    e = Xc[0:2] * inv
+    e *= focal[:, None]
+    e -= IT
+    if not front.all():
+        e[:, ~front] = 0.0
     return RX, Xc, inv, e
 
 
@@ -404,51 +409,67 @@ def refine_pose(
     R = params[:9].reshape(3, 3).copy()
     t = params[9:12].copy()
     n = world.shape[0]
+    WT = np.ascontiguousarray(world.T)
+    IT = np.ascontiguousarray(image.T)
     w = np.ones(n) if weights is None else np.asarray(weights, dtype=np.float64)
+    sw = np.sqrt(w)
     wsum = float(w.sum())
 
-    def cost_of(e: np.ndarray, inv: np.ndarray, Xc: np.ndarray) -> float:
-        behind = Xc[:, 2] <= 0
-        c = float(w @ np.einsum("ni,ni->n", e, e))
+    def cost_of(e: np.ndarray, Xc: np.ndarray) -> float:
+        q = e * e
+        c = float(w @ (q[0] + q[1]))
+        behind = Xc[2] <= 0
         if behind.any():
             c += 1e12 * float(w[behind].sum()) / max(wsum, 1e-300)
         return c
 
-    RX, Xc, inv, e = _reprojection(R, t, world, image, fxy)
-    cost = cost_of(e, inv, Xc)
+    RX, Xc, inv, e = _reprojection(R, t, WT, IT, fxy)
+    cost = cost_of(e, Xc)
     lam = 1e-4
-    J = np.zeros((2, n, 6))
+    # The whitened system as planes: J[:, 0:n] the u-derivatives, J[:, n:] the v ones.
+    J = np.zeros((6, 2 * n))
+    Ju, Jv = J[:, :n], J[:, n:]
+    ew = np.empty(2 * n)
     for _ in range(max_iter):
-        a, b, c = RX[:, 0], RX[:, 1], RX[:, 2]
-        x, y = Xc[:, 0] * inv, Xc[:, 1] * inv  # projections
-        wf = w * (Xc[:, 2] > 0)
+        a, b, c = RX
+        s = sw * (Xc[2] > 0) * inv  # whitening and 1/z in one factor
+        x, y = Xc[0] * inv, Xc[1] * inv  # projections
         # du/d(ω, t) and dv/d(ω, t), closed form (δXc = δω x RX + δt).
-        J[0, :, 0] = -fx * x * b * inv
-        J[0, :, 1] = fx * (c + x * a) * inv
-        J[0, :, 2] = -fx * b * inv
-        J[0, :, 3] = fx * inv
-        J[0, :, 5] = -fx * x * inv
-        J[1, :, 0] = -fy * (c + y * b) * inv
-        J[1, :, 1] = fy * y * a * inv
-        J[1, :, 2] = fy * a * inv
-        J[1, :, 4] = fy * inv
-        J[1, :, 5] = -fy * y * inv
-        Jw = J * wf[None, :, None]
-        H = Jw[0].T @ J[0] + Jw[1].T @ J[1]
-        g = Jw[0].T @ e[:, 0] + Jw[1].T @ e[:, 1]
-        d = np.diag(H).copy()
+        fs, gs = fx * s, fy * s
+        np.multiply(-fs * x, b, out=Ju[0])
+        np.multiply(fs, c + x * a, out=Ju[1])
+        np.multiply(-fs, b, out=Ju[2])
+        Ju[3] = fs
+        np.multiply(-fs, x, out=Ju[5])
+        np.multiply(-gs, c + y * b, out=Jv[0])
+        np.multiply(gs * y, a, out=Jv[1])
+        np.multiply(gs, a, out=Jv[2])
+        Jv[4] = gs
+        np.multiply(-gs, y, out=Jv[5])
+        np.multiply(e[0], sw, out=ew[:n])
+        np.multiply(e[1], sw, out=ew[n:])
+        H = J @ J.T
+        g = J @ ew
+        d = H.diagonal().copy()
         improved = done = False
-        for _ in range(8):
+        for _ in range(6):
             A = H + np.diag(lam * (d + 1e-12 * (d.max() + 1e-300)))
             try:
                 delta = -np.linalg.solve(A, g)
             except np.linalg.LinAlgError:
                 lam *= 10.0
                 continue
+            # The reduction the linear model predicts: at a minimum it is
+            # rounding, and no trial step can lower the cost (each costs a
+            # reprojection of every point).
+            pred = -float(g @ delta) - 0.5 * float(delta @ (H @ delta))
+            if not pred > _LM_TOL * max(cost, 1e-300):
+                done = True
+                break
             R_new = _rotation_of(delta[0:3]) @ R
             t_new = t + delta[3:6]
-            RX_n, Xc_n, inv_n, e_n = _reprojection(R_new, t_new, world, image, fxy)
-            c_new = cost_of(e_n, inv_n, Xc_n)
+            RX_n, Xc_n, inv_n, e_n = _reprojection(R_new, t_new, WT, IT, fxy)
+            c_new = cost_of(e_n, Xc_n)
             if c_new < cost:
                 done = cost - c_new <= _LM_TOL * max(cost, 1e-300)
                 R, t, cost, RX, Xc, inv, e = R_new, t_new, c_new, RX_n, Xc_n, inv_n, e_n
@@ -456,7 +477,7 @@ def refine_pose(
                 improved = True
                 break
             lam *= 10.0
-        if not improved or done:
+        if done or not improved:
             break
     return np.concatenate([R.ravel(), t])
 
@@ -747,7 +768,9 @@ def _pnp_fit(
     focal: tuple[float, float],
     use_cv2: bool | None,
 ) -> np.ndarray | None:
-    world, image = pts.world[mask], pts.image[mask]
+    # Boolean indexing of (N, k) rows costs ~8x a take on the indices.
+    idx = np.flatnonzero(mask) if mask.dtype == bool else mask
+    world, image = pts.world.take(idx, axis=0), pts.image.take(idx, axis=0)
     # Weighted fits are the polish's reweighted steps, each a small move from
     # the last: a few iterations suffice.
     return fit_pose(
