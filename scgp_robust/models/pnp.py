@@ -73,6 +73,7 @@ _LM_TOL = 1e-10
 _POLISH_LM_ITER = 1
 # Points of the preemptive verification of each round's poses.
 _PREEMPT_POINTS = 128
+_PREEMPT_FIRST = 32
 # Spread triples tried by `fit_pose` without cv2.
 _FIT_TRIPLES = 4
 
@@ -723,18 +724,33 @@ def _pnp_prefilter(
     10 % inliers a correct pose holds about 13 of 128 points and a pose of
     a contaminated sample one or two, so the correct ones survive while the
     hypothesis-by-point work of a round shrinks many times (Nistér's
-    preemptive RANSAC, 2003, with a count instead of a fixed budget).
+    preemptive RANSAC, 2003, with a count instead of a fixed budget). The
+    count is taken in two stages: poses with no inlier among the first
+    `_PREEMPT_FIRST` points are dropped before the rest are scored (a
+    correct pose at 10 % inliers has none there with probability 0.9³² =
+    3 %; most wrong poses have none).
     """
     if pts.n <= 2 * _PREEMPT_POINTS:
         return P
     sub = rng.choice(pts.n, size=_PREEMPT_POINTS, replace=False)
-    small = PosePoints.__new__(PosePoints)
-    small.n = _PREEMPT_POINTS
-    small.wh32 = pts.wh32[:, sub]
-    small.img32 = pts.img32[:, sub]
-    counts = np.count_nonzero(_pnp_score_sq(P, small, focal) <= t2, axis=1)
+    first, rest = sub[:_PREEMPT_FIRST], sub[_PREEMPT_FIRST:]
+    counts = np.count_nonzero(_pnp_score_sq(P, _subset32(pts, first), focal) <= t2, axis=1)
+    alive = counts > 0
+    if not alive.any():
+        return P[:0]
+    P, counts = P[alive], counts[alive]
+    counts += np.count_nonzero(_pnp_score_sq(P, _subset32(pts, rest), focal) <= t2, axis=1)
     top = int(counts.max())
     return P[counts >= max(1, (top + 1) // 2)]
+
+
+def _subset32(pts: PosePoints, idx: np.ndarray) -> PosePoints:
+    """The float32 rows of the points ``idx`` (all `_pnp_score_sq` reads)."""
+    small = PosePoints.__new__(PosePoints)
+    small.n = idx.shape[0]
+    small.wh32 = pts.wh32[:, idx]
+    small.img32 = pts.img32[:, idx]
+    return small
 
 
 def _pnp_sq(p: np.ndarray, pts: PosePoints, focal: tuple[float, float]) -> np.ndarray:
