@@ -317,10 +317,15 @@ def p3p(world: np.ndarray, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     s1 = np.sqrt(s1sq)
     depths = np.stack([s1, u * s1, v * s1], axis=1)  # (K, 3)
     cam = j[rows] * depths[:, :, None]  # (K, 3 points, xyz)
-    W = world[rows]
-    R = _frames(cam) @ np.swapaxes(_frames(W), 1, 2)
-    t = cam.mean(axis=1) - np.einsum("kij,kj->ki", R, W.mean(axis=1))
-    params = np.concatenate([R.reshape(-1, 9), t], axis=1)
+    # The world triangle's frame and centroid once per sample (a sample has
+    # up to 4 poses); R maps the world frame onto the camera one.
+    Fw = np.swapaxes(_frames(world), 1, 2)[rows]
+    R = _frames(cam) @ Fw
+    params = np.empty((rows.shape[0], 12))
+    params[:, 0:9] = R.reshape(-1, 9)
+    params[:, 9:12] = cam.sum(axis=1) * (1.0 / 3.0) - np.einsum(
+        "kij,kj->ki", R, (world.sum(axis=1) * (1.0 / 3.0))[rows]
+    )
     fin = np.isfinite(params).all(axis=1)
     sample = rows if sel is None else sel[rows]
     return params[fin], sample[fin]
