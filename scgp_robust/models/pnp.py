@@ -73,7 +73,7 @@ _LM_TOL = 1e-10
 _POLISH_LM_ITER = 1
 # Points of the preemptive verification of each round's poses.
 _PREEMPT_POINTS = 128
-_PREEMPT_FIRST = 32
+_PREEMPT_FIRST = 64
 # Spread triples tried by `fit_pose` without cv2.
 _FIT_TRIPLES = 4
 
@@ -731,9 +731,11 @@ def _pnp_prefilter(
     hypothesis-by-point work of a round shrinks many times (Nistér's
     preemptive RANSAC, 2003, with a count instead of a fixed budget). The
     count is taken in two stages: poses with no inlier among the first
-    `_PREEMPT_FIRST` points are dropped before the rest are scored (a
-    correct pose at 10 % inliers has none there with probability 0.9³² =
-    3 %; most wrong poses have none).
+    `_PREEMPT_FIRST` points are dropped before the rest are scored (most
+    wrong poses have none). The subset is shared by the round, so at 10 %
+    inliers it holds no inlier at all, and drops every correct pose of
+    the round, with probability 0.9⁶⁴ = 0.1 % (with 32 points, 3 %: 2 of 30
+    scenes at 90 % outliers failed in `benchmarks/pnp.py`).
     """
     if pts.n <= 2 * _PREEMPT_POINTS:
         return P
