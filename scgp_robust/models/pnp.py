@@ -793,7 +793,14 @@ def _pnp_fit(
 ) -> np.ndarray | None:
     # Boolean indexing of (N, k) rows costs ~8x a take on the indices.
     idx = np.flatnonzero(mask) if mask.dtype == bool else mask
+    if idx.shape[0] < 4:
+        return None
     world, image = pts.world.take(idx, axis=0), pts.image.take(idx, axis=0)
+    if w is None and use_cv2 is not False:
+        # The loop's unweighted refits (dozens per call): straight to cv2.
+        cv2 = _cv2()
+        if cv2 is not None:
+            return _cv2_pose(cv2, world, image, focal, "SOLVEPNP_SQPNP")
     # Weighted fits are the polish's reweighted steps, each a small move from
     # the last: a few iterations suffice.
     return fit_pose(
@@ -866,4 +873,6 @@ def pnp_lean_model(
 
 
 #: Samples of the first round and of each later one (see `engine_fast.DEFAULT_SCHEDULE`).
-PNP_SCHEDULE: dict[str, int] = {"first": 32, "stage": 32}
+#: A first round of 48 ends the sampling at 50 % inliers (RANSAC's bound
+#: asks 35), where 32 needed a second round and its local optimization.
+PNP_SCHEDULE: dict[str, int] = {"first": 48, "stage": 32}
