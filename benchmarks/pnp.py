@@ -24,7 +24,9 @@ small as 0.01, so ``|Δt| / |t|`` would mostly measure how small ``t`` is),
 the success rates at 5 and 10 (rotation error below 5° and translation
 error below 5 %, resp. 10° and 10 %), the median time of one call and
 scgp_robust's time over USAC_MAGSAC's (median over runs of the per-run
-ratio, both timed in the same run). BLAS and cv2 run one thread.
+ratio, both timed in the same run, best of ``--repeat`` calls each; the
+verdict lines also give the ratio of the two median times). BLAS and cv2
+run one thread.
 
 ``python benchmarks/pnp.py`` (a few minutes) or ``--quick``.
 """
@@ -124,8 +126,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--quick", action="store_true", help="3 settings, 5 runs")
     parser.add_argument("--runs", type=int, default=15, help="seeded scenes per setting")
     parser.add_argument("--iters", type=int, default=5000, help="iterationsCount of every method")
+    parser.add_argument(
+        "--repeat", type=int, default=3, help="timed calls of scgp_robust and USAC_MAGSAC"
+    )
     args = parser.parse_args(argv)
     settings, runs = (QUICK_SETTINGS, 5) if args.quick else (SETTINGS, args.runs)
+    repeat = 1 if args.quick else args.repeat
     cv2.setNumThreads(1)
     print("load average at the start (1/5/15 min):", " ".join(f"{x:.2f}" for x in os.getloadavg()))
     methods = [*CV2_METHODS, SCGP]
@@ -147,9 +153,15 @@ def main(argv: list[str] | None = None) -> None:
                 depth = float(np.median((X @ R.T + t)[:, 2]))
                 times = {}
                 for method in methods:
-                    t0 = time.perf_counter()
-                    res = run(method, X, uv, K, threshold, args.iters)
-                    times[method] = time.perf_counter() - t0
+                    # The ratio's two methods are timed best of `repeat`
+                    # calls (the machine is shared); the others once.
+                    reps = repeat if method in (SCGP, "USAC_MAGSAC") else 1
+                    best = np.inf
+                    for _ in range(reps):
+                        t0 = time.perf_counter()
+                        res = run(method, X, uv, K, threshold, args.iters)
+                        best = min(best, time.perf_counter() - t0)
+                    times[method] = best
                     rec[method].append((*errors(res, R, t, depth), times[method]))
                 ratios.append(times[SCGP] / times["USAC_MAGSAC"])
             summary = {}
@@ -170,13 +182,16 @@ def main(argv: list[str] | None = None) -> None:
             ok_s = mine[2] >= best5 and mine[3] >= best10
             ok_r = mine[0] <= summary["ITERATIVE"][0]
             ok_t = float(np.median(ratios)) <= 2.0
+            of_medians = float(
+                np.median(np.array(rec[SCGP])[:, 2]) / np.median(np.array(rec["USAC_MAGSAC"])[:, 2])
+            )
             verdict.append(
                 f"N={n} outliers={100 * share:.0f}% σ={sigma:g}: success "
                 f"{mine[2]:.2f}/{mine[3]:.2f} vs best cv2 {best5:.2f}/{best10:.2f} "
                 f"[{'ok' if ok_s else 'MISS'}]; rot. err. "
                 f"{mine[0]:.3f}° vs ITERATIVE {summary['ITERATIVE'][0]:.3f}° "
                 f"[{'ok' if ok_r else 'MISS'}]; time ratio {np.median(ratios):.2f} "
-                f"[{'ok' if ok_t else 'MISS'}]"
+                f"[{'ok' if ok_t else 'MISS'}] (ratio of the median times {of_medians:.2f})"
             )
     print("\n".join(lines))
     print()
