@@ -19,6 +19,7 @@ Residuals are squared 3-D distances in destination units.
 from __future__ import annotations
 
 import math
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -185,6 +186,39 @@ def _translation_to_world(t: np.ndarray, frame: tuple[Any, ...]) -> np.ndarray |
     return out if np.all(np.isfinite(out)) else None
 
 
+def _prefilter_3d(
+    score_sq: Any, H: np.ndarray, pts: Points3D, t2: float, rng: np.random.Generator
+) -> np.ndarray:
+    """Preemptive verification of a round's maps, as the pose model's (`models.pnp`).
+
+    Inliers are counted on 64 random points, maps with none are dropped,
+    64 more are counted for the rest, and those with half the best count
+    are kept for scoring on the whole spectral set.
+    """
+    if pts.n <= 2 * _PREEMPT_POINTS:
+        return H
+    sub = rng.choice(pts.n, size=_PREEMPT_POINTS, replace=False)
+    half = _PREEMPT_POINTS // 2
+    counts = np.count_nonzero(score_sq(H, _subset32(pts, sub[:half])) <= t2, axis=1)
+    alive = counts > 0
+    if not alive.any():
+        return H[:0]
+    H, counts = H[alive], counts[alive]
+    counts += np.count_nonzero(score_sq(H, _subset32(pts, sub[half:])) <= t2, axis=1)
+    top = int(counts.max())
+    return H[counts >= max(1, (top + 1) // 2)]
+
+
+def _subset32(pts: Points3D, idx: np.ndarray) -> Points3D:
+    """The float32 rows of the points ``idx`` (all the batched scores read)."""
+    small = Points3D.__new__(Points3D)
+    small.n = idx.shape[0]
+    small.sh32 = pts.sh32[:, idx]
+    small.d32 = pts.d32[:, idx]
+    return small
+
+
+_PREEMPT_POINTS = 128
 _SCHEDULE = {"first": 16, "stage": 16}
 
 #: The engine loop's 3-D affine model (4-point minimal sample).
@@ -200,6 +234,7 @@ AFFINE_3D = _LeanModel(
     points=Points3D,
     frame=_frame(common=False),
     schedule=_SCHEDULE,
+    prefilter=partial(_prefilter_3d, _affine_score_sq),
 )
 
 #: The engine loop's 3-D translation model (1-point minimal sample).
