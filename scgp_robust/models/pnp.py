@@ -135,7 +135,8 @@ def _bearings(xn: np.ndarray) -> np.ndarray:
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Cross products of ``(..., 3)`` arrays (``np.cross`` costs ~10x more on small batches)."""
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    # Same shapes (np.broadcast_shapes alone costs more than the products).
+    out = np.empty(a.shape)
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
     out[..., 0] = a1 * b2 - a2 * b1
@@ -496,7 +497,7 @@ def _spread_triples(world: np.ndarray, k: int) -> np.ndarray:
     a = int(np.argmax(d0))
     da = np.einsum("ni,ni->n", world - world[a], world - world[a])
     b = int(np.argmax(da))
-    cr = _cross(np.broadcast_to(world[b] - world[a], world.shape), world - world[a])
+    cr = _cross(np.broadcast_to(world[b] - world[a], world.shape), world - world[a])  # (n, 3)
     c3 = int(np.argmax(np.einsum("ni,ni->n", cr, cr)))
     triples = [(a, b, c3)]
     # Evenly spaced triples of the points in input order: the extremes above
