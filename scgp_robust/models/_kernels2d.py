@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.linalg import lapack as _lapack
@@ -677,6 +678,26 @@ class _LeanModel:
     #: solver (up to 10 hypotheses per sample) scoring dominates the loop.
     prescore_points: int = 0
     prescore_keep: float = 0.25
+    #: Container of the working-frame points, built from the ``(N, D)`` data
+    #: (the 2-D models' `_Points`; the pose and 3-D models bring their own).
+    points: Callable[[np.ndarray], Any] = _Points
+    #: A working frame of the model's own: ``frame(data, sums, threshold)``
+    #: normalizes the private ``data`` in place and returns ``(frame,
+    #: threshold in working units)`` for ``to_pixels``, or None when the data
+    #: are degenerate. None: the 2-D models' frame (each image centred and
+    #: scaled to unit RMS spread).
+    frame: Callable[[np.ndarray, np.ndarray, float], Any] | None = None
+    #: Sampling schedule (``{"first": ..., "stage": ...}``); None: the
+    #: engine's ``DEFAULT_SCHEDULE`` entry of ``name``.
+    schedule: dict[str, int] | None = None
+    #: Preemptive verification: ``prefilter(hypotheses, spec_points, t2, rng)``
+    #: keeps the hypotheses worth scoring on the whole spectral set (rounds
+    #: after the first); None: every hypothesis is scored.
+    prefilter: Callable[..., np.ndarray] | None = None
+    #: Most solutions of one minimal sample. With one, ``maxIters`` counts
+    #: the samples that give a hypothesis (cv2's iterations); otherwise
+    #: every sample drawn.
+    solutions: int = 1
 
     @property
     def fit_size(self) -> int:
@@ -698,6 +719,7 @@ _LEAN_MODELS: dict[str, _LeanModel] = {
         _f_to_pixels,
         common_scale=True,
         min_fit=8,
+        solutions=3,
     ),
     "essential": _LeanModel(
         "essential",
@@ -711,6 +733,7 @@ _LEAN_MODELS: dict[str, _LeanModel] = {
         min_fit=8,
         normalize_frame=False,
         prescore_points=128,
+        solutions=10,
     ),
     "affine": _LeanModel(
         "affine", 3, _a_minimal, _a_score_sq, _a_sq, _a_fit, _unit_alg_scale, _a_to_pixels
