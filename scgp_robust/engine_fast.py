@@ -195,7 +195,7 @@ _POLISH_STEPS = 6
 # only to _WIDEN_SIGMAS noise scales estimated from the data, at most
 # _WIDEN_F_MAX thresholds. The noise scale is fitted on the residuals
 # within _NOISE_WINDOW thresholds (Gaussian inliers, uniform outliers).
-_WIDEN_MAPS = 4.0
+_WIDEN_MAPS = 3.5
 _WIDEN_SIGMAS = 3.0
 _WIDEN_F_MAX = 2.0
 _NOISE_WINDOW = 5.0
