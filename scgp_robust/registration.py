@@ -263,10 +263,17 @@ CLOUD_SCORE_POINTS = 3000
 #: is in random order): each step is one k-d tree query of them.
 _ICP_POINTS = 1500
 #: Triplets drawn per RANSAC batch.
-_TRIPLET_BATCH = 2048
+_TRIPLET_BATCH = 8192
 #: Open3D's ``CorrespondenceCheckerBasedOnEdgeLength(0.9)``: each edge of a
 #: triplet must keep 90 % of its length in the other cloud.
 _EDGE_SIMILARITY = 0.9
+#: The edges (0, 1), (0, 2), (1, 2) of a triplet, as heads and tails.
+_EDGE_HEADS = np.array([1, 2, 2])
+_EDGE_TAILS = np.array([0, 0, 1])
+#: A hypothesis whose correspondence inliers lie in a candidate's inlier set
+#: for more than this share refits to that candidate (or to part of it):
+#: it is not refit.
+_SAME_INLIERS = 0.9
 #: Candidates (distinct motions of greatest correspondence consensus) judged
 #: by the consensus over the clouds.
 _CLOUD_CANDIDATES = 24
@@ -274,6 +281,10 @@ _CLOUD_CANDIDATES = 24
 _ICP_STEPS = 5
 #: Reach of the ICP steps, in thresholds, in order.
 _ICP_SCHEDULE = (3.0, 2.0, 1.5, 1.0)
+#: A widened ICP reach ends when a step moves the source by less than this
+#: many thresholds (on synthetic matches its steps shrink to 0.005-0.05
+#: thresholds there and then only undo what the wrong neighbours did).
+_ICP_WIDE_STOP = 0.05
 #: ICP's result replaces a candidate when its count exceeds the
 #: candidate's by this many sqrt(count) (see `register_in_clouds`).
 _ICP_GAIN = 3.0
@@ -324,6 +335,22 @@ def _cloud_bound(share: float, confidence: float) -> float:
 
 def _apply(R: np.ndarray, t: np.ndarray, X: np.ndarray) -> np.ndarray:
     return X @ R.T + t
+
+
+def _kabsch_pair(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Kabsch for one point set (``B ≈ A Rᵀ + t``), without the batched version's overhead.
+
+    The ICP steps call it on every step; `models.rigid.kabsch` also
+    computes the source's spread (an SVD of the whole set) for degeneracy
+    tests, which ICP on a whole cloud does not need.
+    """
+    ca, cb = A.mean(axis=0), B.mean(axis=0)
+    U, _, Vt = np.linalg.svd((A - ca).T @ (B - cb))
+    V = Vt.T
+    if np.linalg.det(V @ U.T) < 0:
+        V[:, 2] = -V[:, 2]
+    R = V @ U.T
+    return R, cb - R @ ca
 
 
 def register_in_clouds(
@@ -413,8 +440,11 @@ def register_in_clouds(
         T0 = seed.transformation
         candidates.append((T0[:3, :3], T0[:3, 3], True))
         seed_count = int(np.count_nonzero(seed.inlier_mask))
+        # Correspondence inlier sets of the candidates (for de-duplication).
+        cand_masks = [np.asarray(seed.inlier_mask, dtype=bool)]
     except NoModelFoundError:
         seed_count = 0
+        cand_masks = []
 
     # RANSAC over triplets of correspondences, in vectorized batches, in
     # coordinates centred on the matches (float32 keeps the residuals exact
@@ -437,11 +467,13 @@ def register_in_clouds(
         drawn += b
         idx = idx[(idx[:, 0] != idx[:, 1]) & (idx[:, 0] != idx[:, 2]) & (idx[:, 1] != idx[:, 2])]
         ps, qs = P[idx], Q[idx]
-        ok = np.ones(idx.shape[0], dtype=bool)
-        for a, c in ((0, 1), (0, 2), (1, 2)):
-            lp = np.linalg.norm(ps[:, a] - ps[:, c], axis=1)
-            lq = np.linalg.norm(qs[:, a] - qs[:, c], axis=1)
-            ok &= (lp > _EDGE_SIMILARITY * lq) & (lq > _EDGE_SIMILARITY * lp) & (lp > 0)
+        # The three edges of every triplet at once, compared squared.
+        ep = ps[:, _EDGE_HEADS] - ps[:, _EDGE_TAILS]
+        eq = qs[:, _EDGE_HEADS] - qs[:, _EDGE_TAILS]
+        lp = np.einsum("bij,bij->bi", ep, ep)
+        lq = np.einsum("bij,bij->bi", eq, eq)
+        s2 = _EDGE_SIMILARITY**2
+        ok = np.all((lp > s2 * lq) & (lq > s2 * lp) & (lp > 0), axis=1)
         if not np.any(ok):
             continue
         R, t, spread = kabsch(ps[ok], qs[ok])
@@ -487,14 +519,21 @@ def register_in_clouds(
             if any(same(R_all[j], t_all[j], a, b) for a, b in seen):
                 continue
             seen.append((R_all[j], t_all[j]))
+            # A hypothesis on a candidate's matches refits to that candidate:
+            # the refit below is the costly step, so skip it.
+            raw = np.sum((_apply(R_all[j], t_all[j], P) - Q) ** 2, axis=1) < threshold**2
+            n_raw = np.count_nonzero(raw)
+            if any(np.count_nonzero(raw & cm) > _SAME_INLIERS * n_raw for cm in cand_masks):
+                continue
             # Refit on the hypothesis's correspondence inliers (a local
             # optimization on the matches) before judging it on the clouds.
             params = np.r_[R_all[j].ravel(), t_all[j]]
-            params, _, _ = _refit_loop(data, params, threshold, 5)
+            params, mask_j, _ = _refit_loop(data, params, threshold, 5)
             Rj, tj = params[:9].reshape(3, 3), params[9:]
             if any(same(Rj, tj, c[0], c[1]) for c in candidates):
                 continue
             candidates.append((Rj, tj, False))
+            cand_masks.append(mask_j)
     if not candidates:
         raise NoModelFoundError(
             "no rigid motion found: no three consistent, non-collinear correspondences."
@@ -520,10 +559,13 @@ def register_in_clouds(
                 inside = d < reach
                 if np.count_nonzero(inside) < 3:
                     break
-                R2, t2, _ = kabsch(S_icp[inside][None], target[j[inside]][None])
-                step = np.linalg.norm(R2[0] - R1) * radius + np.linalg.norm(t2[0] - t1)
-                R1, t1 = R2[0], t2[0]
-                if step < 1e-3 * threshold:
+                R2, t2 = _kabsch_pair(S_icp[inside], target[j[inside]])
+                step = np.linalg.norm(R2 - R1) * radius + np.linalg.norm(t2 - t1)
+                R1, t1 = R2, t2
+                # The wide reaches stop once a step is small against the
+                # threshold (they only have to reach the basin), the last
+                # one once it has converged.
+                if step < (1e-3 if width == _ICP_SCHEDULE[-1] else _ICP_WIDE_STOP) * threshold:
                     break
         # ICP replaces the candidate only for a significant gain (a Poisson
         # margin of its count): when the candidate already lays the source
