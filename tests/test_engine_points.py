@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from scgp_robust import engine_points
+from scgp_robust import engine_points, plane_fit
 from scgp_robust import open3d as so3d
 from scgp_robust.engine_points import PLANE, consensus_search, ransac_bound
 
@@ -86,13 +86,13 @@ def test_budget_is_honoured_without_a_cap():
 
 def test_segment_plane_passes_num_iterations_and_probability(monkeypatch):
     seen = {}
-    real = so3d.consensus_search
+    real = plane_fit.consensus_search
 
     def spy(*args, **kwargs):
         seen.update(kwargs)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(so3d, "consensus_search", spy)
+    monkeypatch.setattr(plane_fit, "consensus_search", spy)
     pts, _ = slab_and_floor(0, n=1000)
     so3d.segment_plane(pts, 0.01, 3, 20_000, 1.0, seed=0)
     assert seen["max_iters"] == 20_000 and seen["confidence"] == 1.0
