@@ -27,6 +27,7 @@ from .models.base import GeometricModel
 from .models.fundamental import FundamentalMatrix
 from .models.homography import Homography
 from .models.registry import MODEL_NAMES, get_model
+from .plane_fit import PLANE_CONFIDENCE, PLANE_HYPOTHESES, PLANE_ITERATIONS, fit_plane
 
 __all__ = ["SCGPEstimator", "resolve_model"]
 
@@ -168,6 +169,16 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
     ``refine``, ``resample_rounds``, ``max_spectral_points`` and
     ``memory_budget`` are parameters of the generic loop that every other
     model runs, and do not apply to it.
+
+    ``model="plane"`` runs the pipeline of `scgp_robust.open3d.segment_plane`
+    (`scgp_robust.plane_fit.fit_plane`: SCGP's planes seed a consensus loop
+    that ends at the plane of greatest consensus): the same points,
+    threshold and ``random_state`` give the same plane (up to sign: here
+    the model's canonical one) and inliers as ``segment_plane(X, t,
+    seed=random_state)``. ``n_hypotheses`` is its ``num_iterations``
+    (``"auto"``: 1000, stopping earlier at RANSAC's bound with Open3D's
+    confidence); ``inlier_scores_`` is the gaussian kernel of each point's
+    distance to the plane; the generic loop's parameters do not apply.
 
     It detects points off **one model**: an outlier is a point far from the
     single line, plane, circle, homography, ... that the inliers share, in
@@ -390,6 +401,9 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         if loop is not None:
             self._fit_correspondences(loop[0], model, data, threshold, scores, rng)
             return self
+        if isinstance(self.model, str) and self.model.lower() == "plane":
+            self._fit_plane(model, data, threshold, scores, rng)
+            return self
         result = fit_model(
             model,
             data,
@@ -461,6 +475,49 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         self.inlier_scores_ = fit.indicator
         self.ambiguity_ = fit.ambiguity
         self.n_hypotheses_ = fit.n_samples
+        self.residual_threshold_ = threshold
+        self._set_offset(data)
+
+    def _fit_plane(
+        self,
+        model: GeometricModel,
+        data: np.ndarray,
+        threshold: float,
+        scores: np.ndarray | None,
+        random_state: Any,
+    ) -> None:
+        """Fit a plane with the pipeline `scgp_robust.open3d.segment_plane` runs; set attributes.
+
+        ``n_hypotheses`` is its ``num_iterations`` (``"auto"``: Open3D's
+        1000); SCGP's seeds use at most `PLANE_HYPOTHESES` of them.
+        ``inlier_scores_`` is the gaussian kernel of each point's distance
+        to the plane (width half the threshold, the generic loop's
+        kernel): the consensus indicator of the one winning hypothesis.
+        """
+        iters = PLANE_ITERATIONS if self.n_hypotheses == "auto" else int(self.n_hypotheses)
+        found = fit_plane(
+            data,
+            threshold,
+            rng=make_rng(random_state),
+            n_hypotheses=min(PLANE_HYPOTHESES, iters),
+            max_iters=iters,
+            confidence=PLANE_CONFIDENCE,
+            **({} if scores is None else {"sample_scores": scores}),
+        )
+        if np.count_nonzero(found.mask) < model.min_samples:
+            raise NoModelFoundError(
+                f"no plane model has at least {model.min_samples} inliers within the residual "
+                f"threshold {threshold:g}: the points may be degenerate (all identical or "
+                "collinear), or consider a larger threshold."
+            )
+        residuals = model.residuals(found.params, data)
+        with np.errstate(over="ignore", under="ignore"):
+            self.inlier_scores_ = np.exp(-2.0 * (residuals / threshold) ** 2)
+        self.geometric_model_ = model
+        self.model_ = found.params
+        self.inlier_mask_ = found.mask
+        self.ambiguity_ = found.ambiguity
+        self.n_hypotheses_ = found.n_hypotheses
         self.residual_threshold_ = threshold
         self._set_offset(data)
 

@@ -338,10 +338,11 @@ def segment_plane(
     n_hyp = options.pop("n_hypotheses", PLANE_HYPOTHESES)
     # The pipeline SCGPEstimator(model="plane") runs too (same plane and
     # inliers for the same points, threshold and seed; the sign is Open3D's).
-    params, mask = fit_plane(
+    found = fit_plane(
         points, distance_threshold, rng=rng, n_hypotheses=n_hyp, max_iters=num_iterations,
         confidence=float(probability), **options,
     )
+    params, mask = found.params, found.mask
     params = _open3d_sign(points, mask, params)
     if _is_tensor_cloud(pcd):
         return _tensor_result(pcd, params, np.flatnonzero(mask))

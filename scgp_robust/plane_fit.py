@@ -11,6 +11,7 @@ its scikit-learn attributes, both on the same plane and inliers.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -20,7 +21,14 @@ from .engine_points import PLANE, consensus_search
 from .models._linalg import canonical_signs
 from .pairwise import single_threaded_blas
 
-__all__ = ["fit_plane", "voxel_density", "PLANE_HYPOTHESES", "PLANE_ITERATIONS", "PLANE_CONFIDENCE"]
+__all__ = [
+    "PLANE_CONFIDENCE",
+    "PLANE_HYPOTHESES",
+    "PLANE_ITERATIONS",
+    "PlaneResult",
+    "fit_plane",
+    "voxel_density",
+]
 
 #: Points of the seeded subsample that gives the density prior (and, of
 #: those, `PLANE_SPECTRAL_POINTS` go to the engine); every point is then
@@ -331,10 +339,14 @@ def _segment_plane_array(
     n_hypotheses: int,
     rng: np.random.Generator,
     options: dict[str, Any],
-    max_iters: int = 1000,
-    confidence: float = 0.99999999,
+    max_iters: int = PLANE_ITERATIONS,
+    confidence: float = PLANE_CONFIDENCE,
+    info: dict[str, Any] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Plane and strict-inlier mask of ``points``; zeros and an empty mask if none.
+
+    ``info``, when given, receives ``ambiguity`` (of SCGP's first pass)
+    and ``n_hypotheses`` (SCGP's hypotheses plus the loop's samples).
 
     Stages (see `segment_plane`'s Notes): density prior on a seeded, median-
     centred subsample of at most `PLANE_PRIOR_POINTS`; the SCGP engine on
@@ -406,6 +418,9 @@ def _segment_plane_array(
             )
         except NoModelFoundError:
             return None
+        if info is not None:
+            info.setdefault("ambiguity", float(result.ambiguity))
+            info["n_hypotheses"] = info.get("n_hypotheses", 0) + int(result.n_hypotheses)
         return np.asarray(result.params, dtype=np.float64).copy()
 
     if scores is not None:
@@ -438,6 +453,8 @@ def _segment_plane_array(
         PLANE, cloud, t, max_iters=max_iters, confidence=confidence, rng=rng, seeds=seeds,
     )
     del cloud
+    if info is not None:
+        info["n_hypotheses"] = info.get("n_hypotheses", 0) + found.n_samples
     if found.params is None:
         return none
     params = found.params.copy()
@@ -534,6 +551,31 @@ def _check_sample_scores(scores: Any, n: int) -> np.ndarray | None:
     return scores
 
 
+@dataclass(frozen=True)
+class PlaneResult:
+    """What `fit_plane` found.
+
+    Attributes
+    ----------
+    params : ndarray of shape (4,)
+        Unit normal and offset, canonical sign (the first clearly nonzero
+        normal component positive); zeros when no plane exists.
+    mask : ndarray of shape (N,), bool
+        Points strictly within the threshold of ``params`` (all False when
+        no plane exists).
+    ambiguity : float
+        Second over first singular value of SCGP's first pass (1 when it
+        found nothing).
+    n_hypotheses : int
+        SCGP's hypotheses plus the consensus loop's minimal samples.
+    """
+
+    params: np.ndarray
+    mask: np.ndarray
+    ambiguity: float
+    n_hypotheses: int
+
+
 def fit_plane(
     points: np.ndarray,
     threshold: float,
@@ -543,7 +585,7 @@ def fit_plane(
     max_iters: int = PLANE_ITERATIONS,
     confidence: float = PLANE_CONFIDENCE,
     **options: Any,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> PlaneResult:
     """The dominant plane of ``points`` and its inliers, as `segment_plane` finds them.
 
     Parameters
@@ -567,16 +609,19 @@ def fit_plane(
 
     Returns
     -------
-    plane : ndarray of shape (4,)
-        Unit normal and offset (canonical sign: first clearly nonzero
-        normal component positive); zeros when no plane exists.
-    mask : ndarray of shape (N,), bool
-        Points strictly within ``threshold`` of ``plane`` (all False when
-        no plane exists).
+    PlaneResult
     """
     # Every product here is thin ((k, 3) by (3, n)): a threaded BLAS spends
     # more time waking its threads than computing, badly so on a busy machine.
+    info: dict[str, Any] = {}
     with single_threaded_blas():
-        return _segment_plane_array(
-            points, threshold, n_hypotheses, rng, dict(options), max_iters, float(confidence)
+        params, mask = _segment_plane_array(
+            points, threshold, n_hypotheses, rng, dict(options), max_iters, float(confidence),
+            info=info,
         )
+    return PlaneResult(
+        params=params * canonical_signs(params[:3]) + 0.0,
+        mask=mask,
+        ambiguity=float(info.get("ambiguity", 1.0)),
+        n_hypotheses=int(info.get("n_hypotheses", 0)),
+    )

@@ -100,6 +100,44 @@ def test_segment_plane_passes_num_iterations_and_probability(monkeypatch):
     assert seen["max_iters"] == 321 and seen["confidence"] == 0.9
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_estimator_plane_is_segment_plane(seed):
+    """SCGPEstimator(model="plane") runs segment_plane's pipeline: the same plane and inliers
+    for the same points, threshold and seed (the sign is the model's canonical one there)."""
+    from scgp_robust import SCGPEstimator
+
+    pts, n_floor = slab_and_floor(seed, n=4000)
+    plane, inliers = so3d.segment_plane(pts, 0.01, seed=seed)
+    est = SCGPEstimator(model="plane", residual_threshold=0.01, random_state=seed).fit(pts)
+    assert np.array_equal(np.flatnonzero(est.inlier_mask_), inliers)
+    sign = np.sign(est.model_[:3] @ plane[:3])
+    np.testing.assert_allclose(sign * est.model_, plane, rtol=0, atol=1e-12)
+    # ... which is the floor, not the denser slab the spectral step alone prefers.
+    assert angle_deg(est.model_, [0, 0, 1]) < 0.5 and est.inlier_mask_.sum() >= 0.95 * n_floor
+    assert np.array_equal(est.predict(pts) == 1, est.inlier_mask_)
+    assert est.inlier_scores_.max() == pytest.approx(1.0, abs=1e-3)
+    assert 0.0 <= est.ambiguity_ <= 1.0 and est.n_hypotheses_ > 0
+
+
+def test_estimator_plane_budget_is_num_iterations(monkeypatch):
+    """n_hypotheses is segment_plane's num_iterations ("auto": Open3D's 1000)."""
+    from scgp_robust import SCGPEstimator
+
+    seen = {}
+    real = plane_fit.consensus_search
+
+    def spy(*args, **kwargs):
+        seen.update(kwargs)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(plane_fit, "consensus_search", spy)
+    pts, _ = slab_and_floor(0, n=1000)
+    SCGPEstimator(model="plane", residual_threshold=0.01, random_state=0).fit(pts)
+    assert seen["max_iters"] == 1000
+    SCGPEstimator(model="plane", residual_threshold=0.01, n_hypotheses=77, random_state=0).fit(pts)
+    assert seen["max_iters"] == 77
+
+
 def test_seeds_are_kept_when_samples_find_nothing_better():
     rng = np.random.default_rng(3)
     pts = np.vstack([np.c_[rng.uniform(-1, 1, (100, 2)), np.zeros(100)],
