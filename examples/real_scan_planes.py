@@ -1,5 +1,5 @@
 """The dominant plane of real scans (PCL's test clouds), SCGP beside Open3D.
-========================================================================
+=========================================================================
 
 The pictures of the "Real scans" tables in ``benchmarks/README.md``
 (``benchmarks/real_clouds.py`` measures them over 10 seeds): the plane
