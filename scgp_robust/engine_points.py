@@ -500,9 +500,12 @@ def consensus_search(
             break
     # The whole cloud in the subset's dtype (the extent test above holds for
     # it too, up to the subset's sampling of the extremes: recheck).
-    if dtype == np.float32 and float(np.max(np.abs(points))) >= 1e30 * min(1.0, t):
-        dtype = np.float64
-    full = _Scorer(model, np.ascontiguousarray(points.T, dtype=dtype), t)
+    if S is points:
+        full = score  # the scoring set is the whole cloud: no second copy of it
+    else:
+        if dtype == np.float32 and float(np.max(np.abs(points))) >= 1e30 * min(1.0, t):
+            dtype = np.float64
+        full = _Scorer(model, np.ascontiguousarray(points.T, dtype=dtype), t)
     params = np.vstack([f[0] for f in finalists])
     cs, gs = full(params)
     k = max(range(len(finalists)), key=lambda i: (int(cs[i]), float(gs[i])))
