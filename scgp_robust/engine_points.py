@@ -11,8 +11,10 @@ consensus the data support, with the steps the correspondence loop of
    best model;
 2. rounds of minimal samples drawn uniformly, scored in one float32 batch
    against a seeded random subset of the points (scaled to the whole
-   cloud), until RANSAC's confidence bound on the best inlier share is met
-   or ``max_iters`` samples were drawn;
+   cloud) -- after a preemptive test on 1024 of them that only samples
+   able to beat the best raw consensus pass -- until RANSAC's confidence
+   bound on the best inlier share is met or ``max_iters`` samples were
+   drawn;
 3. LO-RANSAC: a sample whose raw consensus beats every raw one before it
    is grown by local optimization (refits on its inliers, inner fits on
    random subsets of them, a widening-then-narrowing threshold schedule);
@@ -65,19 +67,16 @@ LO_FIT_POINTS = 2000
 FINAL_FIT_POINTS = 20_000
 #: Distinct candidates rescored on all points at the end.
 FINAL_CANDIDATES = 4
-#: Points of the preemptive test of each sample batch (a seeded subset of the
-#: scoring points): a sample is scored on all of them only if its count
-#: there is within `PREVIEW_Z` binomial standard deviations of the best raw
-#: share so far, i.e. only if it could trigger a local optimization.
+#: Points of the preemptive test of each sample batch (a systematic subset
+#: of the scoring points: every k-th, drawing nothing from the generator): a
+#: sample is scored on all of them only if its count there is within
+#: `PREVIEW_Z` binomial standard deviations of the best raw share so far,
+#: i.e. only if it could trigger a local optimization.
 PREVIEW_POINTS = 1024
 #: A sample able to beat the best raw consensus fails the preemptive test
 #: with probability below 3e-4 (one-sided normal tail at 3.5 sigma); a
 #: random plane through the clutter passes it as rarely.
 PREVIEW_Z = 3.5
-#: Points the local optimization's threshold schedule selects from (a seeded
-#: subset of the scoring points): the schedule only has to move the model
-#: onto the structure; its candidates are scored on all scoring points.
-LO_POINTS = 5000
 #: Two candidates are the same when their inlier sets (on the scoring subset)
 #: overlap by more than this share (IoU).
 _SAME = 0.9
@@ -148,44 +147,6 @@ class PlaneModel:
             return None
         normal = evecs[:, 0] * canonical_signs(evecs[:, 0])
         return np.r_[normal, -(normal @ c)] + 0.0
-
-    #: Columns of `moments` forming the 3 x 3 second-moment matrix, row-major.
-    _SECOND = np.array([4, 5, 6, 5, 7, 8, 6, 8, 9])
-
-    def moments(self, X: np.ndarray) -> np.ndarray:
-        """Per-point moments ``(n, 10)``: 1, x, y, z and the six products of coordinates."""
-        x, y, z = X[:, 0], X[:, 1], X[:, 2]
-        return np.column_stack(
-            [np.ones(X.shape[0]), x, y, z, x * x, x * y, x * z, y * y, y * z, z * z]
-        )
-
-    def fit_moments(self, M: np.ndarray, origin: np.ndarray) -> np.ndarray:
-        """Total-least-squares planes from summed `moments` ``(B, 10)`` as ``(B, 4)``.
-
-        The moments are of points relative to ``origin`` (keeping the
-        centred second moments free of cancellation); the planes are in
-        the frame ``origin`` was given in. NaN rows when fewer than 3
-        points carry weight or they span no plane.
-        """
-        out = np.full((M.shape[0], 4), np.nan)
-        w = M[:, 0]
-        ok = w >= 3
-        if not np.any(ok):
-            return out
-        if not np.all(ok):
-            w, M = w[ok], M[ok]
-        c = M[:, 1:4] / w[:, None]
-        C = (M[:, self._SECOND] / w[:, None]).reshape(-1, 3, 3) - c[:, :, None] * c[:, None, :]
-        evals, evecs = np.linalg.eigh(C)
-        normal = evecs[:, :, 0]
-        normal *= canonical_signs(normal)[:, None]
-        planes = np.empty((normal.shape[0], 4))
-        planes[:, :3] = normal
-        planes[:, 3] = -np.sum(normal * (c + origin), axis=1)
-        planes += 0.0
-        planes[~(evals[:, 1] > 1e-20 * evals[:, 2])] = np.nan
-        out[ok] = planes
-        return out
 
 
 PLANE = PlaneModel()
@@ -270,12 +231,6 @@ class _Scorer:
         return count, msac
 
 
-def _stack_fits(fits: list[np.ndarray | None]) -> np.ndarray:
-    """Fits as rows, NaN for the failed (None) ones."""
-    size = next((q.size for q in fits if q is not None), 1)
-    return np.vstack([np.full(size, np.nan) if q is None else q for q in fits])
-
-
 def _better(a: tuple[int, float], b: tuple[int, float]) -> bool:
     return a[0] > b[0] or (a[0] == b[0] and a[1] > b[1])
 
@@ -329,100 +284,69 @@ def consensus_search(
     XT = np.ascontiguousarray(S.T, dtype=dtype)
     score = _Scorer(model, XT, t)
     ns = S.shape[0]
-
-    # The schedule's subset and the preemptive test's subset (seeded, drawn
-    # once; with replacement: duplicates do not bias a fit or a count).
-    # Scoring stays on all ``ns`` points.
-    lo = np.sort(rng.integers(0, ns, size=LO_POINTS)) if ns > LO_POINTS else slice(None)
-    XT_lo = np.ascontiguousarray(XT[:, lo])
+    # The preemptive test's points: every k-th scoring point (the scoring
+    # subset is already a seeded random one when the cloud is larger).
     XT_pv = (
-        np.ascontiguousarray(XT[:, rng.integers(0, ns, size=PREVIEW_POINTS)])
-        if ns > 2 * PREVIEW_POINTS
+        np.ascontiguousarray(XT[:, :: ns // PREVIEW_POINTS][:, :PREVIEW_POINTS])
+        if ns >= 2 * PREVIEW_POINTS
         else None
     )
-    # Least-squares fits of many point sets at once: a model with
-    # `moments` / `fit_moments` fits each set from the sum of its points'
-    # moments (about the subset's centroid: one matrix product of the masks
-    # with the moments for the schedule); otherwise one `fit` per set.
-    batched = hasattr(model, "moments") and hasattr(model, "fit_moments")
-    S_lo = S[lo]
-    origin = S_lo.mean(axis=0) if S_lo.size else np.zeros(S.shape[1])
-    O_lo = model.moments(S_lo - origin) if batched else None
 
-    def fit_sets(idx: np.ndarray) -> np.ndarray:
-        """Least-squares model of ``S[row]`` per row of ``idx`` (B, k); NaN rows when none."""
-        if batched:
-            B, k = idx.shape
-            M = model.moments(S[idx.ravel()] - origin).reshape(B, k, -1).sum(axis=1)
-            return model.fit_moments(M, origin)
-        return _stack_fits([model.fit(S[row]) for row in idx])
-
-    def fit_masks(W: np.ndarray) -> np.ndarray:
-        """Least-squares model of each row of ``W`` (B, LO subset; bool); NaN rows when none."""
-        if batched:
-            return model.fit_moments(W.astype(np.float64) @ O_lo, origin)
-        fits = []
-        for row in W:
-            idx = np.flatnonzero(row)
-            if idx.size > LO_FIT_POINTS:
-                idx = idx[rng.integers(0, idx.size, size=LO_FIT_POINTS)]
-            fits.append(model.fit(S_lo[idx]) if idx.size >= m else None)
-        return _stack_fits(fits)
-
-    def schedule(starts: np.ndarray) -> np.ndarray:
-        """The widening-then-narrowing threshold schedule from each row of ``starts``.
-
-        The rows run in lockstep on the LO subset; a row whose selection
-        becomes too small or degenerate keeps its last model.
-        """
-        P = starts.copy()
-        alive = np.arange(P.shape[0])
-        for width in LO_SCHEDULE:
-            if alive.size == 0:
-                break
-            W = model.distances(P[alive], XT_lo) < width * t
-            Q = fit_masks(W)
-            ok = (np.count_nonzero(W, axis=1) >= m) & np.all(np.isfinite(Q), axis=1)
-            P[alive[ok]] = Q[ok]
-            alive = alive[ok]
-        return P
+    def fit_selected(sel: np.ndarray) -> np.ndarray | None:
+        idx = np.flatnonzero(sel)
+        if idx.size > LO_FIT_POINTS:
+            # With replacement: a least-squares fit does not mind, and it
+            # spares a permutation of every selected index.
+            idx = idx[rng.integers(0, idx.size, size=LO_FIT_POINTS)]
+        return model.fit(S[idx])
 
     def local_optimization(params: np.ndarray) -> tuple[np.ndarray, tuple[int, float]]:
         """LO-RANSAC from ``params``: the best of refits, inner fits and the schedule."""
         best_p = params
         c, g = score(params[None])
         best_s = (int(c[0]), float(g[0]))
-        inl = np.flatnonzero(model.distances(params[None], XT)[0] < t)
-        starts = [params]
+        trials: list[np.ndarray] = []
+        d = model.distances(params[None], XT)[0]
+        inl = np.flatnonzero(d < t)
         if inl.size >= m:
-            # LO-RANSAC's inner fits on small random subsets of the inliers,
-            # competing in one batched score: the best one joins the start.
-            k = min(inl.size, max(m, LO_INNER_SIZE))
-            trials = fit_sets(inl[rng.integers(0, inl.size, size=(LO_INNER, k))])
-            trials = trials[np.all(np.isfinite(trials), axis=1)]
-            if trials.shape[0]:
-                ci, gi = score(trials)
-                k_best = int(np.lexsort((gi, ci))[-1])
-                starts.insert(0, trials[k_best])
-        # The threshold schedule runs from the best inner fit and from the start.
-        starts = np.vstack(starts)
-        cand = np.vstack([starts, schedule(starts)])
-        cs, gs = score(cand)
-        for j in range(cand.shape[0]):
-            s = (int(cs[j]), float(gs[j]))
-            if _better(s, best_s):
-                best_s, best_p = s, cand[j]
+            for _ in range(LO_INNER):
+                k = min(inl.size, max(m, LO_INNER_SIZE))
+                pick = rng.choice(inl, size=k, replace=False)
+                p = model.fit(S[pick])
+                if p is not None:
+                    trials.append(p)
+        # The inner fits compete first (one batched score); the threshold
+        # schedule then runs from the start and from the best inner fit.
+        if trials:
+            ci, gi = score(np.vstack(trials))
+            k_best = max(range(len(trials)), key=lambda i: (int(ci[i]), float(gi[i])))
+            trials = [trials[k_best]]
+        trials.append(params)
+        for start in trials:
+            p = start
+            for width in LO_SCHEDULE:
+                d = model.distances(p[None], XT)[0]
+                sel = d < width * t
+                if np.count_nonzero(sel) < m:
+                    break
+                q = fit_selected(sel)
+                if q is None:
+                    break
+                p = q
+            cand = np.vstack([start, p])
+            cs, gs = score(cand)
+            for j in range(2):
+                s = (int(cs[j]), float(gs[j]))
+                if _better(s, best_s):
+                    best_s, best_p = s, cand[j]
         # Refit on the winner's own inliers until that stops helping.
         for _ in range(3):
-            idx = np.flatnonzero(model.distances(best_p[None], XT)[0] < t)
-            if idx.size < m:
+            d = model.distances(best_p[None], XT)[0]
+            sel = d < t
+            if np.count_nonzero(sel) < m:
                 break
-            if idx.size > LO_FIT_POINTS:
-                # With replacement: a least-squares fit does not mind, and it
-                # spares a permutation of every selected index.
-                idx = idx[rng.integers(0, idx.size, size=LO_FIT_POINTS)]
-            q = fit_sets(idx[None])[0]
-            if not np.all(np.isfinite(q)):
+            q = fit_selected(sel)
+            if q is None:
                 break
             cq, gq = score(q[None])
             s = (int(cq[0]), float(gq[0]))
@@ -462,11 +386,12 @@ def consensus_search(
             continue
         hyp = hyp[ok]
         if XT_pv is not None and best_raw[0] > 0:
-            # Preemptive test (as SPRT in USAC, on a fixed random subset):
-            # only a sample whose count on the subset is compatible with a
-            # share at least the best raw one's can trigger LO below.
+            # Preemptive test (as SPRT in USAC, on a fixed subset): only a
+            # sample whose count there is compatible with a share at least
+            # the best raw one's can trigger LO below.
             w = min(best_raw[0] / ns, 1.0)
-            mean = w * PREVIEW_POINTS
+            n_pv = XT_pv.shape[1]
+            mean = w * n_pv
             floor = mean - PREVIEW_Z * np.sqrt(mean * (1.0 - w)) - 1.0
             hyp = hyp[score.counts(hyp, XT_pv) >= floor]
             if hyp.shape[0] == 0:
