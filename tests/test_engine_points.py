@@ -138,6 +138,21 @@ def test_estimator_plane_budget_is_num_iterations(monkeypatch):
     assert seen["max_iters"] == 77
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_preemptive_test_changes_no_result(seed, monkeypatch):
+    """The preemptive test only skips samples that could not trigger LO: with it turned
+    off (an infinite margin) the loop returns the same plane on the slab-and-floor cloud."""
+    pts, _ = slab_and_floor(seed, n=30_000)
+    runs = []
+    for z in (engine_points.PREVIEW_Z, np.inf):
+        monkeypatch.setattr(engine_points, "PREVIEW_Z", z)
+        found = consensus_search(PLANE, pts, 0.01, max_iters=1000, confidence=0.99999999,
+                                 rng=np.random.default_rng(seed))
+        runs.append((found.params, found.count, found.n_samples))
+    assert np.array_equal(runs[0][0], runs[1][0]) and runs[0][1:] == runs[1][1:]
+    assert angle_deg(runs[0][0], [0, 0, 1]) < 0.5
+
+
 def test_seeds_are_kept_when_samples_find_nothing_better():
     rng = np.random.default_rng(3)
     pts = np.vstack([np.c_[rng.uniform(-1, 1, (100, 2)), np.zeros(100)],

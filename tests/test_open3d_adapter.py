@@ -415,6 +415,19 @@ def test_match_features_mutual():
     assert c.tolist() == [[0, 1], [1, 0], [2, 2], [3, 4], [4, 3]]
 
 
+@pytest.mark.parametrize("mutual", [False, True])
+def test_match_features_are_open3d_s_on_fpfh_sized_features(mutual):
+    """33-dimensional histogram-like features (FPFH's size): exactly Open3D's KDTreeFlann matches."""
+    reg = o3d.pipelines.registration
+    rng = np.random.default_rng(1)
+    T = rng.gamma(0.5, 20.0, size=(1500, 33))
+    S = np.vstack([T[:600] + rng.normal(0, 2.0, (600, 33)), rng.gamma(0.5, 20.0, (900, 33))])
+    fs, ft = reg.Feature(), reg.Feature()
+    fs.data, ft.data = S.T.copy(), T.T.copy()
+    theirs = np.asarray(reg.correspondences_from_features(fs, ft, mutual))
+    assert so3d.match_features(S, T, mutual_filter=mutual).tolist() == theirs.tolist()
+
+
 @pytest.mark.parametrize("n_mutual", [9, 10, 11, 40])
 def test_mutual_filter_falls_back_below_ten_percent_of_the_source_like_open3d(n_mutual):
     """Open3D 0.18-0.20 keeps the mutual set when it holds >= int(0.1 N) pairs.
