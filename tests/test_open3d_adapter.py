@@ -417,7 +417,7 @@ def test_match_features_mutual():
 
 @pytest.mark.parametrize("mutual", [False, True])
 def test_match_features_are_open3d_s_on_fpfh_sized_features(mutual):
-    """33-dimensional histogram-like features (FPFH's size): exactly Open3D's KDTreeFlann matches."""
+    """33-dimensional histogram-like features (FPFH's size): exactly Open3D's matches."""
     reg = o3d.pipelines.registration
     rng = np.random.default_rng(1)
     T = rng.gamma(0.5, 20.0, size=(1500, 33))
