@@ -76,8 +76,8 @@ PREVIEW_POINTS = 1024
 #: A sample able to beat the best raw consensus fails the preemptive test
 #: with probability below 3e-4 (one-sided normal tail at 3.5 sigma); most
 #: samples through clutter hold far less and stop there (at 90 % outliers
-#: on the 10 000-point synthetic clouds, about 60 points of 1024 against a
-#: floor near 107).
+#: on a 10 000-point synthetic cloud: a median of 58 points of 1024 against
+#: a floor of 117; 0.45 % of random samples pass).
 PREVIEW_Z = 3.5
 #: Two candidates are the same when their inlier sets (on the scoring subset)
 #: overlap by more than this share (IoU).
