@@ -11,8 +11,10 @@ consensus the data support, with the steps the correspondence loop of
    best model;
 2. rounds of minimal samples drawn uniformly, scored in one float32 batch
    against a seeded random subset of the points (scaled to the whole
-   cloud), until RANSAC's confidence bound on the best inlier share is met
-   or ``max_iters`` samples were drawn;
+   cloud) -- after a preemptive test on 1024 of them that only samples
+   able to beat the best raw consensus pass -- until RANSAC's confidence
+   bound on the best inlier share is met or ``max_iters`` samples were
+   drawn;
 3. LO-RANSAC: a sample whose raw consensus beats every raw one before it
    is grown by local optimization (refits on its inliers, inner fits on
    random subsets of them, a widening-then-narrowing threshold schedule);
@@ -65,6 +67,18 @@ LO_FIT_POINTS = 2000
 FINAL_FIT_POINTS = 20_000
 #: Distinct candidates rescored on all points at the end.
 FINAL_CANDIDATES = 4
+#: Points of the preemptive test of each sample batch (a systematic subset
+#: of the scoring points: every k-th, drawing nothing from the generator): a
+#: sample is scored on all of them only if its count there is within
+#: `PREVIEW_Z` binomial standard deviations of the best raw share so far,
+#: i.e. only if it could trigger a local optimization.
+PREVIEW_POINTS = 1024
+#: A sample able to beat the best raw consensus fails the preemptive test
+#: with probability below 3e-4 (one-sided normal tail at 3.5 sigma); most
+#: samples through clutter hold far less and stop there (at 90 % outliers
+#: on a 10 000-point synthetic cloud: a median of 58 points of 1024 against
+#: a floor of 117; 0.45 % of random samples pass).
+PREVIEW_Z = 3.5
 #: Two candidates are the same when their inlier sets (on the scoring subset)
 #: overlap by more than this share (IoU).
 _SAME = 0.9
@@ -181,23 +195,41 @@ def ransac_bound(inlier_share: float, min_samples: int, confidence: float) -> fl
 class _Scorer:
     """Consensus of models on a fixed point set: count within ``t``, then MSAC."""
 
+    #: Up to this many rows, MSAC is computed for every row; above, only for
+    #: the rows tied at the batch's greatest count (the only ones its
+    #: argmax can pick): the truncated quadratic costs five more passes.
+    _ALL_MSAC = 8
+
     def __init__(self, model: PointModel, XT: np.ndarray, threshold: float) -> None:
         self.model = model
         self.XT = XT
         self.t = XT.dtype.type(threshold)
 
+    def counts(self, params: np.ndarray, XT: np.ndarray | None = None) -> np.ndarray:
+        """Points of ``XT`` (default: the scoring set) within the threshold, per row."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            d = self.model.distances(params, self.XT if XT is None else XT)
+            return np.count_nonzero(d < self.t, axis=1)
+
     def __call__(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(count, MSAC gain) per row; MSAC is -inf for rows below the batch's top count."""
         # Distances of far points may overflow to inf: their gain is 0, not a warning.
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             d = self.model.distances(params, self.XT)
-            inside = d < self.t
-            count = np.count_nonzero(inside, axis=1)
-            d /= self.t
-            np.square(d, out=d)
-            np.subtract(1.0, d, out=d)
-            np.maximum(d, 0.0, out=d)
-        # MSAC's truncated quadratic as a gain in [0, 1] per point.
-        msac = d.sum(axis=1, dtype=np.float64)
+            count = np.count_nonzero(d < self.t, axis=1)
+            msac = np.full(count.shape, -np.inf)
+            rows = (
+                np.arange(count.size)
+                if count.size <= self._ALL_MSAC
+                else np.flatnonzero(count == count.max(initial=0))
+            )
+            # MSAC's truncated quadratic as a gain in [0, 1] per point.
+            e = d[rows]
+            e /= self.t
+            np.square(e, out=e)
+            np.subtract(1.0, e, out=e)
+            np.maximum(e, 0.0, out=e)
+            msac[rows] = e.sum(axis=1, dtype=np.float64)
         return count, msac
 
 
@@ -254,6 +286,13 @@ def consensus_search(
     XT = np.ascontiguousarray(S.T, dtype=dtype)
     score = _Scorer(model, XT, t)
     ns = S.shape[0]
+    # The preemptive test's points: every k-th scoring point (the scoring
+    # subset is already a seeded random one when the cloud is larger).
+    XT_pv = (
+        np.ascontiguousarray(XT[:, :: ns // PREVIEW_POINTS][:, :PREVIEW_POINTS])
+        if ns >= 2 * PREVIEW_POINTS
+        else None
+    )
 
     def fit_selected(sel: np.ndarray) -> np.ndarray | None:
         idx = np.flatnonzero(sel)
@@ -348,6 +387,17 @@ def consensus_search(
         if not np.any(ok):
             continue
         hyp = hyp[ok]
+        if XT_pv is not None and best_raw[0] > 0:
+            # Preemptive test (as SPRT in USAC, on a fixed subset): only a
+            # sample whose count there is compatible with a share at least
+            # the best raw one's can trigger LO below.
+            w = min(best_raw[0] / ns, 1.0)
+            n_pv = XT_pv.shape[1]
+            mean = w * n_pv
+            floor = mean - PREVIEW_Z * np.sqrt(mean * (1.0 - w)) - 1.0
+            hyp = hyp[score.counts(hyp, XT_pv) >= floor]
+            if hyp.shape[0] == 0:
+                continue
         cs, gs = score(hyp)
         # LO-RANSAC's trigger, in draw order: a sample beating every raw one before it.
         order = np.lexsort((gs, cs))[::-1]
@@ -377,9 +427,12 @@ def consensus_search(
             break
     # The whole cloud in the subset's dtype (the extent test above holds for
     # it too, up to the subset's sampling of the extremes: recheck).
-    if dtype == np.float32 and float(np.max(np.abs(points))) >= 1e30 * min(1.0, t):
-        dtype = np.float64
-    full = _Scorer(model, np.ascontiguousarray(points.T, dtype=dtype), t)
+    if S is points:
+        full = score  # the scoring set is the whole cloud: no second copy of it
+    else:
+        if dtype == np.float32 and float(np.max(np.abs(points))) >= 1e30 * min(1.0, t):
+            dtype = np.float64
+        full = _Scorer(model, np.ascontiguousarray(points.T, dtype=dtype), t)
     params = np.vstack([f[0] for f in finalists])
     cs, gs = full(params)
     k = max(range(len(finalists)), key=lambda i: (int(cs[i]), float(gs[i])))

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from scgp_robust import engine_points
+from scgp_robust import engine_points, plane_fit
 from scgp_robust import open3d as so3d
 from scgp_robust.engine_points import PLANE, consensus_search, ransac_bound
 
@@ -86,18 +86,71 @@ def test_budget_is_honoured_without_a_cap():
 
 def test_segment_plane_passes_num_iterations_and_probability(monkeypatch):
     seen = {}
-    real = so3d.consensus_search
+    real = plane_fit.consensus_search
 
     def spy(*args, **kwargs):
         seen.update(kwargs)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(so3d, "consensus_search", spy)
+    monkeypatch.setattr(plane_fit, "consensus_search", spy)
     pts, _ = slab_and_floor(0, n=1000)
     so3d.segment_plane(pts, 0.01, 3, 20_000, 1.0, seed=0)
     assert seen["max_iters"] == 20_000 and seen["confidence"] == 1.0
     so3d.segment_planes(pts, 0.01, max_planes=1, num_iterations=321, probability=0.9, seed=0)
     assert seen["max_iters"] == 321 and seen["confidence"] == 0.9
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_estimator_plane_is_segment_plane(seed):
+    """SCGPEstimator(model="plane") runs segment_plane's pipeline: the same plane and inliers
+    for the same points, threshold and seed (the sign is the model's canonical one there)."""
+    from scgp_robust import SCGPEstimator
+
+    pts, n_floor = slab_and_floor(seed, n=4000)
+    plane, inliers = so3d.segment_plane(pts, 0.01, seed=seed)
+    est = SCGPEstimator(model="plane", residual_threshold=0.01, random_state=seed).fit(pts)
+    assert np.array_equal(np.flatnonzero(est.inlier_mask_), inliers)
+    sign = np.sign(est.model_[:3] @ plane[:3])
+    np.testing.assert_allclose(sign * est.model_, plane, rtol=0, atol=1e-12)
+    # ... which is the floor, not the denser slab the spectral step alone prefers.
+    assert angle_deg(est.model_, [0, 0, 1]) < 0.5 and est.inlier_mask_.sum() >= 0.95 * n_floor
+    assert np.array_equal(est.predict(pts) == 1, est.inlier_mask_)
+    assert est.inlier_scores_.max() == pytest.approx(1.0, abs=1e-3)
+    assert 0.0 <= est.ambiguity_ <= 1.0 and est.n_hypotheses_ > 0
+
+
+def test_estimator_plane_budget_is_num_iterations(monkeypatch):
+    """n_hypotheses is segment_plane's num_iterations ("auto": Open3D's 1000)."""
+    from scgp_robust import SCGPEstimator
+
+    seen = {}
+    real = plane_fit.consensus_search
+
+    def spy(*args, **kwargs):
+        seen.update(kwargs)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(plane_fit, "consensus_search", spy)
+    pts, _ = slab_and_floor(0, n=1000)
+    SCGPEstimator(model="plane", residual_threshold=0.01, random_state=0).fit(pts)
+    assert seen["max_iters"] == 1000
+    SCGPEstimator(model="plane", residual_threshold=0.01, n_hypotheses=77, random_state=0).fit(pts)
+    assert seen["max_iters"] == 77
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_preemptive_test_changes_no_result(seed, monkeypatch):
+    """The preemptive test only skips samples that could not trigger LO: with it turned
+    off (an infinite margin) the loop returns the same plane on the slab-and-floor cloud."""
+    pts, _ = slab_and_floor(seed, n=30_000)
+    runs = []
+    for z in (engine_points.PREVIEW_Z, np.inf):
+        monkeypatch.setattr(engine_points, "PREVIEW_Z", z)
+        found = consensus_search(PLANE, pts, 0.01, max_iters=1000, confidence=0.99999999,
+                                 rng=np.random.default_rng(seed))
+        runs.append((found.params, found.count, found.n_samples))
+    assert np.array_equal(runs[0][0], runs[1][0]) and runs[0][1:] == runs[1][1:]
+    assert angle_deg(runs[0][0], [0, 0, 1]) < 0.5
 
 
 def test_seeds_are_kept_when_samples_find_nothing_better():
