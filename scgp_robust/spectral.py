@@ -407,6 +407,37 @@ def _rect_iteration(
     return s, u, v, it, converged
 
 
+# Dense affinities whose smaller side is at most this are solved directly
+# (LAPACK on the smaller Gram matrix): for 40 hypotheses by 200 points the
+# alternating iteration's ~25 steps of Python-level block products cost
+# ~1.5 ms, the 40x40 eigen-decomposition ~0.05 ms.
+_DIRECT_SIDE = 256
+
+
+def _rect_direct(A: np.ndarray, b: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ``b`` leading singular values and the leading pair of a small dense ``A``.
+
+    From the eigen-decomposition of the smaller Gram matrix, in float64:
+    ``A Aᵀ = U S² Uᵀ`` gives ``u`` and ``v = Aᵀu / σ`` (or the transpose).
+    Exact where the iteration converges; with a repeated leading value any
+    vector of its space is a valid answer for both.
+    """
+    A64 = np.asarray(A, dtype=np.float64)
+    m, n = A64.shape
+    tall = m > n
+    G = A64.T @ A64 if tall else A64 @ A64.T
+    w, W = np.linalg.eigh(G)
+    w = np.maximum(w[::-1], 0.0)
+    s = np.sqrt(w[:b])
+    x = W[:, -1]
+    y = (A64 @ x) if tall else (A64.T @ x)
+    ny = float(np.linalg.norm(y))
+    if ny > 0:
+        y = y / ny
+    u, v = (y, x) if tall else (x, y)
+    return s, u, v
+
+
 def _orient(*vectors: np.ndarray) -> tuple[np.ndarray, ...]:
     """Flip all vectors together so their joint sum is positive."""
     total = sum(float(x.sum()) for x in vectors)
@@ -870,6 +901,10 @@ def scgp_rectangular(
         non-positive support are never kept; the row set may be empty).
     max_iter : int, default 100
         Maximum number of iterations (each one product with ``Aᵀ`` and ``A``).
+        A dense ``A`` whose smaller side is at most 256 is solved directly
+        instead (LAPACK on its smaller Gram matrix: ``n_iter`` 1, converged,
+        and an exact ``ambiguity``), where the iteration's Python-level
+        steps would cost more than the decomposition.
     tol : float, default 1e-6
         Stop when both normalized vectors change by less than ``tol`` (up to
         a joint sign) or the relative residual ``|Av - σu| / σ`` is below ``tol``.
@@ -925,6 +960,10 @@ def scgp_rectangular(
         u = np.full(m, 1.0 / np.sqrt(m))
         v = np.full(n, 1.0 / np.sqrt(n))
         n_iter, converged = 0, True
+    elif isinstance(M, np.ndarray) and min(m, n) <= _DIRECT_SIDE:
+        s, u, v = _rect_direct(M, b)
+        n_iter, converged = 1, True
+        u, v = _orient(_normalize(u), _normalize(v))
     else:
         s, u, v, n_iter, converged = _rect_iteration(M, b, max_iter, tol)
         u, v = _orient(_normalize(u), _normalize(v))

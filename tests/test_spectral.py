@@ -607,8 +607,28 @@ def test_max_iter_respected():
     r = scgp(A - 0.1, max_iter=1)
     assert r.n_iter == 1 and not r.converged
     assert r.mask.dtype == bool and r.mask.shape == (300,)
-    r = scgp_rectangular(planted_rect(0)[0], max_iter=2, tol=1e-14)
+    # max_iter bounds the iteration, which sparse (and large dense) input runs.
+    r = scgp_rectangular(sp.csr_matrix(planted_rect(0)[0]), max_iter=2, tol=1e-14)
     assert r.n_iter == 2 and not r.converged
+
+
+def test_small_dense_rectangular_is_solved_directly():
+    """A dense affinity with a side of at most 256 is solved by LAPACK on its
+    smaller Gram matrix: one step, converged, and the same selection and
+    singular pair as the alternating iteration (run on the sparse copy)."""
+    for seed in range(3):
+        A = planted_rect(seed)[0]
+        for M in (A, A.T.copy()):
+            direct = scgp_rectangular(M)
+            iterated = scgp_rectangular(sp.csr_matrix(M), tol=1e-12, max_iter=2000)
+            assert direct.n_iter == 1 and direct.converged
+            np.testing.assert_array_equal(direct.row_mask, iterated.row_mask)
+            np.testing.assert_array_equal(direct.col_mask, iterated.col_mask)
+            np.testing.assert_allclose(direct.singular_value, iterated.singular_value, rtol=1e-9)
+            np.testing.assert_allclose(direct.col_indicator, iterated.col_indicator, atol=1e-6)
+            # The iteration's second Ritz value is an estimate; the direct one is exact.
+            sv = np.linalg.svd(M, compute_uv=False)
+            np.testing.assert_allclose(direct.ambiguity, sv[1] / sv[0], rtol=1e-9)
 
 
 # --------------------------------------------------------------------------
