@@ -251,7 +251,14 @@ def _map_blocks(fn: Callable[[int, int], object], n_rows: int, block: int) -> li
     reduction deterministic, whatever the number of threads.
     """
     bounds = [(s, min(n_rows, s + block)) for s in range(0, n_rows, block)]
-    if len(bounds) == 1 or n_rows * n_rows < _THREAD_MIN_ENTRIES:
+    return _map_ranges(fn, bounds, n_rows * n_rows)
+
+
+def _map_ranges(
+    fn: Callable[[int, int], object], bounds: list[tuple[int, int]], n_entries: int
+) -> list:
+    """`_map_blocks` over given ``(start, stop)`` ranges touching ``n_entries`` entries."""
+    if len(bounds) == 1 or n_entries < _THREAD_MIN_ENTRIES:
         return [fn(s, e) for s, e in bounds]
     n_threads = pairwise_threads()
     if n_threads == 1:
@@ -263,6 +270,26 @@ def _map_blocks(fn: Callable[[int, int], object], n_rows: int, block: int) -> li
             ThreadPoolExecutor(max_workers=n_threads, thread_name_prefix="scgp-pairwise"),
         )
     return list(pool.map(lambda se: fn(*se), bounds))
+
+
+# Row ranges of the upper triangle processed as one task (one partial sum,
+# one sparse panel). A fixed count, not one per thread, so that the sums are
+# added in the same order whatever the number of threads; 16 keeps the
+# threads busy to the end and a sparse panel's build-time copy small.
+_N_TASKS = 16
+
+
+def _triangle_tasks(n: int) -> list[tuple[int, int]]:
+    """Row ranges holding about equal shares of the strict upper triangle."""
+    work = np.cumsum(np.arange(n - 1, -1, -1, dtype=np.float64))  # entries up to row i
+    cuts = np.searchsorted(work, work[-1] * np.arange(1, _N_TASKS) / _N_TASKS) + 1
+    edges = np.unique(np.r_[0, np.minimum(cuts, n), n])
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
+
+
+def _upper_rows(n: int, start: int) -> int:
+    """Rows of an upper-triangle block starting at ``start`` that fit `_BLOCK_BYTES`."""
+    return int(max(1, _BLOCK_BYTES // (8 * max(1, n - start))))
 
 
 class _KernelRows:
@@ -333,34 +360,78 @@ class _KernelRows:
                 out += diff
         np.sqrt(out, out=out)
 
-    def rows(self, lo: int, hi: int, cols: slice | None = None) -> np.ndarray:
-        """Kernel values of rows ``lo:hi`` against columns ``cols`` (all by default)."""
-        cols = slice(0, self.n) if cols is None else cols
+    def _sq_discrepancy(self, lo: int, hi: int, cols: slice) -> np.ndarray:
+        """Squared length discrepancies ``r²`` (units of the threshold) of rows ``lo:hi``."""
         n_cols = len(range(*cols.indices(self.n)))
         a = np.empty((hi - lo, n_cols), dtype=np.float32)
         b = np.empty_like(a)
         self._dist(0, lo, hi, cols, a)
         self._dist(1, lo, hi, cols, b)
-        a -= b  # length discrepancy, in units of the threshold
-        np.abs(a, out=a)
+        a -= b
+        np.square(a, out=a)
+        return a
+
+    def _values(self, d2: np.ndarray) -> np.ndarray:
+        """Kernel values of squared discrepancies (any shape), in place.
+
+        ``r ≤ s`` is tested as ``r² ≤ s²``: float32 squaring is monotone and
+        ``s²`` (2.25, 1) is exact, so the support is the same as on ``r``.
+        """
         if self.kernel == "gaussian":
-            np.less_equal(a, _GAUSSIAN_CUTOFF, out=b, casting="unsafe")
-            np.square(a, out=a)
-            a *= np.float32(-2.0)
-            np.exp(a, out=a)
-            a *= b
+            far = d2 > np.float32(_GAUSSIAN_CUTOFF**2)
+            # Clipped before the exponential: far entries are zeroed anyway,
+            # and exp's underflow path costs half again as much.
+            np.minimum(d2, np.float32(_GAUSSIAN_CUTOFF**2 + 1.0), out=d2)
+            d2 *= np.float32(-2.0)
+            np.exp(d2, out=d2)
+            np.copyto(d2, np.float32(0.0), where=far)
         elif self.kernel == "quadratic":
-            np.square(a, out=a)
-            np.subtract(np.float32(1.0), a, out=a)
-            np.maximum(a, 0.0, out=a)
+            np.subtract(np.float32(1.0), d2, out=d2)
+            np.maximum(d2, np.float32(0.0), out=d2)
         else:
-            np.less_equal(a, np.float32(1.0), out=a, casting="unsafe")
+            np.less_equal(d2, np.float32(1.0), out=d2, casting="unsafe")
+        return d2
+
+    def rows(self, lo: int, hi: int, cols: slice | None = None) -> np.ndarray:
+        """Kernel values of rows ``lo:hi`` against columns ``cols`` (all by default)."""
+        cols = slice(0, self.n) if cols is None else cols
+        a = self._values(self._sq_discrepancy(lo, hi, cols))
         # Self-consistency carries no information (paper IV-D: it only shifts
         # the spectrum), so the diagonal is zero.
         start = cols.start or 0
-        diag = np.arange(max(lo, start), min(hi, start + n_cols))
+        diag = np.arange(max(lo, start), min(hi, start + a.shape[1]))
         a[diag - lo, diag - start] = 0.0
         return a
+
+    def upper(self, lo: int, hi: int) -> np.ndarray:
+        """Rows ``lo:hi`` against columns ``lo:n``, zero on and below the diagonal.
+
+        The strict upper triangle of the block row: ``K`` is symmetric, so
+        a product with it needs only these entries (``K = U + Uᵀ``), half
+        of the kernel evaluations.
+        """
+        a = self._values(self._sq_discrepancy(lo, hi, slice(lo, self.n)))
+        h = hi - lo
+        a[:, :h][np.tril_indices(h)] = 0.0
+        return a
+
+    def upper_sparse(self, lo: int, hi: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Nonzeros of `upper` as ``(counts per row, column indices int32, values float32)``.
+
+        The support is found on the squared discrepancies and the kernel
+        evaluated on the nonzeros only (a few percent of the pairs when
+        most correspondences are wrong).
+        """
+        d2 = self._sq_discrepancy(lo, hi, slice(lo, self.n))
+        h, w = d2.shape
+        d2[:, :h][np.tril_indices(h)] = np.inf
+        inside = d2 <= np.float32(self.support**2)
+        counts = np.count_nonzero(inside, axis=1).astype(np.int64)
+        flat = np.flatnonzero(inside)
+        vals = self._values(d2.ravel()[flat])
+        row_of = np.repeat(np.arange(h, dtype=np.int64), counts)
+        cols = (flat - row_of * w + lo).astype(np.int32)
+        return counts, cols, vals
 
 
 @dataclass
@@ -375,10 +446,12 @@ class PairwiseAffinity:
         How ``A`` is held (see the module notes).
     offset : float
         The chance level ``c`` subtracted from every off-diagonal entry.
-    matrix : ndarray or scipy.sparse.csr_matrix or None
+    matrix : ndarray or list of scipy.sparse.csr_matrix or None
         ``"dense"``: the signed float32 matrix itself. ``"sparse"``: the
-        unsigned float32 kernel ``K`` (the offset is applied implicitly).
-        ``"implicit"``: None.
+        strict upper triangle ``U`` of the unsigned float32 kernel
+        (``K = U + Uᵀ``; the offset is applied implicitly) as float32 CSR
+        panels of consecutive rows, each of shape ``(rows, K)``, in row
+        order. ``"implicit"``: None.
     nbytes : int
         Bytes held by ``matrix``.
     """
@@ -386,24 +459,32 @@ class PairwiseAffinity:
     n: int
     storage: str
     offset: float
-    matrix: np.ndarray | sp.csr_matrix | None
+    matrix: np.ndarray | list | None
     nbytes: int
     _rows: _KernelRows
+    # (S, K @ S) for the start block `_start_block(n)`, when the build pass
+    # computed it (matrix-free: it is the first power step, for free).
+    _start: tuple[np.ndarray, np.ndarray] | None = None
 
     def matvec(self, x: np.ndarray) -> np.ndarray:
         """Return ``A @ x`` as float32 (``x`` is cast to float32, never the matrix to float64)."""
         x = np.asarray(x, dtype=np.float32)
+        return self.matmat(x[:, None])[:, 0]
+
+    def matmat(self, X: np.ndarray) -> np.ndarray:
+        """Return ``A @ X`` for a block of vectors ``X`` of shape (K, b), as float32.
+
+        Stored or not, the matrix is read (or recomputed) once for all
+        ``b`` columns: for the matrix-free storage ``b`` vectors cost
+        about as much as one.
+        """
+        X = np.ascontiguousarray(X, dtype=np.float32)
         if self.storage == "dense":
-            return self.matrix @ x
-        if self.storage == "sparse":
-            y = self.matrix @ x
-        else:
-            block = self._rows.block_rows()
-            parts = _map_blocks(lambda s, e: self._rows.rows(s, e) @ x, self.n, block)
-            y = np.concatenate(parts)
+            return self.matrix @ X
+        Y = _kernel_matmat(self, X).astype(np.float32)
         if self.offset != 0.0:
-            y -= np.float32(self.offset) * (np.float32(x.sum(dtype=np.float64)) - x)
-        return y
+            Y -= np.float32(self.offset) * (X.sum(axis=0, dtype=np.float64).astype(np.float32) - X)
+        return Y
 
     def prefix_scores(self, order: np.ndarray) -> np.ndarray:
         """Average consensus ``r(v_k) = v_kᵀ A v_k / k`` of the prefixes of ``order``.
@@ -450,6 +531,64 @@ class PairwiseAffinity:
             lower -= self.offset * k
         totals = np.cumsum(2.0 * lower)
         return totals / np.arange(1, L + 1)
+
+
+def _kernel_matmat(affinity: PairwiseAffinity, X: np.ndarray) -> np.ndarray:
+    """``K @ X`` (float64) of the unsigned kernel, from its upper triangle ``U``.
+
+    ``K X = U X + Uᵀ X``: each task of `_triangle_tasks` returns its rows'
+    ``U X`` and its columns' ``Uᵀ X``, and the tasks' sums are added in task
+    order, so the result does not depend on the number of threads.
+    """
+    n, b = X.shape
+    tasks = _triangle_tasks(n)
+    if affinity.storage == "sparse":
+        panels = affinity.matrix
+
+        def task(i: int, _: int) -> tuple[np.ndarray, np.ndarray]:
+            lo, hi = tasks[i]
+            U = panels[i]
+            return U @ X, U.T @ X[lo:hi]
+
+        parts = _map_ranges(task, [(i, i + 1) for i in range(len(tasks))], n * n // 8)
+        Y = np.zeros((n, b))
+        for (lo, hi), (rows_part, cols_part) in zip(tasks, parts, strict=True):
+            Y[lo:hi] += rows_part
+            Y += cols_part
+        return Y
+
+    rows = affinity._rows
+
+    def task(lo: int, hi: int) -> np.ndarray:
+        acc = np.zeros((n - lo, b))
+        s = lo
+        while s < hi:
+            e = min(hi, s + _upper_rows(n, s))
+            U = rows.upper(s, e)
+            acc[s - lo : e - lo] += U @ X[s:]
+            acc[s - lo :] += U.T @ X[s:e]
+            s = e
+        return acc
+
+    Y = np.zeros((n, b))
+    for (lo, _), acc in zip(tasks, _map_ranges(task, tasks, n * n // 2), strict=True):
+        Y[lo:] += acc
+    return Y
+
+
+def _start_block(n: int) -> np.ndarray:
+    """The power iteration's deterministic start, float32 of shape (n, 2).
+
+    Column 0: all ones (the dominant start). Column 1: golden-angle phases
+    with their mean removed and unit norm (orthogonal to the first), the
+    start of the second eigenvector, for the ambiguity.
+    """
+    v = np.cos(np.arange(n) * 2.399963)
+    v -= v.mean()
+    nv = float(np.linalg.norm(v))
+    if nv > 0:
+        v /= nv
+    return np.column_stack([np.ones(n), v]).astype(np.float32)
 
 
 #: Pairs of each cloud sampled for the shuffled chance level.
@@ -602,11 +741,7 @@ def rigid_length_affinity(
         if 4 * n * n <= memory_budget:
             storage = "dense"
         else:
-            density = _estimate_density(rows)
-            # CSR: 4-byte value + 4-byte column per entry, and about as much
-            # again while the blocks are concatenated; 1.5x safety margin.
-            est = int(1.5 * 2 * 8 * density * n * n) + 8 * (n + 1)
-            storage = "sparse" if est <= memory_budget else "implicit"
+            storage = "sparse" if _sparse_bytes(rows) <= memory_budget else "implicit"
 
     if storage == "dense":
         A = np.empty((n, n), dtype=np.float32)
@@ -627,36 +762,56 @@ def rigid_length_affinity(
         return PairwiseAffinity(n, "dense", offset, A, A.nbytes, rows)
 
     if storage == "sparse":
+        tasks = _triangle_tasks(n)
 
-        def sparse_block(s: int, e: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-            blk = rows.rows(s, e)
-            r, c = np.nonzero(blk)
-            vals = blk[r, c]
-            counts = np.bincount(r, minlength=e - s).astype(np.int64)
-            return counts, c.astype(np.int32), vals, float(vals.sum(dtype=np.float64))
+        def panel(lo: int, hi: int) -> tuple[sp.csr_matrix, float]:
+            parts = []
+            s = lo
+            while s < hi:
+                e = min(hi, s + _upper_rows(n, s))
+                parts.append(rows.upper_sparse(s, e))
+                s = e
+            indptr = np.zeros(hi - lo + 1, dtype=np.int64)
+            np.cumsum(np.concatenate([p[0] for p in parts]), out=indptr[1:])
+            indices = np.concatenate([p[1] for p in parts])
+            data = np.concatenate([p[2] for p in parts])
+            del parts
+            if indptr[-1] < np.iinfo(np.int32).max:
+                indptr = indptr.astype(np.int32)
+            U = sp.csr_matrix((data, indices, indptr), shape=(hi - lo, n))
+            return U, 2.0 * float(data.sum(dtype=np.float64))
 
-        parts = _map_blocks(sparse_block, n, block)
-        counts = np.concatenate([p[0] for p in parts])
-        indptr = np.zeros(n + 1, dtype=np.int64)
-        np.cumsum(counts, out=indptr[1:])
-        indices = np.concatenate([p[1] for p in parts])
-        data = np.concatenate([p[2] for p in parts])
-        total = float(sum(p[3] for p in parts))
-        del parts
-        if indptr[-1] < np.iinfo(np.int32).max:
-            indptr = indptr.astype(np.int32)
-        M = sp.csr_matrix((data, indices, indptr), shape=(n, n))
-        offset = resolve(total)
-        nbytes = M.data.nbytes + M.indices.nbytes + M.indptr.nbytes
-        return PairwiseAffinity(n, "sparse", offset, M, nbytes, rows)
+        built = _map_ranges(panel, tasks, n * n // 2)
+        panels = [p[0] for p in built]
+        offset = resolve(float(sum(p[1] for p in built)))
+        nbytes = sum(U.data.nbytes + U.indices.nbytes + U.indptr.nbytes for U in panels)
+        return PairwiseAffinity(n, "sparse", offset, panels, nbytes, rows)
 
-    # Matrix-free: only the chance level needs a pass now.
+    # Matrix-free: the pass that sums the kernel for the chance level is the
+    # power iteration's first product, kept for `pairwise_scgp`.
+    start = _start_block(n)
+    affinity = PairwiseAffinity(n, "implicit", 0.0, None, 0, rows)
     total = None
     if needs_total:
-        sums = _map_blocks(lambda s, e: float(rows.rows(s, e).sum(dtype=np.float64)), n, block)
-        total = float(np.sum(sums))
-    offset = resolve(total)
-    return PairwiseAffinity(n, "implicit", offset, None, 0, rows)
+        KS = _kernel_matmat(affinity, start)
+        total = float(KS[:, 0].sum())
+        affinity._start = (start, KS)
+    affinity.offset = resolve(total)
+    return affinity
+
+
+def _sparse_bytes(rows: _KernelRows) -> int:
+    """Estimated peak bytes of the sparse storage (stored panels and build copies).
+
+    4-byte value + 4-byte column per nonzero of the upper triangle, plus
+    the concatenation copy of the panels being built (one per thread, of
+    ``1 / _N_TASKS`` of the matrix each), with a 1.25x margin for the
+    density estimate.
+    """
+    n = rows.n
+    nnz = _estimate_density(rows) * n * (n - 1) / 2
+    copies = 1.0 + 2.0 * min(pairwise_threads(), _N_TASKS) / _N_TASKS
+    return int(1.25 * 8 * nnz * copies) + 8 * (n + _N_TASKS)
 
 
 @dataclass
@@ -715,6 +870,80 @@ def _power(
     return x, lam, max_iter, False
 
 
+def _power_pair(
+    affinity: PairwiseAffinity, max_iter: int, tol: float, second_iter: int
+) -> tuple[np.ndarray, float, int, bool, float | None]:
+    """Power iteration of the dominant eigenvector, with the second one alongside.
+
+    The dominant iterate is exactly `_power`'s from the all-ones vector.
+    The second (``second_iter`` > 0) is iterated in the same products,
+    orthogonalized against the current dominant iterate each step (orthogonal
+    iteration on two vectors): one pass over the matrix serves both, which
+    for the matrix-free storage halves the passes against a deflated
+    iteration run after the first. Each stops on ``tol``; the second also
+    after ``second_iter`` steps.
+
+    Returns
+    -------
+    x, lam, n_iter, converged
+        As `_power`.
+    lam2 : float or None
+        ``|v·Av − lam (x·v)²|`` of the last second iterate ``v`` (its
+        Rayleigh quotient with the dominant direction deflated), None when
+        not computed.
+    """
+    n = affinity.n
+    S = _start_block(n)
+    if affinity._start is not None and np.array_equal(affinity._start[0], S):
+        KS = affinity._start[1]
+        AS = KS - affinity.offset * (S.sum(axis=0, dtype=np.float64) - S)
+    else:
+        AS = affinity.matmat(S if second_iter > 0 else S[:, :1]).astype(np.float64)
+    root = np.sqrt(n)
+    x = np.full(n, 1.0 / root)
+    y = AS[:, 0] / root  # A x for the unit start
+    v = S[:, 1].astype(np.float64) if second_iter > 0 else None
+    w = AS[:, 1] if second_iter > 0 else None
+    lam, it, conv, x_done = 0.0, 0, False, False
+    lam2, it2 = None, 0
+    while True:
+        if not x_done:
+            it += 1
+            lam = float(x @ y)
+            ny = float(np.linalg.norm(y))
+            if not ny > 0:
+                lam, conv, x_done = 0.0, True, True
+            else:
+                y /= ny
+                # Compare up to sign: a negative dominant eigenvalue flips x every step.
+                delta = min(np.linalg.norm(y - x), np.linalg.norm(y + x))
+                x = y
+                conv = delta < tol
+                x_done = conv or it >= max_iter
+        if v is not None:
+            it2 += 1
+            xv = float(x @ v)
+            lam2 = abs(float(v @ w) - lam * xv * xv)
+            w = w - x * float(x @ w)
+            nw = float(np.linalg.norm(w))
+            if not nw > 0:
+                v = None
+            else:
+                w /= nw
+                delta2 = min(np.linalg.norm(w - v), np.linalg.norm(w + v))
+                v = w
+                if delta2 < tol or it2 >= second_iter:
+                    v = None
+        if x_done and v is None:
+            return x, lam, it, conv, lam2
+        cols = ([] if x_done else [x]) + ([] if v is None else [v])
+        Z = affinity.matmat(np.column_stack(cols)).astype(np.float64)
+        if not x_done:
+            y = Z[:, 0]
+        if v is not None:
+            w = Z[:, -1]
+
+
 def pairwise_scgp(
     affinity: PairwiseAffinity,
     *,
@@ -761,8 +990,12 @@ def pairwise_scgp(
     max_iter = check_int(max_iter, "max_iter", minimum=1)
     n = affinity.n
     ones = np.ones(n)
-    x, lam, it, conv = _power(affinity.matvec, ones, max_iter, tol)
+    want_second = compute_ambiguity and n > 1
+    x, lam, it, conv, lam2 = _power_pair(
+        affinity, max_iter, tol, max(5, max_iter) if want_second else 0
+    )
     if lam < 0:
+        lam2 = None  # the iteration below is shifted: deflate afresh
         shift = -lam
         x, _, it2, conv = _power(
             lambda v: affinity.matvec(v) + np.float32(shift) * v.astype(np.float32),
@@ -803,7 +1036,9 @@ def pairwise_scgp(
     indicator = sign * x
 
     ambiguity = float("nan")
-    if compute_ambiguity and n > 1 and lam != 0:
+    if compute_ambiguity and n > 1 and lam != 0 and lam2 is not None:
+        ambiguity = float(min(1.0, lam2 / abs(lam)))
+    elif compute_ambiguity and n > 1 and lam != 0:
         u32 = indicator.astype(np.float32)
 
         def deflated(v: np.ndarray) -> np.ndarray:
