@@ -27,15 +27,24 @@ that fits ``memory_budget``:
 ``"dense"``
     the signed float32 matrix (``4 K²`` bytes);
 ``"sparse"``
-    the truncated kernel as a float32 CSR matrix (the kernels have compact
-    support, so most wrong pairs are exact zeros), with the offset applied
-    implicitly as a rank-one correction;
+    the strict upper triangle ``U`` of the truncated kernel as float32 CSR
+    panels (the kernels have compact support, so most wrong pairs are
+    exact zeros; ``K = U + Uᵀ``, so half of them are stored), with the
+    offset applied implicitly as a rank-one correction;
 ``"implicit"``
-    nothing stored: every product with ``A`` recomputes the blocks
-    (matrix-free, ``O(K)`` memory, ``O(K²)`` time per product).
+    nothing stored: every product with ``A`` recomputes the blocks of the
+    upper triangle (matrix-free, ``O(K)`` memory, ``O(K²/2)`` kernel
+    evaluations per product). The power iteration multiplies its two
+    vectors (dominant and second eigenvector) in one pass, and its first
+    product is the pass that sums the kernel for the chance level.
 
 All three give the same matrix, so the results agree up to float32
-summation order.
+summation order; the sums are added in a fixed order of row ranges, so
+they do not depend on the number of threads.
+
+Measured at K = 20 000 (5 % correct matches, `benchmarks/scale.py`): the
+sparse panels take 36 MiB where the dense matrix takes 1.5 GiB, and at
+K = 50 000 they fit the default budget (about 90 MiB).
 """
 
 from __future__ import annotations
