@@ -11,6 +11,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from ._threads import pairwise_threads, thread_pool
+
 __all__ = [
     "KERNELS",
     "kernel_values",
@@ -83,8 +85,13 @@ def build_affinity(
     kernel : str
         See `kernel_values`.
     memory_budget : int
-        Bytes allowed for temporaries of one block (the float32 output
-        itself, ``4 M N`` bytes, is the caller's to bound).
+        Bytes allowed for the blocks' temporaries, all threads together
+        (the float32 output itself, ``4 M N`` bytes, is the caller's to
+        bound). Large affinities are built in
+        `scgp_robust.pairwise.pairwise_threads` threads, which follow
+        `scgp_robust.pairwise.limit_threads` (an estimator's ``n_jobs``),
+        ``OMP_NUM_THREADS`` and threadpoolctl; ``residual_fn`` must then be
+        safe to call from several threads (the library's models are).
 
     Returns
     -------
@@ -93,14 +100,33 @@ def build_affinity(
     n_hyp = params.shape[0]
     n_points = data.shape[0]
     out = np.empty((n_hyp, n_points), dtype=np.float32)
-    # A block costs its float64 residuals plus a few same-sized temporaries.
-    per_row = max(1, 32 * n_points)
+    # A block costs its float64 residuals plus a few same-sized temporaries;
+    # blocks in flight at once (one per thread) share the budget.
+    n_threads = pairwise_threads() if n_hyp * n_points >= _THREAD_MIN_ENTRIES else 1
+    per_row = max(1, 32 * n_points * n_threads)
     block = int(max(1, min(n_hyp, memory_budget // per_row)))
-    for start in range(0, n_hyp, block):
+    if n_threads > 1:
+        # Several blocks per thread, so that the threads end together.
+        block = max(1, min(block, -(-n_hyp // (4 * n_threads))))
+
+    def fill(start: int) -> None:
         stop = min(n_hyp, start + block)
         r = residual_fn(params[start:stop], data)
         out[start:stop] = kernel_values(r, threshold, kernel)
+
+    starts = range(0, n_hyp, block)
+    if n_threads > 1 and len(starts) > 1:
+        # Each block writes its own rows: the result is the same for any
+        # number of threads.
+        list(thread_pool(n_threads).map(fill, starts))
+    else:
+        for start in starts:
+            fill(start)
     return out
+
+
+# Below this many affinity entries, threads cost more than they save.
+_THREAD_MIN_ENTRIES = 1 << 20
 
 
 def chance_level(A: np.ndarray, method: str | bool = "median") -> float:

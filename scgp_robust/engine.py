@@ -141,12 +141,20 @@ def _extend_indicator(
     if total <= 0:
         return np.zeros(data.shape[0])
     keep = order[: int(np.searchsorted(energy, _INDICATOR_ENERGY * total) + 1)]
-    A = build_affinity(
-        model.residuals, params[keep], data, threshold, kernel, memory_budget=memory_budget
-    )
-    A -= np.float32(chance)
-    v = u[keep].astype(np.float32) @ A
-    return v.astype(np.float64)
+    weights = u[keep].astype(np.float32)
+    v = np.empty(data.shape[0])
+    # Column blocks whose float32 affinity and its float64 residual
+    # temporaries fit the budget: a (kept hypotheses x all points) matrix
+    # would be 4 bytes per entry over every point (200 MB at 10⁶ points).
+    step = int(max(1, memory_budget // (36 * max(1, keep.size))))
+    for s in range(0, data.shape[0], step):
+        A = build_affinity(
+            model.residuals, params[keep], data[s : s + step], threshold, kernel,
+            memory_budget=memory_budget,
+        )
+        A -= np.float32(chance)
+        v[s : s + step] = weights @ A
+    return v
 
 
 def fit_model(

@@ -11,6 +11,7 @@ from sklearn.base import BaseEstimator, OutlierMixin
 from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import check_is_fitted, validate_data
 
+from ._threads import fit_with_n_jobs
 from ._validation import (
     NoModelFoundError,
     as_image_point_pairs,
@@ -218,7 +219,19 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         Larger data are subsampled (seeded) for the spectral step; every
         point is still classified by the refit model.
     memory_budget : int, default=268435456
-        Bytes allowed for affinity temporaries.
+        Bytes the float64 residual blocks that build the generic loop's
+        hypothesis-by-point affinity may take, all threads together (the
+        float32 affinity itself is ``n_hypotheses`` by
+        ``min(n_samples, max_spectral_points)``, 3.2 MB at the defaults;
+        the indicator over every sample is summed in column blocks of the
+        same budget).
+        The paired 2-D models' correspondence loop works in
+        O(``n_samples``) memory and does not use it.
+    n_jobs : int or None, default=None
+        Threads that build the affinity blocks (scikit-learn's reading:
+        None is 1 unless inside ``joblib.parallel_config``, -1 all CPUs,
+        at most 4); ``OMP_NUM_THREADS`` and threadpoolctl's limits still
+        cap it. The result does not depend on it.
     random_state : int, numpy Generator or None, default=None
         Seed of the hypothesis sampling.
     contamination : "auto" or float in (0, 0.5], default="auto"
@@ -289,6 +302,7 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         "memory_budget": [Interval(Integral, 1 << 20, None, closed="left")],
         "random_state": ["random_state", np.random.Generator],
         "contamination": [StrOptions({"auto"}), Interval(Real, 0, 0.5, closed="right")],
+        "n_jobs": [Integral, None],
     }
 
     def __init__(
@@ -306,6 +320,7 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         memory_budget: int = DEFAULT_MEMORY_BUDGET,
         random_state: Any = None,
         contamination: str | float = "auto",
+        n_jobs: int | None = None,
     ) -> None:
         self.model = model
         self.residual_threshold = residual_threshold
@@ -319,7 +334,9 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         self.memory_budget = memory_budget
         self.random_state = random_state
         self.contamination = contamination
+        self.n_jobs = n_jobs
 
+    @fit_with_n_jobs
     def fit(self, X: Any, y: Any = None, *, sample_scores: Any = None) -> SCGPEstimator:
         """Fit the model to ``X`` (single-set models) or to pairs ``(X, y)``.
 

@@ -50,16 +50,18 @@ K = 50 000 they fit the default budget (about 90 MiB).
 from __future__ import annotations
 
 import contextlib
-import contextvars
-import os
-import sys
-from collections.abc import Callable, Iterator
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 
+from ._threads import (
+    _cpu_count,  # noqa: F401 - re-exported, as before the move
+    limit_threads,
+    pairwise_threads,
+    thread_pool,
+)
 from ._validation import as_point_pairs, check_int, check_threshold
 from .spectral import _best_prefix
 
@@ -105,118 +107,6 @@ _GEMM_MAX_EXTENT_RATIO = 2000.0
 _MAX_EXTENT_RATIO = 1e18
 
 
-# At most this many block threads, whatever the limits allow (the pool's
-# size before it followed any limit).
-_MAX_THREADS = 4
-
-# A per-thread (per-context) cap set by `limit_threads`: a ContextVar, so that
-# batch problems running in threads of one process each keep their own.
-_THREAD_LIMIT: contextvars.ContextVar[int | None] = contextvars.ContextVar(
-    "scgp_pairwise_threads", default=None
-)
-
-
-@contextlib.contextmanager
-def limit_threads(n: int | None) -> Iterator[None]:
-    """Cap the block threads of the pairwise affinity inside a ``with`` block.
-
-    The cap holds for the calling thread (and the contexts copied from it),
-    so concurrent callers in other threads keep theirs. Without it the
-    pool follows the OpenMP limits, as threadpoolctl and ``OMP_NUM_THREADS``
-    set them (see `pairwise_threads`).
-
-    Parameters
-    ----------
-    n : int or None
-        Most threads a pairwise product may use; 1 runs the blocks in the
-        calling thread. None lifts the cap.
-
-    Examples
-    --------
-    >>> from scgp_robust.pairwise import limit_threads, pairwise_threads
-    >>> with limit_threads(1):
-    ...     pairwise_threads()
-    1
-    """
-    if n is not None:
-        n = check_int(n, "n", minimum=1)
-    token = _THREAD_LIMIT.set(n)
-    try:
-        yield
-    finally:
-        _THREAD_LIMIT.reset(token)
-
-
-def _cpu_count() -> int:
-    try:
-        return len(os.sched_getaffinity(0))  # honours taskset and cgroup cpusets
-    except (AttributeError, OSError):  # pragma: no cover - not Linux
-        return os.cpu_count() or 1
-
-
-def _env_threads() -> int | None:
-    """``OMP_NUM_THREADS`` as an int (its first level, as OpenMP reads a list)."""
-    text = os.environ.get("OMP_NUM_THREADS", "").split(",")[0].strip()
-    try:
-        value = int(text)
-    except ValueError:
-        return None
-    return value if value >= 1 else None
-
-
-# OpenMP libraries of the process and the number of modules loaded when they
-# were listed: a library loaded later (scikit-learn brings libgomp) is found
-# by listing again once more modules are loaded, which stops happening once a
-# program has imported what it uses.
-_OPENMP_SCAN: tuple[int, list] = (-1, [])
-
-
-def _openmp_threads() -> int | None:
-    """The calling thread's OpenMP limit (``omp_get_max_threads``), via threadpoolctl.
-
-    ``threadpool_limits(n)`` and ``OMP_NUM_THREADS`` both end up there, so
-    the pool follows what a user set for the OpenMP code of the process.
-    Reading a limit costs about a microsecond; listing the libraries (about
-    25 ms) happens only when modules were imported since the last listing.
-    """
-    global _OPENMP_SCAN
-    n_modules, libs = _OPENMP_SCAN
-    if n_modules != len(sys.modules):
-        try:
-            from threadpoolctl import ThreadpoolController
-
-            libs = list(ThreadpoolController().select(user_api="openmp").lib_controllers)
-        except Exception:  # pragma: no cover - threadpoolctl missing or broken
-            libs = []
-        _OPENMP_SCAN = (len(sys.modules), libs)
-    limits = []
-    for lib in libs:
-        try:
-            limits.append(int(lib.get_num_threads()))
-        except Exception:  # pragma: no cover - a library that cannot report
-            continue
-    limits = [n for n in limits if n >= 1]
-    return min(limits) if limits else None
-
-
-def pairwise_threads() -> int:
-    """Threads the pairwise affinity's block products use in the calling thread.
-
-    The smallest of: 4, the CPUs this process may run on, the cap of
-    `limit_threads`, ``OMP_NUM_THREADS`` and the OpenMP limit that
-    threadpoolctl reports (``threadpool_limits(1)`` gives 1).
-
-    Returns
-    -------
-    int
-    """
-    n = min(_MAX_THREADS, _cpu_count())
-    for limit in (_THREAD_LIMIT.get(), _env_threads(), _openmp_threads()):
-        if limit is not None:
-            n = min(n, limit)
-    return max(1, n)
-
-
 _CONTROLLER = None
 
 
@@ -243,10 +133,6 @@ def single_threaded_blas() -> contextlib.AbstractContextManager:
         return contextlib.nullcontext()
 
 
-# One pool per thread count: a pool cannot shrink, and callers under
-# different limits (threads of one process) must not share more threads
-# than their own limit allows.
-_POOLS: dict[int, ThreadPoolExecutor] = {}
 # Below this many matrix entries in a call, threads cost more than they save.
 _THREAD_MIN_ENTRIES = 1 << 22
 
@@ -272,13 +158,7 @@ def _map_ranges(
     n_threads = pairwise_threads()
     if n_threads == 1:
         return [fn(s, e) for s, e in bounds]
-    pool = _POOLS.get(n_threads)
-    if pool is None:
-        pool = _POOLS.setdefault(
-            n_threads,
-            ThreadPoolExecutor(max_workers=n_threads, thread_name_prefix="scgp-pairwise"),
-        )
-    return list(pool.map(lambda se: fn(*se), bounds))
+    return list(thread_pool(n_threads).map(lambda se: fn(*se), bounds))
 
 
 # Row ranges of the upper triangle processed as one task (one partial sum,

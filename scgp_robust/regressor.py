@@ -17,8 +17,15 @@ from sklearn.utils.metadata_routing import _raise_for_params, _routing_enabled, 
 from sklearn.utils.random import sample_without_replacement
 from sklearn.utils.validation import _check_sample_weight, has_fit_parameter, validate_data
 
+from ._threads import fit_with_n_jobs, pairwise_threads, thread_pool
 from ._validation import check_numeric, naming_arguments
-from .affinity import KERNELS, chance_level, kernel_values, remove_chance_level
+from .affinity import (
+    DEFAULT_MEMORY_BUDGET,
+    KERNELS,
+    chance_level,
+    kernel_values,
+    remove_chance_level,
+)
 from .engine import DEFAULT_MAX_SPECTRAL_POINTS
 from .spectral import scgp_rectangular
 
@@ -32,6 +39,34 @@ _KERNEL_SUPPORT = {"gaussian": 5.0, "binary": 1.0, "quadratic": 1.0}
 # Share of the hypothesis indicator's energy (Σ u²) whose hypotheses give
 # the sample indicator of a subsampled affinity.
 _INDICATOR_ENERGY = 0.999
+# Bytes per (trial, spectral sample) entry while the affinity is built: the
+# float64 losses kept per trial, their stacked copy and the float32 kernel
+# with its float64 temporaries.
+_BYTES_PER_ENTRY = 32
+# Rows per thread block of one prediction over all samples (below twice
+# this, one call: threads cost more than they save).
+_PREDICT_ROWS = 1 << 17
+
+
+def _losses(estimator, X, y, loss_function) -> np.ndarray:
+    """``loss_function(y, estimator.predict(X))`` as float64, in row blocks across threads.
+
+    Predictions and losses are per sample, so the blocks give the same
+    values as one call; they run in threads only under an ``n_jobs`` above 1
+    (`scgp_robust.pairwise.pairwise_threads`).
+    """
+    n = X.shape[0]
+    n_threads = pairwise_threads() if n >= 2 * _PREDICT_ROWS else 1
+    if n_threads == 1:
+        return np.asarray(loss_function(y, estimator.predict(X)), dtype=np.float64)
+    out = np.empty(n)
+
+    def block(s: int) -> None:
+        e = min(n, s + _PREDICT_ROWS)
+        out[s:e] = np.asarray(loss_function(y[s:e], estimator.predict(X[s:e])), dtype=np.float64)
+
+    list(thread_pool(n_threads).map(block, range(0, n, _PREDICT_ROWS)))
+    return out
 
 
 def _mad_threshold(y: np.ndarray) -> float:
@@ -89,7 +124,7 @@ def _refit_to_fixed_point(
     for _ in range(_MAX_REFIT_STEPS):
         idx = np.flatnonzero(mask)
         estimator.fit(X[idx], y[idx], **subset_params(idx))
-        loss = np.asarray(loss_function(y, estimator.predict(X)), dtype=np.float64)
+        loss = _losses(estimator, X, y, loss_function)
         new_mask = loss <= threshold
         if np.count_nonzero(new_mask) < min_samples or np.array_equal(new_mask, mask):
             break
@@ -152,6 +187,20 @@ class SCGPRegressor(RANSACRegressor):
         the hypothesis of greatest consensus is judged over all of them.
         Memory is then ``O(max_trials * max_spectral_points)`` instead of
         ``O(max_trials * n_samples)``.
+    memory_budget : int, default=268435456
+        Bytes the spectral step's affinity may take while it is built
+        (about 32 bytes per trial and spectral sample): with more
+        ``max_trials`` than fit, the spectral subset shrinks below
+        ``max_spectral_points`` (at the defaults it never does). Beyond it
+        the fit holds a few float64 arrays of ``n_samples`` (the current
+        trial's losses and mask, the best one's), as RANSACRegressor does.
+    n_jobs : int or None, default=None
+        Threads that predict and score each trial over the samples, in
+        blocks of 131072 rows (scikit-learn's reading: None is 1 unless
+        inside ``joblib.parallel_config``, -1 all CPUs, at most 4;
+        ``OMP_NUM_THREADS`` and threadpoolctl's limits still cap it). The
+        estimator's ``predict`` must then be safe to call from several
+        threads, as scikit-learn's are. The result does not depend on it.
 
     Attributes
     ----------
@@ -189,6 +238,8 @@ class SCGPRegressor(RANSACRegressor):
         "dc_offset": [StrOptions({"mean", "median"}), "boolean"],
         "stop_score": [Interval(Real, None, None, closed="both")],
         "max_spectral_points": [Interval(Integral, 2, None, closed="left")],
+        "memory_budget": [Interval(Integral, 1 << 20, None, closed="left")],
+        "n_jobs": [Integral, None],
     }
 
     def __init__(
@@ -209,6 +260,8 @@ class SCGPRegressor(RANSACRegressor):
         kernel: str = "gaussian",
         dc_offset: str | bool = "median",
         max_spectral_points: int = DEFAULT_MAX_SPECTRAL_POINTS,
+        memory_budget: int = DEFAULT_MEMORY_BUDGET,
+        n_jobs: int | None = None,
     ) -> None:
         super().__init__(
             estimator,
@@ -227,6 +280,8 @@ class SCGPRegressor(RANSACRegressor):
         self.kernel = kernel
         self.dc_offset = dc_offset
         self.max_spectral_points = max_spectral_points
+        self.memory_budget = memory_budget
+        self.n_jobs = n_jobs
 
     def predict(self, X: Any, **params: Any) -> np.ndarray:
         """Predict with the final estimator (see ``RANSACRegressor.predict``).
@@ -252,6 +307,7 @@ class SCGPRegressor(RANSACRegressor):
     def _skips(self) -> int:
         return self.n_skips_no_inliers_ + self.n_skips_invalid_data_ + self.n_skips_invalid_model_
 
+    @fit_with_n_jobs
     def fit(self, X: Any, y: Any, sample_weight: Any = None, **fit_params: Any) -> SCGPRegressor:
         """Fit the estimator robustly with SCGP.
 
@@ -341,11 +397,15 @@ class SCGPRegressor(RANSACRegressor):
 
         threshold_k = threshold if threshold > 0 else np.finfo(float).tiny
         spec_idx = None
-        if n_samples > self.max_spectral_points:
+        # The spectral subset: max_spectral_points, fewer if max_trials rows
+        # of it would not fit the memory budget.
+        n_spectral = min(
+            self.max_spectral_points,
+            max(2, self.memory_budget // (_BYTES_PER_ENTRY * max(1, self.max_trials))),
+        )
+        if n_samples > n_spectral:
             spec_idx = np.sort(
-                sample_without_replacement(
-                    n_samples, self.max_spectral_points, random_state=random_state
-                )
+                sample_without_replacement(n_samples, n_spectral, random_state=random_state)
             )
         losses, hypotheses, top_mask = self._draw_hypotheses(
             estimator, X, y, min_samples, threshold, threshold_k, loss_function, random_state,
@@ -445,7 +505,7 @@ class SCGPRegressor(RANSACRegressor):
 
     def _supported(self, hypothesis, X, y, threshold, loss_function):
         """Samples within the kernel's support of ``hypothesis``, and their kernel values."""
-        loss = np.asarray(loss_function(y, hypothesis.predict(X)), dtype=np.float64)
+        loss = _losses(hypothesis, X, y, loss_function)
         idx = np.flatnonzero(loss <= _KERNEL_SUPPORT[self.kernel] * threshold)
         return idx, kernel_values(loss[idx], threshold, self.kernel).astype(np.float64)
 
@@ -488,7 +548,7 @@ class SCGPRegressor(RANSACRegressor):
             ):
                 self.n_skips_invalid_model_ += 1
                 continue
-            loss = np.asarray(loss_function(y, hypothesis.predict(X)), dtype=np.float64)
+            loss = _losses(hypothesis, X, y, loss_function)
             if not np.all(np.isfinite(loss)):
                 loss = np.where(np.isfinite(loss), loss, np.inf)
             inliers = loss <= threshold
