@@ -11,7 +11,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ._threads import pairwise_threads, thread_pool
+from ._threads import _MAX_THREADS, pairwise_threads, thread_pool
 
 __all__ = [
     "KERNELS",
@@ -101,13 +101,17 @@ def build_affinity(
     n_points = data.shape[0]
     out = np.empty((n_hyp, n_points), dtype=np.float32)
     # A block costs its float64 residuals plus a few same-sized temporaries;
-    # blocks in flight at once (one per thread) share the budget.
-    n_threads = pairwise_threads() if n_hyp * n_points >= _THREAD_MIN_ENTRIES else 1
-    per_row = max(1, 32 * n_points * n_threads)
+    # blocks in flight at once (one per thread, at most _MAX_THREADS) share
+    # the budget. The blocks of a large matrix do not depend on the number
+    # of threads (a product's rounding can depend on its shape), so neither
+    # does the result.
+    large = n_hyp * n_points >= _THREAD_MIN_ENTRIES
+    per_row = max(1, 32 * n_points * (_MAX_THREADS if large else 1))
     block = int(max(1, min(n_hyp, memory_budget // per_row)))
-    if n_threads > 1:
+    if large:
         # Several blocks per thread, so that the threads end together.
-        block = max(1, min(block, -(-n_hyp // (4 * n_threads))))
+        block = max(1, min(block, -(-n_hyp // 16)))
+    n_threads = pairwise_threads() if large else 1
 
     def fill(start: int) -> None:
         stop = min(n_hyp, start + block)
@@ -126,7 +130,7 @@ def build_affinity(
 
 
 # Below this many affinity entries, threads cost more than they save.
-_THREAD_MIN_ENTRIES = 1 << 20
+_THREAD_MIN_ENTRIES = 1 << 18
 
 
 def chance_level(A: np.ndarray, method: str | bool = "median") -> float:
