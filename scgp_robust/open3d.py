@@ -762,7 +762,8 @@ def segment_plane(
         ``"none"`` the climbed maximizer of the count itself;
         ``sample_scores``: one quality per point, replacing the density
         prior; everything else is passed to `scgp_robust.engine.fit_model`
-        (e.g. ``kernel``, ``n_hypotheses``, ``max_spectral_points``).
+        (e.g. ``kernel``, ``n_hypotheses``, ``max_spectral_points``,
+        ``memory_budget``: bytes of its affinity blocks, default 256 MiB).
 
     Returns
     -------

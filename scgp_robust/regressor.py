@@ -41,8 +41,8 @@ _KERNEL_SUPPORT = {"gaussian": 5.0, "binary": 1.0, "quadratic": 1.0}
 _INDICATOR_ENERGY = 0.999
 # Bytes per (trial, spectral sample) entry while the affinity is built: the
 # float64 losses kept per trial, their stacked copy and the float32 kernel
-# with its float64 temporaries.
-_BYTES_PER_ENTRY = 32
+# with its float64 temporaries (measured: 38 at 2000 trials x 4000 samples).
+_BYTES_PER_ENTRY = 48
 # Rows per thread block of one prediction over all samples (below twice
 # this, one call: threads cost more than they save).
 _PREDICT_ROWS = 1 << 17
@@ -189,7 +189,7 @@ class SCGPRegressor(RANSACRegressor):
         ``O(max_trials * n_samples)``.
     memory_budget : int, default=268435456
         Bytes the spectral step's affinity may take while it is built
-        (about 32 bytes per trial and spectral sample): with more
+        (about 48 bytes per trial and spectral sample): with more
         ``max_trials`` than fit, the spectral subset shrinks below
         ``max_spectral_points`` (at the defaults it never does). Beyond it
         the fit holds a few float64 arrays of ``n_samples`` (the current
