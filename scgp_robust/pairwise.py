@@ -572,8 +572,10 @@ def rigid_length_affinity(
         do. A float: subtract that value. False: no offset.
     memory_budget : int, default 512 MiB
         Bytes the stored matrix may take. The dense float32 matrix is used
-        when ``4 K²`` bytes fit, else a sparse matrix when its estimated
-        size fits, else the matrix-free form.
+        when ``4 K²`` bytes fit, else the sparse upper triangle when its
+        estimated size (`_sparse_bytes`, build copies included) fits, else
+        the matrix-free form. Block temporaries (about 12 MiB per block
+        thread, `_BLOCK_BYTES`) come on top.
     storage : {"auto", "dense", "sparse", "implicit"}, default "auto"
         Force a storage (mainly for tests); "auto" applies the budget.
 

@@ -164,8 +164,12 @@ def register_correspondences(
         Inliers (among all correspondences) the subsample's motion must have
         to be accepted without a spectral step on all correspondences.
     memory_budget : int, default 512 MiB
-        Bytes the pairwise affinity may take (dense float32, then sparse,
-        then matrix-free).
+        Bytes the stored pairwise affinity may take: the dense float32
+        matrix (``4 K²`` bytes) if it fits, else the sparse upper triangle
+        of its kernel (8 bytes per consistent pair, 36 MiB at K = 20 000
+        with 95 % wrong matches) if its estimate fits, else nothing
+        (matrix-free: about 8 passes over the ``K²/2`` pairs). Block
+        temporaries of about 12 MiB per block thread come on top.
     random_state : int, numpy Generator or None
         Seeds the subsample; the result is bit-identical for the same seed.
 
