@@ -13,6 +13,12 @@
   Open3D's ``registration_ransac_based_on_correspondence`` (10,000
   iterations, confidence 0.999), 5 % correct correspondences,
   K = 10² ... 5·10³ (2·10⁴ with ``--large``);
+* ``storage``: `register_correspondences` with the spectral step on all
+  K = 5·10³ ... 2·10⁴ (5·10⁴ with ``--large``) correspondences
+  (``initial_size=K``, 5 % correct) in each storage of the pairwise
+  affinity: dense (a ``memory_budget`` holding the ``4 K²``-byte matrix),
+  sparse (the default budget, or just below the dense size) and
+  matrix-free (a 1 MiB budget), the ratios to dense and the exponents;
 * ``batch``: throughput of ``scgp-robust batch`` on homography problems
   from ``.npz`` correspondence files, for each backend (sequential, loky,
   Dask LocalCluster, Ray local; the last two when installed).
@@ -139,8 +145,21 @@ def _call(entry: str, method: str, n: int) -> Callable[[], Any]:
         return lambda: reg.registration_ransac_based_on_correspondence(
             src, tgt, corres, 0.02, est, 3, [], crit
         )
+    if entry == "storage":
+        from scgp_robust.pairwise import DEFAULT_MEMORY_BUDGET
+        from scgp_robust.registration import register_correspondences
+
+        P, Q = registration_problem(n)
+        budget = {"dense": 4 * n * n + 2**20, "sparse": min(DEFAULT_MEMORY_BUDGET, 4 * n * n - 1),
+                  "implicit": 2**20}[method]
+        return lambda: register_correspondences(
+            P, Q, max_correspondence_distance=0.02, initial_size=n, memory_budget=budget,
+            random_state=0)
     raise ValueError(entry)
 
+
+#: Sizes of the storage rows (and the extra one with --large).
+STORAGE_SIZES = ((5000, 20_000), (50_000,))
 
 ENTRIES: dict[str, tuple[str, tuple[int, ...], tuple[int, ...]]] = {
     # entry: (peer, sizes, extra sizes with --large)
@@ -224,6 +243,39 @@ def run_entry(entry: str, large: bool, repeat: int) -> list[str]:
     return rows
 
 
+def run_storage(sizes: list[int], repeat: int) -> list[str]:
+    """`register_correspondences` at each K in each pairwise storage, ratios to dense."""
+    methods = ("dense", "sparse", "implicit")
+    rows = ["### registration storages: spectral step on all K (5 % correct)", "",
+            "| K | dense s | sparse s | matrix-free s | sparse / dense | matrix-free / dense"
+            " | dense peak MiB | sparse peak MiB | matrix-free peak MiB | same inliers |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    times: dict[str, list[float]] = {m: [] for m in methods}
+    for n in sizes:
+        reps = repeat if n <= 5000 else 1
+        t, mem, masks = {}, {}, {}
+        for m in methods:
+            call = _call("storage", m, n)
+            if reps > 1:
+                masks[m] = call().inlier_mask
+                t[m] = timed(call, reps)
+            else:  # one timed call (the large sizes run for seconds: no warm-up needed)
+                t0 = time.perf_counter()
+                masks[m] = call().inlier_mask
+                t[m] = time.perf_counter() - t0
+            times[m].append(t[m])
+            mem[m] = peak_memory("storage", m, n)
+        same = all(np.array_equal(masks[m], masks["dense"]) for m in methods)
+        rows.append(f"| {n:,} | {t['dense']:.2f} | {t['sparse']:.2f} | {t['implicit']:.2f} |"
+                    f" {t['sparse'] / t['dense']:.2f} | {t['implicit'] / t['dense']:.2f} |"
+                    f" {mem['dense']:.0f} | {mem['sparse']:.0f} | {mem['implicit']:.0f} |"
+                    f" {'yes' if same else 'NO'} |")
+        print(rows[-1], flush=True)
+    rows += ["", "Growth exponent of the time: " + ", ".join(
+        f"{m} {exponent(sizes, times[m]):.2f}" for m in methods) + ".", ""]
+    return rows
+
+
 def run_batch(n_problems: int) -> list[str]:
     """``scgp-robust batch`` throughput on .npz homography problems, per backend."""
     import importlib.util
@@ -269,23 +321,29 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--large", action="store_true", help="also 10^7 samples and K = 20,000")
     parser.add_argument("--repeat", type=int, default=5)
     parser.add_argument("--batch-problems", type=int, default=2000)
-    parser.add_argument("--only", nargs="*", choices=[*ENTRIES, "batch"])
+    parser.add_argument("--only", nargs="*", choices=[*ENTRIES, "storage", "batch"])
     args = parser.parse_args(argv)
     if args.quick:
         for name, (peer, sizes, _) in ENTRIES.items():
             ENTRIES[name] = (peer, sizes[:2], ())
         args.batch_problems = min(args.batch_problems, 200)
         args.repeat = min(args.repeat, 3)
-    chosen = args.only or [*ENTRIES, "batch"]
+    chosen = args.only or [*ENTRIES, "storage", "batch"]
     print(f"load average {os.getloadavg()[0]:.1f}\n")
     report: list[str] = []
     for name in chosen:
         try:
-            report += run_batch(args.batch_problems) if name == "batch" else run_entry(
-                name, args.large, args.repeat
-            )
+            if name == "batch":
+                report += run_batch(args.batch_problems)
+            elif name == "storage":
+                sizes = [1000, 5000] if args.quick else (
+                    list(STORAGE_SIZES[0]) + (list(STORAGE_SIZES[1]) if args.large else []))
+                report += run_storage(sizes, args.repeat)
+            else:
+                report += run_entry(name, args.large, args.repeat)
         except ImportError as exc:  # a peer's library is not installed
             report += [f"### {name}: skipped ({exc})", ""]
+    report.append(f"Load average at the end: {os.getloadavg()[0]:.1f}.")
     print("\n".join(report))
 
 
