@@ -42,9 +42,10 @@ All three give the same matrix, so the results agree up to float32
 summation order; the sums are added in a fixed order of row ranges, so
 they do not depend on the number of threads.
 
-Measured at K = 20 000 (5 % correct matches, `benchmarks/scale.py`): the
-sparse panels take 36 MiB where the dense matrix takes 1.5 GiB, and at
-K = 50 000 they fit the default budget (about 90 MiB).
+Measured (`benchmarks/scale.py`, 5 % correct matches): at K = 20 000 the
+sparse panels take 36 MiB (a peak of 49 MiB while built) where the dense
+matrix takes 1.5 GiB; at K = 50 000 the sparse build peaks at 253 MiB,
+within the default budget, where the dense matrix takes 9.3 GiB.
 """
 
 from __future__ import annotations
