@@ -421,7 +421,7 @@ def _plane_problem(
 
 def _register_problem(
     paths: Sequence[str], *, voxel: float | None, seed: int, threshold: float | None = None,
-    keep: bool = False,
+    keep: bool = False, memory_budget: int | None = None,
 ) -> dict:
     try:
         import open3d as o3d
@@ -444,7 +444,8 @@ def _register_problem(
     f_src, f_dst = fpfh(src, v), fpfh(dst, v)
     t0 = time.perf_counter()
     res = registration_based_on_feature_matching(
-        src, dst, f_src, f_dst, True, dist, seed=seed, result_correspondences="nearest"
+        src, dst, f_src, f_dst, True, dist, seed=seed, result_correspondences="nearest",
+        **_budget(memory_budget),
     )
     elapsed = time.perf_counter() - t0
     T = np.asarray(res.transformation)
@@ -467,8 +468,14 @@ def _register_problem(
     return out
 
 
+def _budget(memory_budget: int | None) -> dict:
+    """``--memory-budget`` as keyword arguments of the registration (none: its default)."""
+    return {} if memory_budget is None else {"memory_budget": int(memory_budget)}
+
+
 def _register_matches_problem(
     path: str, *, threshold: float | None, seed: int, keep: bool = False, masks: bool = False,
+    memory_budget: int | None = None,
 ) -> dict:
     """A rigid motion from a file of 3-D correspondences (.npz / .csv)."""
     from .registration import register_correspondences
@@ -478,7 +485,8 @@ def _register_matches_problem(
         raise NoModelFoundError(f"only {len(P)} matches in {path}; a rigid motion needs 3")
     thr = float(threshold) if threshold is not None else _auto_scale(Q, _REGISTER_FRACTION)
     t0 = time.perf_counter()
-    res = register_correspondences(P, Q, max_correspondence_distance=thr, random_state=seed)
+    res = register_correspondences(P, Q, max_correspondence_distance=thr, random_state=seed,
+                                   **_budget(memory_budget))
     elapsed = time.perf_counter() - t0
     T = np.asarray(res.transformation, dtype=np.float64)
     out: dict[str, Any] = {
@@ -521,6 +529,7 @@ def solve(task: str, paths: Sequence[str], *, seed: int = 0, **options: Any) -> 
     seed : int
     **options
         ``threshold``; ``planes`` (plane); ``voxel`` (register of clouds);
+        ``memory_budget`` (register: bytes of the pairwise affinity);
         ``masks``: add ``_masks``, the arrays ``batch --save-masks`` writes.
 
     Returns
@@ -546,7 +555,8 @@ def solve(task: str, paths: Sequence[str], *, seed: int = 0, **options: Any) -> 
                             f"file ({', '.join(CORRESPONDENCE_SUFFIXES)})")
         if task == "register":
             return _register_matches_problem(
-                paths[0], threshold=options.get("threshold"), seed=seed, masks=masks
+                paths[0], threshold=options.get("threshold"), seed=seed, masks=masks,
+                memory_budget=options.get("memory_budget"),
             )
         return _matches_problem(
             task, paths[0], threshold=options.get("threshold"), seed=seed, masks=masks
@@ -563,7 +573,8 @@ def solve(task: str, paths: Sequence[str], *, seed: int = 0, **options: Any) -> 
     if task == "register":
         # No masks: its FPFH matches are internal, on voxel-down-sampled clouds.
         return _register_problem(
-            paths, voxel=options.get("voxel"), threshold=options.get("threshold"), seed=seed
+            paths, voxel=options.get("voxel"), threshold=options.get("threshold"), seed=seed,
+            memory_budget=options.get("memory_budget"),
         )
     raise ValueError(f"unknown task {task!r}; expected one of {', '.join(TASKS)}")
 
@@ -818,7 +829,8 @@ def transform_attributes(points: np.ndarray, attrs: dict, T: np.ndarray) -> tupl
 
 def cmd_register(args: argparse.Namespace) -> int:
     if args.dst is None:  # a correspondence file (checked by _check_args)
-        res = _register_matches_problem(args.src, threshold=args.threshold, seed=args.seed)
+        res = _register_matches_problem(args.src, threshold=args.threshold, seed=args.seed,
+                                        memory_budget=args.memory_budget)
         if args.json:
             _emit_json(res)
         else:
@@ -829,7 +841,7 @@ def cmd_register(args: argparse.Namespace) -> int:
         return EXIT_OK
     res = _register_problem(
         [args.src, args.dst], voxel=args.voxel, threshold=args.threshold, seed=args.seed,
-        keep=args.out is not None,
+        keep=args.out is not None, memory_budget=args.memory_budget,
     )
     arrays = res.pop("_arrays", None)
     outputs = []
@@ -1026,7 +1038,8 @@ def cmd_batch(args: argparse.Namespace) -> int:
         raise CLIError(_one_line(exc)) from None
     except BatchError as exc:
         raise CLIError(_one_line(exc)) from None
-    options = {"threshold": args.threshold, "planes": args.planes, "voxel": args.voxel}
+    options = {"threshold": args.threshold, "planes": args.planes, "voxel": args.voxel,
+               "memory_budget": args.memory_budget}
     todo = [Job(i, (i, args.task, paths, args.seed + i, options, masks_dir is not None))
             for i, paths in enumerate(problems) if i not in done]
     n_error = sum(row["status"] == "error" for row in done.values())
@@ -1349,6 +1362,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=_cloud_out,
                    help="write the aligned source cloud with its colours, normals (rotated) "
                    "and other attributes, in float64, as .ply, .pcd, .xyz, .txt or .csv")
+    p.add_argument("--memory-budget", type=_positive_int, default=None, metavar="BYTES",
+                   help="bytes the pairwise affinity may take (default 512 MiB): dense, "
+                   "else its sparse upper triangle, else recomputed (slower)")
     _common(p)
     p.set_defaults(func=cmd_register, _parser=p)
 
@@ -1372,6 +1388,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="inlier threshold (default: as in the single-problem command)")
     p.add_argument("--planes", type=_positive_int, default=1, help="planes per cloud (plane)")
     p.add_argument("--voxel", type=_positive, default=None, help="voxel size (register)")
+    p.add_argument("--memory-budget", type=_positive_int, default=None, metavar="BYTES",
+                   help="register: bytes the pairwise affinity may take (default 512 MiB)")
     p.add_argument("--out", help="write the JSON lines to this file instead of stdout")
     p.add_argument("--ordered", action="store_true",
                    help="write the results in input order (default: as they complete)")

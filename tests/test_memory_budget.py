@@ -4,7 +4,7 @@ Each test measures the peak of Python allocations (tracemalloc: numpy's
 buffers included) during one fit with a small budget, and checks it
 against the budget plus a few arrays of the size of the input, on inputs
 where the unbounded form would take far more (the numbers say how much).
-The command line exposes no budget (it runs the defaults).
+The command line's ``register`` and ``batch`` take ``--memory-budget``.
 """
 
 from __future__ import annotations
@@ -132,3 +132,29 @@ def test_segment_plane_passes_the_budget() -> None:
     peak, (_, inliers) = _peak(lambda: segment_plane(P, 0.01, seed=0, memory_budget=1 * MiB))
     assert len(inliers) > 0.45 * n
     assert peak < 1 * MiB + 8 * P.nbytes, f"peak {peak / MiB:.1f} MiB"
+
+
+def test_cli_register_passes_the_budget(tmp_path, monkeypatch, capsys) -> None:
+    import json
+
+    import scgp_robust.registration as registration
+    from scgp_robust.cli import main
+
+    P, Q = _rigid(3000, seed=4)
+    path = tmp_path / "matches.npz"
+    np.savez(path, src=P, dst=Q)
+    seen = []
+    real = registration.register_correspondences
+
+    def spy(*args, **kwargs):
+        out = real(*args, **kwargs)
+        seen.append(kwargs.get("memory_budget"))
+        return out
+
+    monkeypatch.setattr(registration, "register_correspondences", spy)
+    assert main(["register", str(path), "--threshold", "0.02", "--json",
+                 "--memory-budget", str(MiB)]) == 0
+    assert seen == [MiB]
+    assert json.loads(capsys.readouterr().out)["inliers"] > 100
+    assert main(["register", str(path), "--memory-budget", "0"]) == 2  # usage error
+    assert "--memory-budget: expected a positive integer" in capsys.readouterr().err
