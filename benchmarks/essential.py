@@ -45,6 +45,7 @@ from threadpoolctl import threadpool_limits
 from scgp_robust.opencv import find_essential_mat
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _report import finish  # noqa: E402
 from fundamental import stereo_matches  # noqa: E402
 
 CV2_METHODS: dict[str, int] = {
@@ -215,13 +216,7 @@ def main(argv: list[str] | None = None) -> None:
                          args.threshold, k, args.repeat)
             )
         summarize(f"Motorcycle ({int(0.8 * len(p1))} matches)", recs, lines, verdict)
-    print("\n".join(lines))
-    print()
-    print("\n".join(verdict))
-    print(
-        f"total {time.perf_counter() - t_start:.1f} s; load average at the end (1/5/15 min): "
-        + " ".join(f"{x:.2f}" for x in os.getloadavg())
-    )
+    finish(lines, verdict, t_start)
 
 
 if __name__ == "__main__":

@@ -30,6 +30,7 @@ import time
 
 import cv2
 import numpy as np
+from _report import finish  # noqa: E402
 from skimage import data as skdata
 from threadpoolctl import threadpool_limits
 
@@ -151,13 +152,7 @@ def main(argv: list[str] | None = None) -> None:
                 f"{budget} features: scgp inlier Sampson error {mine:.5f} px vs USAC_MAGSAC "
                 f"{mag:.5f} px [{'ok' if mine <= mag else 'MISS'}]"
             )
-    print("\n".join(lines))
-    print()
-    print("\n".join(verdict))
-    print(
-        f"total {time.perf_counter() - t_start:.1f} s; load average at the end (1/5/15 min): "
-        + " ".join(f"{x:.2f}" for x in os.getloadavg())
-    )
+    finish(lines, verdict, t_start)
 
 
 if __name__ == "__main__":

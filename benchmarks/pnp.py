@@ -39,6 +39,7 @@ import time
 
 import cv2
 import numpy as np
+from _report import finish  # noqa: E402
 from threadpoolctl import threadpool_limits
 
 from scgp_robust.opencv import solve_pnp_ransac
@@ -193,13 +194,7 @@ def main(argv: list[str] | None = None) -> None:
                 f"[{'ok' if ok_r else 'MISS'}]; time ratio {np.median(ratios):.2f} "
                 f"[{'ok' if ok_t else 'MISS'}] (ratio of the median times {of_medians:.2f})"
             )
-    print("\n".join(lines))
-    print()
-    print("\n".join(verdict))
-    print(
-        f"total {time.perf_counter() - t_start:.1f} s; load average at the end (1/5/15 min): "
-        + " ".join(f"{x:.2f}" for x in os.getloadavg())
-    )
+    finish(lines, verdict, t_start)
 
 
 if __name__ == "__main__":

@@ -869,29 +869,6 @@ def _draw(
     return lm.minimal(spec.cols[:, idx])
 
 
-_PRESCORE_MIN_KEEP = 24
-
-
-def _prescore(lm: _LeanModel, H: np.ndarray, spec: _Points, t2: float) -> np.ndarray:
-    """The hypotheses worth scoring on every point: the best by MSAC on a strided subset.
-
-    A preemptive test (Nistér's preemptive RANSAC scores on a few points
-    first too): ``lm.prescore_points`` evenly spaced points of the spectral
-    set, the top ``lm.prescore_keep`` share of the hypotheses (at least
-    ``_PRESCORE_MIN_KEEP``) kept, in their drawn order. Draws no random
-    numbers. Only models that ask for it (``prescore_points > 0``) pass here.
-    """
-    k = H.shape[0]
-    keep = max(_PRESCORE_MIN_KEEP, int(math.ceil(lm.prescore_keep * k)))
-    if k <= keep or spec.n <= 2 * lm.prescore_points:
-        return H
-    sub = _Points(spec.data[:: spec.n // lm.prescore_points])
-    R = lm.score_sq(H, sub)
-    q = np.maximum(_F32(1.0) - R * _F32(1.0 / (t2 * _SCORE_WIDTH**2)), _F32(0.0)).sum(axis=1)
-    top = np.sort(np.argpartition(-q, keep - 1)[:keep])
-    return H[top]
-
-
 def _guide(v: np.ndarray) -> np.ndarray:
     """Cumulative sampling weights from SCGP's point indicator (a tenth spread uniformly)."""
     vp = np.maximum(v, 0.0)
@@ -1142,9 +1119,6 @@ def _lean_scgp(
     # least-squares fits then need no normalization of their own, and the
     # float32 products lose nothing. Residuals scale with the destination
     # scale, and so does the threshold.
-    if not lm.normalize_frame:
-        # The essential matrix: normalized camera coordinates are the frame.
-        sums = np.zeros(4)
     cx, cy, cu, cv = (sums * (1.0 / n)).tolist()
     data -= sums * (1.0 / n)
     sq = np.einsum("ij,ij->j", data, data).tolist()
@@ -1155,8 +1129,6 @@ def _lean_scgp(
     sa, sb = 1.0 / ra, 1.0 / rb
     if lm.common_scale:
         sa = sb = 1.0 / max(ra, rb)
-    if not lm.normalize_frame:
-        sa = sb = 1.0
     data *= np.array([sa, sa, sb, sb])
     ta = np.array([[sa, 0.0, -sa * cx], [0.0, sa, -sa * cy], [0.0, 0.0, 1.0]])
     tb = np.array([[sb, 0.0, -sb * cu], [0.0, sb, -sb * cv], [0.0, 0.0, 1.0]])
@@ -1274,13 +1246,12 @@ def _lean_scgp_in_frame(
         left = math.ceil((max_iters - valid) / max(rate, 1.0 / _MAX_DRAW_FACTOR))
         size = max(1, min(size, left, max_draws - drawn))
         new = _draw(lm, spec, size, rng, pools, order, guide_cdf)
-        if lm.prescore_points and new.shape[0]:
-            new = _prescore(lm, new, spec, t2)
-        if lm.prefilter is not None and A_keep is not None and new.shape[0]:
-            # Preemptive verification (the model's own, e.g. the pose's): after
-            # the first round, which shows the chance level, only hypotheses
-            # that hold up on a small subset are scored on the spectral set.
-            new = lm.prefilter(new, spec, t2, rng)
+        if lm.prefilter is not None and new.shape[0]:
+            # Preemptive verification (the model's own: the pose's after the
+            # first round, which shows the chance level; the essential
+            # matrix's in every round): only hypotheses that hold up on a
+            # small subset are scored on the spectral set.
+            new = lm.prefilter(new, spec, t2, rng, A_keep is None)
         drawn += size
         if one_solution:
             new = new[: max_iters - valid]

@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -583,9 +584,58 @@ def _unit_alg_scale(a: np.ndarray, pts: _Points, mask: np.ndarray) -> np.ndarray
 
 # ----------------------------------------------------------------- essential
 # Points are normalized camera coordinates (K⁻¹ x) and the frame is the
-# identity (`_LeanModel.normalize_frame`), so the fundamental matrix's
+# identity (`_identity_frame`), so the fundamental matrix's
 # Sampson distance, its 8-point moment rows and algebraic scale serve E as
 # they are; only the minimal solver and the projection of a fit differ.
+def _identity_frame(
+    data: np.ndarray, sums: np.ndarray, threshold: float
+) -> tuple[tuple[np.ndarray, ...], float] | None:
+    """The essential matrix's working frame: the coordinates as given.
+
+    Centring or scaling normalized camera coordinates would make E a general
+    rank-2 matrix in the frame, which the five-point solver cannot represent.
+    None when every point coincides in one image.
+    """
+    if not (np.ptp(data[:, 0:2], axis=0).any() and np.ptp(data[:, 2:4], axis=0).any()):
+        return None
+    eye = np.eye(3)
+    return (eye, eye, eye), threshold
+
+
+# Hypotheses a strided prefilter keeps at the least, and the share kept.
+_PRESCORE_MIN_KEEP = 24
+_PRESCORE_KEEP = 0.25
+
+
+def _strided_prefilter(
+    score_sq: Callable[[np.ndarray, _Points], np.ndarray],
+    points: int,
+    H: np.ndarray,
+    spec: _Points,
+    t2: float,
+    rng: np.random.Generator,
+    first: bool,
+) -> np.ndarray:
+    """The hypotheses worth scoring on every point: the best by MSAC on a strided subset.
+
+    A preemptive test (Nistér's preemptive RANSAC scores on a few points
+    first too) for models with many solutions per sample (the five-point
+    solver's 10): ``points`` evenly spaced points of the spectral set, the
+    best quarter of the hypotheses (at least ``_PRESCORE_MIN_KEEP``) kept,
+    in their drawn order, in every round. Draws no random numbers.
+    """
+    k = H.shape[0]
+    keep = max(_PRESCORE_MIN_KEEP, int(math.ceil(_PRESCORE_KEEP * k)))
+    if k <= keep or spec.n <= 2 * points:
+        return H
+    sub = _Points(spec.data[:: spec.n // points])
+    R = score_sq(H, sub)
+    # MSAC at the loop's comparison width (engine_fast._SCORE_WIDTH, 1.5).
+    q = np.maximum(np.float32(1.0) - R * np.float32(1.0 / (t2 * 2.25)), np.float32(0.0))
+    top = np.sort(np.argpartition(-q.sum(axis=1), keep - 1)[:keep])
+    return H[top]
+
+
 def _e_minimal(c: np.ndarray) -> np.ndarray:
     """Five-point essential matrices of the samples ``c`` (``(4, M, 5)``), ``(K, 9)``.
 
@@ -667,17 +717,6 @@ class _LeanModel:
     common_scale: bool = False
     #: Points a least-squares fit needs (the 8-point algorithm for F).
     min_fit: int = 0
-    #: Centre and scale the working frame. False for the essential matrix:
-    #: its constraints hold only in normalized camera coordinates, and any
-    #: non-rotational change of frame (a shift, a scale) would make the
-    #: model in the frame a general rank-2 matrix.
-    normalize_frame: bool = True
-    #: Points of a cheap first scoring of each round's hypotheses (0: none):
-    #: only the best `_LeanModel.prescore_keep` of them by MSAC consensus on
-    #: that strided subset are scored on every point. For the five-point
-    #: solver (up to 10 hypotheses per sample) scoring dominates the loop.
-    prescore_points: int = 0
-    prescore_keep: float = 0.25
     #: Container of the working-frame points, built from the ``(N, D)`` data
     #: (the 2-D models' `_Points`; the pose and 3-D models bring their own).
     points: Callable[[np.ndarray], Any] = _Points
@@ -690,9 +729,10 @@ class _LeanModel:
     #: Sampling schedule (``{"first": ..., "stage": ...}``); None: the
     #: engine's ``DEFAULT_SCHEDULE`` entry of ``name``.
     schedule: dict[str, int] | None = None
-    #: Preemptive verification: ``prefilter(hypotheses, spec_points, t2, rng)``
-    #: keeps the hypotheses worth scoring on the whole spectral set (rounds
-    #: after the first); None: every hypothesis is scored.
+    #: Preemptive verification: ``prefilter(hypotheses, spec_points, t2, rng,
+    #: first)`` keeps the hypotheses worth scoring on the whole spectral set
+    #: (``first``: the round that shows the chance level); None: every
+    #: hypothesis is scored.
     prefilter: Callable[..., np.ndarray] | None = None
     #: Most solutions of one minimal sample. With one, ``maxIters`` counts
     #: the samples that give a hypothesis (cv2's iterations); otherwise
@@ -731,8 +771,8 @@ _LEAN_MODELS: dict[str, _LeanModel] = {
         _f_alg_scale,
         _e_to_pixels,
         min_fit=8,
-        normalize_frame=False,
-        prescore_points=128,
+        frame=_identity_frame,
+        prefilter=partial(_strided_prefilter, _f_score_sq, 128),
         solutions=10,
     ),
     "affine": _LeanModel(

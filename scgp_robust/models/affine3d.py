@@ -187,7 +187,12 @@ def _translation_to_world(t: np.ndarray, frame: tuple[Any, ...]) -> np.ndarray |
 
 
 def _prefilter_3d(
-    score_sq: Any, H: np.ndarray, pts: Points3D, t2: float, rng: np.random.Generator
+    score_sq: Any,
+    H: np.ndarray,
+    pts: Points3D,
+    t2: float,
+    rng: np.random.Generator,
+    first: bool,
 ) -> np.ndarray:
     """Preemptive verification of a round's maps, as the pose model's (`models.pnp`).
 
@@ -195,8 +200,8 @@ def _prefilter_3d(
     64 more are counted for the rest, and those with half the best count
     are kept for scoring on the whole spectral set.
     """
-    if pts.n <= 2 * _PREEMPT_POINTS:
-        return H
+    if first or pts.n <= 2 * _PREEMPT_POINTS:
+        return H  # the first round shows the chance level: every map scored
     sub = rng.choice(pts.n, size=_PREEMPT_POINTS, replace=False)
     half = _PREEMPT_POINTS // 2
     counts = np.count_nonzero(score_sq(H, _subset32(pts, sub[:half])) <= t2, axis=1)

@@ -721,6 +721,7 @@ def _pnp_prefilter(
     pts: PosePoints,
     t2: float,
     rng: np.random.Generator,
+    first: bool,
     focal: tuple[float, float],
 ) -> np.ndarray:
     """The poses worth scoring on every point: preemptive verification on a random subset.
@@ -738,11 +739,11 @@ def _pnp_prefilter(
     the round, with probability 0.9⁶⁴ = 0.1 % (with 32 points, 3 %: 2 of 30
     scenes at 90 % outliers failed in `benchmarks/pnp.py`).
     """
-    if pts.n <= 2 * _PREEMPT_POINTS:
-        return P
+    if first or pts.n <= 2 * _PREEMPT_POINTS:
+        return P  # the first round shows the chance level: every pose scored
     sub = rng.choice(pts.n, size=_PREEMPT_POINTS, replace=False)
-    first, rest = sub[:_PREEMPT_FIRST], sub[_PREEMPT_FIRST:]
-    counts = np.count_nonzero(_pnp_score_sq(P, _subset32(pts, first), focal) <= t2, axis=1)
+    head, rest = sub[:_PREEMPT_FIRST], sub[_PREEMPT_FIRST:]
+    counts = np.count_nonzero(_pnp_score_sq(P, _subset32(pts, head), focal) <= t2, axis=1)
     alive = counts > 0
     if not alive.any():
         return P[:0]
