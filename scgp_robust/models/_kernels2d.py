@@ -636,6 +636,38 @@ def _strided_prefilter(
     return H[top]
 
 
+def _two_stage_prefilter(
+    H: np.ndarray,
+    n: int,
+    t2: float,
+    rng: np.random.Generator,
+    score_on: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    points: int,
+    head: int,
+) -> np.ndarray:
+    """Preemptive verification by inlier counts on ``points`` random points, in two stages.
+
+    ``score_on(H, idx)`` gives the squared residuals of the hypotheses on
+    the points ``idx``. Hypotheses without an inlier among the first
+    ``head`` points are dropped before the rest are counted (most wrong
+    ones have none); those with at least half the best count (and one
+    inlier) are kept (Nistér's preemptive RANSAC, 2003, with a count
+    instead of a fixed budget). Sets of at most ``2 * points`` points keep
+    every hypothesis. The pose and 3-D map models use it.
+    """
+    if n <= 2 * points:
+        return H
+    sub = rng.choice(n, size=points, replace=False)
+    counts = np.count_nonzero(score_on(H, sub[:head]) <= t2, axis=1)
+    alive = counts > 0
+    if not alive.any():
+        return H[:0]
+    H, counts = H[alive], counts[alive]
+    counts += np.count_nonzero(score_on(H, sub[head:]) <= t2, axis=1)
+    top = int(counts.max())
+    return H[counts >= max(1, (top + 1) // 2)]
+
+
 def _e_minimal(c: np.ndarray) -> np.ndarray:
     """Five-point essential matrices of the samples ``c`` (``(4, M, 5)``), ``(K, 9)``.
 

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from ._kernels2d import _F32, _LeanModel
+from ._kernels2d import _F32, _LeanModel, _two_stage_prefilter
 
 __all__ = ["AFFINE_3D", "TRANSLATION_3D", "Points3D", "umeyama"]
 
@@ -200,18 +200,12 @@ def _prefilter_3d(
     64 more are counted for the rest, and those with half the best count
     are kept for scoring on the whole spectral set.
     """
-    if first or pts.n <= 2 * _PREEMPT_POINTS:
+    if first:
         return H  # the first round shows the chance level: every map scored
-    sub = rng.choice(pts.n, size=_PREEMPT_POINTS, replace=False)
-    half = _PREEMPT_POINTS // 2
-    counts = np.count_nonzero(score_sq(H, _subset32(pts, sub[:half])) <= t2, axis=1)
-    alive = counts > 0
-    if not alive.any():
-        return H[:0]
-    H, counts = H[alive], counts[alive]
-    counts += np.count_nonzero(score_sq(H, _subset32(pts, sub[half:])) <= t2, axis=1)
-    top = int(counts.max())
-    return H[counts >= max(1, (top + 1) // 2)]
+    return _two_stage_prefilter(
+        H, pts.n, t2, rng, lambda G, idx: score_sq(G, _subset32(pts, idx)),
+        _PREEMPT_POINTS, _PREEMPT_POINTS // 2,
+    )
 
 
 def _subset32(pts: Points3D, idx: np.ndarray) -> Points3D:

@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from ._kernels2d import _F32, _LeanModel
+from ._kernels2d import _F32, _LeanModel, _two_stage_prefilter
 
 __all__ = [
     "p3p",
@@ -739,18 +739,12 @@ def _pnp_prefilter(
     the round, with probability 0.9⁶⁴ = 0.1 % (with 32 points, 3 %: 2 of 30
     scenes at 90 % outliers failed in `benchmarks/pnp.py`).
     """
-    if first or pts.n <= 2 * _PREEMPT_POINTS:
+    if first:
         return P  # the first round shows the chance level: every pose scored
-    sub = rng.choice(pts.n, size=_PREEMPT_POINTS, replace=False)
-    head, rest = sub[:_PREEMPT_FIRST], sub[_PREEMPT_FIRST:]
-    counts = np.count_nonzero(_pnp_score_sq(P, _subset32(pts, head), focal) <= t2, axis=1)
-    alive = counts > 0
-    if not alive.any():
-        return P[:0]
-    P, counts = P[alive], counts[alive]
-    counts += np.count_nonzero(_pnp_score_sq(P, _subset32(pts, rest), focal) <= t2, axis=1)
-    top = int(counts.max())
-    return P[counts >= max(1, (top + 1) // 2)]
+    return _two_stage_prefilter(
+        P, pts.n, t2, rng, lambda H, idx: _pnp_score_sq(H, _subset32(pts, idx), focal),
+        _PREEMPT_POINTS, _PREEMPT_FIRST,
+    )
 
 
 def _subset32(pts: PosePoints, idx: np.ndarray) -> PosePoints:
