@@ -156,7 +156,7 @@ print(json.dumps(out))
 """
 
 
-def test_avx2_build_agrees_with_the_baseline_build() -> None:
+def test_avx2_build_agrees_with_the_baseline_build(tmp_path) -> None:
     """The loop is compiled twice (baseline and AVX2+FMA, picked by the CPU):
     on a clear problem both give the same masks and matrices to rounding."""
     import json
@@ -165,12 +165,19 @@ def test_avx2_build_agrees_with_the_baseline_build() -> None:
     import sys
     from pathlib import Path
 
+    import scgp_robust
+
     script = _ISA_SCRIPT.format(tests=str(Path(__file__).parent))
+    # The child imports the package this process imported (the installed
+    # wheel, not a source tree in the working directory without the build).
+    home = str(Path(scgp_robust.__file__).resolve().parent.parent)
     runs = []
     for flag in ("1", "0"):
-        env = dict(os.environ, SCGP_ROBUST_NATIVE_AVX2=flag)
+        env = dict(os.environ, SCGP_ROBUST_NATIVE_AVX2=flag,
+                   PYTHONPATH=os.pathsep.join([home, os.environ.get("PYTHONPATH", "")]))
         done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
-                              text=True, check=True)
+                              text=True, cwd=tmp_path)
+        assert done.returncode == 0, done.stderr[-2000:]
         runs.append(json.loads(done.stdout))
     fast, base = runs
     assert base["avx2"] is False
