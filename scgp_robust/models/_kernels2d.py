@@ -295,7 +295,9 @@ def _scale_like_cv2(h: np.ndarray) -> np.ndarray | None:
     if not (nrm > 0 and math.isfinite(nrm)):
         return None
     h8 = float(h[8])
-    return h * (1.0 / h8) if abs(h8) > 1e-12 * nrm else h * (1.0 / nrm)
+    # A division, not a product with the reciprocal: x * (1 / x) can be
+    # 0.9999999999999999, and cv2's H[2, 2] is exactly 1.
+    return h / h8 if abs(h8) > 1e-12 * nrm else h / nrm
 
 
 def _h_to_pixels(h: np.ndarray, frame: tuple[np.ndarray, ...]) -> np.ndarray | None:
