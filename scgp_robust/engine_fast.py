@@ -1105,64 +1105,47 @@ def _lean_scgp(
     ambiguity); computing them draws no random numbers, so the model and
     mask are the same with or without it.
     """
-    n = data.shape[0]
-    none = (None, np.zeros(n, dtype=bool))
     if lm.frame is not None:
-        # A model with a working frame of its own (the pose and 3-D models of
-        # `engine_pose`): the rest of the loop is the same.
-        return _lean_scgp_framed(
-            lm, data, sums, threshold, max_iters, confidence, scores, rng, spatial_prior,
-            stats=stats,
-        )
-    # Working frame: each image centred and scaled to unit RMS spread
-    # (Hartley's normalization of the whole set). The minimal solvers and
-    # least-squares fits then need no normalization of their own, and the
-    # float32 products lose nothing. Residuals scale with the destination
-    # scale, and so does the threshold.
-    cx, cy, cu, cv = (sums * (1.0 / n)).tolist()
-    data -= sums * (1.0 / n)
-    sq = np.einsum("ij,ij->j", data, data).tolist()
-    ra = math.sqrt((sq[0] + sq[1]) / n)
-    rb = math.sqrt((sq[2] + sq[3]) / n)
-    if not (ra > 0 and rb > 0):
-        return none  # every point coincides in one image
-    sa, sb = 1.0 / ra, 1.0 / rb
-    if lm.common_scale:
-        sa = sb = 1.0 / max(ra, rb)
-    data *= np.array([sa, sa, sb, sb])
-    ta = np.array([[sa, 0.0, -sa * cx], [0.0, sa, -sa * cy], [0.0, 0.0, 1.0]])
-    tb = np.array([[sb, 0.0, -sb * cu], [0.0, sb, -sb * cv], [0.0, 0.0, 1.0]])
-    tb_inv = np.array([[1.0 / sb, 0.0, cu], [0.0, 1.0 / sb, cv], [0.0, 0.0, 1.0]])
-    frame = (ta, tb, tb_inv)
-    threshold = threshold * sb
+        framed = lm.frame(data, sums, threshold)  # the pose and 3-D models, E
+    else:
+        framed = _pair_frame(data, sums, threshold, lm.common_scale)
+    if framed is None:
+        return None, np.zeros(data.shape[0], dtype=bool)
+    frame, threshold = framed
     return _lean_scgp_in_frame(
         lm, data, frame, threshold, max_iters, confidence, scores, rng, spatial_prior,
         least_squares, stats=stats,
     )
 
 
-def _lean_scgp_framed(
-    lm: _LeanModel,
-    data: np.ndarray,
-    sums: np.ndarray,
-    threshold: float,
-    max_iters: int,
-    confidence: float,
-    scores: np.ndarray | None,
-    rng: np.random.Generator,
-    spatial_prior: bool,
-    *,
-    stats: _LoopStats | None = None,
-) -> tuple[np.ndarray | None, np.ndarray]:
-    """`_lean_scgp` for a model with its own working frame (``lm.frame``)."""
-    framed = lm.frame(data, sums, threshold) if lm.frame is not None else None
-    if framed is None:
-        return None, np.zeros(data.shape[0], dtype=bool)
-    frame, threshold = framed
-    return _lean_scgp_in_frame(
-        lm, data, frame, threshold, max_iters, confidence, scores, rng, spatial_prior,
-        False, stats=stats,
-    )
+def _pair_frame(
+    data: np.ndarray, sums: np.ndarray, threshold: float, common_scale: bool
+) -> tuple[tuple[np.ndarray, ...], float] | None:
+    """The 2-D models' working frame, normalizing ``data`` in place (as `_LeanModel.frame`).
+
+    Each image centred and scaled to unit RMS spread (Hartley's
+    normalization of the whole set; one scale for both with
+    ``common_scale``). The minimal solvers and least-squares fits then need
+    no normalization of their own, and the float32 products lose nothing.
+    Residuals scale with the destination scale, and so does the threshold.
+    None when every point coincides in one image.
+    """
+    n = data.shape[0]
+    cx, cy, cu, cv = (sums * (1.0 / n)).tolist()
+    data -= sums * (1.0 / n)
+    sq = np.einsum("ij,ij->j", data, data).tolist()
+    ra = math.sqrt((sq[0] + sq[1]) / n)
+    rb = math.sqrt((sq[2] + sq[3]) / n)
+    if not (ra > 0 and rb > 0):
+        return None
+    sa, sb = 1.0 / ra, 1.0 / rb
+    if common_scale:
+        sa = sb = 1.0 / max(ra, rb)
+    data *= np.array([sa, sa, sb, sb])
+    ta = np.array([[sa, 0.0, -sa * cx], [0.0, sa, -sa * cy], [0.0, 0.0, 1.0]])
+    tb = np.array([[sb, 0.0, -sb * cu], [0.0, sb, -sb * cv], [0.0, 0.0, 1.0]])
+    tb_inv = np.array([[1.0 / sb, 0.0, cu], [0.0, 1.0 / sb, cv], [0.0, 0.0, 1.0]])
+    return (ta, tb, tb_inv), threshold * sb
 
 
 def _lean_scgp_in_frame(
