@@ -205,15 +205,36 @@ def _parse_find_args(args: tuple[Any, ...], kwargs: dict[str, Any]) -> dict[str,
         form, names = "camera", names_k
     else:
         form, names = "focal", names_f
+    return _bind("findEssentialMat", form, names, args, kwargs, leading=2)
+
+
+def _bind(
+    fname: str,
+    form: str,
+    names: tuple[str, ...],
+    args: tuple[Any, ...],
+    kwargs: dict[str, Any],
+    leading: int = 0,
+) -> dict[str, Any]:
+    """cv2's argument binding of one overload ``form``: positional ``args`` to ``names``.
+
+    ``leading`` arguments the Python signature already took count in the
+    message (findEssentialMat's ``points1, points2``). The result holds
+    ``form`` too.
+    """
     if len(args) > len(names):
+        if leading:
+            raise ValueError(
+                f"{fname} takes at most {len(names) + leading} positional arguments in this "
+                f"form, got {len(args) + leading}."
+            )
         raise ValueError(
-            f"findEssentialMat takes at most {len(names) + 2} positional arguments in this "
-            f"form, got {len(args) + 2}."
+            f"{fname} takes at most {len(names)} arguments in this form, got {len(args)}."
         )
     out: dict[str, Any] = dict(zip(names, args, strict=False))
     for k, v in kwargs.items():
         if k not in names:
-            raise ValueError(f"unexpected argument {k!r} for findEssentialMat's {form} form.")
+            raise ValueError(f"unexpected argument {k!r} for {fname}'s {form} form.")
         if k in out:
             raise ValueError(f"argument {k!r} given twice.")
         out[k] = v
@@ -528,19 +549,7 @@ def _parse_recover_args(args: tuple[Any, ...], kwargs: dict[str, Any]) -> dict[s
         else:
             names = ("E", "points1", "points2", "R", "t", "focal", "pp", "mask")
             form = "focal"
-    if len(args) > len(names):
-        raise ValueError(
-            f"recoverPose takes at most {len(names)} arguments in this form, got {len(args)}."
-        )
-    out: dict[str, Any] = dict(zip(names, args, strict=False))
-    for k, v in kwargs.items():
-        if k not in names:
-            raise ValueError(f"unexpected argument {k!r} for recoverPose's {form} form.")
-        if k in out:
-            raise ValueError(f"argument {k!r} given twice.")
-        out[k] = v
-    out["form"] = form
-    return out
+    return _bind("recoverPose", form, names, args, kwargs)
 
 
 def _input_mask(mask: Any, n: int) -> np.ndarray | None:

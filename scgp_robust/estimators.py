@@ -438,14 +438,8 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
             memory_budget=self.memory_budget,
             random_state=rng,
         )
-        self.geometric_model_ = model
-        self.model_ = result.params
-        self.inlier_mask_ = result.inlier_mask
-        self.inlier_scores_ = result.inlier_scores
-        self.ambiguity_ = result.ambiguity
-        self.n_hypotheses_ = result.n_hypotheses
-        self.residual_threshold_ = threshold
-        self._set_offset(data)
+        self._set_fitted(model, result.params, result.inlier_mask, result.inlier_scores,
+                         result.ambiguity, result.n_hypotheses, threshold, data)
         return self
 
     def _fit_correspondences(
@@ -486,14 +480,8 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
             params = params / np.linalg.norm(params)
             if params[int(np.argmax(np.abs(params)))] < 0:
                 params = -params
-        self.geometric_model_ = model
-        self.model_ = params
-        self.inlier_mask_ = fit.inlier_mask
-        self.inlier_scores_ = fit.indicator
-        self.ambiguity_ = fit.ambiguity
-        self.n_hypotheses_ = fit.n_samples
-        self.residual_threshold_ = threshold
-        self._set_offset(data)
+        self._set_fitted(model, params, fit.inlier_mask, fit.indicator, fit.ambiguity,
+                         fit.n_samples, threshold, data)
 
     def _fit_plane(
         self,
@@ -529,12 +517,28 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
             )
         residuals = model.residuals(found.params, data)
         with np.errstate(over="ignore", under="ignore"):
-            self.inlier_scores_ = np.exp(-2.0 * (residuals / threshold) ** 2)
+            scores_ = np.exp(-2.0 * (residuals / threshold) ** 2)
+        self._set_fitted(model, found.params, found.mask, scores_, found.ambiguity,
+                         found.n_hypotheses, threshold, data)
+
+    def _set_fitted(
+        self,
+        model: GeometricModel,
+        params: np.ndarray,
+        mask: np.ndarray,
+        scores: np.ndarray,
+        ambiguity: float,
+        n_hypotheses: int,
+        threshold: float,
+        data: np.ndarray,
+    ) -> None:
+        """The fitted attributes, the same whichever loop found the model."""
         self.geometric_model_ = model
-        self.model_ = found.params
-        self.inlier_mask_ = found.mask
-        self.ambiguity_ = found.ambiguity
-        self.n_hypotheses_ = found.n_hypotheses
+        self.model_ = params
+        self.inlier_mask_ = mask
+        self.inlier_scores_ = scores
+        self.ambiguity_ = ambiguity
+        self.n_hypotheses_ = n_hypotheses
         self.residual_threshold_ = threshold
         self._set_offset(data)
 
