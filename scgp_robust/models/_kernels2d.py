@@ -498,26 +498,35 @@ def _a_sq(a: np.ndarray, pts: _Points) -> np.ndarray:
     return r2
 
 
-def _a_fit(pts: _Points, mask: np.ndarray, w: np.ndarray | None = None) -> np.ndarray | None:
-    """(Weighted) least-squares affine map (centred normal equations); None if collinear."""
-    sel = pts.data[mask]
-    if sel.shape[0] < 3:
-        return None
-    src, dst = sel[:, 0:2], sel[:, 2:4]
-    wn = np.full(sel.shape[0], 1.0 / sel.shape[0]) if w is None else w / w.sum()
+def _weighted_affine(src: np.ndarray, dst: np.ndarray, w: np.ndarray | None) -> np.ndarray | None:
+    """(Weighted) least-squares affine map ``dst ≈ L src + c`` in any dimension ``d``.
+
+    Centred normal equations; the flat ``(d * (d + 1),)`` rows of ``[L | c]``,
+    or None when the sources are degenerate (collinear in 2-D, flat in 3-D).
+    """
+    k = src.shape[1]
+    wn = np.full(src.shape[0], 1.0 / src.shape[0]) if w is None else w / w.sum()
     ms = wn @ src
     md = wn @ dst
     d = src - ms
     dw = d * wn[:, None]
     C = dw.T @ d
     ev = np.linalg.eigvalsh(C)
-    if not ev[1] > 0 or ev[0] < 1e-12 * ev[1]:
+    if not ev[-1] > 0 or ev[0] < 1e-12 * ev[-1]:
         return None
-    L = np.linalg.solve(C, dw.T @ (dst - md)).T  # (2, 2)
-    A = np.empty((2, 3))
-    A[:, :2] = L
-    A[:, 2] = md - L @ ms
-    return A.reshape(6) if np.all(np.isfinite(A)) else None
+    L = np.linalg.solve(C, dw.T @ (dst - md)).T  # (d, d)
+    A = np.empty((k, k + 1))
+    A[:, :k] = L
+    A[:, k] = md - L @ ms
+    return A.reshape(-1) if np.all(np.isfinite(A)) else None
+
+
+def _a_fit(pts: _Points, mask: np.ndarray, w: np.ndarray | None = None) -> np.ndarray | None:
+    """(Weighted) least-squares affine map (centred normal equations); None if collinear."""
+    sel = pts.data[mask]
+    if sel.shape[0] < 3:
+        return None
+    return _weighted_affine(sel[:, 0:2], sel[:, 2:4], w)
 
 
 def _a_to_pixels(a: np.ndarray, frame: tuple[np.ndarray, ...]) -> np.ndarray:

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from ._kernels2d import _F32, _LeanModel, _two_stage_prefilter
+from ._kernels2d import _F32, _LeanModel, _two_stage_prefilter, _weighted_affine
 
 __all__ = ["AFFINE_3D", "TRANSLATION_3D", "Points3D", "umeyama"]
 
@@ -96,20 +96,7 @@ def _affine_fit(pts: Points3D, mask: np.ndarray, w: np.ndarray | None = None) ->
     sel = pts.data[mask]
     if sel.shape[0] < 4:
         return None
-    src, dst = sel[:, 0:3], sel[:, 3:6]
-    wn = np.full(sel.shape[0], 1.0 / sel.shape[0]) if w is None else w / w.sum()
-    ms, md = wn @ src, wn @ dst
-    d = src - ms
-    dw = d * wn[:, None]
-    C = dw.T @ d
-    ev = np.linalg.eigvalsh(C)
-    if not ev[2] > 0 or ev[0] < 1e-12 * ev[2]:
-        return None
-    L = np.linalg.solve(C, dw.T @ (dst - md)).T  # (3, 3)
-    A = np.empty((3, 4))
-    A[:, 0:3] = L
-    A[:, 3] = md - L @ ms
-    return A.reshape(12) if np.all(np.isfinite(A)) else None
+    return _weighted_affine(sel[:, 0:3], sel[:, 3:6], w)
 
 
 def _unit_scale(a: np.ndarray, pts: Points3D, mask: np.ndarray) -> np.ndarray:
