@@ -20,7 +20,7 @@ try:  # pragma: no cover - depends on the build
 except ImportError:  # pragma: no cover - built without a compiler
     _lean_native = None
 
-__all__ = ["available", "consistency_kernel", "run", "thin"]
+__all__ = ["available", "consistency_kernel", "run"]
 
 _MODELS = ("homography", "fundamental")
 
@@ -39,12 +39,6 @@ def consistency_kernel() -> Callable[[np.ndarray, int], np.ndarray] | None:
     if _lean_native is None or os.environ.get("SCGP_ROBUST_NATIVE", "1") == "0":
         return None
     return _lean_native.consistency
-
-
-def thin(data: np.ndarray, r2: np.ndarray, t2: float, ratio: float) -> bool:
-    """`scgp_robust.engine_fast._thin` of the rows with ``r2 <= t2``, compiled."""
-    assert _lean_native is not None
-    return bool(_lean_native.thin(data, r2, t2, ratio))
 
 
 def run(

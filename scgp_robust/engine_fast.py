@@ -749,8 +749,13 @@ def _complete_line(
         return best
     R = lm.score_sq(hyps, pts)
     grown = best
-    raw = np.maximum(1.0 - R * (1.0 / (t2 * _SCORE_WIDTH**2)), 0.0).sum(axis=1)
-    for k in np.argsort(-raw, kind="stable")[:_LINE_GROWN]:
+    inv_w2 = 1.0 / (t2 * _SCORE_WIDTH**2)
+    raw = np.maximum(1.0 - R * inv_w2, 0.0).sum(axis=1)
+    # LO-RANSAC's rule, as in the loop: only a completion whose raw
+    # consensus beats the winner's is worth growing.
+    bar = float(np.maximum(1.0 - best.r2 * inv_w2, 0.0).sum())
+    top = np.argsort(-raw, kind="stable")[:_LINE_GROWN]
+    for k in top[raw[top] > bar]:
         params, r2, _ = _refit_reselect(lm, pts, hyps[k], t2)
         score = _consensus(r2, t2)
         if score > grown.score:
@@ -983,6 +988,10 @@ def _native_config(
             "parallax_plane_share": _PARALLAX_PLANE_SHARE,
             "guide_share": _GUIDED_SHARE,
             "max_draw_factor": _MAX_DRAW_FACTOR,
+            "line_ratio": _LINE_RATIO,
+            "line_spread": _LINE_SPREAD,
+            "line_others": _LINE_OTHERS,
+            "line_grown": _LINE_GROWN,
         }
     config = dict(constants)
     config["t2"] = t2
@@ -1058,11 +1067,6 @@ def _run_native(
                 stats, lm, pts, spec_idx, gain, last["u"], last["v"], float(last["sigma"]),
                 last["G"], last["H"], _F32(last["chance"]),
             )
-    if lm.name in _LINE_MODELS and _native_loop.thin(data, r2, t2, _LINE_RATIO):
-        pts = _Points(data)
-        done = _Best(_consensus(r2, t2), params, r2)
-        done = _complete_line(lm, pts, done, t2, rng)
-        params, r2 = done.params, done.r2
     mask = r2 <= t2
     if np.count_nonzero(mask) < lm.min_samples:
         return none

@@ -82,7 +82,6 @@ py::array_t<double> consistency(py::array_t<double, py::array::c_style | py::arr
 }  // namespace
 
 PYBIND11_MODULE(_lean_native, mod) {
-    mod.def("thin", &base_isa::thin, py::arg("data"), py::arg("r2"), py::arg("t2"), py::arg("ratio"));
     mod.def("consistency", &consistency, py::arg("data"), py::arg("k"));
     mod.doc() = "Compiled SCGP loop of scgp_robust's OpenCV adapters (homography, fundamental).";
     mod.attr("avx2") = use_avx2();
@@ -746,6 +745,8 @@ struct Config {
     int64_t parallax_h_samples, parallax_pairs;
     double parallax_plane_share;
     double guide_share;
+    double line_ratio;
+    int64_t line_spread, line_others, line_grown;
 };
 
 struct Best {
@@ -989,6 +990,158 @@ Best widen(const Pts& pts, const Pts& spec, const Config& cfg, Rng& rng, const B
     }
     if (keeps < had / 2) return best;
     return out;
+}
+
+// Scatter of the points `sel` in one image (img 0: source, 1: destination):
+// (mean of the two eigenvalues, half their difference) and the major axis.
+void scatter2(const Pts& P, const std::vector<int64_t>& sel, int img, double& mean, double& dev,
+              double axis[2]) {
+    const std::vector<double>& X = img ? P.u : P.x;
+    const std::vector<double>& Y = img ? P.v : P.y;
+    double mx = 0, my = 0;
+    for (int64_t i : sel) {
+        mx += X[i];
+        my += Y[i];
+    }
+    const double k = static_cast<double>(sel.size());
+    mx /= k;
+    my /= k;
+    double a = 0, b = 0, c = 0;
+    for (int64_t i : sel) {
+        const double dx = X[i] - mx, dy = Y[i] - my;
+        a += dx * dx;
+        b += dx * dy;
+        c += dy * dy;
+    }
+    mean = 0.5 * (a + c);
+    dev = std::hypot(0.5 * (a - c), b);
+    // Eigenvector of the larger eigenvalue mean + dev.
+    const double l = mean + dev;
+    double ex = b, ey = l - a;
+    if (std::fabs(ex) + std::fabs(ey) < 1e-300 * (1.0 + std::fabs(l))) {
+        ex = l - c;
+        ey = b;
+    }
+    const double nrm = std::hypot(ex, ey);
+    if (nrm > 0) {
+        axis[0] = ex / nrm;
+        axis[1] = ey / nrm;
+    } else {
+        axis[0] = 1.0;
+        axis[1] = 0.0;
+    }
+}
+
+// `_complete_line`: a near-collinear winner (scatter eigenvalue ratio below
+// line_ratio in either image) completed by each other match. Spread subsets
+// of m - 1 of its inliers along the line, each with one other match (at
+// most line_others), give hypotheses; the strongest few whose raw consensus
+// beats the winner's are grown, and one replaces the winner only when its
+// consensus is larger (then polished and widened as the winner was).
+Best complete_line(const Pts& pts, const Pts& spec, const Config& cfg, Rng& rng,
+                   const Loop<HModel>& loop, const Best& best) {
+    constexpr int m = HModel::m;
+    const double t2 = cfg.t2;
+    std::vector<int64_t> inl, out;
+    for (int64_t i = 0; i < pts.n; ++i) (best.r2[i] <= t2 ? inl : out).push_back(i);
+    if (static_cast<int64_t>(inl.size()) < std::max(m, 2) || out.empty()) return best;
+    // Ordered along the major axis of the source, or of the destination
+    // when that one is thin (the numpy port's rule).
+    double proj_axis[2] = {1.0, 0.0};
+    int proj_img = 0;
+    bool thin = false;
+    for (int img = 0; img < 2; ++img) {
+        double mean, dev, axis[2];
+        scatter2(pts, inl, img, mean, dev, axis);
+        const bool t = !(mean + dev > 0) || mean - dev < cfg.line_ratio * (mean + dev);
+        thin = thin || t;
+        if (img == 0 || t) {
+            proj_axis[0] = axis[0];
+            proj_axis[1] = axis[1];
+            proj_img = img;
+        }
+    }
+    if (!thin) return best;
+    const std::vector<double>& X = proj_img ? pts.u : pts.x;
+    const std::vector<double>& Y = proj_img ? pts.v : pts.y;
+    std::vector<std::pair<double, int64_t>> along(inl.size());
+    for (size_t k = 0; k < inl.size(); ++k)
+        along[k] = {X[inl[k]] * proj_axis[0] + Y[inl[k]] * proj_axis[1], inl[k]};
+    std::stable_sort(along.begin(), along.end(),
+                     [](const auto& a, const auto& b) { return a.first < b.first; });
+    std::vector<int64_t> pick;
+    const int64_t last = static_cast<int64_t>(along.size()) - 1;
+    for (int64_t q = 0; q < cfg.line_spread; ++q) {
+        const int64_t at = cfg.line_spread > 1
+                               ? static_cast<int64_t>(std::nearbyint(static_cast<double>(q * last) /
+                                                                     (cfg.line_spread - 1)))
+                               : 0;
+        if (pick.empty() || pick.back() != at) pick.push_back(at);
+    }
+    if (static_cast<int64_t>(out.size()) > cfg.line_others) {
+        for (int64_t j = 0; j < cfg.line_others; ++j) {
+            const int64_t r = j + rng.below(static_cast<int64_t>(out.size()) - j);
+            std::swap(out[j], out[r]);
+        }
+        out.resize(cfg.line_others);
+        std::sort(out.begin(), out.end());
+    }
+    const double inv_w2 = 1.0 / (t2 * cfg.score_width * cfg.score_width);
+    auto raw_of = [&](const Vec9& h) {
+        double s = 0;
+        for (int64_t j = 0; j < pts.n; ++j) {
+            const double q = 1.0 - HModel::sq_one(h.data(), pts, j) * inv_w2;
+            if (q > 0) s += q;
+        }
+        return s;
+    };
+    double bar = 0;
+    for (double e : best.r2) {
+        const double q = 1.0 - e * inv_w2;
+        if (q > 0) bar += q;
+    }
+    // The strongest line_grown hypotheses by raw consensus (earliest first on ties).
+    std::vector<std::pair<double, Vec9>> top;
+    const int64_t P = static_cast<int64_t>(pick.size());
+    int64_t id[m];
+    for (int64_t a = 0; a < P; ++a)
+        for (int64_t b = a + 1; b < P; ++b)
+            for (int64_t c = b + 1; c < P; ++c)
+                for (int64_t o : out) {
+                    id[0] = along[pick[a]].second;
+                    id[1] = along[pick[b]].second;
+                    id[2] = along[pick[c]].second;
+                    id[3] = o;
+                    Vec9 h;
+                    if (!HModel::minimal(pts, id, &h, cfg.degeneracy_tol)) continue;
+                    const double raw = raw_of(h);
+                    size_t pos = top.size();
+                    while (pos > 0 && top[pos - 1].first < raw) --pos;
+                    if (pos >= static_cast<size_t>(cfg.line_grown)) continue;
+                    top.insert(top.begin() + static_cast<std::ptrdiff_t>(pos), {raw, h});
+                    if (static_cast<int64_t>(top.size()) > cfg.line_grown) top.pop_back();
+                }
+    Best grown = best;
+    bool changed = false;
+    std::vector<double> r2(pts.n);
+    for (const auto& [raw, h] : top) {
+        if (!(raw > bar)) continue;  // LO-RANSAC's rule: only a new raw best is grown
+        Vec9 params = h;
+        HModel::sq_all(params.data(), pts, r2.data());
+        loop.refit_reselect(params, r2, t2);
+        const double s = loop.score(r2);
+        if (s > grown.score) {
+            Best cand;
+            cand.valid = true;
+            cand.score = s;
+            cand.params = params;
+            cand.r2 = r2;
+            grown = loop.local_optimize(cand);
+            changed = true;
+        }
+    }
+    if (!changed) return best;
+    return widen<HModel>(pts, spec, cfg, rng, loop.polish(grown));
 }
 
 // Raw dot products and sums of the kept affinity rows, kept across rounds:
@@ -1517,6 +1670,9 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
         parallax(pts, spec, spec_idx, cfg, rng, loop, best);
     }
     best = widen<Model>(pts, spec, cfg, rng, loop.polish(best));
+    if constexpr (std::is_same_v<Model, HModel>) {
+        best = complete_line(pts, spec, cfg, rng, loop, best);
+    }
     py::array_t<double> params(9);
     std::copy(best.params.begin(), best.params.end(), params.mutable_data());
     py::array_t<double> r2_out(pts.n);
@@ -1584,6 +1740,10 @@ py::tuple run(const std::string& model, py::array_t<double, py::array::c_style |
     cfg.parallax_pairs = c["parallax_pairs"].cast<int64_t>();
     cfg.parallax_plane_share = c["parallax_plane_share"].cast<double>();
     cfg.guide_share = c["guide_share"].cast<double>();
+    cfg.line_ratio = c["line_ratio"].cast<double>();
+    cfg.line_spread = c["line_spread"].cast<int64_t>();
+    cfg.line_others = c["line_others"].cast<int64_t>();
+    cfg.line_grown = c["line_grown"].cast<int64_t>();
     const int64_t n = data.shape(0);
     Pts pts(data.data(), n, nullptr);
     std::vector<int64_t> sidx(spec_idx.data(), spec_idx.data() + spec_idx.size());
@@ -1669,36 +1829,6 @@ std::vector<int64_t> nearest(const double* xy, int64_t n, int64_t stride, int k)
         o[i] = static_cast<double>(shared) / static_cast<double>(k);
     }
     return out;
-}
-
-// engine_fast._thin on the rows of (N, 4) `data` whose r2 <= t2: do they lie
-// almost on one line in either image (scatter eigenvalue ratio < `ratio`)?
-[[maybe_unused]] bool thin(py::array_t<double, py::array::c_style | py::array::forcecast> data,
-          py::array_t<double, py::array::c_style | py::array::forcecast> r2, double t2, double ratio) {
-    if (data.ndim() != 2 || data.shape(1) != 4 || r2.size() != data.shape(0))
-        throw std::invalid_argument("data must be (N, 4) and r2 (N,)");
-    const double* d = data.data();
-    const double* e = r2.data();
-    double s[4] = {0}, g[4][4] = {{0}};
-    int64_t k = 0;
-    for (int64_t i = 0; i < data.shape(0); ++i) {
-        if (!(e[i] <= t2)) continue;
-        ++k;
-        for (int a = 0; a < 4; ++a) s[a] += d[4 * i + a];
-    }
-    if (k < 2) return false;
-    for (int a = 0; a < 4; ++a) s[a] /= static_cast<double>(k);
-    for (int64_t i = 0; i < data.shape(0); ++i) {
-        if (!(e[i] <= t2)) continue;
-        for (int a = 0; a < 4; ++a)
-            for (int b = a; b < 4; ++b) g[a][b] += (d[4 * i + a] - s[a]) * (d[4 * i + b] - s[b]);
-    }
-    for (int i = 0; i < 4; i += 2) {
-        const double a = g[i][i], b = g[i][i + 1], c = g[i + 1][i + 1];
-        const double mean = 0.5 * (a + c), dev = std::hypot(0.5 * (a - c), b);
-        if (!(mean + dev > 0) || mean - dev < ratio * (mean + dev)) return true;
-    }
-    return false;
 }
 
 }  // namespace
