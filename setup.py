@@ -14,7 +14,10 @@ setup(
             "scgp_robust._lean_native",
             ["scgp_robust/_native/lean.cpp"],
             cxx_std=17,
-            extra_compile_args=["-O3", "-fopenmp-simd"],
+            # -fno-trapping-math: the residual passes end in a select (inf
+            # behind the camera) after a division, which GCC only vectorizes
+            # when FP operations may be speculated; nothing reads FP flags.
+            extra_compile_args=["-O3", "-fopenmp-simd", "-fno-trapping-math"],
             optional=True,
         )
     ],

@@ -441,6 +441,25 @@ struct HModel {
         return ex * ex + ey * ey;
     }
 
+    // sq_one of the points [j0, j1) into e[j0..j1): branch-free, so that it
+    // vectorizes (the hypotheses' scoring pass; no majority flip, as in
+    // `_h_score_sq`).
+    static void sq_range(const double* h, const Pts& P, int64_t j0, int64_t j1, double* e) {
+        const double* x = P.x.data();
+        const double* y = P.y.data();
+        const double* u = P.u.data();
+        const double* v = P.v.data();
+#pragma omp simd
+        for (int64_t i = j0; i < j1; ++i) {
+            const double w = h[6] * x[i] + h[7] * y[i] + h[8];
+            const double inv = 1.0 / w;
+            const double ex = (h[0] * x[i] + h[1] * y[i] + h[2]) * inv - u[i];
+            const double ey = (h[3] * x[i] + h[4] * y[i] + h[5]) * inv - v[i];
+            const double r = ex * ex + ey * ey;
+            e[i] = w > 0 ? r : kInf;
+        }
+    }
+
     // Squared forward errors of every point; the majority side of the line at
     // infinity is the front (H is defined up to sign), as in `_h_sq`.
     static void sq_all(const double* h, const Pts& P, double* r2) {
@@ -679,9 +698,25 @@ struct FModel {
         return den > 0 ? e * e / den : kInf;
     }
 
-    static void sq_all(const double* f, const Pts& P, double* r2) {
-        for (int64_t i = 0; i < P.n; ++i) r2[i] = sq_one(f, P, i);
+    // sq_one of the points [j0, j1) into e[j0..j1), in a loop that vectorizes.
+    static void sq_range(const double* f, const Pts& P, int64_t j0, int64_t j1, double* e) {
+        const double* px = P.x.data();
+        const double* py = P.y.data();
+        const double* pu = P.u.data();
+        const double* pv = P.v.data();
+#pragma omp simd
+        for (int64_t i = j0; i < j1; ++i) {
+            const double x = px[i], y = py[i], u = pu[i], v = pv[i];
+            const double l0 = f[0] * x + f[1] * y + f[2], l1 = f[3] * x + f[4] * y + f[5],
+                         l2 = f[6] * x + f[7] * y + f[8];
+            const double m0 = f[0] * u + f[3] * v + f[6], m1 = f[1] * u + f[4] * v + f[7];
+            const double err = u * l0 + v * l1 + l2;
+            const double den = l0 * l0 + l1 * l1 + m0 * m0 + m1 * m1;
+            e[i] = den > 0 ? err * err / den : kInf;
+        }
     }
+
+    static void sq_all(const double* f, const Pts& P, double* r2) { sq_range(f, P, 0, P.n, r2); }
 
     // (Weighted) 8-point fit: smallest eigenvector of the moments, rank 2, unit norm.
     static bool fit(const Pts& P, const std::vector<int64_t>& sel, const double* w, Vec9& out) {
@@ -1526,11 +1561,19 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
             for (int64_t k = 0; k < Kn; ++k) {
                 double ms = 0;
                 bool cut = false;
-                for (int64_t j = 0; j < n_spec; ++j) {
-                    e[j] = Model::sq_one(hyps[k].data(), spec, j);
-                    const double q = 1.0 - e[j] * msac_inv;
-                    if (q > 0) ms += q;
-                    if ((j & 15) == 15 && ms + static_cast<double>(n_spec - 1 - j) <= bail) {
+                // Blocks of residuals computed in one vectorized pass each.
+                constexpr int64_t block = 64;
+                for (int64_t j0 = 0; j0 < n_spec; j0 += block) {
+                    const int64_t j1 = std::min(n_spec, j0 + block);
+                    Model::sq_range(hyps[k].data(), spec, j0, j1, e.data());
+                    double part = 0;
+#pragma omp simd reduction(+ : part)
+                    for (int64_t j = j0; j < j1; ++j) {
+                        const double q = 1.0 - e[j] * msac_inv;
+                        part += q > 0 ? q : 0.0;
+                    }
+                    ms += part;
+                    if (ms + static_cast<double>(n_spec - j1) <= bail) {
                         cut = true;
                         break;
                     }
