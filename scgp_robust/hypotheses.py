@@ -248,7 +248,7 @@ def neighbourhood_consistency(src: np.ndarray, dst: np.ndarray, k: int = 8) -> n
     k = min(int(k), n - 1)
     if k < 2:
         return np.zeros(n)
-    if src.shape[1] == 2 == dst.shape[1] and n <= _BRUTE_FORCE_MAX:
+    if src.shape[1] == 2 == dst.shape[1]:
         native = _native_consistency()
         if native is not None:
             return native(np.hstack([src, dst]).astype(np.float64), k)
@@ -258,11 +258,6 @@ def neighbourhood_consistency(src: np.ndarray, dst: np.ndarray, k: int = 8) -> n
     b = _other_neighbours(cKDTree(dst).query(dst, k=k + 1)[1])
     shared = (a[:, :, None] == b[:, None, :]).any(axis=2).sum(axis=1)
     return shared / float(k)
-
-
-# Up to this many 2-D correspondences the compiled brute-force neighbours
-# (n² distance tests) beat two KD-trees (measured: equal near 500).
-_BRUTE_FORCE_MAX = 512
 
 
 def _native_consistency() -> Any:

@@ -188,3 +188,37 @@ def test_avx2_build_agrees_with_the_baseline_build(tmp_path) -> None:
     np.testing.assert_allclose(fast["H"], base["H"], rtol=1e-6, atol=1e-9)
     F1, F2 = np.array(fast["F"]), np.array(base["F"])
     assert min(np.abs(F1 - F2).max(), np.abs(F1 + F2).max()) < 1e-6
+
+
+def _nearest_by_brute_force(xy: np.ndarray, k: int) -> np.ndarray:
+    """The k nearest other points of each point, ties to the lower index."""
+    d = ((xy[:, None, :] - xy[None, :, :]) ** 2).sum(axis=-1)
+    np.fill_diagonal(d, np.inf)
+    index = np.arange(xy.shape[0])
+    return np.array([np.lexsort((index, row))[:k] for row in d])
+
+
+@pytest.mark.parametrize("layout", ["uniform", "grid", "line", "clustered"])
+@pytest.mark.parametrize("n", [5, 60, 700])
+def test_compiled_consistency_matches_brute_force(layout: str, n: int) -> None:
+    # The grid search of the compiled neighbours is exact, ties included:
+    # gridded points (many equal distances), a line (a one-cell-high grid)
+    # and two tight clusters far apart (most cells empty).
+    from scgp_robust._native_loop import consistency_kernel
+
+    rng = np.random.default_rng(n)
+    data = rng.uniform(0, 640, (n, 4))
+    if layout == "grid":
+        data = np.round(data / 80) * 80
+    elif layout == "line":
+        data[:, 1] = 7.0
+        data[:, 3] = 0.5 * data[:, 2]
+    elif layout == "clustered":
+        data[: n // 2] = rng.normal(0, 1e-3, (n // 2, 4))
+    k = min(8, n - 1)
+    a = _nearest_by_brute_force(data[:, :2], k)
+    b = _nearest_by_brute_force(data[:, 2:], k)
+    expected = (a[:, :, None] == b[:, None, :]).any(axis=2).sum(axis=1) / k
+    kernel = consistency_kernel()
+    assert kernel is not None
+    np.testing.assert_array_equal(kernel(data, k), expected)

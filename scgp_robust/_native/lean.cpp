@@ -1803,41 +1803,88 @@ py::tuple run(const std::string& model, py::array_t<double, py::array::c_style |
 
 // The k nearest other points of each of `n` points (`xy`, row stride
 // `stride`), by squared distance, ties to the lower index: row i of the
-// result. Brute force: up to a few thousand points it beats building a
-// KD-tree, and the candidate test against the current k-th is one compare.
+// result. A uniform grid of about two points per cell, searched ring by ring
+// around each point's cell until no unvisited cell can hold a nearer point:
+// exact, and O(n k) on matches spread over an image (a brute-force scan is
+// n² distance tests: 4 ms at 900 matches against 0.2 ms).
 std::vector<int64_t> nearest(const double* xy, int64_t n, int64_t stride, int k) {
     std::vector<int64_t> out(static_cast<size_t>(n * k));
-    std::vector<double> px(n), py(n), d(n);
+    std::vector<double> px(n), py(n);
+    double x0 = kInf, y0 = kInf, x1 = -kInf, y1 = -kInf;
     for (int64_t j = 0; j < n; ++j) {
         px[j] = xy[j * stride];
         py[j] = xy[j * stride + 1];
+        x0 = std::min(x0, px[j]);
+        x1 = std::max(x1, px[j]);
+        y0 = std::min(y0, py[j]);
+        y1 = std::max(y1, py[j]);
+    }
+    const double wx = x1 - x0, wy = y1 - y0;
+    // Square cells holding about two points each over the bounding box (a
+    // line of points gets cells along its length).
+    double cell = std::sqrt(std::max(wx * wy, 0.0) * 2.0 / static_cast<double>(n));
+    cell = std::max(cell, std::max(wx, wy) * 2.0 / static_cast<double>(n));
+    if (!(cell > 0) || !std::isfinite(cell)) cell = 1.0;
+    const int64_t gx = std::min<int64_t>(static_cast<int64_t>(wx / cell) + 1, 4 * n + 1);
+    const int64_t gy = std::min<int64_t>(static_cast<int64_t>(wy / cell) + 1, 4 * n + 1);
+    auto cx = [&](double x) {
+        return std::min<int64_t>(std::max<int64_t>(static_cast<int64_t>((x - x0) / cell), 0), gx - 1);
+    };
+    auto cy = [&](double y) {
+        return std::min<int64_t>(std::max<int64_t>(static_cast<int64_t>((y - y0) / cell), 0), gy - 1);
+    };
+    // Points bucketed by cell (counting sort), ascending index within a cell.
+    std::vector<int64_t> start(static_cast<size_t>(gx * gy + 1), 0), members(n), cell_of(n);
+    for (int64_t j = 0; j < n; ++j) {
+        cell_of[j] = cy(py[j]) * gx + cx(px[j]);
+        ++start[cell_of[j] + 1];
+    }
+    for (int64_t c = 0; c < gx * gy; ++c) start[c + 1] += start[c];
+    {
+        std::vector<int64_t> fill(start.begin(), start.end() - 1);
+        for (int64_t j = 0; j < n; ++j) members[fill[cell_of[j]]++] = j;
     }
     std::vector<double> bd(k + 1);
     std::vector<int64_t> bi(k + 1);
     for (int64_t i = 0; i < n; ++i) {
         const double x = px[i], y = py[i];
-        for (int64_t j = 0; j < n; ++j) {
-            const double dx = px[j] - x, dy = py[j] - y;
-            d[j] = dx * dx + dy * dy;
-        }
-        d[i] = kInf;
-        // A sorted list of the k best so far; a candidate enters only when
-        // strictly nearer than the k-th (ties keep the lower index).
+        const int64_t ci = cx(x), cj = cy(y);
+        // A sorted list of the k best by (distance, index).
         int have = 0;
-        double worst = kInf;
-        for (int64_t j = 0; j < n; ++j) {
-            const double e = d[j];
-            if (!(e < worst) && have == k) continue;
-            if (j == i) continue;
+        auto offer = [&](int64_t j) {
+            const double dx = px[j] - x, dy = py[j] - y;
+            const double e = dx * dx + dy * dy;
+            if (have == k && !(e < bd[k - 1] || (e == bd[k - 1] && j < bi[k - 1]))) return;
             int pos = have < k ? have++ : k - 1;
-            while (pos > 0 && bd[pos - 1] > e) {
+            while (pos > 0 && (bd[pos - 1] > e || (bd[pos - 1] == e && bi[pos - 1] > j))) {
                 bd[pos] = bd[pos - 1];
                 bi[pos] = bi[pos - 1];
                 --pos;
             }
             bd[pos] = e;
             bi[pos] = j;
-            if (have == k) worst = bd[k - 1];
+        };
+        const int64_t rings = std::max(gx, gy);
+        for (int64_t r = 0; r <= rings; ++r) {
+            // Cells outside ring r - 1 are at least (r - 1) cells away from
+            // the point's own cell, so at distance >= (r - 1) * cell.
+            if (have == k && r >= 1) {
+                const double reach = static_cast<double>(r - 1) * cell;
+                if (bd[k - 1] < reach * reach) break;
+            }
+            const int64_t a0 = ci - r, a1 = ci + r, b0 = cj - r, b1 = cj + r;
+            for (int64_t b = std::max<int64_t>(b0, 0); b <= std::min(b1, gy - 1); ++b) {
+                const bool edge_row = b == b0 || b == b1;
+                for (int64_t a = std::max<int64_t>(a0, 0); a <= std::min(a1, gx - 1); ++a) {
+                    if (!edge_row && a != a0 && a != a1) {
+                        a = std::max<int64_t>(a, a1 - 1);  // skip the inside of the ring
+                        continue;
+                    }
+                    const int64_t c = b * gx + a;
+                    for (int64_t q = start[c]; q < start[c + 1]; ++q)
+                        if (members[q] != i) offer(members[q]);
+                }
+            }
         }
         for (int q = 0; q < k; ++q) out[static_cast<size_t>(i * k + q)] = bi[q];
     }
