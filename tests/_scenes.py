@@ -4,18 +4,29 @@ from __future__ import annotations
 
 import numpy as np
 
+#: The two-view scene's camera and the second view's motion.
+STEREO_K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+_A = 0.15
+STEREO_R = np.array([[np.cos(_A), 0, np.sin(_A)], [0, 1, 0], [-np.sin(_A), 0, np.cos(_A)]])
+STEREO_T = np.array([-1.0, 0.1, 0.2])
+
 
 def stereo_projections(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Noise-free two-view projections of ``n`` random 3-D points (a fundamental-matrix scene).
 
-    The points lie 4 to 8 units in front of a 500 px camera; the second view
-    is rotated 0.15 rad about y and translated. Draws two uniform arrays
-    from ``rng``, nothing else.
+    The points lie 4 to 8 units in front of a 500 px camera (`STEREO_K`);
+    the second view is rotated 0.15 rad about y (`STEREO_R`) and translated
+    (`STEREO_T`). Draws two uniform arrays from ``rng``, nothing else.
     """
     X = np.c_[rng.uniform(-2, 2, (n, 2)), rng.uniform(4, 8, n)]
-    K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
-    a = 0.15
-    R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
-    x1 = X @ K.T
-    x2 = (X @ R.T + [-1.0, 0.1, 0.2]) @ K.T
+    x1 = X @ STEREO_K.T
+    x2 = (X @ STEREO_R.T + STEREO_T) @ STEREO_K.T
     return x1[:, :2] / x1[:, 2:], x2[:, :2] / x2[:, 2:]
+
+
+def stereo_fundamental() -> np.ndarray:
+    """The scene's true fundamental matrix, ``K⁻ᵀ [t]ₓ R K⁻¹``."""
+    t = STEREO_T
+    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    Ki = np.linalg.inv(STEREO_K)
+    return Ki.T @ tx @ STEREO_R @ Ki

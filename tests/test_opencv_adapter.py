@@ -9,6 +9,7 @@ import warnings
 
 import numpy as np
 import pytest
+from _scenes import stereo_fundamental, stereo_projections
 
 from scgp_robust import engine_fast as ef
 from scgp_robust import opencv as so
@@ -51,26 +52,15 @@ def paired(seed, n=120, outliers=0.3, kind="homography", noise=0.3):
 def stereo(seed, n=150, outliers=0.3, noise=0.3):
     """Two-view matches of a random 3D scene (general motion), with outliers."""
     rng = np.random.default_rng(seed)
-    X = np.c_[rng.uniform(-2, 2, (n, 2)), rng.uniform(4, 8, n)]
-    K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
-    a = 0.15
-    R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
-    t = np.array([-1.0, 0.1, 0.2])
-    x1 = X @ K.T
-    x1 = x1[:, :2] / x1[:, 2:]
-    x2 = (X @ R.T + t) @ K.T
-    x2 = x2[:, :2] / x2[:, 2:]
+    x1, x2 = stereo_projections(rng, n)
     x1 = x1 + rng.normal(0, noise, x1.shape)
     x2 = x2 + rng.normal(0, noise, x2.shape)
     n_out = int(outliers * n)
     out = rng.choice(n, n_out, replace=False)
     x2[out] = rng.uniform(0, 640, (n_out, 2))
-    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
-    Ki = np.linalg.inv(K)
-    F = Ki.T @ tx @ R @ Ki
     truth = np.ones(n, bool)
     truth[out] = False
-    return x1, x2, F, truth
+    return x1, x2, stereo_fundamental(), truth
 
 
 ADAPTERS = {
