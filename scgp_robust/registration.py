@@ -271,6 +271,7 @@ _TRIPLET_BATCH = 8192
 #: Open3D's ``CorrespondenceCheckerBasedOnEdgeLength(0.9)``: each edge of a
 #: triplet must keep 90 % of its length in the other cloud.
 _EDGE_SIMILARITY = 0.9
+_EDGE_SIMILARITY_2 = _EDGE_SIMILARITY**2
 #: The edges (0, 1), (0, 2), (1, 2) of a triplet, as heads and tails.
 _EDGE_HEADS = np.array([1, 2, 2])
 _EDGE_TAILS = np.array([0, 0, 1])
@@ -469,22 +470,27 @@ def register_in_clouds(
         b = int(min(_TRIPLET_BATCH, max_iters - drawn, max(64.0, np.ceil(bound - drawn))))
         idx = rng.integers(0, k, size=(b, 3))
         drawn += b
-        idx = idx[(idx[:, 0] != idx[:, 1]) & (idx[:, 0] != idx[:, 2]) & (idx[:, 1] != idx[:, 2])]
-        ps, qs = P[idx], Q[idx]
-        # The three edges of every triplet at once, compared squared.
-        ep = ps[:, _EDGE_HEADS] - ps[:, _EDGE_TAILS]
-        eq = qs[:, _EDGE_HEADS] - qs[:, _EDGE_TAILS]
-        lp = np.einsum("bij,bij->bi", ep, ep)
-        lq = np.einsum("bij,bij->bi", eq, eq)
-        s2 = _EDGE_SIMILARITY**2
-        ok = np.all((lp > s2 * lq) & (lq > s2 * lp) & (lp > 0), axis=1)
-        if not np.any(ok):
+        # The edge checks one edge at a time, each on the triplets that
+        # passed the ones before (compared squared): most random triplets
+        # fail the first, so the later edges and the gathers of the
+        # triplets' points cost a fraction of the batch. A repeated index
+        # gives an edge of length 0, which fails ``lp > 0``.
+        for head, tail in zip(_EDGE_HEADS, _EDGE_TAILS, strict=True):
+            ep = P[idx[:, head]] - P[idx[:, tail]]
+            eq = Q[idx[:, head]] - Q[idx[:, tail]]
+            lp = np.einsum("ij,ij->i", ep, ep)
+            lq = np.einsum("ij,ij->i", eq, eq)
+            idx = idx[(lp > _EDGE_SIMILARITY_2 * lq) & (lq > _EDGE_SIMILARITY_2 * lp) & (lp > 0)]
+            if idx.shape[0] == 0:
+                break
+        if idx.shape[0] == 0:
             continue
-        R, t, spread = kabsch(ps[ok], qs[ok])
+        ps, qs = P[idx], Q[idx]
+        R, t, spread = kabsch(ps, qs)
         good = spread[:, 1] > COLLINEAR * np.maximum(spread[:, 0], 1e-300)
         # Open3D's CorrespondenceCheckerBasedOnDistance: the triplet's own
         # matches must lie within the threshold of its motion.
-        own = np.einsum("mij,mkj->mki", R, ps[ok]) + t[:, None, :] - qs[ok]
+        own = np.einsum("mij,mkj->mki", R, ps) + t[:, None, :] - qs
         good &= np.all(np.sum(own**2, axis=2) < threshold**2, axis=1)
         R, t = R[good], t[good]
         if R.shape[0] == 0:
