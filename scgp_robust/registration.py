@@ -552,8 +552,19 @@ def register_in_clouds(
         ((cloud_score(R, t), i) for i, (R, t, _) in enumerate(candidates)), reverse=True
     )
     best = None
+    n_score = S.shape[0]
     for s, i in scored[:_ICP_CANDIDATES]:
         R, t, from_seed = candidates[i]
+        # ICP's result is kept only for a significant gain over the
+        # candidate's count, which no motion can make when the candidate is
+        # within that margin of the whole scoring set; and it cannot become
+        # the winner (but by a tie of RMS) when the best candidate already
+        # holds every scoring point.
+        margin = _ICP_GAIN * np.sqrt(max(s[0], 1))
+        if s[0] + margin >= n_score or (best is not None and best[0][0] >= n_score):
+            if best is None or s > best[0]:
+                best = (s, R, t, from_seed)
+            continue
         # ICP as the consensus-maximizing local optimization, through a
         # widening-then-narrowing reach (as the correspondence loop's LO):
         # a candidate slid along a wall is a few thresholds off, beyond
@@ -562,9 +573,10 @@ def register_in_clouds(
         R1, t1 = R, t
         for width in _ICP_SCHEDULE:
             reach = width * threshold
+            last = width == _ICP_SCHEDULE[-1]
             # The wide reaches only have to bring the motion into the basin;
             # the last one, at the threshold, converges.
-            for _ in range(_ICP_STEPS * (3 if width == _ICP_SCHEDULE[-1] else 1)):
+            for _ in range(_ICP_STEPS * (3 if last else 1)):
                 d, j = tree.query(_apply(R1, t1, S_icp), distance_upper_bound=reach)
                 inside = d < reach
                 if np.count_nonzero(inside) < 3:
@@ -575,14 +587,14 @@ def register_in_clouds(
                 # The wide reaches stop once a step is small against the
                 # threshold (they only have to reach the basin), the last
                 # one once it has converged.
-                if step < (1e-3 if width == _ICP_SCHEDULE[-1] else _ICP_WIDE_STOP) * threshold:
+                if step < (1e-3 if last else _ICP_WIDE_STOP) * threshold:
                     break
         # ICP replaces the candidate only for a significant gain (a Poisson
         # margin of its count): when the candidate already lays the source
         # on the target, its fit on the matches is the more accurate one
         # (nearest neighbours within a widened reach pair wrong points).
         s1 = cloud_score(R1, t1)
-        if s1[0] > s[0] + _ICP_GAIN * np.sqrt(max(s[0], 1)):
+        if s1[0] > s[0] + margin:
             R, t, s = R1, t1, s1
         if best is None or s > best[0]:
             best = (s, R, t, from_seed)
