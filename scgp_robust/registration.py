@@ -266,6 +266,11 @@ CLOUD_SCORE_POINTS = 3000
 #: Source points the ICP steps use (the first of the scoring subset, which
 #: is in random order): each step is one k-d tree query of them.
 _ICP_POINTS = 1500
+#: Source points of the widened ICP steps (the first of ICP's): they only
+#: have to bring the motion into the basin of the last reach, which runs on
+#: all `_ICP_POINTS`; a step from 500 pairs is within sqrt(3) of the
+#: precision of one from 1500, for a third of the k-d tree query.
+_ICP_WIDE_POINTS = 500
 #: Triplets drawn per RANSAC batch.
 _TRIPLET_BATCH = 8192
 #: Open3D's ``CorrespondenceCheckerBasedOnEdgeLength(0.9)``: each edge of a
@@ -290,6 +295,12 @@ _ICP_SCHEDULE = (3.0, 2.0, 1.5, 1.0)
 #: many thresholds (on synthetic matches its steps shrink to 0.005-0.05
 #: thresholds there and then only undo what the wrong neighbours did).
 _ICP_WIDE_STOP = 0.05
+#: The last ICP reach (at the threshold) has converged when a step moves the
+#: source by less than this many thresholds: the steps shrink geometrically,
+#: so what is left is of that order, far below the threshold the consensus
+#: counts at (1e-3 took up to 15 steps for no change in the 60 real-pair
+#: registrations of benchmarks/real_clouds.py beyond 0.01 degrees).
+_ICP_TOL = 1e-2
 #: ICP's result replaces a candidate when its count exceeds the
 #: candidate's by this many sqrt(count) (see `register_in_clouds`).
 _ICP_GAIN = 3.0
@@ -429,6 +440,7 @@ def register_in_clouds(
     )
     S = source[score_idx]
     S_icp = S[:_ICP_POINTS]
+    S_wide = S[:_ICP_WIDE_POINTS]
 
     def cloud_score(R: np.ndarray, t: np.ndarray, X: np.ndarray = S) -> tuple[int, float]:
         d, _ = tree.query(_apply(R, t, X), distance_upper_bound=threshold)
@@ -577,17 +589,18 @@ def register_in_clouds(
             # The wide reaches only have to bring the motion into the basin;
             # the last one, at the threshold, converges.
             for _ in range(_ICP_STEPS * (3 if last else 1)):
-                d, j = tree.query(_apply(R1, t1, S_icp), distance_upper_bound=reach)
+                X = S_icp if last else S_wide
+                d, j = tree.query(_apply(R1, t1, X), distance_upper_bound=reach)
                 inside = d < reach
                 if np.count_nonzero(inside) < 3:
                     break
-                R2, t2 = _kabsch_pair(S_icp[inside], target[j[inside]])
+                R2, t2 = _kabsch_pair(X[inside], target[j[inside]])
                 step = np.linalg.norm(R2 - R1) * radius + np.linalg.norm(t2 - t1)
                 R1, t1 = R2, t2
                 # The wide reaches stop once a step is small against the
                 # threshold (they only have to reach the basin), the last
                 # one once it has converged.
-                if step < (1e-3 if last else _ICP_WIDE_STOP) * threshold:
+                if step < (_ICP_TOL if last else _ICP_WIDE_STOP) * threshold:
                     break
         # ICP replaces the candidate only for a significant gain (a Poisson
         # margin of its count): when the candidate already lays the source
