@@ -36,7 +36,7 @@ from typing import Protocol
 
 import numpy as np
 
-from .models._linalg import canonical_signs
+from .models._linalg import SIGN_TOL
 
 __all__ = ["PointModel", "PlaneModel", "PLANE", "PointFit", "consensus_search", "ransac_bound"]
 
@@ -147,8 +147,14 @@ class PlaneModel:
         evals, evecs = np.linalg.eigh((Y * w[:, None]).T @ Y)
         if not evals[1] > 1e-20 * evals[2]:
             return None
-        normal = evecs[:, 0] * canonical_signs(evecs[:, 0])
-        return np.r_[normal, -(normal @ c)] + 0.0
+        normal = evecs[:, 0]
+        # `canonical_signs` of one vector, without its array machinery: LO
+        # calls this fit a score of times per start.
+        lead = next((float(x) for x in normal if abs(x) > SIGN_TOL), 1.0)
+        out = np.empty(4)
+        out[:3] = -normal if lead < 0 else normal
+        out[3] = -(out[:3] @ c)
+        return out + 0.0
 
 
 PLANE = PlaneModel()
