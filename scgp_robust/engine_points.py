@@ -364,6 +364,28 @@ def consensus_search(
         return best_p, best_s
 
     candidates: list[tuple[tuple[int, float], np.ndarray, bool]] = []
+    # Inlier masks (on the scoring set) of the local optimizations' results.
+    optimized: list[np.ndarray] = []
+
+    def grow(start: np.ndarray, raw: tuple[int, float], from_seed: bool) -> None:
+        """A candidate from ``start``: its local optimization, unless it is on a result's structure.
+
+        A start whose inliers are those of an earlier local optimization's
+        result (by the finalists' `_SAME` overlap) would climb back to that
+        result: it competes as it is, and LO's cost (most of a call on a
+        clean cloud) is not paid twice for one structure.
+        """
+        mask = model.distances(start[None], XT)[0] < t
+        n_mask = np.count_nonzero(mask)
+        for other in optimized:
+            if np.count_nonzero(mask & other) > _SAME * (n_mask + np.count_nonzero(other)
+                                                        - np.count_nonzero(mask & other)):
+                candidates.append((raw, start, from_seed))
+                return
+        p, s = local_optimization(start)
+        candidates.append((s, p, from_seed))
+        optimized.append(model.distances(p[None], XT)[0] < t)
+
     # Seeds are hypotheses too: a sample must beat their raw consensus
     # before it earns a local optimization (LO-RANSAC's trigger).
     best_raw = (-1, -np.inf)
@@ -372,10 +394,10 @@ def consensus_search(
             continue
         s0 = np.asarray(s0, dtype=np.float64)
         c0, g0 = score(s0[None])
-        if _better((int(c0[0]), float(g0[0])), best_raw):
-            best_raw = (int(c0[0]), float(g0[0]))
-        p, s = local_optimization(s0)
-        candidates.append((s, p, True))
+        raw0 = (int(c0[0]), float(g0[0]))
+        if _better(raw0, best_raw):
+            best_raw = raw0
+        grow(s0, raw0, True)
     best = max(candidates, key=lambda c: c[0], default=None)
     drawn = 0
     while drawn < max_iters:
@@ -412,9 +434,8 @@ def consensus_search(
         if not _better(s, best_raw):
             continue
         best_raw = s
-        p, s = local_optimization(hyp[j])
-        candidates.append((s, p, False))
-        if best is None or _better(s, best[0]):
+        grow(hyp[j], s, False)
+        if best is None or _better(candidates[-1][0], best[0]):
             best = candidates[-1]
     if best is None:
         return PointFit(None, 0, drawn, False)
