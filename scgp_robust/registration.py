@@ -25,7 +25,9 @@ always a bounded amount of memory.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -312,9 +314,20 @@ _ICP_CANDIDATES = 2
 class CloudRegistration:
     """Result of `register_in_clouds`.
 
+    ``fitness``, ``inlier_rmse`` and ``correspondence_set`` are computed on
+    first access (one nearest-neighbour query of the whole source cloud):
+    a caller that evaluates the motion its own way, as the Open3D adapter
+    does with Open3D's ``evaluate_registration``, does not pay for them.
+
     Attributes
     ----------
     transformation : ndarray of shape (4, 4)
+    inlier_mask : ndarray of shape (K,), bool
+        Input correspondences within the threshold of the motion.
+    n_samples : int
+        Minimal samples (triplets) drawn.
+    seed_won : bool
+        Whether the winner descends from SCGP's motion.
     fitness : float
         Share of source points whose nearest target point lies within
         ``max_correspondence_distance`` after the motion (Open3D's
@@ -323,21 +336,38 @@ class CloudRegistration:
         RMS distance of those nearest neighbours.
     correspondence_set : ndarray of shape (M, 2), int64
         ``(source index, nearest target index)`` of those points.
-    inlier_mask : ndarray of shape (K,), bool
-        Input correspondences within the threshold of the motion.
-    n_samples : int
-        Minimal samples (triplets) drawn.
-    seed_won : bool
-        Whether the winner descends from SCGP's motion.
     """
 
     transformation: np.ndarray
-    fitness: float
-    inlier_rmse: float
-    correspondence_set: np.ndarray
     inlier_mask: np.ndarray
     n_samples: int
     seed_won: bool
+    _evaluate: Callable[[], tuple[float, float, np.ndarray]] = field(repr=False, compare=False)
+
+    @cached_property
+    def _evaluation(self) -> tuple[float, float, np.ndarray]:
+        result = self._evaluate()
+        self._evaluate = _evaluated  # the clouds and the k-d tree are no longer held
+        return result
+
+    @property
+    def fitness(self) -> float:
+        """Share of source points with a target point within the threshold."""
+        return self._evaluation[0]
+
+    @property
+    def inlier_rmse(self) -> float:
+        """RMS distance of those nearest neighbours (0 when there are none)."""
+        return self._evaluation[1]
+
+    @property
+    def correspondence_set(self) -> np.ndarray:
+        """``(source index, nearest target index)`` pairs within the threshold, int64."""
+        return self._evaluation[2]
+
+
+def _evaluated() -> tuple[float, float, np.ndarray]:
+    raise AssertionError("a CloudRegistration is evaluated once")  # pragma: no cover
 
 
 def _cloud_bound(share: float, confidence: float) -> float:
@@ -612,18 +642,24 @@ def register_in_clouds(
         if best is None or s > best[0]:
             best = (s, R, t, from_seed)
     _, R, t, from_seed = best
-    d, j = tree.query(_apply(R, t, source), distance_upper_bound=threshold)
-    inside = d < threshold
-    n_in = int(np.count_nonzero(inside))
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, t
     residual = np.linalg.norm(_apply(R, t, P) - Q, axis=1)
+
+    def evaluate() -> tuple[float, float, np.ndarray]:
+        d, j = tree.query(_apply(R, t, source), distance_upper_bound=threshold)
+        inside = d < threshold
+        n_in = int(np.count_nonzero(inside))
+        return (
+            n_in / max(1, n_src),
+            float(np.sqrt(np.mean(d[inside] ** 2))) if n_in else 0.0,
+            np.column_stack([np.flatnonzero(inside), j[inside]]).astype(np.int64),
+        )
+
     return CloudRegistration(
         transformation=T,
-        fitness=n_in / max(1, n_src),
-        inlier_rmse=float(np.sqrt(np.mean(d[inside] ** 2))) if n_in else 0.0,
-        correspondence_set=np.column_stack([np.flatnonzero(inside), j[inside]]).astype(np.int64),
         inlier_mask=residual < threshold,
         n_samples=drawn,
         seed_won=bool(from_seed),
+        _evaluate=evaluate,
     )
