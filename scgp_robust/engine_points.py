@@ -217,8 +217,15 @@ class _Scorer:
             d = self.model.distances(params, self.XT if XT is None else XT)
             return np.count_nonzero(d < self.t, axis=1)
 
-    def __call__(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(count, MSAC gain) per row; MSAC is -inf for rows below the batch's top count."""
+    def __call__(
+        self, params: np.ndarray, top_only: bool = False
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(count, MSAC gain) per row; MSAC is -inf for rows below the batch's top count.
+
+        Small batches get every row's MSAC (their rows are compared with
+        other scores one by one) unless ``top_only``: the caller only takes
+        the batch's best row.
+        """
         # Distances of far points may overflow to inf: their gain is 0, not a warning.
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             d = self.model.distances(params, self.XT)
@@ -226,7 +233,7 @@ class _Scorer:
             msac = np.full(count.shape, -np.inf)
             rows = (
                 np.arange(count.size)
-                if count.size <= self._ALL_MSAC
+                if count.size <= self._ALL_MSAC and not top_only
                 else np.flatnonzero(count == count.max(initial=0))
             )
             # MSAC's truncated quadratic as a gain in [0, 1] per point.
@@ -326,7 +333,7 @@ def consensus_search(
         # The inner fits compete first (one batched score); the threshold
         # schedule then runs from the start and from the best inner fit.
         if trials:
-            ci, gi = score(np.vstack(trials))
+            ci, gi = score(np.vstack(trials), top_only=True)
             k_best = max(range(len(trials)), key=lambda i: (int(ci[i]), float(gi[i])))
             trials = [trials[k_best]]
         trials.append(params)

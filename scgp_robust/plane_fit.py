@@ -372,8 +372,12 @@ def _segment_plane_array(
     center = np.median(prior_points, axis=0)
     with np.errstate(over="ignore", invalid="ignore"):
         local = prior_points - center
-    keep = np.all(np.abs(local) <= _FAR_COORDINATE, axis=1)
-    if not np.all(keep):
+    # Two flat reductions decide the usual case (no far point) without an
+    # (N, 3) temporary.
+    if max(float(local.max()), -float(local.min())) <= _FAR_COORDINATE:
+        keep = np.ones(local.shape[0], dtype=bool)
+    else:
+        keep = np.all(np.abs(local) <= _FAR_COORDINATE, axis=1)
         local = local[keep]
     if local.shape[0] < 3:
         return none
