@@ -7,8 +7,8 @@ loop takes SCGP's planes as seeds and ends at the structure of greatest
 consensus the data support, with the steps the correspondence loop of
 `scgp_robust.engine_fast` uses for 2-D models:
 
-1. every seed (SCGP's plane) is locally optimized and becomes the first
-   best model;
+1. every seed (SCGP's plane) is locally optimized (see 3.) and becomes
+   the first best model;
 2. rounds of minimal samples drawn uniformly, scored in one float32 batch
    against a seeded random subset of the points (scaled to the whole
    cloud) -- after a preemptive test on 1024 of them that only samples
@@ -17,7 +17,9 @@ consensus the data support, with the steps the correspondence loop of
    drawn;
 3. LO-RANSAC: a sample whose raw consensus beats every raw one before it
    is grown by local optimization (refits on its inliers, inner fits on
-   random subsets of them, a widening-then-narrowing threshold schedule);
+   random subsets of them, a widening-then-narrowing threshold schedule),
+   unless its inliers are those of an earlier result (it would climb back
+   there);
 4. the best few distinct candidates are rescored on *all* points and the
    winner refit there once more.
 
