@@ -306,6 +306,9 @@ _ICP_TOL = 1e-2
 #: ICP's result replaces a candidate when its count exceeds the
 #: candidate's by this many sqrt(count) (see `register_in_clouds`).
 _ICP_GAIN = 3.0
+#: ICP is abandoned when, entering its last reach, it has gained less than
+#: this share of the margin keeping its result needs (see `register_in_clouds`).
+_ICP_ABANDON = 0.5
 #: Candidates the ICP local optimization runs on.
 _ICP_CANDIDATES = 2
 
@@ -613,16 +616,31 @@ def register_in_clouds(
         # the reach of ICP at the threshold itself. The result is kept
         # only if its consensus at the threshold grows.
         R1, t1 = R, t
+        abandoned = False
         for width in _ICP_SCHEDULE:
             reach = width * threshold
             last = width == _ICP_SCHEDULE[-1]
             # The wide reaches only have to bring the motion into the basin;
             # the last one, at the threshold, converges.
-            for _ in range(_ICP_STEPS * (3 if last else 1)):
+            for step_index in range(_ICP_STEPS * (3 if last else 1)):
                 X = S_icp if last else S_wide
                 d, j = tree.query(_apply(R1, t1, X), distance_upper_bound=reach)
                 inside = d < reach
-                if np.count_nonzero(inside) < 3:
+                n_inside = int(np.count_nonzero(inside))
+                if last and step_index == 0:
+                    # At the threshold the neighbours inside are ICP's
+                    # consensus (on the first ICP points of the scoring
+                    # subset, scaled to all of it). Its last reach only
+                    # converges from here, gaining little (at most a third
+                    # of a small count, a few percent of a large one, in
+                    # the logged synthetic and real-pair runs): if the
+                    # widened reaches brought less than half the gain that
+                    # keeping the result needs, it is abandoned.
+                    gain = n_inside * (n_score / S_icp.shape[0]) - s[0]
+                    if gain < _ICP_ABANDON * margin:
+                        abandoned = True
+                        break
+                if n_inside < 3:
                     break
                 R2, t2 = _kabsch_pair(X[inside], target[j[inside]])
                 step = np.linalg.norm(R2 - R1) * radius + np.linalg.norm(t2 - t1)
@@ -636,9 +654,10 @@ def register_in_clouds(
         # margin of its count): when the candidate already lays the source
         # on the target, its fit on the matches is the more accurate one
         # (nearest neighbours within a widened reach pair wrong points).
-        s1 = cloud_score(R1, t1)
-        if s1[0] > s[0] + margin:
-            R, t, s = R1, t1, s1
+        if not abandoned:
+            s1 = cloud_score(R1, t1)
+            if s1[0] > s[0] + margin:
+                R, t, s = R1, t1, s1
         if best is None or s > best[0]:
             best = (s, R, t, from_seed)
     _, R, t, from_seed = best
