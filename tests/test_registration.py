@@ -8,11 +8,16 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from scgp_robust import registration
 from scgp_robust._validation import NoModelFoundError
 from scgp_robust.models import get_model
 from scgp_robust.models.rigid import Rigid3D, matrix_to_params, params_to_matrix
 from scgp_robust.pairwise import pairwise_scgp, rigid_length_affinity
-from scgp_robust.registration import RigidRegistration, register_correspondences
+from scgp_robust.registration import (
+    RigidRegistration,
+    register_correspondences,
+    register_in_clouds,
+)
 
 
 def make_problem(k=600, outliers=0.8, noise=0.002, seed=0, extent=2.0):
@@ -263,3 +268,25 @@ def test_registration_no_model_found():
     line = np.outer(np.linspace(0, 1, 20), [1.0, 2.0, 3.0])
     with pytest.raises(NoModelFoundError):
         register_correspondences(line, line + 1.0, max_correspondence_distance=0.01)
+
+
+def test_cloud_registration_skips_futile_icp_and_evaluates_on_access(monkeypatch):
+    """When the seed already lays every scoring point on the target, ICP runs no step (no
+    motion could gain the margin keeping its result needs); fitness, RMSE and the pairs are
+    those of a direct nearest-neighbour evaluation of the motion, computed when first read."""
+    from scipy.spatial import cKDTree
+
+    P, Q, R, t, _ = make_problem(k=2000, outliers=0.0, noise=0.001, seed=11)
+    steps = []
+    kabsch_pair = registration._kabsch_pair
+    monkeypatch.setattr(registration, "_kabsch_pair",
+                        lambda A, B: steps.append(len(A)) or kabsch_pair(A, B))
+    found = register_in_clouds(P, Q, P, Q, max_correspondence_distance=0.01, random_state=0)
+    assert steps == []
+    assert found.seed_won and rotation_error_deg(found.transformation[:3, :3], R) < 0.1
+    d, j = cKDTree(Q).query(P @ found.transformation[:3, :3].T + found.transformation[:3, 3])
+    inside = d < 0.01
+    assert found.fitness == inside.mean() == 1.0
+    assert found.inlier_rmse == pytest.approx(np.sqrt(np.mean(d[inside] ** 2)))
+    assert found.correspondence_set.dtype == np.int64
+    assert np.array_equal(found.correspondence_set, np.c_[np.flatnonzero(inside), j[inside]])
