@@ -21,7 +21,7 @@ consensus the data support, with the steps the correspondence loop of
    unless its inliers are those of an earlier result (it would climb back
    there);
 4. the best few distinct candidates are rescored on *all* points and the
-   winner refit there once more.
+   winner refit there once more (unless the caller refits it itself).
 
 Candidates compete by consensus: the number of points within the
 threshold (the objective of RANSAC and of Open3D's ``segment_plane``),
@@ -262,6 +262,7 @@ def consensus_search(
     rng: np.random.Generator,
     seeds: Sequence[np.ndarray] = (),
     score_points: int = SCORE_POINTS,
+    refit: bool = True,
 ) -> PointFit:
     """The model of greatest consensus, seeded by ``seeds`` (e.g. SCGP's models).
 
@@ -281,6 +282,11 @@ def consensus_search(
         Models to start from; each is locally optimized first.
     score_points : int, default `SCORE_POINTS`
         Size of the seeded subset candidates are scored on.
+    refit : bool, default True
+        Refit the winner on its inliers over the whole cloud, kept if its
+        consensus gains. A caller that refits the winner itself (the plane
+        pipeline: after its compass climb, on the climbed plane's inliers)
+        turns this off: the two refits would fit nearly the same points.
 
     Returns
     -------
@@ -476,7 +482,7 @@ def consensus_search(
     best_s = (int(cs[k]), float(gs[k]))
     # A last refit on the winner's inliers over the whole cloud (at most
     # `FINAL_FIT_POINTS` of them, drawn at random), kept only if it gains.
-    for _ in range(2):
+    for _ in range(2 if refit else 0):
         idx = np.flatnonzero(model.distances(p[None], full.XT)[0] < t)
         if idx.size > FINAL_FIT_POINTS:
             idx = idx[rng.integers(0, idx.size, size=FINAL_FIT_POINTS)]

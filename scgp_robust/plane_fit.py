@@ -453,8 +453,11 @@ def _segment_plane_array(
     # caller's num_iterations and RANSAC's confidence bound.
     with np.errstate(over="ignore", invalid="ignore"):
         cloud = points - center if near is None else points[near] - center
+    # The winner is climbed and refit on its inliers below: the loop's own
+    # last refit would fit nearly the same points.
     found = consensus_search(
         PLANE, cloud, t, max_iters=max_iters, confidence=confidence, rng=rng, seeds=seeds,
+        refit=False,
     )
     del cloud
     if info is not None:
