@@ -162,6 +162,59 @@ def test_seeds_are_kept_when_samples_find_nothing_better():
     assert found.seed_won and angle_deg(found.params, [0, 0, 1]) < 0.5 and found.count >= 100
 
 
+class _CountingPlane:
+    """`PLANE` that counts its least-squares fits (the local optimization's work)."""
+
+    min_samples = PLANE.min_samples
+
+    def __init__(self):
+        self.fits = 0
+
+    def solve(self, samples):
+        return PLANE.solve(samples)
+
+    def distances(self, params, XT):
+        return PLANE.distances(params, XT)
+
+    def fit(self, X, weights=None):
+        self.fits += 1
+        return PLANE.fit(X, weights)
+
+
+def test_a_seed_on_an_earlier_result_is_not_optimized_again():
+    """A second seed on the structure the first one's local optimization reached competes
+    as it is: no fit is spent on it, and the plane, count and samples are those of one seed."""
+    pts, _ = slab_and_floor(4)
+    seed = np.array([0.0, 0.0, 1.0, 0.001])
+    runs, fits = [], []
+    for seeds in ([seed], [seed, seed.copy()]):
+        model = _CountingPlane()
+        runs.append(consensus_search(model, pts, 0.01, max_iters=200, confidence=0.99,
+                                     rng=np.random.default_rng(1), seeds=seeds))
+        fits.append(model.fits)
+    assert fits[0] == fits[1] > 0
+    assert np.array_equal(runs[0].params, runs[1].params)
+    assert (runs[0].count, runs[0].n_samples) == (runs[1].count, runs[1].n_samples)
+    assert angle_deg(runs[0].params, [0, 0, 1]) < 0.5
+
+
+def test_final_refit_can_be_left_to_the_caller():
+    """``refit=False`` returns the best finalist as scored on all points; the refit, when
+    on, only replaces it by a plane of greater consensus."""
+    pts, n_floor = slab_and_floor(5, n=30_000)
+    found = {
+        refit: consensus_search(PLANE, pts, 0.01, max_iters=300, confidence=0.99,
+                                rng=np.random.default_rng(2), refit=refit)
+        for refit in (True, False)
+    }
+    for f in found.values():
+        d = np.abs(pts @ f.params[:3] + f.params[3])
+        # float32 scoring: the count may differ from float64 distances at the threshold
+        assert abs(f.count - np.count_nonzero(d < 0.01)) <= 2
+        assert angle_deg(f.params, [0, 0, 1]) < 0.5 and f.count >= 0.95 * n_floor
+    assert found[True].count >= found[False].count
+
+
 def test_scoring_subset_is_seeded_and_deterministic():
     pts, _ = slab_and_floor(2, n=50_000)  # above engine_points.SCORE_POINTS
     a = consensus_search(PLANE, pts, 0.01, max_iters=300, confidence=0.99,
