@@ -353,6 +353,11 @@ class CloudRegistration:
         self._evaluate = _evaluated  # the clouds and the k-d tree are no longer held
         return result
 
+    def __getstate__(self) -> dict:
+        # Pickled evaluated: the closure over the clouds does not pickle.
+        self._evaluation  # noqa: B018 - computes and caches the evaluation
+        return self.__dict__.copy()
+
     @property
     def fitness(self) -> float:
         """Share of source points with a target point within the threshold."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pickle
 import tracemalloc
 
 import numpy as np
@@ -290,3 +291,6 @@ def test_cloud_registration_skips_futile_icp_and_evaluates_on_access(monkeypatch
     assert found.inlier_rmse == pytest.approx(np.sqrt(np.mean(d[inside] ** 2)))
     assert found.correspondence_set.dtype == np.int64
     assert np.array_equal(found.correspondence_set, np.c_[np.flatnonzero(inside), j[inside]])
+    again = pickle.loads(pickle.dumps(found))
+    assert again.fitness == found.fitness and again.inlier_rmse == found.inlier_rmse
+    assert np.array_equal(again.transformation, found.transformation)
