@@ -7,8 +7,8 @@ loop takes SCGP's planes as seeds and ends at the structure of greatest
 consensus the data support, with the steps the correspondence loop of
 `scgp_robust.engine_fast` uses for 2-D models:
 
-1. every seed (SCGP's plane) is locally optimized and becomes the first
-   best model;
+1. every seed (SCGP's plane) is locally optimized (see 3.) and becomes
+   the first best model;
 2. rounds of minimal samples drawn uniformly, scored in one float32 batch
    against a seeded random subset of the points (scaled to the whole
    cloud) -- after a preemptive test on 1024 of them that only samples
@@ -17,9 +17,11 @@ consensus the data support, with the steps the correspondence loop of
    drawn;
 3. LO-RANSAC: a sample whose raw consensus beats every raw one before it
    is grown by local optimization (refits on its inliers, inner fits on
-   random subsets of them, a widening-then-narrowing threshold schedule);
+   random subsets of them, a widening-then-narrowing threshold schedule),
+   unless its inliers are those of an earlier result (it would climb back
+   there);
 4. the best few distinct candidates are rescored on *all* points and the
-   winner refit there once more.
+   winner refit there once more (unless the caller refits it itself).
 
 Candidates compete by consensus: the number of points within the
 threshold (the objective of RANSAC and of Open3D's ``segment_plane``),
@@ -36,7 +38,7 @@ from typing import Protocol
 
 import numpy as np
 
-from .models._linalg import canonical_signs
+from .models._linalg import SIGN_TOL
 
 __all__ = ["PointModel", "PlaneModel", "PLANE", "PointFit", "consensus_search", "ransac_bound"]
 
@@ -147,8 +149,14 @@ class PlaneModel:
         evals, evecs = np.linalg.eigh((Y * w[:, None]).T @ Y)
         if not evals[1] > 1e-20 * evals[2]:
             return None
-        normal = evecs[:, 0] * canonical_signs(evecs[:, 0])
-        return np.r_[normal, -(normal @ c)] + 0.0
+        normal = evecs[:, 0]
+        # `canonical_signs` of one vector, without its array machinery: LO
+        # calls this fit a score of times per start.
+        lead = next((float(x) for x in normal if abs(x) > SIGN_TOL), 1.0)
+        out = np.empty(4)
+        out[:3] = -normal if lead < 0 else normal
+        out[3] = -(out[:3] @ c)
+        return out + 0.0
 
 
 PLANE = PlaneModel()
@@ -211,8 +219,15 @@ class _Scorer:
             d = self.model.distances(params, self.XT if XT is None else XT)
             return np.count_nonzero(d < self.t, axis=1)
 
-    def __call__(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(count, MSAC gain) per row; MSAC is -inf for rows below the batch's top count."""
+    def __call__(
+        self, params: np.ndarray, top_only: bool = False
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(count, MSAC gain) per row; MSAC is -inf for rows below the batch's top count.
+
+        Small batches get every row's MSAC (their rows are compared with
+        other scores one by one) unless ``top_only``: the caller only takes
+        the batch's best row.
+        """
         # Distances of far points may overflow to inf: their gain is 0, not a warning.
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             d = self.model.distances(params, self.XT)
@@ -220,7 +235,7 @@ class _Scorer:
             msac = np.full(count.shape, -np.inf)
             rows = (
                 np.arange(count.size)
-                if count.size <= self._ALL_MSAC
+                if count.size <= self._ALL_MSAC and not top_only
                 else np.flatnonzero(count == count.max(initial=0))
             )
             # MSAC's truncated quadratic as a gain in [0, 1] per point.
@@ -247,6 +262,7 @@ def consensus_search(
     rng: np.random.Generator,
     seeds: Sequence[np.ndarray] = (),
     score_points: int = SCORE_POINTS,
+    refit: bool = True,
 ) -> PointFit:
     """The model of greatest consensus, seeded by ``seeds`` (e.g. SCGP's models).
 
@@ -266,6 +282,11 @@ def consensus_search(
         Models to start from; each is locally optimized first.
     score_points : int, default `SCORE_POINTS`
         Size of the seeded subset candidates are scored on.
+    refit : bool, default True
+        Refit the winner on its inliers over the whole cloud, kept if its
+        consensus gains. A caller that refits the winner itself (the plane
+        pipeline: after its compass climb, on the climbed plane's inliers)
+        turns this off: the two refits would fit nearly the same points.
 
     Returns
     -------
@@ -320,7 +341,7 @@ def consensus_search(
         # The inner fits compete first (one batched score); the threshold
         # schedule then runs from the start and from the best inner fit.
         if trials:
-            ci, gi = score(np.vstack(trials))
+            ci, gi = score(np.vstack(trials), top_only=True)
             k_best = max(range(len(trials)), key=lambda i: (int(ci[i]), float(gi[i])))
             trials = [trials[k_best]]
         trials.append(params)
@@ -358,6 +379,28 @@ def consensus_search(
         return best_p, best_s
 
     candidates: list[tuple[tuple[int, float], np.ndarray, bool]] = []
+    # Inlier masks (on the scoring set) of the local optimizations' results.
+    optimized: list[np.ndarray] = []
+
+    def grow(start: np.ndarray, raw: tuple[int, float], from_seed: bool) -> None:
+        """A candidate from ``start``: its local optimization, unless it is on a result's structure.
+
+        A start whose inliers are those of an earlier local optimization's
+        result (by the finalists' `_SAME` overlap) would climb back to that
+        result: it competes as it is, and LO's cost (most of a call on a
+        clean cloud) is not paid twice for one structure.
+        """
+        mask = model.distances(start[None], XT)[0] < t
+        n_mask = np.count_nonzero(mask)
+        for other in optimized:
+            if np.count_nonzero(mask & other) > _SAME * (n_mask + np.count_nonzero(other)
+                                                        - np.count_nonzero(mask & other)):
+                candidates.append((raw, start, from_seed))
+                return
+        p, s = local_optimization(start)
+        candidates.append((s, p, from_seed))
+        optimized.append(model.distances(p[None], XT)[0] < t)
+
     # Seeds are hypotheses too: a sample must beat their raw consensus
     # before it earns a local optimization (LO-RANSAC's trigger).
     best_raw = (-1, -np.inf)
@@ -366,10 +409,10 @@ def consensus_search(
             continue
         s0 = np.asarray(s0, dtype=np.float64)
         c0, g0 = score(s0[None])
-        if _better((int(c0[0]), float(g0[0])), best_raw):
-            best_raw = (int(c0[0]), float(g0[0]))
-        p, s = local_optimization(s0)
-        candidates.append((s, p, True))
+        raw0 = (int(c0[0]), float(g0[0]))
+        if _better(raw0, best_raw):
+            best_raw = raw0
+        grow(s0, raw0, True)
     best = max(candidates, key=lambda c: c[0], default=None)
     drawn = 0
     while drawn < max_iters:
@@ -406,9 +449,8 @@ def consensus_search(
         if not _better(s, best_raw):
             continue
         best_raw = s
-        p, s = local_optimization(hyp[j])
-        candidates.append((s, p, False))
-        if best is None or _better(s, best[0]):
+        grow(hyp[j], s, False)
+        if best is None or _better(candidates[-1][0], best[0]):
             best = candidates[-1]
     if best is None:
         return PointFit(None, 0, drawn, False)
@@ -440,7 +482,7 @@ def consensus_search(
     best_s = (int(cs[k]), float(gs[k]))
     # A last refit on the winner's inliers over the whole cloud (at most
     # `FINAL_FIT_POINTS` of them, drawn at random), kept only if it gains.
-    for _ in range(2):
+    for _ in range(2 if refit else 0):
         idx = np.flatnonzero(model.distances(p[None], full.XT)[0] < t)
         if idx.size > FINAL_FIT_POINTS:
             idx = idx[rng.integers(0, idx.size, size=FINAL_FIT_POINTS)]

@@ -25,7 +25,9 @@ always a bounded amount of memory.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -266,11 +268,17 @@ CLOUD_SCORE_POINTS = 3000
 #: Source points the ICP steps use (the first of the scoring subset, which
 #: is in random order): each step is one k-d tree query of them.
 _ICP_POINTS = 1500
+#: Source points of the widened ICP steps (the first of ICP's): they only
+#: have to bring the motion into the basin of the last reach, which runs on
+#: all `_ICP_POINTS`; a step from 500 pairs is within sqrt(3) of the
+#: precision of one from 1500, for a third of the k-d tree query.
+_ICP_WIDE_POINTS = 500
 #: Triplets drawn per RANSAC batch.
 _TRIPLET_BATCH = 8192
 #: Open3D's ``CorrespondenceCheckerBasedOnEdgeLength(0.9)``: each edge of a
 #: triplet must keep 90 % of its length in the other cloud.
 _EDGE_SIMILARITY = 0.9
+_EDGE_SIMILARITY_2 = _EDGE_SIMILARITY**2
 #: The edges (0, 1), (0, 2), (1, 2) of a triplet, as heads and tails.
 _EDGE_HEADS = np.array([1, 2, 2])
 _EDGE_TAILS = np.array([0, 0, 1])
@@ -289,9 +297,18 @@ _ICP_SCHEDULE = (3.0, 2.0, 1.5, 1.0)
 #: many thresholds (on synthetic matches its steps shrink to 0.005-0.05
 #: thresholds there and then only undo what the wrong neighbours did).
 _ICP_WIDE_STOP = 0.05
+#: The last ICP reach (at the threshold) has converged when a step moves the
+#: source by less than this many thresholds: the steps shrink geometrically,
+#: so what is left is of that order, far below the threshold the consensus
+#: counts at (1e-3 took up to 15 steps for no change in the 60 real-pair
+#: registrations of benchmarks/real_clouds.py beyond 0.01 degrees).
+_ICP_TOL = 1e-2
 #: ICP's result replaces a candidate when its count exceeds the
 #: candidate's by this many sqrt(count) (see `register_in_clouds`).
 _ICP_GAIN = 3.0
+#: ICP is abandoned when, entering its last reach, it has gained less than
+#: this share of the margin keeping its result needs (see `register_in_clouds`).
+_ICP_ABANDON = 0.5
 #: Candidates the ICP local optimization runs on.
 _ICP_CANDIDATES = 2
 
@@ -300,9 +317,20 @@ _ICP_CANDIDATES = 2
 class CloudRegistration:
     """Result of `register_in_clouds`.
 
+    ``fitness``, ``inlier_rmse`` and ``correspondence_set`` are computed on
+    first access (one nearest-neighbour query of the whole source cloud):
+    a caller that evaluates the motion its own way, as the Open3D adapter
+    does with Open3D's ``evaluate_registration``, does not pay for them.
+
     Attributes
     ----------
     transformation : ndarray of shape (4, 4)
+    inlier_mask : ndarray of shape (K,), bool
+        Input correspondences within the threshold of the motion.
+    n_samples : int
+        Minimal samples (triplets) drawn.
+    seed_won : bool
+        Whether the winner descends from SCGP's motion.
     fitness : float
         Share of source points whose nearest target point lies within
         ``max_correspondence_distance`` after the motion (Open3D's
@@ -311,21 +339,43 @@ class CloudRegistration:
         RMS distance of those nearest neighbours.
     correspondence_set : ndarray of shape (M, 2), int64
         ``(source index, nearest target index)`` of those points.
-    inlier_mask : ndarray of shape (K,), bool
-        Input correspondences within the threshold of the motion.
-    n_samples : int
-        Minimal samples (triplets) drawn.
-    seed_won : bool
-        Whether the winner descends from SCGP's motion.
     """
 
     transformation: np.ndarray
-    fitness: float
-    inlier_rmse: float
-    correspondence_set: np.ndarray
     inlier_mask: np.ndarray
     n_samples: int
     seed_won: bool
+    _evaluate: Callable[[], tuple[float, float, np.ndarray]] = field(repr=False, compare=False)
+
+    @cached_property
+    def _evaluation(self) -> tuple[float, float, np.ndarray]:
+        result = self._evaluate()
+        self._evaluate = _evaluated  # the clouds and the k-d tree are no longer held
+        return result
+
+    def __getstate__(self) -> dict:
+        # Pickled evaluated: the closure over the clouds does not pickle.
+        self._evaluation  # noqa: B018 - computes and caches the evaluation
+        return self.__dict__.copy()
+
+    @property
+    def fitness(self) -> float:
+        """Share of source points with a target point within the threshold."""
+        return self._evaluation[0]
+
+    @property
+    def inlier_rmse(self) -> float:
+        """RMS distance of those nearest neighbours (0 when there are none)."""
+        return self._evaluation[1]
+
+    @property
+    def correspondence_set(self) -> np.ndarray:
+        """``(source index, nearest target index)`` pairs within the threshold, int64."""
+        return self._evaluation[2]
+
+
+def _evaluated() -> tuple[float, float, np.ndarray]:
+    raise AssertionError("a CloudRegistration is evaluated once")  # pragma: no cover
 
 
 def _cloud_bound(share: float, confidence: float) -> float:
@@ -428,6 +478,7 @@ def register_in_clouds(
     )
     S = source[score_idx]
     S_icp = S[:_ICP_POINTS]
+    S_wide = S[:_ICP_WIDE_POINTS]
 
     def cloud_score(R: np.ndarray, t: np.ndarray, X: np.ndarray = S) -> tuple[int, float]:
         d, _ = tree.query(_apply(R, t, X), distance_upper_bound=threshold)
@@ -469,22 +520,27 @@ def register_in_clouds(
         b = int(min(_TRIPLET_BATCH, max_iters - drawn, max(64.0, np.ceil(bound - drawn))))
         idx = rng.integers(0, k, size=(b, 3))
         drawn += b
-        idx = idx[(idx[:, 0] != idx[:, 1]) & (idx[:, 0] != idx[:, 2]) & (idx[:, 1] != idx[:, 2])]
-        ps, qs = P[idx], Q[idx]
-        # The three edges of every triplet at once, compared squared.
-        ep = ps[:, _EDGE_HEADS] - ps[:, _EDGE_TAILS]
-        eq = qs[:, _EDGE_HEADS] - qs[:, _EDGE_TAILS]
-        lp = np.einsum("bij,bij->bi", ep, ep)
-        lq = np.einsum("bij,bij->bi", eq, eq)
-        s2 = _EDGE_SIMILARITY**2
-        ok = np.all((lp > s2 * lq) & (lq > s2 * lp) & (lp > 0), axis=1)
-        if not np.any(ok):
+        # The edge checks one edge at a time, each on the triplets that
+        # passed the ones before (compared squared): most random triplets
+        # fail the first, so the later edges and the gathers of the
+        # triplets' points cost a fraction of the batch. A repeated index
+        # gives an edge of length 0, which fails ``lp > 0``.
+        for head, tail in zip(_EDGE_HEADS, _EDGE_TAILS, strict=True):
+            ep = P[idx[:, head]] - P[idx[:, tail]]
+            eq = Q[idx[:, head]] - Q[idx[:, tail]]
+            lp = np.einsum("ij,ij->i", ep, ep)
+            lq = np.einsum("ij,ij->i", eq, eq)
+            idx = idx[(lp > _EDGE_SIMILARITY_2 * lq) & (lq > _EDGE_SIMILARITY_2 * lp) & (lp > 0)]
+            if idx.shape[0] == 0:
+                break
+        if idx.shape[0] == 0:
             continue
-        R, t, spread = kabsch(ps[ok], qs[ok])
+        ps, qs = P[idx], Q[idx]
+        R, t, spread = kabsch(ps, qs)
         good = spread[:, 1] > COLLINEAR * np.maximum(spread[:, 0], 1e-300)
         # Open3D's CorrespondenceCheckerBasedOnDistance: the triplet's own
         # matches must lie within the threshold of its motion.
-        own = np.einsum("mij,mkj->mki", R, ps[ok]) + t[:, None, :] - qs[ok]
+        own = np.einsum("mij,mkj->mki", R, ps) + t[:, None, :] - qs
         good &= np.all(np.sum(own**2, axis=2) < threshold**2, axis=1)
         R, t = R[good], t[good]
         if R.shape[0] == 0:
@@ -546,53 +602,88 @@ def register_in_clouds(
         ((cloud_score(R, t), i) for i, (R, t, _) in enumerate(candidates)), reverse=True
     )
     best = None
+    n_score = S.shape[0]
     for s, i in scored[:_ICP_CANDIDATES]:
         R, t, from_seed = candidates[i]
+        # ICP's result is kept only for a significant gain over the
+        # candidate's count, which no motion can make when the candidate is
+        # within that margin of the whole scoring set; and it cannot become
+        # the winner (but by a tie of RMS) when the best candidate already
+        # holds every scoring point.
+        margin = _ICP_GAIN * np.sqrt(max(s[0], 1))
+        if s[0] + margin >= n_score or (best is not None and best[0][0] >= n_score):
+            if best is None or s > best[0]:
+                best = (s, R, t, from_seed)
+            continue
         # ICP as the consensus-maximizing local optimization, through a
         # widening-then-narrowing reach (as the correspondence loop's LO):
         # a candidate slid along a wall is a few thresholds off, beyond
         # the reach of ICP at the threshold itself. The result is kept
         # only if its consensus at the threshold grows.
         R1, t1 = R, t
+        abandoned = False
         for width in _ICP_SCHEDULE:
             reach = width * threshold
+            last = width == _ICP_SCHEDULE[-1]
             # The wide reaches only have to bring the motion into the basin;
             # the last one, at the threshold, converges.
-            for _ in range(_ICP_STEPS * (3 if width == _ICP_SCHEDULE[-1] else 1)):
-                d, j = tree.query(_apply(R1, t1, S_icp), distance_upper_bound=reach)
+            for step_index in range(_ICP_STEPS * (3 if last else 1)):
+                X = S_icp if last else S_wide
+                d, j = tree.query(_apply(R1, t1, X), distance_upper_bound=reach)
                 inside = d < reach
-                if np.count_nonzero(inside) < 3:
+                n_inside = int(np.count_nonzero(inside))
+                if last and step_index == 0:
+                    # At the threshold the neighbours inside are ICP's
+                    # consensus (on the first ICP points of the scoring
+                    # subset, scaled to all of it). Its last reach only
+                    # converges from here, gaining little (at most a third
+                    # of a small count, a few percent of a large one, in
+                    # the logged synthetic and real-pair runs): if the
+                    # widened reaches brought less than half the gain that
+                    # keeping the result needs, it is abandoned.
+                    gain = n_inside * (n_score / S_icp.shape[0]) - s[0]
+                    if gain < _ICP_ABANDON * margin:
+                        abandoned = True
+                        break
+                if n_inside < 3:
                     break
-                R2, t2 = _kabsch_pair(S_icp[inside], target[j[inside]])
+                R2, t2 = _kabsch_pair(X[inside], target[j[inside]])
                 step = np.linalg.norm(R2 - R1) * radius + np.linalg.norm(t2 - t1)
                 R1, t1 = R2, t2
                 # The wide reaches stop once a step is small against the
                 # threshold (they only have to reach the basin), the last
                 # one once it has converged.
-                if step < (1e-3 if width == _ICP_SCHEDULE[-1] else _ICP_WIDE_STOP) * threshold:
+                if step < (_ICP_TOL if last else _ICP_WIDE_STOP) * threshold:
                     break
         # ICP replaces the candidate only for a significant gain (a Poisson
         # margin of its count): when the candidate already lays the source
         # on the target, its fit on the matches is the more accurate one
         # (nearest neighbours within a widened reach pair wrong points).
-        s1 = cloud_score(R1, t1)
-        if s1[0] > s[0] + _ICP_GAIN * np.sqrt(max(s[0], 1)):
-            R, t, s = R1, t1, s1
+        if not abandoned:
+            s1 = cloud_score(R1, t1)
+            if s1[0] > s[0] + margin:
+                R, t, s = R1, t1, s1
         if best is None or s > best[0]:
             best = (s, R, t, from_seed)
     _, R, t, from_seed = best
-    d, j = tree.query(_apply(R, t, source), distance_upper_bound=threshold)
-    inside = d < threshold
-    n_in = int(np.count_nonzero(inside))
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, t
     residual = np.linalg.norm(_apply(R, t, P) - Q, axis=1)
+
+    def evaluate() -> tuple[float, float, np.ndarray]:
+        d, j = tree.query(_apply(R, t, source), distance_upper_bound=threshold)
+        inside = d < threshold
+        n_in = int(np.count_nonzero(inside))
+        return (
+            n_in / max(1, n_src),
+            float(np.sqrt(np.mean(d[inside] ** 2))) if n_in else 0.0,
+            np.column_stack([np.flatnonzero(inside), j[inside]]).astype(np.int64),
+        )
+
     return CloudRegistration(
         transformation=T,
-        fitness=n_in / max(1, n_src),
-        inlier_rmse=float(np.sqrt(np.mean(d[inside] ** 2))) if n_in else 0.0,
-        correspondence_set=np.column_stack([np.flatnonzero(inside), j[inside]]).astype(np.int64),
         inlier_mask=residual < threshold,
         n_samples=drawn,
         seed_won=bool(from_seed),
+        _evaluate=evaluate,
     )
