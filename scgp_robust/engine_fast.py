@@ -45,6 +45,7 @@ import contextlib
 import itertools
 import math
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -208,6 +209,9 @@ _WIDEN_INNER = {"fundamental": 2, "essential": 2}
 # Krylov dimension of the ambiguity's second eigenvalue (its accuracy
 # grows fast with it: 10 gives about 1e-3 on the affinities of the loop).
 _AMBIGUITY_KRYLOV = 10
+# Up to this many hypotheses the ambiguity comes from all eigenvalues of the
+# Gram matrix (cheaper there than the Krylov space, and exact).
+_AMBIGUITY_EXACT = 24
 # Plane and parallax for F: 4-samples tried for the plane among F's
 # inliers, the share of them a plane must explain, and epipole pairs tried.
 _PARALLAX_H_SAMPLES = 64
@@ -302,6 +306,10 @@ def _ambiguity(G: np.ndarray | None, x: np.ndarray) -> float:
     if not lam1 > 0:
         return 0.0
     M = G.shape[0]
+    if M <= _AMBIGUITY_EXACT:
+        # A few hypotheses: the eigenvalues themselves cost less than the Krylov space.
+        ev = np.linalg.eigvalsh(G)
+        return min(math.sqrt(max(float(ev[-2]), 0.0) / float(ev[-1])), 1.0) if ev[-1] > 0 else 0.0
     D = G - lam1 * np.outer(x, x)
     k = min(M - 1, _AMBIGUITY_KRYLOV)
     K = np.empty((M, k))
@@ -472,7 +480,8 @@ def _local_optimize(
     cand: _Best,
     t2: float,
     rng: np.random.Generator,
-    inner: int = _LO_INNER,
+    inner: int | None = None,
+    consensus: Callable[[np.ndarray, float], float] = _consensus,
 ) -> _Best:
     """Grow a new best candidate to the consensus the data support (LO-RANSAC's inner loop).
 
@@ -485,6 +494,8 @@ def _local_optimize(
     ``inner`` fits are made: the first on every inlier, the rest on random
     subsets.
     """
+    if inner is None:
+        inner = _LO_INNER if lm.lo_inner is None else lm.lo_inner
     best = cand
     inl = np.flatnonzero(cand.r2 <= t2)
     k = lm.fit_size
@@ -510,7 +521,7 @@ def _local_optimize(
                 break
             params, r2 = new, lm.sq(new, pts)
         params, r2, _ = _refit_reselect(lm, pts, params, t2, r2)
-        score = _consensus(r2, t2)
+        score = consensus(r2, t2)
         if score > best.score:
             best = _Best(score, params, r2)
     return best
@@ -878,6 +889,162 @@ def _guide(v: np.ndarray) -> np.ndarray:
     return np.cumsum(p)
 
 
+# Bytes per (hypothesis, point) entry of an affinity block: the float32
+# kernel row and the float64 residual temporaries of a model's own residuals.
+_BYTES_PER_ENTRY = 24
+
+
+def _kernel_rows(R: np.ndarray, gain: np.float32, t2: float, kernel: str) -> np.ndarray:
+    """The affinity kernel of squared residuals ``R`` (float32, in place where possible).
+
+    ``"gaussian"``: ``exp(-2 r² / t²)`` (width half the threshold; ``gain``
+    is ``-2 / t²`` as float32); ``"binary"``: ``r <= t``; ``"quadratic"``:
+    ``max(0, 1 - r² / t²)``. As `scgp_robust.affinity.kernel_values`.
+    """
+    if kernel == "gaussian":
+        R *= gain
+        np.exp(R, out=R)
+        return R
+    if kernel == "binary":
+        return (R <= _F32(t2)).astype(_F32)
+    R *= _F32(-1.0 / t2)
+    R += _F32(1.0)
+    np.maximum(R, _F32(0.0), out=R)
+    return R
+
+
+def _kernel_score(r2: np.ndarray, t2: float, kernel: str) -> float:
+    """Sum over the points of the kernel of their (float64, squared) residuals."""
+    if kernel == "binary":
+        return float(np.count_nonzero(r2 <= t2))
+    if kernel == "quadratic":
+        q = 1.0 - r2 * (1.0 / t2)
+        return float(np.maximum(q, 0.0, out=q).sum())
+    return float(np.exp(r2 * (-2.0 / t2)).sum())
+
+
+def _chance(support: np.ndarray, n_spec: int, dc_offset: str | bool) -> np.float32:
+    """The chance level of consistency from the first round's row sums (`affinity.chance_level`).
+
+    ``"median"`` (and True): the median over hypotheses of each one's mean
+    affinity; ``"mean"``: the mean over every entry; False: none.
+    """
+    if dc_offset is False or dc_offset is None:
+        return _F32(0.0)
+    k = support.shape[0]
+    if dc_offset == "mean":
+        return _F32(float(support.sum(dtype=np.float64)) / (k * n_spec))
+    srt = np.sort(support)
+    return _F32((0.5 / n_spec) * (float(srt[(k - 1) // 2]) + float(srt[k // 2])))
+
+
+def _exact_selection(A: np.ndarray, u: np.ndarray, v: np.ndarray, mode: str | int) -> np.ndarray:
+    """SCGP's column selection of the affinity ``A`` from its singular pair, exactly.
+
+    ``"optimal"``: the best joint prefix of ``[u; v]`` (or of its negation)
+    by the exact objective; an integer ``k``: the ``k`` columns of largest
+    indicator and their best rows (`scgp_robust.spectral.scgp_rectangular`'s
+    discretizations, on the pair the loop computed).
+    """
+    if mode == "optimal":
+        return _optimal_columns(A, u, v)
+    from .spectral import _rect_select
+
+    k = min(int(mode), A.shape[1])
+    _, cols, score = _rect_select(A, u, v, k)
+    _, cols_neg, score_neg = _rect_select(A, -u, -v, k)
+    return cols_neg if score_neg > score else cols
+
+
+def _optimal_columns(A: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Columns of the prefix (or suffix) of the joint order of ``[u; v]`` of greatest consensus.
+
+    The exact objective ``2 aᵀ A b / (|a| + |b|)`` of every prefix in one
+    pass: entry ``A[i, j]`` joins a prefix at the later of its row's and its
+    column's positions (a suffix at the earlier), so the numerators are two
+    weighted bincounts and their cumulative sums; no loop over the prefixes.
+    The largest set among ties, as `_spectral_selection`.
+    """
+    M, S = A.shape
+    total = M + S
+    order = np.argsort(-np.concatenate([u, v]), kind="stable")
+    pos = np.empty(total, dtype=np.int64)
+    pos[order] = np.arange(total)
+    pr, pc = pos[:M], pos[M:]
+    weights = A.ravel().astype(np.float64)
+    sizes = np.arange(1, total + 1, dtype=np.float64)
+    late = np.maximum.outer(pr, pc).ravel()
+    pre = np.cumsum(np.bincount(late, weights=weights, minlength=total)) / sizes
+    early = (total - 1) - np.minimum.outer(pr, pc).ravel()
+    suf = np.cumsum(np.bincount(early, weights=weights, minlength=total)) / sizes
+    k_pre = int(total - 1 - np.argmax(pre[::-1]))
+    k_suf = int(total - 1 - np.argmax(suf[::-1]))
+    if suf[k_suf] > pre[k_pre]:
+        return pc >= total - 1 - k_suf
+    return pc <= k_pre
+
+
+def _finish(
+    lm: _LeanModel,
+    best: _Best,
+    mask: np.ndarray,
+    frame: tuple[Any, ...],
+    t2: float,
+    kernel: str,
+    stats: _LoopStats | None,
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """The answer in the caller's units and its inliers (None without ``min_samples`` of them)."""
+    if np.count_nonzero(mask) < lm.min_samples:
+        return None, np.zeros(mask.shape[0], dtype=bool)
+    out = lm.to_pixels(best.params, frame)
+    if out is None or not math.isfinite(float(out.sum())):
+        return None, np.zeros(mask.shape[0], dtype=bool)
+    if stats is not None:
+        stats.score = _kernel_score(best.r2, t2, kernel)
+    return out, mask
+
+
+@dataclass(frozen=True)
+class LoopOptions:
+    """The knobs of the loop that `scgp_robust.engine.fit_model` exposes (defaults: the adapters').
+
+    Attributes
+    ----------
+    max_spectral_points : int
+        Size of the seeded subsample the spectral step sees.
+    kernel : {"gaussian", "binary", "quadratic"}
+        The affinity kernel (`_kernel_rows`).
+    dc_offset : {"median", "mean", True, False}
+        Removal of the chance level of consistency (`_chance`).
+    discretization : {"optimal", "fast"} or int
+        How the singular pair becomes SCGP's selection.
+    refine : bool
+        False: the paper's SCGP, the least-squares fit of the spectral
+        selection with that selection as the inliers (no reselection, local
+        optimization or polish).
+    max_rounds : int or None
+        Spectral passes at most (None: until the confidence bound is met).
+    schedule : dict or None
+        Samples per round (``{"first": ..., "stage": ...}``) overriding the
+        model's.
+    memory_budget : int or None
+        Bytes of one block of the indicator over the points outside the
+        spectral subsample (None: one block).
+    """
+
+    max_spectral_points: int = _MAX_SPECTRAL_POINTS
+    kernel: str = "gaussian"
+    dc_offset: str | bool = "median"
+    discretization: str | int = "fast"
+    refine: bool = True
+    max_rounds: int | None = None
+    schedule: dict[str, int] | None = None
+    memory_budget: int | None = None
+
+
+_DEFAULT_OPTIONS = LoopOptions()
+
+
 @dataclass
 class _LoopStats:
     """What `_lean_scgp` reports beyond ``(params, mask)`` when asked (see its ``stats``).
@@ -897,6 +1064,12 @@ class _LoopStats:
     n_samples: int = 0
     indicator: np.ndarray | None = None
     ambiguity: float = 0.0
+    #: Spectral passes run.
+    n_rounds: int = 0
+    #: Kernel consensus of the answer (the sum over all points of the
+    #: affinity kernel of its residuals); set by the single-set and generic
+    #: models' end of the loop.
+    score: float = 0.0
 
 
 def _record_pass(
@@ -911,12 +1084,17 @@ def _record_pass(
     G: np.ndarray | None,
     H: np.ndarray,
     chance: np.float32,
+    *,
+    t2: float = 1.0,
+    kernel: str = "gaussian",
+    memory_budget: int | None = None,
 ) -> None:
     """Fill ``stats`` from the last spectral pass: ambiguity and the indicator over all points.
 
     Points outside the spectral subsample get ``v = Aᵀu / σ`` from their
     own kernel affinity to the same hypotheses (chance level removed), the
-    formula that gave the others theirs.
+    formula that gave the others theirs; in column blocks whose affinity
+    and its temporaries fit ``memory_budget`` bytes (None: one block).
     """
     stats.ambiguity = _ambiguity(G, u)
     if spec_idx is None:
@@ -926,14 +1104,20 @@ def _record_pass(
         full[spec_idx] = v
         rest = np.ones(pts.n, dtype=bool)
         rest[spec_idx] = False
-        A = lm.score_sq(H, _subset_points(pts, rest))
-        A *= gain
-        np.exp(A, out=A)
-        A -= chance
-        vr = (u.astype(A.dtype) @ A).astype(np.float64)
-        if sigma > 0:
-            vr *= 1.0 / sigma
-        full[rest] = vr
+        rest_idx = np.flatnonzero(rest)
+        # float32 kernel rows plus the float64 temporaries of a model's residuals.
+        step = rest_idx.shape[0]
+        if memory_budget is not None:
+            step = max(1, int(memory_budget // (_BYTES_PER_ENTRY * max(1, H.shape[0]))))
+        u32 = u.astype(_F32)
+        for s0 in range(0, rest_idx.shape[0], step):
+            idx = rest_idx[s0 : s0 + step]
+            A = _kernel_rows(lm.score_sq(H, type(pts)(pts.data[idx])), gain, t2, kernel)
+            A -= chance
+            vr = (u32 @ A).astype(np.float64)
+            if sigma > 0:
+                vr *= 1.0 / sigma
+            full[idx] = vr
     peak = float(full.max()) if full.shape[0] else 0.0
     if peak > 0:
         full /= peak  # x / x is exactly 1: the peak is 1.0
@@ -1084,6 +1268,7 @@ def _lean_scgp(
     least_squares: bool = False,
     *,
     stats: _LoopStats | None = None,
+    options: LoopOptions | None = None,
 ) -> tuple[np.ndarray | None, np.ndarray]:
     """SCGP of one model on correspondences ``data = [a | b]``: ``(pixel params or None, mask)``.
 
@@ -1114,7 +1299,7 @@ def _lean_scgp(
     frame, threshold = framed
     return _lean_scgp_in_frame(
         lm, data, frame, threshold, max_iters, confidence, scores, rng, spatial_prior,
-        least_squares, stats=stats,
+        least_squares, stats=stats, options=options,
     )
 
 
@@ -1161,8 +1346,20 @@ def _lean_scgp_in_frame(
     least_squares: bool = False,
     *,
     stats: _LoopStats | None = None,
+    options: LoopOptions | None = None,
 ) -> tuple[np.ndarray | None, np.ndarray]:
-    """The loop of `_lean_scgp` on ``data`` already in the working frame ``frame``."""
+    """The loop of `_lean_scgp` on ``data`` already in the working frame ``frame``.
+
+    ``options`` (`LoopOptions`) are the knobs of `scgp_robust.engine.fit_model`;
+    None: the adapters' defaults.
+    """
+    opt = _DEFAULT_OPTIONS if options is None else options
+    consensus = _consensus
+    if lm.kernel_consensus:
+
+        def consensus(r2: np.ndarray, t2: float) -> float:
+            return _kernel_score(r2, t2, opt.kernel)
+
     n = data.shape[0]
     m = lm.min_samples
     none = (None, np.zeros(n, dtype=bool))
@@ -1182,8 +1379,8 @@ def _lean_scgp_in_frame(
             return none
         return out, every
     spec_idx = None
-    if n > _MAX_SPECTRAL_POINTS:
-        spec_idx = np.sort(rng.choice(n, size=_MAX_SPECTRAL_POINTS, replace=False))
+    if n > opt.max_spectral_points:
+        spec_idx = np.sort(rng.choice(n, size=opt.max_spectral_points, replace=False))
     # A huge threshold (everything is an inlier) must not overflow: t² is
     # capped, and the float32 kernel gain kept away from -0 (inf * -0 = NaN
     # for points behind the camera, whose kernel must be 0).
@@ -1192,11 +1389,11 @@ def _lean_scgp_in_frame(
     # float32 (an infinite gain times a zero residual would be NaN).
     t2 = min(max(float(threshold) * float(threshold), 1e-38), 1e300)
     gain = _F32(min(-2.0 / t2, -1e-30))
-    schedule = lm.schedule if lm.schedule is not None else DEFAULT_SCHEDULE[lm.name]
+    schedule = opt.schedule or lm.schedule or DEFAULT_SCHEDULE[lm.name]
     log_miss = math.log1p(-confidence) if confidence < 1.0 else -math.inf
 
     order = _spec_order(scores, spec_idx) if scores is not None else None
-    if _native_loop.available(lm.name):
+    if _native_loop.available(lm.name) and opt is _DEFAULT_OPTIONS:
         return _run_native(
             lm, data, spec_idx, order, rng, t2, gain, log_miss, max_iters, schedule,
             frame, spatial_prior, scores, stats,
@@ -1217,7 +1414,9 @@ def _lean_scgp_in_frame(
     guide_cdf: np.ndarray | None = None
     # The last spectral pass (u, v, σ, Gram, hypotheses, chance) for `stats`.
     last_pass: tuple[Any, ...] | None = None
-    drawn = n_guided = valid = 0
+    # refine=False (the paper's SCGP): the winner's inliers are its spectral selection.
+    best_selection: np.ndarray | None = None
+    drawn = n_guided = valid = n_rounds = 0
     one_solution = lm.solutions == 1
     max_draws = _MAX_DRAW_FACTOR * max_iters
     size = first
@@ -1246,21 +1445,26 @@ def _lean_scgp_in_frame(
         pools = order = None  # later rounds are uniform: the bound below assumes it
         if new.shape[0]:
             A_new = lm.score_sq(new, spec)
-            # The round's strongest hypothesis by the consensus every
-            # candidate is compared with (a narrow kernel's row sum would
-            # prefer 9 exact matches to 10 good ones).
-            msac = np.maximum(_F32(1.0) - A_new * _F32(1.0 / (t2 * _SCORE_WIDTH**2)), _F32(0.0))
-            msac_rows = msac.sum(axis=1)
+            if lm.kernel_consensus:
+                # Candidates are compared by the kernel's consensus: the
+                # strongest hypothesis and the spectral rows by its row sums.
+                A_new = _kernel_rows(A_new, gain, t2, opt.kernel)
+                support = msac_rows = A_new.sum(axis=1)
+            else:
+                # The round's strongest hypothesis by the consensus every
+                # candidate is compared with (a narrow kernel's row sum would
+                # prefer 9 exact matches to 10 good ones).
+                msac = np.maximum(
+                    _F32(1.0) - A_new * _F32(1.0 / (t2 * _SCORE_WIDTH**2)), _F32(0.0)
+                )
+                msac_rows = msac.sum(axis=1)
+                A_new = _kernel_rows(A_new, gain, t2, opt.kernel)
+                support = A_new.sum(axis=1)
             strongest = new[int(np.argmax(msac_rows))]
-            A_new *= gain
-            np.exp(A_new, out=A_new)
-            support = A_new.sum(axis=1)
             if A_keep is None or H_keep is None:
                 # Only the first round shows what agreement by chance looks
                 # like: the median over hypotheses of each one's mean affinity.
-                srt = np.sort(support)
-                k = srt.shape[0]
-                chance = _F32((0.5 / n_spec) * (float(srt[(k - 1) // 2]) + float(srt[k // 2])))
+                chance = _chance(support, n_spec, opt.dc_offset)
                 A_keep, H_keep, M_keep = A_new, new, msac_rows
             else:
                 A_keep = np.concatenate([A_keep, A_new])
@@ -1277,10 +1481,37 @@ def _lean_scgp_in_frame(
             if float(u.sum()) + float(v.sum()) < 0:
                 u, v = -u, -v
             last_pass = (u, v, sigma, G, H_keep, chance)
+            n_rounds += 1
             guide_cdf = _guide(v) if _GUIDED_SHARE > 0 else None
-            selected = _spectral_selection(u, v)
-            seed = lm.fit(spec, selected) if np.count_nonzero(selected) >= lm.fit_size else None
-            for start in (seed, strongest):
+            if opt.discretization == "fast":
+                selected = _spectral_selection(u, v)
+            else:
+                selected = _exact_selection(A_keep - chance, u, v, opt.discretization)
+            if not opt.refine:
+                # The paper's SCGP: a least-squares fit of the spectral
+                # selection (or of the points of highest indicator when the
+                # selection is too small), no reselection by residual.
+                if np.count_nonzero(selected) < lm.fit_size:
+                    selected = np.zeros(n_spec, dtype=bool)
+                    selected[np.argsort(-v, kind="stable")[: lm.fit_size]] = True
+                params = lm.fit(spec, selected)
+                if params is None:
+                    params = strongest  # the selection is degenerate
+                r2 = lm.sq(params, pts)
+                score = consensus(r2, t2)
+                if best is None or score > best.score:
+                    best = _Best(score, params, r2)
+                    if spec_idx is None:
+                        best_selection = selected
+                    else:
+                        best_selection = r2 <= t2
+                start_points: tuple[np.ndarray | None, ...] = ()
+            else:
+                seed = (
+                    lm.fit(spec, selected) if np.count_nonzero(selected) >= lm.fit_size else None
+                )
+                start_points = (seed, strongest)
+            for start in start_points:
                 if start is None:
                     continue
                 r2 = lm.sq(start, pts)
@@ -1288,19 +1519,23 @@ def _lean_scgp_in_frame(
                     # LO-RANSAC's trigger: a minimal-sample hypothesis is grown
                     # when its raw consensus beats every raw one before it (a
                     # raw fit never reaches the grown best's score).
-                    raw = _consensus(r2, t2)
+                    raw = consensus(r2, t2)
                     if raw <= best_raw:
                         continue
                     best_raw = raw
                 params, r2, _ = _refit_reselect(lm, pts, start, t2, r2)
-                score = _consensus(r2, t2)
+                score = consensus(r2, t2)
                 if best is None or score > best.score:
-                    best = _local_optimize(lm, pts, _Best(score, params, r2), t2, rng)
+                    best = _local_optimize(
+                        lm, pts, _Best(score, params, r2), t2, rng, consensus=consensus
+                    )
         if best is None:
             if drawn >= _MAX_EMPTY_DRAWS:
                 return none  # degenerate data: no minimal sample gives a model
             size = schedule["stage"]
             continue
+        if opt.max_rounds is not None and n_rounds >= opt.max_rounds:
+            break
         count = int(np.count_nonzero(best.r2 <= t2))
         need = _samples_needed(count, n, m, log_miss)
         # RANSAC's bound is for uniform samples: the guided ones do not count.
@@ -1323,10 +1558,27 @@ def _lean_scgp_in_frame(
 
     if stats is not None:
         stats.n_samples = valid
+        stats.n_rounds = n_rounds
         if last_pass is not None:
-            _record_pass(stats, lm, pts, spec_idx, gain, *last_pass)
+            _record_pass(stats, lm, pts, spec_idx, gain, *last_pass,
+                         t2=t2, kernel=opt.kernel, memory_budget=opt.memory_budget)
     if best is None:
         return none
+    if not opt.refine:
+        return _finish(lm, best, best_selection, frame, t2, opt.kernel, stats)
+    if not lm.polish:
+        # The single-set and generic models: the answer is the least-squares
+        # fit of its own inliers (then the model's own refinement), so that
+        # the same inliers give the same model whatever the path to them.
+        params, r2, mask = _refit_reselect(lm, pts, best.params, t2, best.r2)
+        if lm.refine is not None and np.count_nonzero(mask) >= lm.fit_size:
+            polished = lm.refine(params, pts, mask)
+            if polished is not None:
+                r2p = lm.sq(polished, pts)
+                mask_p = r2p <= t2
+                if np.count_nonzero(mask_p) >= np.count_nonzero(mask):
+                    params, r2, mask = polished, r2p, mask_p
+        return _finish(lm, _Best(0.0, params, r2), mask, frame, t2, opt.kernel, stats)
     if lm.name == "fundamental":
         parallax = _parallax_fundamental(pts, spec, best, t2, rng)
         if parallax is not None and parallax[0].shape[0]:

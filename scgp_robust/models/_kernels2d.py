@@ -781,6 +781,24 @@ class _LeanModel:
     #: the samples that give a hypothesis (cv2's iterations); otherwise
     #: every sample drawn.
     solutions: int = 1
+    #: The loop's end: True, the reweighted (Tukey) polish and the widened
+    #: search of the image models; False, a refit and reselection of the
+    #: winner's inliers to a fixed point, then ``refine`` (a model whose
+    #: answer must be the least-squares fit of its inliers: the single-set
+    #: and generic models).
+    polish: bool = True
+    #: ``refine(params, points, mask)``: the model's own polish of a fit on
+    #: the selected points (e.g. a circle's geometric Gauss-Newton), run once
+    #: on the winner when ``polish`` is False; None when the model has none.
+    refine: Callable[[np.ndarray, Any, np.ndarray], np.ndarray | None] | None = None
+    #: Inner fits of the local optimization of each new best (None: the
+    #: engine's ``_LO_INNER``).
+    lo_inner: int | None = None
+    #: Compare candidates by the affinity kernel's consensus (the sum of
+    #: the kernel of every residual, which rewards tightness) rather than
+    #: MSAC's truncated quadratic: for single-set models, whose uniform
+    #: outliers crowd a wide band around any line or plane.
+    kernel_consensus: bool = False
 
     @property
     def fit_size(self) -> int:
