@@ -1,50 +1,65 @@
-"""The one fitting loop every entry point runs.
+"""`fit_model`: SCGP of any `GeometricModel`, through the engine's one loop.
 
-``fit_model`` goes sample → affinity → spectral step → refit → reselect →
-resample, for any `GeometricModel`, so that an improvement here reaches
-every model, estimator and adapter at once:
+There is one SCGP loop, `scgp_robust.engine_fast._lean_scgp`; every entry
+point runs it (`SCGPEstimator` for every model, `scgp_robust.skimage.ransac`,
+the plane seeds of `scgp_robust.plane_fit`, the OpenCV and Open3D
+adapters, the command line). This module is its entry for a
+`GeometricModel`: the model's working-frame pieces (`GeometricModel.lean_model`:
+batched minimal solver, squared residuals of all hypotheses on all points in
+one call, weighted closed-form or LAPACK fit, the working frame) go into
+the loop, which
 
-1. draw hypotheses from minimal samples (progressively from the best
-   points when quality scores are given);
-2. score every hypothesis against every point of the spectral set (a
-   seeded subsample when there are more than ``max_spectral_points``),
-   remove the chance level of consistency, and run `scgp_rectangular`;
-3. refit the model on the selected points, then reselect inliers by
-   residual over *all* points and refit until the set stops changing;
-4. draw further hypotheses guided by the point indicator and repeat, while
-   the hypothesis budget lasts and the inlier set keeps changing;
-5. return the candidate with the greatest kernel consensus.
+1. draws rounds of minimal samples (progressively along ``sample_scores``
+   first, uniformly afterwards, a share guided by SCGP's point indicator);
+2. scores every hypothesis against every point of the spectral set (a
+   seeded subsample beyond ``max_spectral_points``), removes the chance
+   level of consistency and takes the dominant singular pair of the
+   strongest hypotheses' affinity: SCGP's selection seeds a refit;
+3. refits and reselects that seed and the round's strongest hypothesis,
+   grows each new best by local optimization (LO-RANSAC), and compares
+   candidates by a truncated-quadratic (MSAC) consensus;
+4. goes on until RANSAC's confidence bound on the best inlier share is
+   met or ``n_hypotheses`` samples gave hypotheses;
+5. ends with the least-squares fit of the winner's inliers (reselected to
+   a fixed point) and the model's own ``refine``.
+
+`estimate_threshold` gives a threshold from the data when none is known.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from numbers import Integral
+from typing import Any
 
 import numpy as np
 
+from ._threads import _MAX_THREADS, pairwise_threads, thread_pool
 from ._validation import NoModelFoundError, make_rng
-from .affinity import (
-    DEFAULT_MEMORY_BUDGET,
-    build_affinity,
-    chance_level,
-    kernel_values,
-    remove_chance_level,
-)
+from .affinity import _THREAD_MIN_ENTRIES, DEFAULT_MEMORY_BUDGET, KERNELS
+from .engine_fast import LoopOptions, _lean_scgp, _LoopStats, _OneBlasThread, _seeded_rng
 from .hypotheses import draw_hypotheses
 from .models.base import GeometricModel
-from .spectral import scgp_rectangular
 
-__all__ = ["EngineResult", "fit_model", "estimate_threshold", "DEFAULT_MAX_SPECTRAL_POINTS"]
+__all__ = [
+    "EngineResult",
+    "fit_model",
+    "estimate_threshold",
+    "DEFAULT_CONFIDENCE",
+    "DEFAULT_MAX_SPECTRAL_POINTS",
+]
 
 #: Points kept for the spectral step; the rest are classified by residual.
 DEFAULT_MAX_SPECTRAL_POINTS = 4000
-
-# Share of the guided draw that stays uniform, so a wrong first pass can
-# still be corrected by the next one.
-_GUIDED_UNIFORM_SHARE = 0.1
-# Hypotheses carrying this much of the left singular vector's energy are
-# enough to extend the point indicator to points outside the spectral set.
-_INDICATOR_ENERGY = 0.99
+#: RANSAC's stopping confidence of `fit_model`: sampling stops once, with
+#: this probability, one drawn sample lies entirely in the best inlier set.
+DEFAULT_CONFIDENCE = 0.99
+# Thresholds below this share of the largest coordinate are near its rounding
+# level: the inliers are then taken by the model's residuals in data units.
+_ROUNDING = 1e-6
 
 
 @dataclass(frozen=True)
@@ -59,11 +74,12 @@ class EngineResult:
         Points within the residual threshold of ``params`` (or the spectral
         selection when refinement is off).
     inlier_scores : ndarray of shape (N,)
-        SCGP's continuous point indicator, scaled so its largest value is 1.
+        SCGP's continuous point indicator (the last spectral pass's column
+        indicator, over every point), scaled so its largest value is 1.
     ambiguity : float
-        Second over first singular value of the final affinity, in [0, 1].
+        Second over first singular value of the last pass's affinity, in [0, 1].
     n_hypotheses : int
-        Hypotheses scored in all rounds.
+        Minimal samples that gave a hypothesis, over all rounds.
     score : float
         Kernel consensus of ``params``: the sum over all points of the kernel
         of their residuals.
@@ -80,81 +96,62 @@ class EngineResult:
     n_rounds: int
 
 
-def _round_sizes(n_hypotheses: int, resample_rounds: int) -> list[int]:
-    """Half the budget for the first pass, the rest in equal guided rounds."""
-    if resample_rounds <= 0 or n_hypotheses < 4:
-        return [n_hypotheses]
-    first = (n_hypotheses + 1) // 2
-    rest = n_hypotheses - first
-    k = min(resample_rounds, rest)
-    sizes = [first] + [rest // k + (1 if i < rest % k else 0) for i in range(k)]
-    return [s for s in sizes if s > 0]
+# Bytes per entry of a block of a model's own residuals: its float64
+# residuals, their squares and the float32 copy.
+_BLOCK_BYTES = 24
 
 
-def _refit_and_reselect(
-    model: GeometricModel,
-    data: np.ndarray,
-    params: np.ndarray,
-    threshold: float,
-    max_iter: int,
-    polish: bool,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Alternate 'inliers by residual' and 'least squares on inliers' to a fixed point."""
-    mask = model.residuals(params, data) <= threshold
-    for _ in range(max_iter):
-        if np.count_nonzero(mask) < model.min_samples:
-            break
-        new = model.fit(data[mask])
-        if new is None or not np.all(np.isfinite(new)):
-            break
-        new_mask = model.residuals(new, data) <= threshold
-        if np.count_nonzero(new_mask) < np.count_nonzero(mask) // 2:
-            break  # the refit ran away from its support: keep the last good model
-        params = new
-        if np.array_equal(new_mask, mask):
-            break
-        mask = new_mask
-    if polish and np.count_nonzero(mask) >= model.min_samples:
-        polished = model.refine(params, data[mask])
-        if polished is not None and np.all(np.isfinite(polished)):
-            polished_mask = model.residuals(polished, data) <= threshold
-            if np.count_nonzero(polished_mask) >= np.count_nonzero(mask):
-                params, mask = polished, polished_mask
-    return params, mask
+def _in_blocks(
+    score_sq: Callable[[np.ndarray, Any], np.ndarray], memory_budget: int
+) -> Callable[[np.ndarray, Any], np.ndarray]:
+    """``score_sq`` of a model's own residuals, in row blocks within ``memory_budget``.
+
+    Large batches (as `scgp_robust.affinity.build_affinity`) run their blocks
+    in `scgp_robust._threads.pairwise_threads` threads, which follow an
+    estimator's ``n_jobs``: a model's Python residuals are the costly step
+    of its loop. The blocks do not depend on the thread count, so neither
+    does the result.
+    """
+
+    def blocked(H: np.ndarray, pts: Any) -> np.ndarray:
+        n_hyp, n = H.shape[0], pts.n
+        large = n_hyp * n >= _THREAD_MIN_ENTRIES
+        per_row = max(1, _BLOCK_BYTES * n * (_MAX_THREADS if large else 1))
+        block = int(max(1, min(n_hyp, memory_budget // per_row)))
+        if large:
+            block = max(1, min(block, -(-n_hyp // 16)))  # several blocks per thread
+        if block >= n_hyp:
+            return score_sq(H, pts)
+        out = np.empty((n_hyp, n), dtype=np.float32)
+
+        def fill(start: int) -> None:
+            out[start : start + block] = score_sq(H[start : start + block], pts)
+
+        starts = range(0, n_hyp, block)
+        n_threads = pairwise_threads() if large else 1
+        if n_threads > 1:
+            list(thread_pool(n_threads).map(fill, starts))
+        else:
+            for start in starts:
+                fill(start)
+        return out
+
+    return blocked
 
 
-def _extend_indicator(
-    model: GeometricModel,
-    params: np.ndarray,
-    row_indicator: np.ndarray,
-    data: np.ndarray,
-    threshold: float,
-    kernel: str,
-    chance: float,
-    memory_budget: int,
-) -> np.ndarray:
-    """``v = Aᵀu`` over every point, using the hypotheses that carry ``u``'s energy."""
-    u = row_indicator
-    order = np.argsort(-np.abs(u), kind="stable")
-    energy = np.cumsum(u[order] ** 2)
-    total = energy[-1] if energy.size else 0.0
-    if total <= 0:
-        return np.zeros(data.shape[0])
-    keep = order[: int(np.searchsorted(energy, _INDICATOR_ENERGY * total) + 1)]
-    weights = u[keep].astype(np.float32)
-    v = np.empty(data.shape[0])
-    # Column blocks whose float32 affinity and its float64 residual
-    # temporaries fit the budget: a (kept hypotheses x all points) matrix
-    # would be 4 bytes per entry over every point (200 MB at 10⁶ points).
-    step = int(max(1, memory_budget // (36 * max(1, keep.size))))
-    for s in range(0, data.shape[0], step):
-        A = build_affinity(
-            model.residuals, params[keep], data[s : s + step], threshold, kernel,
-            memory_budget=memory_budget,
+def _check_options(kernel: object, discretization: object, dc_offset: object) -> None:
+    if kernel not in KERNELS:
+        raise ValueError(f"kernel must be one of {', '.join(KERNELS)}, got {kernel!r}.")
+    if not (
+        discretization in ("optimal", "fast")
+        or (isinstance(discretization, Integral) and not isinstance(discretization, bool)
+            and discretization >= 1)
+    ):
+        raise ValueError(
+            f"discretization must be 'optimal', 'fast' or a positive int, got {discretization!r}."
         )
-        A -= np.float32(chance)
-        v[s : s + step] = weights @ A
-    return v
+    if dc_offset not in (True, False, None, "median", "mean"):
+        raise ValueError(f"dc_offset must be True, False, 'median' or 'mean', got {dc_offset!r}.")
 
 
 def fit_model(
@@ -175,49 +172,58 @@ def fit_model(
     memory_budget: int = DEFAULT_MEMORY_BUDGET,
     random_state: object = None,
     stop_on_agreement: bool = False,
+    confidence: float = DEFAULT_CONFIDENCE,
 ) -> EngineResult:
-    """Fit ``model`` to ``data`` with SCGP.
+    """Fit ``model`` to ``data`` with SCGP (the engine's one loop).
 
     Parameters
     ----------
     model : GeometricModel
     data : ndarray of shape (N, k)
-        Validated, finite float64 data (paired models: ``hstack([src, dst])``).
+        Validated, finite float64 data (paired models: ``hstack([src, dst])``);
+        never written.
     residual_threshold : float
         Inlier threshold in data units; also sets the kernel width.
     n_hypotheses : int
-        Hypothesis budget over all rounds.
+        Hypothesis budget: at most this many minimal samples that give a
+        hypothesis are drawn; fewer once RANSAC's bound for ``confidence``
+        is met.
     kernel : {"gaussian", "binary", "quadratic"}
         See `scgp_robust.affinity.kernel_values`.
     discretization : {"optimal", "fast"} or int
-        Passed to `scgp_rectangular`.
+        How each pass's singular pair becomes SCGP's selection (see
+        `scgp_robust.spectral.scgp_rectangular`).
     dc_offset : {"median", "mean", True, False}
         Removal of the chance level of consistency; see
         `scgp_robust.affinity.chance_level`.
     refine : bool
-        Reselect inliers by residual under the refit model and refit until
-        the set stops changing, then polish with the model's ``refine``.
+        True: the selection seeds refits, reselection by residual and local
+        optimization, and the answer is the least-squares fit of its own
+        inliers, polished by the model's ``refine``. False: the paper's
+        SCGP, the fit of the spectral selection, which is the inlier set.
     max_refine_iter : int
-        Bound on reselect/refit steps.
+        Kept for compatibility; the loop bounds its own refit/reselect steps.
     resample_rounds : int
-        Guided resampling rounds after the first pass (0: a single pass).
+        0: a single spectral pass over all ``n_hypotheses`` (the paper's
+        setting, no stopping rule). Otherwise rounds follow the confidence
+        bound (the first of 16 samples, then as the bound asks), a quarter of
+        each round's samples guided by SCGP's point indicator.
     sample_scores : ndarray of shape (N,), optional
         Quality of each point (higher is better), e.g. match scores: turns
         on progressive sampling in the first round.
     max_spectral_points : int
         Size of the seeded subsample used for the spectral step.
     spectral_max_iter : int
-        Power-iteration bound (a few iterations already fix the ranking).
+        Kept for compatibility; the singular pair of the loop's few
+        hypotheses comes from powers of their Gram matrix.
     memory_budget : int
-        Bytes allowed for affinity temporaries.
+        Bytes of one block of the indicator over the points outside the
+        spectral subsample.
     random_state : None, int or numpy Generator
     stop_on_agreement : bool
-        Skip the resampling rounds when, after a pass, the spectral
-        selection and the hypothesis of greatest consensus refine to the
-        same inlier set (needs ``refine``): two independent routes to one
-        fixed point leave the guided rounds nothing to correct. Off by
-        default; adapters where the answer is refined again downstream
-        turn it on for speed.
+        Kept for compatibility: the confidence bound stops the loop.
+    confidence : float
+        In (0, 1]: RANSAC's stopping confidence (1: draw all ``n_hypotheses``).
 
     Returns
     -------
@@ -225,144 +231,76 @@ def fit_model(
 
     Raises
     ------
+    ValueError
+        For fewer points than a minimal sample, or an unknown option.
     NoModelFoundError
         When no non-degenerate sample exists or no model has enough inliers.
     """
-    rng = make_rng(random_state)
     n_points = data.shape[0]
     m = model.min_samples
     if n_points < m:
         raise ValueError(f"{model.name} model needs at least {m} points, got {n_points}.")
+    _check_options(kernel, discretization, dc_offset)
+    budget = int(n_hypotheses)
+    if budget < 1:
+        raise ValueError(f"n_hypotheses must be a positive int, got {n_hypotheses!r}.")
+    if not 0.0 < float(confidence) <= 1.0:
+        raise ValueError(f"confidence must be in (0, 1], got {confidence!r}.")
     t = float(residual_threshold)
-
-    if n_points > max_spectral_points:
-        spectral_idx = np.sort(rng.choice(n_points, size=max_spectral_points, replace=False))
-    else:
-        spectral_idx = np.arange(n_points)
-    sdata = data[spectral_idx]
-    n_spec = sdata.shape[0]
-    order = None
-    if sample_scores is not None:
-        order = np.argsort(-np.asarray(sample_scores)[spectral_idx], kind="stable")
-
-    params_all = np.empty((0, 0))
-    A_raw = np.empty((0, n_spec), dtype=np.float32)
-    best: tuple[float, np.ndarray, np.ndarray] | None = None
-    best_spectral = None
-    last_mask = None
-    probabilities = None
-    n_rounds = 0
-    for round_index, size in enumerate(_round_sizes(n_hypotheses, resample_rounds)):
-        new = draw_hypotheses(
-            model,
-            sdata,
-            size,
-            rng,
-            order=order if round_index == 0 else None,
-            probabilities=probabilities,
+    rng = _seeded_rng(random_state)
+    lm = model.lean_model(data.shape[1])
+    if lm.name.startswith("generic:"):
+        lm = dataclasses.replace(lm, score_sq=_in_blocks(lm.score_sq, int(memory_budget)))
+    # The loop's private float64 copy (the working frame is made in place).
+    work = np.array(data, dtype=np.float64, order="C")
+    sums = work.sum(axis=0)
+    single = int(resample_rounds) <= 0
+    options = LoopOptions(
+        max_spectral_points=int(max_spectral_points),
+        kernel=kernel,
+        dc_offset=dc_offset,
+        discretization=discretization if isinstance(discretization, str) else int(discretization),
+        refine=bool(refine),
+        max_rounds=1 if single else None,
+        schedule={"first": budget, "stage": budget} if single else None,
+        memory_budget=int(memory_budget),
+    )
+    scores = None if sample_scores is None else np.asarray(sample_scores, dtype=np.float64)
+    stats = _LoopStats()
+    with _OneBlasThread(), np.errstate(all="ignore"):
+        params, mask = _lean_scgp(
+            lm, work, sums, t, budget, float(confidence), scores, rng, False,
+            stats=stats, options=options,
         )
-        if new.shape[0] == 0:
-            if round_index == 0:
-                raise NoModelFoundError(
-                    f"no non-degenerate minimal sample of {m} points was found for the "
-                    f"{model.name} model; the data may be degenerate (e.g. all points "
-                    "identical or collinear)."
-                )
-            break
-        A_new = build_affinity(model.residuals, new, sdata, t, kernel, memory_budget=memory_budget)
-        params_all = new if params_all.size == 0 else np.concatenate([params_all, new])
-        A_raw = np.concatenate([A_raw, A_new]) if A_raw.shape[0] else A_new
-        if round_index == 0:
-            # Later rounds are guided towards the structure found, so only the
-            # first round's hypotheses tell what agreement by chance looks like.
-            chance = chance_level(A_new, dc_offset)
-        A = remove_chance_level(A_raw.copy(), chance)
-        spectral = scgp_rectangular(
-            A, discretization=discretization, max_iter=spectral_max_iter, compute_ambiguity=True
-        )
-        n_rounds += 1
-
-        selected = np.flatnonzero(spectral.col_mask)
-        if selected.size < m:
-            selected = np.argsort(-spectral.col_indicator, kind="stable")[:m]
-        strongest = params_all[int(np.argmax(A_raw.sum(axis=1, dtype=np.float64)))]
-        params = model.fit(sdata[selected])
-        if params is None or not np.all(np.isfinite(params)):
-            params = strongest  # the spectral selection is degenerate
-        candidates = [params]
-        if refine and not np.array_equal(params, strongest):
-            # The hypothesis of greatest consensus competes too, so that an
-            # unlucky first pass is never worse than RANSAC with a refit.
-            candidates.append(strongest)
-        candidate_masks = []
-        for params in candidates:
-            if refine:
-                # The nonlinear polish is the costliest step and rarely changes
-                # which candidate wins: it runs once, on the winner, below.
-                params, mask = _refit_and_reselect(model, data, params, t, max_refine_iter, False)
-            elif n_spec == n_points:
-                mask = np.zeros(n_points, dtype=bool)
-                mask[spectral_idx[selected]] = True
-            else:
-                mask = model.residuals(params, data) <= t
-            residuals = model.residuals(params, data)
-            score = float(kernel_values(residuals, t, kernel).sum(dtype=np.float64))
-            candidate_masks.append(mask)
-            if best is None or score > best[0]:
-                best = (score, params, mask)
-                best_spectral = (spectral, params_all, chance)
-        mask = best[2]
-        if last_mask is not None and np.array_equal(mask, last_mask):
-            break
-        if (
-            stop_on_agreement
-            and len(candidate_masks) == 2
-            and np.array_equal(candidate_masks[0], candidate_masks[1])
-        ):
-            break
-        last_mask = mask
-        v = np.maximum(spectral.col_indicator, 0.0)
-        if v.sum() <= 0:
-            probabilities = None
-        else:
-            probabilities = (
-                1 - _GUIDED_UNIFORM_SHARE
-            ) * v / v.sum() + _GUIDED_UNIFORM_SHARE / n_spec
-            probabilities = probabilities / probabilities.sum()
-
-    assert best is not None and best_spectral is not None
-    score, params, mask = best
-    if refine and np.count_nonzero(mask) >= m:
-        polished = model.refine(params, data[mask])
-        if polished is not None and np.all(np.isfinite(polished)):
-            residuals = model.residuals(polished, data)
-            polished_mask = residuals <= t
-            if np.count_nonzero(polished_mask) >= np.count_nonzero(mask):
-                params, mask = polished, polished_mask
-                score = float(kernel_values(residuals, t, kernel).sum(dtype=np.float64))
-    if np.count_nonzero(mask) < m:
+    if params is None:
+        if stats.n_samples == 0:
+            raise NoModelFoundError(
+                f"no non-degenerate minimal sample of {m} points was found for the "
+                f"{model.name} model; the data may be degenerate (e.g. all points "
+                "identical or collinear)."
+            )
         raise NoModelFoundError(
             f"no {model.name} model has at least {m} inliers within the residual threshold "
             f"{t:g}; consider a larger threshold."
         )
-    spectral, hyp, chance = best_spectral
-    if n_spec == n_points:
-        scores = np.asarray(spectral.col_indicator, dtype=np.float64).copy()
-    else:
-        scores = _extend_indicator(
-            model, hyp, spectral.row_indicator, data, t, kernel, chance, memory_budget
-        )
-    peak = np.max(np.abs(scores)) if scores.size else 0.0
-    if peak > 0:
-        scores = scores / peak
+    if t < _ROUNDING * float(np.abs(data).max()):
+        # A threshold at the rounding level of the coordinates: the working
+        # frame's residuals cannot resolve it, the model's own can.
+        mask = np.asarray(model.residuals(params, data)) <= t
+        if np.count_nonzero(mask) < m:
+            raise NoModelFoundError(
+                f"no {model.name} model has at least {m} inliers within the residual "
+                f"threshold {t:g}; consider a larger threshold."
+            )
+    indicator = stats.indicator if stats.indicator is not None else np.zeros(n_points)
     return EngineResult(
-        params=np.asarray(params, dtype=np.float64),
-        inlier_mask=np.asarray(mask, dtype=bool),
-        inlier_scores=scores,
-        ambiguity=float(spectral.ambiguity),
-        n_hypotheses=int(params_all.shape[0]),
-        score=score,
-        n_rounds=n_rounds,
+        params=np.asarray(params, dtype=np.float64).reshape(-1),
+        inlier_mask=mask,
+        inlier_scores=indicator,
+        ambiguity=float(stats.ambiguity),
+        n_hypotheses=int(stats.n_samples),
+        score=float(stats.score) if math.isfinite(stats.score) else 0.0,
+        n_rounds=int(stats.n_rounds),
     )
 
 

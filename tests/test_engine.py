@@ -106,18 +106,20 @@ def test_estimated_threshold_tracks_the_noise():
         assert 1.0 * sigma < t < 5 * sigma
 
 
-def test_stop_on_agreement_skips_the_guided_rounds_of_an_easy_fit():
+def test_an_easy_fit_stops_at_the_confidence_bound():
+    """The one loop stops once RANSAC's bound on the best inlier share is met: an easy
+    fit draws far fewer samples than its budget, in one pass; confidence=1 draws all."""
     rng = np.random.default_rng(0)
     x = rng.uniform(-1, 1, 300)
     data = np.vstack([np.c_[x, 0.5 * x + 0.1 + rng.normal(0, 0.01, 300)],
                       rng.uniform(-1, 1, (100, 2))])
     kw = dict(residual_threshold=0.03, n_hypotheses=100, random_state=0)
-    full = fit_model(get_model("line"), data, **kw)  # default: off, behaviour unchanged
-    off = fit_model(get_model("line"), data, stop_on_agreement=False, **kw)
-    assert np.array_equal(full.params, off.params) and full.n_rounds == off.n_rounds
-    fast = fit_model(get_model("line"), data, stop_on_agreement=True, **kw)
-    # Both candidates refine to the same set after the first pass: one round,
-    # half the hypotheses, the same inliers.
-    assert full.n_rounds >= 2 and fast.n_rounds == 1
-    assert fast.n_hypotheses == 50 < full.n_hypotheses
-    assert np.array_equal(fast.inlier_mask, full.inlier_mask)
+    easy = fit_model(get_model("line"), data, **kw)
+    assert easy.n_rounds == 1 and easy.n_hypotheses < 50
+    every = fit_model(get_model("line"), data, confidence=1.0, **kw)
+    assert every.n_hypotheses == 100 and every.n_rounds >= 2
+    # stop_on_agreement is kept for compatibility: the bound already stops the loop.
+    same = fit_model(get_model("line"), data, stop_on_agreement=True, **kw)
+    assert np.array_equal(same.params, easy.params)
+    for res in (easy, every):
+        assert res.inlier_mask[:300].mean() > 0.97 and res.inlier_mask[300:].mean() < 0.1

@@ -10,6 +10,7 @@ hypotheses are ``(M, P)`` arrays and nothing needs a Python loop.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from typing import Any
 
 import numpy as np
 
@@ -140,6 +141,31 @@ class GeometricModel(ABC):
         ndarray of shape (P,)
         """
         return params
+
+    def lean_model(self, n_columns: int) -> Any:
+        """The pieces of this model the engine's loop runs, in its working frame.
+
+        The engine (`scgp_robust.engine.fit_model`) calls it once per fit.
+        The default serves every model: closed-form kernels for exact
+        ``Line2D``, ``Plane3D`` and ``Hyperplane`` models, otherwise this
+        model's own ``is_degenerate``, ``solve_minimal``, ``residuals``,
+        ``fit`` and ``refine`` in the caller's coordinates. A model can
+        return faster pieces of its own (a `scgp_robust.models._kernels2d._LeanModel`:
+        batched minimal solver, squared residuals of a batch of hypotheses
+        on every point in one call, weighted fit, working frame).
+
+        Parameters
+        ----------
+        n_columns : int
+            Columns of the data the loop will see.
+
+        Returns
+        -------
+        _LeanModel
+        """
+        from ._lean_generic import lean_model_of
+
+        return lean_model_of(self, n_columns)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"
