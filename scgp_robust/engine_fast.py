@@ -50,6 +50,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy.linalg import lapack as _lapack
 
 from . import _native_loop
 from ._validation import make_rng
@@ -307,9 +308,12 @@ def _ambiguity(G: np.ndarray | None, x: np.ndarray) -> float:
         return 0.0
     M = G.shape[0]
     if M <= _AMBIGUITY_EXACT:
-        # A few hypotheses: the eigenvalues themselves cost less than the Krylov space.
-        ev = np.linalg.eigvalsh(G)
-        return min(math.sqrt(max(float(ev[-2]), 0.0) / float(ev[-1])), 1.0) if ev[-1] > 0 else 0.0
+        # A few hypotheses: the eigenvalues themselves cost less than the
+        # Krylov space (LAPACK directly: numpy's wrapper costs more than the work).
+        ev, _, info = _lapack.dsyevd(G, compute_v=0)
+        if info == 0 and ev[-1] > 0:
+            return min(math.sqrt(max(float(ev[-2]), 0.0) / float(ev[-1])), 1.0)
+        return 0.0
     D = G - lam1 * np.outer(x, x)
     k = min(M - 1, _AMBIGUITY_KRYLOV)
     K = np.empty((M, k))
@@ -1416,6 +1420,7 @@ def _lean_scgp_in_frame(
     last_pass: tuple[Any, ...] | None = None
     # refine=False (the paper's SCGP): the winner's inliers are its spectral selection.
     best_selection: np.ndarray | None = None
+    chance_share = 0.0
     drawn = n_guided = valid = n_rounds = 0
     one_solution = lm.solutions == 1
     max_draws = _MAX_DRAW_FACTOR * max_iters
@@ -1445,6 +1450,11 @@ def _lean_scgp_in_frame(
         pools = order = None  # later rounds are uniform: the bound below assumes it
         if new.shape[0]:
             A_new = lm.score_sq(new, spec)
+            if lm.chance_bound and A_keep is None:
+                # The share of the points a hypothesis holds by chance (the
+                # first round's median): the stopping bound does not count it.
+                held = np.sort(np.count_nonzero(A_new <= _F32(t2), axis=1))
+                chance_share = float(held[(held.shape[0] - 1) // 2]) / n_spec
             if lm.kernel_consensus:
                 # Candidates are compared by the kernel's consensus: the
                 # strongest hypothesis and the spectral rows by its row sums.
@@ -1537,6 +1547,11 @@ def _lean_scgp_in_frame(
         if opt.max_rounds is not None and n_rounds >= opt.max_rounds:
             break
         count = int(np.count_nonzero(best.r2 <= t2))
+        if lm.chance_bound and chance_share < 1.0:
+            # Inliers above chance: a wide band around any line holds many
+            # uniform outliers, and counting them would stop the loop long
+            # before a clean sample of the true structure is likely.
+            count = max(1, round((count - chance_share * n) / (1.0 - chance_share)))
         need = _samples_needed(count, n, m, log_miss)
         # RANSAC's bound is for uniform samples: the guided ones do not count.
         uniform = drawn - n_guided

@@ -799,6 +799,10 @@ class _LeanModel:
     #: MSAC's truncated quadratic: for single-set models, whose uniform
     #: outliers crowd a wide band around any line or plane.
     kernel_consensus: bool = False
+    #: RANSAC's stopping bound on the share of inliers above chance: the
+    #: points a hypothesis holds by chance (the first round's median share
+    #: within the threshold) are not counted as evidence of the structure.
+    chance_bound: bool = False
 
     @property
     def fit_size(self) -> int:

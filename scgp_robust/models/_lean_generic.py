@@ -40,7 +40,9 @@ __all__ = ["lean_model_of"]
 
 #: Samples per round of the single-set models' loop (the first round, then
 #: rounds of at least this many, as `scgp_robust.engine_fast.DEFAULT_SCHEDULE`).
-_SCHEDULE = {"first": 16, "stage": 16}
+#: 24 first: a line at half outliers meets the bound above chance (about 20
+#: samples) in one round.
+_SCHEDULE = {"first": 24, "stage": 16}
 # Two working-frame points (unit RMS spread) closer than this are one point.
 _COINCIDENT = 1e-12
 # Inner fits of each local optimization: the fit on every inlier through the
@@ -289,6 +291,7 @@ def _hyperplane_lean(model: GeometricModel, d: int) -> _LeanModel:
         polish=False,
         lo_inner=_LO_INNER,
         kernel_consensus=True,
+        chance_bound=True,
     )
 
 
@@ -383,6 +386,7 @@ def _generic_lean(model: GeometricModel) -> _LeanModel:
         refine=refine if refines else None,
         lo_inner=_LO_INNER,
         kernel_consensus=True,
+        chance_bound=True,
     )
 
 
