@@ -267,6 +267,8 @@ def fit_model(
         max_rounds=1 if single else None,
         schedule={"first": budget, "stage": budget} if single else None,
         memory_budget=int(memory_budget),
+        # The paper's single pass: the spectral step sees every hypothesis.
+        **({"spectral_rows": budget} if single else {}),
     )
     scores = None if sample_scores is None else np.asarray(sample_scores, dtype=np.float64)
     stats = _LoopStats()

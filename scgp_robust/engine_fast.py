@@ -173,6 +173,9 @@ _HARD_SHARE = 0.25
 _ROUND_GROWTH = 4
 # Hypotheses the spectral step sees (the strongest by kernel support).
 _SPECTRAL_ROWS = 96
+# Above this many rows the singular pair comes from the spectral core's
+# iteration on the affinity rather than from powers of its Gram matrix.
+_GRAM_ROWS = 256
 # Samples after which data that gave no hypothesis at all are degenerate.
 _MAX_EMPTY_DRAWS = 200
 # Local optimization: inner fits per new best, their subset size (in
@@ -1034,6 +1037,8 @@ class LoopOptions:
     memory_budget : int or None
         Bytes of one block of the indicator over the points outside the
         spectral subsample (None: one block).
+    spectral_rows : int
+        Hypotheses the spectral step sees (those of greatest consensus).
     """
 
     max_spectral_points: int = _MAX_SPECTRAL_POINTS
@@ -1044,6 +1049,7 @@ class LoopOptions:
     max_rounds: int | None = None
     schedule: dict[str, int] | None = None
     memory_budget: int | None = None
+    spectral_rows: int = _SPECTRAL_ROWS
 
 
 _DEFAULT_OPTIONS = LoopOptions()
@@ -1092,6 +1098,7 @@ def _record_pass(
     t2: float = 1.0,
     kernel: str = "gaussian",
     memory_budget: int | None = None,
+    ambiguity: float | None = None,
 ) -> None:
     """Fill ``stats`` from the last spectral pass: ambiguity and the indicator over all points.
 
@@ -1100,7 +1107,7 @@ def _record_pass(
     formula that gave the others theirs; in column blocks whose affinity
     and its temporaries fit ``memory_budget`` bytes (None: one block).
     """
-    stats.ambiguity = _ambiguity(G, u)
+    stats.ambiguity = _ambiguity(G, u) if ambiguity is None else ambiguity
     if spec_idx is None:
         full = v.copy()
     else:
@@ -1420,6 +1427,7 @@ def _lean_scgp_in_frame(
     last_pass: tuple[Any, ...] | None = None
     # refine=False (the paper's SCGP): the winner's inliers are its spectral selection.
     best_selection: np.ndarray | None = None
+    last_ambiguity: float | None = None
     chance_share = 0.0
     drawn = n_guided = valid = n_rounds = 0
     one_solution = lm.solutions == 1
@@ -1480,23 +1488,36 @@ def _lean_scgp_in_frame(
                 A_keep = np.concatenate([A_keep, A_new])
                 H_keep = np.concatenate([H_keep, new])
                 M_keep = np.concatenate([M_keep, msac_rows])
-            if A_keep.shape[0] > _SPECTRAL_ROWS:
+            rows = opt.spectral_rows
+            if A_keep.shape[0] > rows:
                 # The spectral step sees the hypotheses of greatest MSAC
                 # consensus: the rest sit at the chance level and only dilute
                 # the singular pair (the compiled port computes kernel rows
                 # only for those that can enter this set).
-                top = np.sort(np.argpartition(-M_keep, _SPECTRAL_ROWS)[:_SPECTRAL_ROWS])
+                top = np.sort(np.argpartition(-M_keep, rows)[:rows])
                 A_keep, H_keep, M_keep = A_keep[top], H_keep[top], M_keep[top]
-            u, v, sigma, G = _gram_pair(A_keep - chance)
-            if float(u.sum()) + float(v.sum()) < 0:
-                u, v = -u, -v
+            if A_keep.shape[0] > _GRAM_ROWS:
+                # Many rows (the paper's single pass over every hypothesis):
+                # the Gram matrix's powers would cost more than the spectral
+                # core's iteration on the affinity itself.
+                from .spectral import scgp_rectangular
+
+                res = scgp_rectangular(A_keep - chance, discretization=opt.discretization)
+                u, v, sigma, G = res.row_indicator, res.col_indicator, res.singular_value, None
+                selected = res.col_mask
+                last_ambiguity = res.ambiguity
+            else:
+                u, v, sigma, G = _gram_pair(A_keep - chance)
+                if float(u.sum()) + float(v.sum()) < 0:
+                    u, v = -u, -v
+                if opt.discretization == "fast":
+                    selected = _spectral_selection(u, v)
+                else:
+                    selected = _exact_selection(A_keep - chance, u, v, opt.discretization)
+                last_ambiguity = None
             last_pass = (u, v, sigma, G, H_keep, chance)
             n_rounds += 1
             guide_cdf = _guide(v) if _GUIDED_SHARE > 0 else None
-            if opt.discretization == "fast":
-                selected = _spectral_selection(u, v)
-            else:
-                selected = _exact_selection(A_keep - chance, u, v, opt.discretization)
             if not opt.refine:
                 # The paper's SCGP: a least-squares fit of the spectral
                 # selection (or of the points of highest indicator when the
@@ -1576,7 +1597,8 @@ def _lean_scgp_in_frame(
         stats.n_rounds = n_rounds
         if last_pass is not None:
             _record_pass(stats, lm, pts, spec_idx, gain, *last_pass,
-                         t2=t2, kernel=opt.kernel, memory_budget=opt.memory_budget)
+                         t2=t2, kernel=opt.kernel, memory_budget=opt.memory_budget,
+                         ambiguity=last_ambiguity)
     if best is None:
         return none
     if not opt.refine:
