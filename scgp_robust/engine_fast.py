@@ -1,10 +1,17 @@
-"""The engine's loop for correspondences of the paired 2-D models.
+"""The engine's one SCGP loop, and its entry for the paired 2-D image models.
 
-`fit_correspondences` fits a homography, fundamental matrix, affine map or
-similarity to point correspondences with SCGP; the OpenCV adapters and
-`SCGPEstimator` (for those models) both run it, so a fix reaches every
-entry point. It works in one normalized frame (each image centred and
-scaled to unit RMS spread) with the kernels of
+`_lean_scgp` is the loop every entry point runs: `fit_correspondences`
+(homography, fundamental and essential matrices, affine map, similarity:
+the OpenCV adapters and `SCGPEstimator` for those models),
+`scgp_robust.engine_pose` (the calibrated pose, the 3-D maps) and
+`scgp_robust.engine.fit_model` (every other `GeometricModel`:
+`SCGPEstimator`'s lines, planes, circles, rigid motions and user models,
+the scikit-image adapter, the plane seeds of `scgp_robust.plane_fit`). A
+model takes part through a `_LeanModel` (batched minimal solver, squared
+residuals of all hypotheses on all points in one call, closed-form or
+LAPACK fits, a working frame and the map back), so that a fix reaches
+every entry point. `fit_correspondences` works in one normalized frame
+(each image centred and scaled to unit RMS spread) with the kernels of
 `scgp_robust.models._kernels2d`, and maps the result back to pixels.
 
 The loop (`_lean_scgp`): rounds of minimal samples (progressive along the
@@ -14,26 +21,29 @@ SCGP's dominant singular pair of the strongest hypotheses' kernel affinity
 and the round's strongest hypothesis are refit and reselected, and each new
 best is grown by local optimization (LO-RANSAC's inner fits on subsets of
 its inliers through shrinking thresholds). Candidates are compared by a
-truncated-quadratic (MSAC) consensus. Rounds go on until RANSAC's
-confidence bound on the best inlier share is met or ``max_iters`` samples
-are drawn, so that 20-100 matches get the draws they need; below a quarter
-inliers one round is drawn progressively along a neighbourhood-consistency
-ranking. The winner is polished by reweighted least squares (Tukey's
-biweight reaching zero at twice the threshold). For F, a homography that
-explains most of the inliers triggers plane-and-parallax (DEGENSAC's
-remedy for a dominant plane), judged by the consensus off the plane.
+truncated-quadratic (MSAC) consensus (single-set models: the affinity
+kernel's). Rounds go on until RANSAC's confidence bound on the best inlier
+share is met or ``max_iters`` samples are drawn, so that 20-100 matches get
+the draws they need; below a quarter inliers one round is drawn
+progressively along a neighbourhood-consistency ranking. The image models'
+winner is polished by reweighted least squares (Tukey's biweight reaching
+zero at twice the threshold); the single-set and generic models' answer is
+the least-squares fit of its own inliers and the model's ``refine``. For
+F, a homography that explains most of the inliers triggers
+plane-and-parallax (DEGENSAC's remedy for a dominant plane), judged by the
+consensus off the plane. `LoopOptions` carries the knobs `fit_model`
+exposes (kernel, chance level, discretization, the paper's single pass).
 
-Why a loop of its own rather than `scgp_robust.engine.fit_model`: a call
-costs well under a millisecond, so every numpy call counts (each costs
-1-5 us on a busy machine, whatever the size of its small array). The steps
-are the generic engine's (progressive/guided minimal samples, kernel
-affinity with the chance level removed, dominant singular pair, threshold
-to the set of greatest consensus, refit and reselect by residual, the
-strongest hypothesis as a second start, one final polish), written for
-small batches with as few numpy calls as possible: closed-form minimal
-solvers, float32 affinities, the singular pair from the Gram matrix of the
-few hypotheses, moment-matrix least squares from per-point rows computed
-once per call.
+Why it is written this way: a call costs well under a millisecond, so
+every numpy call counts (each costs 1-5 us on a busy machine, whatever the
+size of its small array). The steps are SCGP's (progressive/guided minimal
+samples, kernel affinity with the chance level removed, dominant singular
+pair, threshold to the set of greatest consensus, refit and reselect by
+residual, the strongest hypothesis as a second start), written for small
+batches with as few numpy calls as possible: closed-form minimal solvers,
+float32 affinities, the singular pair from the Gram matrix of the few
+hypotheses, moment-matrix least squares from per-point rows computed once
+per call.
 
 Layering: this is the engine layer; it knows the models and the samplers,
 nothing of scikit-learn or of the adapters' calling conventions.

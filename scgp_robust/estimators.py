@@ -49,7 +49,7 @@ def resolve_model(model: Any, n_columns: int) -> GeometricModel:
     return obj
 
 
-#: Hypothesis budget of the generic loop when ``n_hypotheses="auto"``.
+#: Hypothesis budget of `fit_model` when ``n_hypotheses="auto"``.
 _GENERIC_HYPOTHESES = 200
 
 
@@ -63,7 +63,8 @@ def _correspondence_loop(model: Any) -> tuple[str, GeometricModel] | None:
     when it is exactly the configuration the loop implements (default
     tolerances, forward error); any other configuration (a symmetric
     error, another degeneracy tolerance, the 8-point solver, a subclass)
-    is the user's explicit choice and runs the generic engine.
+    is the user's explicit choice and runs `fit_model` (the same loop,
+    through the model's own methods).
     """
     if isinstance(model, str):
         key = model.lower()
@@ -161,6 +162,10 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
     hypothesis-by-point affinity, thresholded to the set of greatest average
     consensus, selects the inliers (Olson et al., RSS 2005). The model is
     then refit by least squares and the inliers reselected by residual.
+    Every model runs the engine's one loop (`scgp_robust.engine_fast`),
+    the one the OpenCV and Open3D adapters run: rounds of minimal samples
+    until RANSAC's confidence bound is met (at most ``n_hypotheses``),
+    SCGP's selection as the seed of refits and local optimization.
 
     As an outlier detector, ``predict`` gives +1 for inliers and -1 for
     outliers of the fitted model.
@@ -170,14 +175,13 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
     correspondence loop, the one `scgp_robust.opencv` runs: the same
     ``random_state`` and threshold give the same model and inliers as
     ``find_homography(src, dst, cv2.RANSAC, t, random_state=s)`` (and its
-    siblings), at about the same speed. That loop samples until RANSAC's
-    confidence bound is met (at most ``n_hypotheses`` minimal samples),
-    grows each new best by local optimization, compares candidates by a
-    truncated-quadratic consensus and polishes the winner by reweighted
-    least squares; ``kernel``, ``discretization``, ``dc_offset``,
-    ``refine``, ``resample_rounds``, ``max_spectral_points`` and
-    ``memory_budget`` are parameters of the generic loop that every other
-    model runs, and do not apply to it.
+    siblings), at about the same speed. For them the loop compares
+    candidates by a truncated-quadratic consensus and polishes the winner
+    by reweighted least squares, with the adapters' settings:
+    ``kernel``, ``discretization``, ``dc_offset``, ``refine``,
+    ``resample_rounds``, ``max_spectral_points`` and ``memory_budget``
+    (`scgp_robust.engine.fit_model`'s options, which every other model
+    takes) do not apply to them.
 
     ``model="plane"`` runs the pipeline of `scgp_robust.open3d.segment_plane`
     (`scgp_robust.plane_fit.fit_plane`: SCGP's planes seed a consensus loop
@@ -187,7 +191,7 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
     seed=random_state)``. ``n_hypotheses`` is its ``num_iterations``
     (``"auto"``: 1000, stopping earlier at RANSAC's bound with Open3D's
     confidence); ``inlier_scores_`` is the gaussian kernel of each point's
-    distance to the plane; the generic loop's parameters do not apply.
+    distance to the plane; `fit_model`'s options do not apply.
 
     It detects points off **one model**: an outlier is a point far from the
     single line, plane, circle, homography, ... that the inliers share, in
@@ -213,12 +217,12 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         `scgp_robust.engine.estimate_threshold`), which assumes more than
         half of the points are inliers.
     n_hypotheses : int or "auto", default="auto"
-        Hypothesis budget. The generic loop scores that many hypotheses
-        (``"auto"``: 200), including guided resampling rounds; the paired
-        2-D models draw at most that many minimal samples (``"auto"``:
-        cv2's ``maxIters`` default, 2000, or 1000 for fundamental
-        matrices) and stop earlier once RANSAC's confidence bound (0.995
-        for homographies, 0.99 otherwise, as cv2) is met.
+        Hypothesis budget: at most that many minimal samples that give a
+        hypothesis, fewer once RANSAC's confidence bound is met (0.99; for
+        single-set models on the share of inliers above chance, the points a
+        wrong model holds by chance not counted). ``"auto"``: 200; for the
+        paired 2-D models cv2's ``maxIters`` default, 2000, or 1000 for
+        fundamental matrices, and cv2's confidence (0.995 for homographies).
     kernel : {"gaussian", "binary", "quadratic"}, default="gaussian"
         Kernel turning residuals into affinities; the gaussian width is half
         the threshold.
@@ -230,24 +234,26 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         Without it large diffuse sets win as the hypothesis budget grows.
     refine : bool, default=True
         Reselect inliers by residual under the refit model and refit until
-        the set stops changing.
+        the set stops changing (with local optimization of each new best);
+        False: the paper's SCGP, the fit of the spectral selection.
     resample_rounds : int, default=2
-        Rounds of hypotheses drawn from the points with the highest
-        indicator after the first pass.
+        0: the paper's single spectral pass over all ``n_hypotheses``
+        (no stopping rule). Otherwise rounds follow the confidence bound,
+        a quarter of each round's samples guided by SCGP's point indicator.
     max_spectral_points : int, default=4000
         Larger data are subsampled (seeded) for the spectral step; every
         point is still classified by the refit model.
     memory_budget : int, default=268435456
-        Bytes the float64 residual blocks that build the generic loop's
-        hypothesis-by-point affinity may take, all threads together (the
-        float32 affinity itself is ``n_hypotheses`` by
-        ``min(n_samples, max_spectral_points)``, 3.2 MB at the defaults;
-        the indicator over every sample is summed in column blocks of the
-        same budget).
-        The paired 2-D models' correspondence loop works in
-        O(``n_samples``) memory and does not use it.
+        Bytes of the blocks of a model's own residuals (all threads
+        together) and of the column blocks in which the indicator over the
+        samples outside the spectral subsample is summed; the loop's
+        float32 affinity is at most 96 hypotheses by
+        ``min(n_samples, max_spectral_points)`` besides.
+        The paired 2-D models' settings do not use it.
     n_jobs : int or None, default=None
-        Threads that build the affinity blocks (scikit-learn's reading:
+        Threads that build the blocks of a model's own residuals (models
+        other than the closed-form lines, planes and paired 2-D models;
+        scikit-learn's reading:
         None is 1 unless inside ``joblib.parallel_config``, -1 all CPUs,
         at most 4); ``OMP_NUM_THREADS`` and threadpoolctl's limits still
         cap it. The result does not depend on it.
@@ -517,7 +523,7 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         ``n_hypotheses`` is its ``num_iterations`` (``"auto"``: Open3D's
         1000); SCGP's seeds use at most `PLANE_HYPOTHESES` of them.
         ``inlier_scores_`` is the gaussian kernel of each point's distance
-        to the plane (width half the threshold, the generic loop's
+        to the plane (width half the threshold, the affinity's
         kernel): the consensus indicator of the one winning hypothesis.
         """
         iters = PLANE_ITERATIONS if self.n_hypotheses == "auto" else int(self.n_hypotheses)
