@@ -28,7 +28,6 @@ the loop, which
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import math
 from collections.abc import Callable
@@ -97,8 +96,6 @@ class EngineResult:
     n_rounds: int
 
 
-# Points above which the loop runs with one BLAS thread (`_OneBlasThread`).
-_ONE_BLAS_THREAD_ABOVE = 2048
 # Bytes per entry of a block of a model's own residuals: its float64
 # residuals, their squares and the float32 copy.
 _BLOCK_BYTES = 24
@@ -272,10 +269,9 @@ def fit_model(
     )
     scores = None if sample_scores is None else np.asarray(sample_scores, dtype=np.float64)
     stats = _LoopStats()
-    # One BLAS thread for the loop's products on a large set; a small one's
-    # are below BLAS's threading size, and switching costs tens of microseconds.
-    blas = _OneBlasThread() if n_points > _ONE_BLAS_THREAD_ABOVE else contextlib.nullcontext()
-    with blas, np.errstate(all="ignore"):
+    # One BLAS thread: the loop's products are small (at most 96 hypotheses),
+    # and on a busy machine waking BLAS threads for them costs milliseconds.
+    with _OneBlasThread(), np.errstate(all="ignore"):
         params, mask = _lean_scgp(
             lm, work, sums, t, budget, float(confidence), scores, rng, False,
             stats=stats, options=options,
