@@ -16,7 +16,12 @@ turn a mean into infinity; the cap applies to every method alike).
 Success: angle error < 5° and intercept error < 0.1.
 
 Run ``python benchmarks/line_vs_ransac.py`` (about 3 minutes on 2 cores);
-``--trials`` and ``--grid-trials`` trade time for precision.
+``--trials`` and ``--grid-trials`` trade time for precision. ``--timing``
+only times the Fig. 6 fit on its own (`fit_timing`): ``SCGPEstimator.fit``,
+the engine call it makes (`scgp_robust.engine.fit_model`) and their
+difference (validation and the fitted attributes), with no other method
+running in between (the table's column times each method between the
+others, whose BLAS threads and caches it inherits).
 """
 
 from __future__ import annotations
@@ -84,6 +89,30 @@ METHODS = {
 }
 
 
+def fit_timing(trials: int, repeats: int, seed0: int) -> dict[str, float]:
+    """Median ms of the Fig. 6 SCGP fit: the estimator, the engine, and their paired difference."""
+    from scgp_robust.engine import fit_model
+
+    problems = [make_problem(np.random.default_rng(seed0 + t), 0.5)[0] for t in range(trials)]
+    for X in problems[:5]:  # warm-up: imports and caches
+        scgp_line(X, 40, 0)
+    est, eng = [], []
+    for _ in range(repeats):
+        for t, X in enumerate(problems):
+            t0 = time.perf_counter()
+            fit_model(LINE, X, residual_threshold=THRESHOLD, n_hypotheses=40, random_state=t)
+            t1 = time.perf_counter()
+            SCGPEstimator(
+                model="line", residual_threshold=THRESHOLD, n_hypotheses=40, random_state=t
+            ).fit(X)
+            t2 = time.perf_counter()
+            eng.append(t1 - t0)
+            est.append(t2 - t1)
+    e, g = 1000 * np.array(est), 1000 * np.array(eng)
+    return {"fit": float(np.median(e)), "engine": float(np.median(g)),
+            "overhead": float(np.median(e - g))}
+
+
 def run_cell(outlier_ratio: float, n_hypotheses: int, trials: int, methods: list[str], seed0: int):
     errs = {name: [] for name in methods}
     times = {name: [] for name in methods}
@@ -126,7 +155,18 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument(
         "--ablations", action="store_true", help="also run SCGP without its levers in the grid"
     )
+    parser.add_argument(
+        "--timing", action="store_true", help="only time the Fig. 6 SCGP fit on its own"
+    )
     args = parser.parse_args(argv)
+    if args.timing:
+        r = fit_timing(min(args.trials, 100), 10, args.seed)
+        print(
+            f"SCGPEstimator(model='line').fit, Fig. 6 setting: median {r['fit']:.3f} ms; "
+            f"engine (fit_model) {r['engine']:.3f} ms; estimator overhead (median of the "
+            f"paired differences) {r['overhead']:.3f} ms"
+        )
+        return {"timing": r}
 
     print(
         "## Fig. 6 setting: 200 points, 50 % outliers, σ = 0.1, 40 hypotheses, "
