@@ -407,7 +407,8 @@ def lean_model_of(model: GeometricModel, n_columns: int) -> _LeanModel:
     from .line import Line2D
     from .plane import Hyperplane, Plane3D
 
-    if type(model) in (Line2D, Plane3D, Hyperplane) and n_columns >= 2:
+    d = getattr(model, "n_features", None) or n_columns
+    if type(model) in (Line2D, Plane3D, Hyperplane) and n_columns == d >= 2:
         key = (model.name, n_columns)
         lean = _HYPERPLANES.get(key)
         if lean is None:
