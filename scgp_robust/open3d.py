@@ -289,8 +289,8 @@ def segment_plane(
 
     Notes
     -----
-    1. SCGP (`fit_model`, 100 hypotheses, fewer when its two candidates
-       agree after the first pass) runs on 1000 points of a seeded,
+    1. SCGP (`fit_model`, at most 100 hypotheses, fewer once RANSAC's
+       bound on the inliers above chance is met) runs on 1000 points of a seeded,
        median-centred subsample of at most 20 000, with uniform samples.
        If the plane it finds holds so few points that uniform samples are
        rarely clean (a fraction f with 50 f³ < 1), a second pass draws its

@@ -380,15 +380,11 @@ def _segment_plane_array(
     opts = {
         "n_hypotheses": n_hypotheses,
         "max_spectral_points": PLANE_SPECTRAL_POINTS,
-        "spectral_max_iter": 5,
         # The paper's rank-1 discretization (Section IV-B): the spectral set
         # is only a start for the refits, and on the synthetic and Motorcycle
         # clouds it gives the same planes as the exact one for a quarter less
-        # engine time.
+        # engine time. (The loop stops at RANSAC's bound by itself.)
         "discretization": "fast",
-        # The plane is refit at full resolution below, so when the first
-        # pass is unambiguous the guided rounds would only repeat it.
-        "stop_on_agreement": True,
     }
     density_prior = options.pop("density_prior", True)
     maximize = options.pop("maximize_consensus", False)
