@@ -1,10 +1,17 @@
-"""The engine's loop for correspondences of the paired 2-D models.
+"""The engine's one SCGP loop, and its entry for the paired 2-D image models.
 
-`fit_correspondences` fits a homography, fundamental matrix, affine map or
-similarity to point correspondences with SCGP; the OpenCV adapters and
-`SCGPEstimator` (for those models) both run it, so a fix reaches every
-entry point. It works in one normalized frame (each image centred and
-scaled to unit RMS spread) with the kernels of
+`_lean_scgp` is the loop every entry point runs: `fit_correspondences`
+(homography, fundamental and essential matrices, affine map, similarity:
+the OpenCV adapters and `SCGPEstimator` for those models),
+`scgp_robust.engine_pose` (the calibrated pose, the 3-D maps) and
+`scgp_robust.engine.fit_model` (every other `GeometricModel`:
+`SCGPEstimator`'s lines, planes, circles, rigid motions and user models,
+the scikit-image adapter, the plane seeds of `scgp_robust.plane_fit`). A
+model takes part through a `_LeanModel` (batched minimal solver, squared
+residuals of all hypotheses on all points in one call, closed-form or
+LAPACK fits, a working frame and the map back), so that a fix reaches
+every entry point. `fit_correspondences` works in one normalized frame
+(each image centred and scaled to unit RMS spread) with the kernels of
 `scgp_robust.models._kernels2d`, and maps the result back to pixels.
 
 The loop (`_lean_scgp`): rounds of minimal samples (progressive along the
@@ -14,26 +21,29 @@ SCGP's dominant singular pair of the strongest hypotheses' kernel affinity
 and the round's strongest hypothesis are refit and reselected, and each new
 best is grown by local optimization (LO-RANSAC's inner fits on subsets of
 its inliers through shrinking thresholds). Candidates are compared by a
-truncated-quadratic (MSAC) consensus. Rounds go on until RANSAC's
-confidence bound on the best inlier share is met or ``max_iters`` samples
-are drawn, so that 20-100 matches get the draws they need; below a quarter
-inliers one round is drawn progressively along a neighbourhood-consistency
-ranking. The winner is polished by reweighted least squares (Tukey's
-biweight reaching zero at twice the threshold). For F, a homography that
-explains most of the inliers triggers plane-and-parallax (DEGENSAC's
-remedy for a dominant plane), judged by the consensus off the plane.
+truncated-quadratic (MSAC) consensus (single-set models: the affinity
+kernel's). Rounds go on until RANSAC's confidence bound on the best inlier
+share is met or ``max_iters`` samples are drawn, so that 20-100 matches get
+the draws they need; below a quarter inliers one round is drawn
+progressively along a neighbourhood-consistency ranking. The image models'
+winner is polished by reweighted least squares (Tukey's biweight reaching
+zero at twice the threshold); the single-set and generic models' answer is
+the least-squares fit of its own inliers and the model's ``refine``. For
+F, a homography that explains most of the inliers triggers
+plane-and-parallax (DEGENSAC's remedy for a dominant plane), judged by the
+consensus off the plane. `LoopOptions` carries the knobs `fit_model`
+exposes (kernel, chance level, discretization, the paper's single pass).
 
-Why a loop of its own rather than `scgp_robust.engine.fit_model`: a call
-costs well under a millisecond, so every numpy call counts (each costs
-1-5 us on a busy machine, whatever the size of its small array). The steps
-are the generic engine's (progressive/guided minimal samples, kernel
-affinity with the chance level removed, dominant singular pair, threshold
-to the set of greatest consensus, refit and reselect by residual, the
-strongest hypothesis as a second start, one final polish), written for
-small batches with as few numpy calls as possible: closed-form minimal
-solvers, float32 affinities, the singular pair from the Gram matrix of the
-few hypotheses, moment-matrix least squares from per-point rows computed
-once per call.
+Why it is written this way: a call costs well under a millisecond, so
+every numpy call counts (each costs 1-5 us on a busy machine, whatever the
+size of its small array). The steps are SCGP's (progressive/guided minimal
+samples, kernel affinity with the chance level removed, dominant singular
+pair, threshold to the set of greatest consensus, refit and reselect by
+residual, the strongest hypothesis as a second start), written for small
+batches with as few numpy calls as possible: closed-form minimal solvers,
+float32 affinities, the singular pair from the Gram matrix of the few
+hypotheses, moment-matrix least squares from per-point rows computed once
+per call.
 
 Layering: this is the engine layer; it knows the models and the samplers,
 nothing of scikit-learn or of the adapters' calling conventions.
@@ -45,10 +55,12 @@ import contextlib
 import itertools
 import math
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy.linalg import lapack as _lapack
 
 from . import _native_loop
 from ._validation import make_rng
@@ -171,6 +183,9 @@ _HARD_SHARE = 0.25
 _ROUND_GROWTH = 4
 # Hypotheses the spectral step sees (the strongest by kernel support).
 _SPECTRAL_ROWS = 96
+# Above this many rows the singular pair comes from the spectral core's
+# iteration on the affinity rather than from powers of its Gram matrix.
+_GRAM_ROWS = 256
 # Samples after which data that gave no hypothesis at all are degenerate.
 _MAX_EMPTY_DRAWS = 200
 # Local optimization: inner fits per new best, their subset size (in
@@ -208,6 +223,9 @@ _WIDEN_INNER = {"fundamental": 2, "essential": 2}
 # Krylov dimension of the ambiguity's second eigenvalue (its accuracy
 # grows fast with it: 10 gives about 1e-3 on the affinities of the loop).
 _AMBIGUITY_KRYLOV = 10
+# Up to this many hypotheses the ambiguity comes from all eigenvalues of the
+# Gram matrix (cheaper there than the Krylov space, and exact).
+_AMBIGUITY_EXACT = 24
 # Plane and parallax for F: 4-samples tried for the plane among F's
 # inliers, the share of them a plane must explain, and epipole pairs tried.
 _PARALLAX_H_SAMPLES = 64
@@ -302,6 +320,13 @@ def _ambiguity(G: np.ndarray | None, x: np.ndarray) -> float:
     if not lam1 > 0:
         return 0.0
     M = G.shape[0]
+    if M <= _AMBIGUITY_EXACT:
+        # A few hypotheses: the eigenvalues themselves cost less than the
+        # Krylov space (LAPACK directly: numpy's wrapper costs more than the work).
+        ev, _, info = _lapack.dsyevd(G, compute_v=0)
+        if info == 0 and ev[-1] > 0:
+            return min(math.sqrt(max(float(ev[-2]), 0.0) / float(ev[-1])), 1.0)
+        return 0.0
     D = G - lam1 * np.outer(x, x)
     k = min(M - 1, _AMBIGUITY_KRYLOV)
     K = np.empty((M, k))
@@ -472,7 +497,8 @@ def _local_optimize(
     cand: _Best,
     t2: float,
     rng: np.random.Generator,
-    inner: int = _LO_INNER,
+    inner: int | None = None,
+    consensus: Callable[[np.ndarray, float], float] = _consensus,
 ) -> _Best:
     """Grow a new best candidate to the consensus the data support (LO-RANSAC's inner loop).
 
@@ -485,6 +511,8 @@ def _local_optimize(
     ``inner`` fits are made: the first on every inlier, the rest on random
     subsets.
     """
+    if inner is None:
+        inner = _LO_INNER if lm.lo_inner is None else lm.lo_inner
     best = cand
     inl = np.flatnonzero(cand.r2 <= t2)
     k = lm.fit_size
@@ -510,7 +538,7 @@ def _local_optimize(
                 break
             params, r2 = new, lm.sq(new, pts)
         params, r2, _ = _refit_reselect(lm, pts, params, t2, r2)
-        score = _consensus(r2, t2)
+        score = consensus(r2, t2)
         if score > best.score:
             best = _Best(score, params, r2)
     return best
@@ -883,6 +911,165 @@ def _guide(v: np.ndarray) -> np.ndarray:
     return np.cumsum(p)
 
 
+# Bytes per (hypothesis, point) entry of an affinity block: the float32
+# kernel row and the float64 residual temporaries of a model's own residuals.
+_BYTES_PER_ENTRY = 24
+
+
+def _kernel_rows(R: np.ndarray, gain: np.float32, t2: float, kernel: str) -> np.ndarray:
+    """The affinity kernel of squared residuals ``R`` (float32, in place where possible).
+
+    ``"gaussian"``: ``exp(-2 r² / t²)`` (width half the threshold; ``gain``
+    is ``-2 / t²`` as float32); ``"binary"``: ``r <= t``; ``"quadratic"``:
+    ``max(0, 1 - r² / t²)``. As `scgp_robust.affinity.kernel_values`.
+    """
+    if kernel == "gaussian":
+        R *= gain
+        np.exp(R, out=R)
+        return R
+    if kernel == "binary":
+        return (R <= _F32(t2)).astype(_F32)
+    R *= _F32(-1.0 / t2)
+    R += _F32(1.0)
+    np.maximum(R, _F32(0.0), out=R)
+    return R
+
+
+def _kernel_score(r2: np.ndarray, t2: float, kernel: str) -> float:
+    """Sum over the points of the kernel of their (float64, squared) residuals."""
+    if kernel == "binary":
+        return float(np.count_nonzero(r2 <= t2))
+    if kernel == "quadratic":
+        q = 1.0 - r2 * (1.0 / t2)
+        return float(np.maximum(q, 0.0, out=q).sum())
+    return float(np.exp(r2 * (-2.0 / t2)).sum())
+
+
+def _chance(support: np.ndarray, n_spec: int, dc_offset: str | bool) -> np.float32:
+    """The chance level of consistency from the first round's row sums (`affinity.chance_level`).
+
+    ``"median"`` (and True): the median over hypotheses of each one's mean
+    affinity; ``"mean"``: the mean over every entry; False: none.
+    """
+    if dc_offset is False or dc_offset is None:
+        return _F32(0.0)
+    k = support.shape[0]
+    if dc_offset == "mean":
+        return _F32(float(support.sum(dtype=np.float64)) / (k * n_spec))
+    srt = np.sort(support)
+    return _F32((0.5 / n_spec) * (float(srt[(k - 1) // 2]) + float(srt[k // 2])))
+
+
+def _exact_selection(A: np.ndarray, u: np.ndarray, v: np.ndarray, mode: str | int) -> np.ndarray:
+    """SCGP's column selection of the affinity ``A`` from its singular pair, exactly.
+
+    ``"optimal"``: the best joint prefix of ``[u; v]`` (or of its negation)
+    by the exact objective; an integer ``k``: the ``k`` columns of largest
+    indicator and their best rows (`scgp_robust.spectral.scgp_rectangular`'s
+    discretizations, on the pair the loop computed).
+    """
+    if mode == "optimal":
+        return _optimal_columns(A, u, v)
+    from .spectral import _rect_select
+
+    k = min(int(mode), A.shape[1])
+    _, cols, score = _rect_select(A, u, v, k)
+    _, cols_neg, score_neg = _rect_select(A, -u, -v, k)
+    return cols_neg if score_neg > score else cols
+
+
+def _optimal_columns(A: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Columns of the prefix (or suffix) of the joint order of ``[u; v]`` of greatest consensus.
+
+    The exact objective ``2 aᵀ A b / (|a| + |b|)`` of every prefix in one
+    pass: entry ``A[i, j]`` joins a prefix at the later of its row's and its
+    column's positions (a suffix at the earlier), so the numerators are two
+    weighted bincounts and their cumulative sums; no loop over the prefixes.
+    The largest set among ties, as `_spectral_selection`.
+    """
+    M, S = A.shape
+    total = M + S
+    order = np.argsort(-np.concatenate([u, v]), kind="stable")
+    pos = np.empty(total, dtype=np.int64)
+    pos[order] = np.arange(total)
+    pr, pc = pos[:M], pos[M:]
+    weights = A.ravel().astype(np.float64)
+    sizes = np.arange(1, total + 1, dtype=np.float64)
+    late = np.maximum.outer(pr, pc).ravel()
+    pre = np.cumsum(np.bincount(late, weights=weights, minlength=total)) / sizes
+    early = (total - 1) - np.minimum.outer(pr, pc).ravel()
+    suf = np.cumsum(np.bincount(early, weights=weights, minlength=total)) / sizes
+    k_pre = int(total - 1 - np.argmax(pre[::-1]))
+    k_suf = int(total - 1 - np.argmax(suf[::-1]))
+    if suf[k_suf] > pre[k_pre]:
+        return pc >= total - 1 - k_suf
+    return pc <= k_pre
+
+
+def _finish(
+    lm: _LeanModel,
+    best: _Best,
+    mask: np.ndarray,
+    frame: tuple[Any, ...],
+    t2: float,
+    kernel: str,
+    stats: _LoopStats | None,
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """The answer in the caller's units and its inliers (None without ``min_samples`` of them)."""
+    if np.count_nonzero(mask) < lm.min_samples:
+        return None, np.zeros(mask.shape[0], dtype=bool)
+    out = lm.to_pixels(best.params, frame)
+    if out is None or not math.isfinite(float(out.sum())):
+        return None, np.zeros(mask.shape[0], dtype=bool)
+    if stats is not None:
+        stats.score = _kernel_score(best.r2, t2, kernel)
+    return out, mask
+
+
+@dataclass(frozen=True)
+class LoopOptions:
+    """The knobs of the loop that `scgp_robust.engine.fit_model` exposes (defaults: the adapters').
+
+    Attributes
+    ----------
+    max_spectral_points : int
+        Size of the seeded subsample the spectral step sees.
+    kernel : {"gaussian", "binary", "quadratic"}
+        The affinity kernel (`_kernel_rows`).
+    dc_offset : {"median", "mean", True, False}
+        Removal of the chance level of consistency (`_chance`).
+    discretization : {"optimal", "fast"} or int
+        How the singular pair becomes SCGP's selection.
+    refine : bool
+        False: the paper's SCGP, the least-squares fit of the spectral
+        selection with that selection as the inliers (no reselection, local
+        optimization or polish).
+    max_rounds : int or None
+        Spectral passes at most (None: until the confidence bound is met).
+    schedule : dict or None
+        Samples per round (``{"first": ..., "stage": ...}``) overriding the
+        model's.
+    memory_budget : int or None
+        Bytes of one block of the indicator over the points outside the
+        spectral subsample (None: one block).
+    spectral_rows : int
+        Hypotheses the spectral step sees (those of greatest consensus).
+    """
+
+    max_spectral_points: int = _MAX_SPECTRAL_POINTS
+    kernel: str = "gaussian"
+    dc_offset: str | bool = "median"
+    discretization: str | int = "fast"
+    refine: bool = True
+    max_rounds: int | None = None
+    schedule: dict[str, int] | None = None
+    memory_budget: int | None = None
+    spectral_rows: int = _SPECTRAL_ROWS
+
+
+_DEFAULT_OPTIONS = LoopOptions()
+
+
 @dataclass
 class _LoopStats:
     """What `_lean_scgp` reports beyond ``(params, mask)`` when asked (see its ``stats``).
@@ -902,6 +1089,12 @@ class _LoopStats:
     n_samples: int = 0
     indicator: np.ndarray | None = None
     ambiguity: float = 0.0
+    #: Spectral passes run.
+    n_rounds: int = 0
+    #: Kernel consensus of the answer (the sum over all points of the
+    #: affinity kernel of its residuals); set by the single-set and generic
+    #: models' end of the loop.
+    score: float = 0.0
 
 
 def _record_pass(
@@ -916,14 +1109,20 @@ def _record_pass(
     G: np.ndarray | None,
     H: np.ndarray,
     chance: np.float32,
+    *,
+    t2: float = 1.0,
+    kernel: str = "gaussian",
+    memory_budget: int | None = None,
+    ambiguity: float | None = None,
 ) -> None:
     """Fill ``stats`` from the last spectral pass: ambiguity and the indicator over all points.
 
     Points outside the spectral subsample get ``v = Aᵀu / σ`` from their
     own kernel affinity to the same hypotheses (chance level removed), the
-    formula that gave the others theirs.
+    formula that gave the others theirs; in column blocks whose affinity
+    and its temporaries fit ``memory_budget`` bytes (None: one block).
     """
-    stats.ambiguity = _ambiguity(G, u)
+    stats.ambiguity = _ambiguity(G, u) if ambiguity is None else ambiguity
     if spec_idx is None:
         full = v.copy()
     else:
@@ -931,14 +1130,20 @@ def _record_pass(
         full[spec_idx] = v
         rest = np.ones(pts.n, dtype=bool)
         rest[spec_idx] = False
-        A = lm.score_sq(H, _subset_points(pts, rest))
-        A *= gain
-        np.exp(A, out=A)
-        A -= chance
-        vr = (u.astype(A.dtype) @ A).astype(np.float64)
-        if sigma > 0:
-            vr *= 1.0 / sigma
-        full[rest] = vr
+        rest_idx = np.flatnonzero(rest)
+        # float32 kernel rows plus the float64 temporaries of a model's residuals.
+        step = rest_idx.shape[0]
+        if memory_budget is not None:
+            step = max(1, int(memory_budget // (_BYTES_PER_ENTRY * max(1, H.shape[0]))))
+        u32 = u.astype(_F32)
+        for s0 in range(0, rest_idx.shape[0], step):
+            idx = rest_idx[s0 : s0 + step]
+            A = _kernel_rows(lm.score_sq(H, type(pts)(pts.data[idx])), gain, t2, kernel)
+            A -= chance
+            vr = (u32 @ A).astype(np.float64)
+            if sigma > 0:
+                vr *= 1.0 / sigma
+            full[idx] = vr
     peak = float(full.max()) if full.shape[0] else 0.0
     if peak > 0:
         full /= peak  # x / x is exactly 1: the peak is 1.0
@@ -1088,6 +1293,7 @@ def _lean_scgp(
     least_squares: bool = False,
     *,
     stats: _LoopStats | None = None,
+    options: LoopOptions | None = None,
 ) -> tuple[np.ndarray | None, np.ndarray]:
     """SCGP of one model on correspondences ``data = [a | b]``: ``(pixel params or None, mask)``.
 
@@ -1118,7 +1324,7 @@ def _lean_scgp(
     frame, threshold = framed
     return _lean_scgp_in_frame(
         lm, data, frame, threshold, max_iters, confidence, scores, rng, spatial_prior,
-        least_squares, stats=stats,
+        least_squares, stats=stats, options=options,
     )
 
 
@@ -1165,8 +1371,20 @@ def _lean_scgp_in_frame(
     least_squares: bool = False,
     *,
     stats: _LoopStats | None = None,
+    options: LoopOptions | None = None,
 ) -> tuple[np.ndarray | None, np.ndarray]:
-    """The loop of `_lean_scgp` on ``data`` already in the working frame ``frame``."""
+    """The loop of `_lean_scgp` on ``data`` already in the working frame ``frame``.
+
+    ``options`` (`LoopOptions`) are the knobs of `scgp_robust.engine.fit_model`;
+    None: the adapters' defaults.
+    """
+    opt = _DEFAULT_OPTIONS if options is None else options
+    consensus = _consensus
+    if lm.kernel_consensus:
+
+        def consensus(r2: np.ndarray, t2: float) -> float:
+            return _kernel_score(r2, t2, opt.kernel)
+
     n = data.shape[0]
     m = lm.min_samples
     none = (None, np.zeros(n, dtype=bool))
@@ -1186,8 +1404,8 @@ def _lean_scgp_in_frame(
             return none
         return out, every
     spec_idx = None
-    if n > _MAX_SPECTRAL_POINTS:
-        spec_idx = np.sort(rng.choice(n, size=_MAX_SPECTRAL_POINTS, replace=False))
+    if n > opt.max_spectral_points:
+        spec_idx = np.sort(rng.choice(n, size=opt.max_spectral_points, replace=False))
     # A huge threshold (everything is an inlier) must not overflow: t² is
     # capped, and the float32 kernel gain kept away from -0 (inf * -0 = NaN
     # for points behind the camera, whose kernel must be 0).
@@ -1196,11 +1414,11 @@ def _lean_scgp_in_frame(
     # float32 (an infinite gain times a zero residual would be NaN).
     t2 = min(max(float(threshold) * float(threshold), 1e-38), 1e300)
     gain = _F32(min(-2.0 / t2, -1e-30))
-    schedule = lm.schedule if lm.schedule is not None else DEFAULT_SCHEDULE[lm.name]
+    schedule = opt.schedule or lm.schedule or DEFAULT_SCHEDULE[lm.name]
     log_miss = math.log1p(-confidence) if confidence < 1.0 else -math.inf
 
     order = _spec_order(scores, spec_idx) if scores is not None else None
-    if _native_loop.available(lm.name):
+    if _native_loop.available(lm.name) and opt is _DEFAULT_OPTIONS:
         return _run_native(
             lm, data, spec_idx, order, rng, t2, gain, log_miss, max_iters, schedule,
             frame, spatial_prior, scores, stats,
@@ -1221,7 +1439,11 @@ def _lean_scgp_in_frame(
     guide_cdf: np.ndarray | None = None
     # The last spectral pass (u, v, σ, Gram, hypotheses, chance) for `stats`.
     last_pass: tuple[Any, ...] | None = None
-    drawn = n_guided = valid = 0
+    # refine=False (the paper's SCGP): the winner's inliers are its spectral selection.
+    best_selection: np.ndarray | None = None
+    last_ambiguity: float | None = None
+    chance_share = 0.0
+    drawn = n_guided = valid = n_rounds = 0
     one_solution = lm.solutions == 1
     max_draws = _MAX_DRAW_FACTOR * max_iters
     size = first
@@ -1250,41 +1472,91 @@ def _lean_scgp_in_frame(
         pools = order = None  # later rounds are uniform: the bound below assumes it
         if new.shape[0]:
             A_new = lm.score_sq(new, spec)
-            # The round's strongest hypothesis by the consensus every
-            # candidate is compared with (a narrow kernel's row sum would
-            # prefer 9 exact matches to 10 good ones).
-            msac = np.maximum(_F32(1.0) - A_new * _F32(1.0 / (t2 * _SCORE_WIDTH**2)), _F32(0.0))
-            msac_rows = msac.sum(axis=1)
+            if lm.chance_bound and A_keep is None:
+                # The share of the points a hypothesis holds by chance (the
+                # first round's median): the stopping bound does not count it.
+                held = np.sort(np.count_nonzero(A_new <= _F32(t2), axis=1))
+                chance_share = float(held[(held.shape[0] - 1) // 2]) / n_spec
+            if lm.kernel_consensus:
+                # Candidates are compared by the kernel's consensus: the
+                # strongest hypothesis and the spectral rows by its row sums.
+                A_new = _kernel_rows(A_new, gain, t2, opt.kernel)
+                support = msac_rows = A_new.sum(axis=1)
+            else:
+                # The round's strongest hypothesis by the consensus every
+                # candidate is compared with (a narrow kernel's row sum would
+                # prefer 9 exact matches to 10 good ones).
+                msac = np.maximum(
+                    _F32(1.0) - A_new * _F32(1.0 / (t2 * _SCORE_WIDTH**2)), _F32(0.0)
+                )
+                msac_rows = msac.sum(axis=1)
+                A_new = _kernel_rows(A_new, gain, t2, opt.kernel)
+                support = A_new.sum(axis=1)
             strongest = new[int(np.argmax(msac_rows))]
-            A_new *= gain
-            np.exp(A_new, out=A_new)
-            support = A_new.sum(axis=1)
             if A_keep is None or H_keep is None:
                 # Only the first round shows what agreement by chance looks
                 # like: the median over hypotheses of each one's mean affinity.
-                srt = np.sort(support)
-                k = srt.shape[0]
-                chance = _F32((0.5 / n_spec) * (float(srt[(k - 1) // 2]) + float(srt[k // 2])))
+                chance = _chance(support, n_spec, opt.dc_offset)
                 A_keep, H_keep, M_keep = A_new, new, msac_rows
             else:
                 A_keep = np.concatenate([A_keep, A_new])
                 H_keep = np.concatenate([H_keep, new])
                 M_keep = np.concatenate([M_keep, msac_rows])
-            if A_keep.shape[0] > _SPECTRAL_ROWS:
+            rows = opt.spectral_rows
+            if A_keep.shape[0] > rows:
                 # The spectral step sees the hypotheses of greatest MSAC
                 # consensus: the rest sit at the chance level and only dilute
                 # the singular pair (the compiled port computes kernel rows
                 # only for those that can enter this set).
-                top = np.sort(np.argpartition(-M_keep, _SPECTRAL_ROWS)[:_SPECTRAL_ROWS])
+                top = np.sort(np.argpartition(-M_keep, rows)[:rows])
                 A_keep, H_keep, M_keep = A_keep[top], H_keep[top], M_keep[top]
-            u, v, sigma, G = _gram_pair(A_keep - chance)
-            if float(u.sum()) + float(v.sum()) < 0:
-                u, v = -u, -v
+            if A_keep.shape[0] > _GRAM_ROWS:
+                # Many rows (the paper's single pass over every hypothesis):
+                # the Gram matrix's powers would cost more than the spectral
+                # core's iteration on the affinity itself.
+                from .spectral import scgp_rectangular
+
+                res = scgp_rectangular(A_keep - chance, discretization=opt.discretization)
+                u, v, sigma, G = res.row_indicator, res.col_indicator, res.singular_value, None
+                selected = res.col_mask
+                last_ambiguity = res.ambiguity
+            else:
+                u, v, sigma, G = _gram_pair(A_keep - chance)
+                if float(u.sum()) + float(v.sum()) < 0:
+                    u, v = -u, -v
+                if opt.discretization == "fast":
+                    selected = _spectral_selection(u, v)
+                else:
+                    selected = _exact_selection(A_keep - chance, u, v, opt.discretization)
+                last_ambiguity = None
             last_pass = (u, v, sigma, G, H_keep, chance)
+            n_rounds += 1
             guide_cdf = _guide(v) if _GUIDED_SHARE > 0 else None
-            selected = _spectral_selection(u, v)
-            seed = lm.fit(spec, selected) if np.count_nonzero(selected) >= lm.fit_size else None
-            for start in (seed, strongest):
+            if not opt.refine:
+                # The paper's SCGP: a least-squares fit of the spectral
+                # selection (or of the points of highest indicator when the
+                # selection is too small), no reselection by residual.
+                if np.count_nonzero(selected) < lm.fit_size:
+                    selected = np.zeros(n_spec, dtype=bool)
+                    selected[np.argsort(-v, kind="stable")[: lm.fit_size]] = True
+                params = lm.fit(spec, selected)
+                if params is None:
+                    params = strongest  # the selection is degenerate
+                r2 = lm.sq(params, pts)
+                score = consensus(r2, t2)
+                if best is None or score > best.score:
+                    best = _Best(score, params, r2)
+                    if spec_idx is None:
+                        best_selection = selected
+                    else:
+                        best_selection = r2 <= t2
+                start_points: tuple[np.ndarray | None, ...] = ()
+            else:
+                seed = (
+                    lm.fit(spec, selected) if np.count_nonzero(selected) >= lm.fit_size else None
+                )
+                start_points = (seed, strongest)
+            for start in start_points:
                 if start is None:
                     continue
                 r2 = lm.sq(start, pts)
@@ -1292,20 +1564,29 @@ def _lean_scgp_in_frame(
                     # LO-RANSAC's trigger: a minimal-sample hypothesis is grown
                     # when its raw consensus beats every raw one before it (a
                     # raw fit never reaches the grown best's score).
-                    raw = _consensus(r2, t2)
+                    raw = consensus(r2, t2)
                     if raw <= best_raw:
                         continue
                     best_raw = raw
                 params, r2, _ = _refit_reselect(lm, pts, start, t2, r2)
-                score = _consensus(r2, t2)
+                score = consensus(r2, t2)
                 if best is None or score > best.score:
-                    best = _local_optimize(lm, pts, _Best(score, params, r2), t2, rng)
+                    best = _local_optimize(
+                        lm, pts, _Best(score, params, r2), t2, rng, consensus=consensus
+                    )
         if best is None:
             if drawn >= _MAX_EMPTY_DRAWS:
                 return none  # degenerate data: no minimal sample gives a model
             size = schedule["stage"]
             continue
+        if opt.max_rounds is not None and n_rounds >= opt.max_rounds:
+            break
         count = int(np.count_nonzero(best.r2 <= t2))
+        if lm.chance_bound and chance_share < 1.0:
+            # Inliers above chance: a wide band around any line holds many
+            # uniform outliers, and counting them would stop the loop long
+            # before a clean sample of the true structure is likely.
+            count = max(1, round((count - chance_share * n) / (1.0 - chance_share)))
         need = _samples_needed(count, n, m, log_miss)
         # RANSAC's bound is for uniform samples: the guided ones do not count.
         uniform = drawn - n_guided
@@ -1327,10 +1608,28 @@ def _lean_scgp_in_frame(
 
     if stats is not None:
         stats.n_samples = valid
+        stats.n_rounds = n_rounds
         if last_pass is not None:
-            _record_pass(stats, lm, pts, spec_idx, gain, *last_pass)
+            _record_pass(stats, lm, pts, spec_idx, gain, *last_pass,
+                         t2=t2, kernel=opt.kernel, memory_budget=opt.memory_budget,
+                         ambiguity=last_ambiguity)
     if best is None:
         return none
+    if not opt.refine:
+        return _finish(lm, best, best_selection, frame, t2, opt.kernel, stats)
+    if not lm.polish:
+        # The single-set and generic models: the answer is the least-squares
+        # fit of its own inliers (then the model's own refinement), so that
+        # the same inliers give the same model whatever the path to them.
+        params, r2, mask = _refit_reselect(lm, pts, best.params, t2, best.r2)
+        if lm.refine is not None and np.count_nonzero(mask) >= lm.fit_size:
+            polished = lm.refine(params, pts, mask)
+            if polished is not None:
+                r2p = lm.sq(polished, pts)
+                mask_p = r2p <= t2
+                if np.count_nonzero(mask_p) >= np.count_nonzero(mask):
+                    params, r2, mask = polished, r2p, mask_p
+        return _finish(lm, _Best(0.0, params, r2), mask, frame, t2, opt.kernel, stats)
     if lm.name == "fundamental":
         parallax = _parallax_fundamental(pts, spec, best, t2, rng)
         if parallax is not None and parallax[0].shape[0]:
