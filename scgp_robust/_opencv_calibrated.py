@@ -49,7 +49,7 @@ from ._validation import (
 )
 from .engine_fast import _distinct_in_pools, fit_correspondences
 from .models._kernels2d import _e_minimal, _f_sq, _Points
-from .models.essential import five_point, local_five_point, sampson_distances
+from .models.essential import five_point
 
 __all__ = [
     "decompose_essential",
@@ -405,20 +405,10 @@ def _estimate(
     )
     if fit.params is None:
         return None, zeros
-    # The final search and polish on the essential manifold (the loop's
-    # refits are linear 8-point fits projected to it; on a few dozen noisy
-    # matches they stop at imprecise models): five-point models of the
-    # winner's inliers and the winner, polished by Levenberg-Marquardt on
-    # Tukey-weighted Sampson distances (`local_five_point`); the mask
-    # follows the polished E. Measured in benchmarks/essential.py.
-    rng = random_state if isinstance(random_state, np.random.Generator) else make_rng(
-        random_state
-    )
-    E = local_five_point(fit.params, x1, x2, threshold, rng, samples=64, polish=3, rounds=3)
-    mask = np.abs(sampson_distances(E, x1, x2)) <= threshold
-    if np.count_nonzero(mask) < 5:
-        E, mask = fit.params.reshape(9), fit.inlier_mask
-    return E.reshape(3, 3) * scale, mask.view(np.uint8).reshape(n, 1)
+    # The engine ends E with the five-point search and polish on the
+    # manifold (`engine_fast._essential_search`); the mask follows it.
+    E = fit.params.reshape(3, 3)
+    return E * scale, fit.inlier_mask.view(np.uint8).reshape(n, 1)
 
 
 def _lmeds_threshold(

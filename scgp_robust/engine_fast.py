@@ -57,11 +57,13 @@ from .models._kernels2d import (
     _DEGENERACY_TOL,
     _F32,
     _LEAN_MODELS,
+    _f_sq,
     _h_minimal,
     _h_score_sq,
     _LeanModel,
     _Points,
 )
+from .models.essential import local_five_point
 from .models.fundamental import lies_on_one_line
 
 __all__ = [
@@ -229,6 +231,14 @@ _LINE_OTHERS = 64
 _LINE_GROWN = 3
 _GUIDED_SHARE = 0.25
 _GUIDE_EVERY = max(1, round(1 / _GUIDED_SHARE)) if _GUIDED_SHARE > 0 else 1
+# The essential matrix's final search on the manifold
+# (`scgp_robust.models.essential.local_five_point`): five-point samples of
+# the winner's inliers within ``widen`` thresholds per round, the ``polish``
+# best polished by Levenberg-Marquardt, up to ``rounds`` rounds, compared by
+# MSAC at ``width`` thresholds. Before it, success at N = 100 / 50 %
+# outliers was 0.90 and the median rotation errors a third higher
+# (benchmarks/README.md).
+_E_SEARCH = {"samples": 64, "polish": 3, "rounds": 3, "widen": 2.0, "width": 1.5}
 
 
 def _dominant_pair(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
@@ -684,6 +694,24 @@ def _widen(
     return _Best(_consensus(out.r2, t2), out.params, out.r2)
 
 
+def _essential_search(pts: _Points, best: _Best, t2: float, rng: np.random.Generator) -> _Best:
+    """The essential matrix's final five-point search and polish on the manifold.
+
+    The loop's refits are linear 8-point fits projected to the manifold; on
+    a few dozen noisy matches they stop at imprecise models.
+    `local_five_point` draws five-point models of the winner's inliers and
+    polishes the best by Levenberg-Marquardt on Tukey-weighted Sampson
+    distances. The mask follows the polished E, unless it keeps fewer than
+    five points (then the winner stands).
+    """
+    x1, x2 = pts.data[:, 0:2], pts.data[:, 2:4]
+    E = local_five_point(best.params, x1, x2, math.sqrt(t2), rng, **_E_SEARCH)
+    r2 = _f_sq(E, pts)
+    if np.count_nonzero(r2 <= t2) < 5:
+        return best
+    return _Best(_consensus(r2, t2), E, r2)
+
+
 def _thin(rows: np.ndarray) -> bool:
     """Whether matches ``rows`` (``(k, 4)``) lie almost on one line in either image.
 
@@ -984,6 +1012,8 @@ def _native_config(
             "guide_share": _GUIDED_SHARE,
             "max_draw_factor": _MAX_DRAW_FACTOR,
         }
+    if name == "essential":
+        constants.update({f"search_{k}": v for k, v in _E_SEARCH.items()})
     config = dict(constants)
     config["t2"] = t2
     config["log_miss"] = log_miss
@@ -1348,6 +1378,8 @@ def _lean_scgp_in_frame(
                     best = _Best(_consensus(r2, t2), params, r2)
     best = _widen(lm, pts, _polish(lm, pts, best, t2), t2, rng)
     best = _complete_line(lm, pts, best, t2, rng)
+    if lm.name == "essential":
+        best = _essential_search(pts, best, t2, rng)
     mask = best.r2 <= t2
     if np.count_nonzero(mask) < m:
         return none
