@@ -13,6 +13,8 @@ setup(
         Pybind11Extension(
             "scgp_robust._lean_native",
             ["scgp_robust/_native/lean.cpp"],
+            # Included by lean.cpp (the essential matrix's solver and polish).
+            depends=["scgp_robust/_native/essential.hpp"],
             cxx_std=17,
             extra_compile_args=["-O3", "-fopenmp-simd"],
             optional=True,

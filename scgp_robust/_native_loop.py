@@ -22,7 +22,7 @@ except ImportError:  # pragma: no cover - built without a compiler
 
 __all__ = ["available", "consistency_kernel", "run", "thin"]
 
-_MODELS = ("homography", "fundamental")
+_MODELS = ("homography", "fundamental", "essential")
 
 
 def available(model: str) -> bool:

@@ -1,7 +1,7 @@
 """The compiled correspondence loop (`scgp_robust._lean_native`) against the numpy one.
 
-The compiled loop is a port of `engine_fast._lean_scgp` for homographies and
-fundamental matrices, not a bit-identical copy (its own random stream), so
+The compiled loop is a port of `engine_fast._lean_scgp` for homographies,
+fundamental and essential matrices, not a bit-identical copy (its own random stream), so
 these tests compare behaviour: the same model on problems with one clear
 answer, the same contracts (no model on degenerate data, masks within the
 threshold, determinism for a seed, the caller's arrays untouched), and the
@@ -17,6 +17,8 @@ from _scenes import stereo_projections
 
 from scgp_robust import _native_loop
 from scgp_robust import opencv as so
+from scgp_robust.engine_fast import fit_correspondences
+from scgp_robust.models.essential import essential_from_rt, five_point
 
 pytestmark = pytest.mark.skipif(
     not _native_loop.available("homography"), reason="the compiled loop was not built"
@@ -47,6 +49,30 @@ def _fundamental_matches(seed: int, n: int, outliers: float, noise: float = 0.3)
     truth = np.ones(n, dtype=bool)
     truth[out] = False
     return src, dst, truth
+
+
+def _essential_matches(seed: int, n: int, outliers: float, noise: float = 0.5):
+    """Pixel matches of two calibrated views: ``(p1, p2, K, E_true, is_inlier)``."""
+    rng = np.random.default_rng(seed)
+    f = 800.0
+    K = np.array([[f, 0.0, 640.0], [0.0, f, 480.0], [0.0, 0.0, 1.0]])
+    w = rng.normal(size=3)
+    w *= 0.3 / np.linalg.norm(w)
+    th = np.linalg.norm(w)
+    k = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]]) / th
+    R = np.eye(3) + np.sin(th) * k + (1 - np.cos(th)) * (k @ k)
+    t = rng.normal(size=3)
+    t /= np.linalg.norm(t)
+    n_in = int(round(n * (1 - outliers)))
+    X = np.c_[rng.uniform(-2, 2, n_in), rng.uniform(-1.5, 1.5, n_in), rng.uniform(4, 10, n_in)]
+    Y = X @ R.T + t
+    p1 = ((X / X[:, 2:]) @ K.T)[:, :2] + rng.normal(0, noise, (n_in, 2))
+    p2 = ((Y / Y[:, 2:]) @ K.T)[:, :2] + rng.normal(0, noise, (n_in, 2))
+    p1 = np.vstack([p1, rng.uniform([0, 0], [1280, 960], (n - n_in, 2))])
+    p2 = np.vstack([p2, rng.uniform([0, 0], [1280, 960], (n - n_in, 2))])
+    truth = np.r_[np.ones(n_in, bool), np.zeros(n - n_in, bool)]
+    perm = rng.permutation(n)
+    return p1[perm], p2[perm], K, essential_from_rt(R, t), truth[perm]
 
 
 def _both(monkeypatch, fn, *args, **kwargs):
@@ -89,6 +115,94 @@ def test_fundamental_agrees_with_the_numpy_loop(monkeypatch, seed: int) -> None:
     assert np.count_nonzero(truth & ~mc) <= 0.05 * truth.sum()
 
 
+def _unit_rows(E: np.ndarray) -> np.ndarray:
+    """Rows of ``E`` (``(K, 9)``) at unit norm with a fixed sign (largest entry positive)."""
+    E = E / np.linalg.norm(E, axis=1, keepdims=True)
+    big = np.abs(E).argmax(axis=1)
+    return E * np.sign(E[np.arange(E.shape[0]), big])[:, None]
+
+
+@pytest.mark.parametrize("kind", ["geometric", "random"])
+def test_five_point_kernel_agrees_with_numpy(kind: str) -> None:
+    """The compiled five-point solver finds the numpy solver's solutions, as sets."""
+    from scgp_robust import _lean_native
+
+    rng = np.random.default_rng(3)
+    M = 300
+    if kind == "geometric":
+        X = np.c_[rng.uniform(-1, 1, (5 * M, 2)), rng.uniform(3, 6, 5 * M)].reshape(M, 5, 3)
+        A = rng.normal(size=(M, 3, 3))
+        Q = np.linalg.qr(A)[0]
+        R = Q * np.sign(np.linalg.det(Q))[:, None, None]
+        Y = np.einsum("mij,mkj->mki", R, X) + rng.normal(size=(M, 1, 3))
+        x1, x2 = X[:, :, :2] / X[:, :, 2:], Y[:, :, :2] / Y[:, :, 2:]
+    else:
+        x1, x2 = rng.normal(0, 0.3, (M, 5, 2)), rng.normal(0, 0.3, (M, 5, 2))
+    En, sn = five_point(x1, x2)
+    Ec, sc = _lean_native.five_point(x1, x2)
+    assert Ec.shape[1] == 9 and sc.dtype == np.int64
+    # Near-double roots (two real roots a rounding apart, or a complex pair at
+    # the realness tolerance) may be counted differently: allow one sample in 100.
+    differ = 0
+    for s in range(M):
+        a, b = _unit_rows(En[sn == s]), _unit_rows(Ec[sc == s])
+        if a.shape != b.shape:
+            differ += 1
+            continue
+        if a.shape[0] == 0:
+            continue
+        d = np.abs(a[:, None, :] - b[None, :, :]).max(axis=2)
+        if not (d.min(axis=1).max() < 1e-6 and d.min(axis=0).max() < 1e-6):
+            differ += 1
+    assert differ <= M // 100
+    # Every compiled solution satisfies its sample's epipolar constraints.
+    h1 = np.concatenate([x1, np.ones((M, 5, 1))], axis=2)[sc]
+    h2 = np.concatenate([x2, np.ones((M, 5, 1))], axis=2)[sc]
+    r = np.einsum("kni,kij,knj->kn", h2, Ec.reshape(-1, 3, 3), h1)
+    assert np.abs(r).max() < 1e-9
+
+
+def test_five_point_kernel_bad_shapes_and_degenerate() -> None:
+    from scgp_robust import _lean_native
+
+    with pytest.raises(ValueError, match="shape"):
+        _lean_native.five_point(np.zeros((2, 4, 2)), np.zeros((2, 4, 2)))
+    E, s = _lean_native.five_point(np.empty((0, 5, 2)), np.empty((0, 5, 2)))
+    assert E.shape == (0, 9) and s.shape == (0,)
+    x = np.tile(np.array([[0.1, 0.2]]), (1, 5, 1))  # five coincident points
+    E, s = _lean_native.five_point(x, x)
+    assert E.shape == (0, 9)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_essential_agrees_with_the_numpy_loop(monkeypatch, seed: int) -> None:
+    p1, p2, K, E_true, truth = _essential_matches(seed, 300, 0.5, noise=0.3)
+    (Ec, mc), (En, mn) = _both(monkeypatch, so.find_essential_mat, p1, p2, K, _RANSAC, 0.999,
+                               1.0, 1000, random_state=seed)
+    for E in (Ec, En):
+        assert E.shape == (3, 3)
+        a, b = E.ravel() / np.linalg.norm(E), E_true.ravel()
+        assert min(np.linalg.norm(a - b), np.linalg.norm(a + b)) < 0.05
+    mc, mn = mc.ravel().astype(bool), mn.ravel().astype(bool)
+    assert np.count_nonzero(mc ^ mn) <= 5
+    assert np.count_nonzero(truth & ~mc) <= 0.05 * truth.sum()
+
+
+def test_essential_engine_equals_adapter() -> None:
+    """The final five-point search runs in the engine: ``fit_correspondences`` and
+    `find_essential_mat` give the same E and mask (on both loops)."""
+    import cv2
+
+    p1, p2, K, _, _ = _essential_matches(4, 250, 0.4)
+    E, mask = so.find_essential_mat(p1, p2, K, _RANSAC, 0.999, 1.0, 1000, random_state=3)
+    x1 = cv2.undistortPoints(p1.reshape(-1, 1, 2), K, None).reshape(-1, 2)
+    x2 = cv2.undistortPoints(p2.reshape(-1, 1, 2), K, None).reshape(-1, 2)
+    fit = fit_correspondences("essential", x1, x2, threshold=1.0 / 800, max_iters=1000,
+                              confidence=0.999, random_state=3)
+    np.testing.assert_allclose(fit.params, E, atol=1e-9)
+    np.testing.assert_array_equal(fit.inlier_mask, mask.ravel().astype(bool))
+
+
 def test_mask_is_within_the_threshold() -> None:
     src, dst, _ = _homography_matches(5, 200, 0.3)
     H, mask = so.find_homography(src, dst, _RANSAC, 2.0, random_state=1)
@@ -105,6 +219,13 @@ def test_same_seed_same_result_and_inputs_untouched() -> None:
     assert a[0].tobytes() == b[0].tobytes() and np.array_equal(a[1], b[1])
     np.testing.assert_array_equal(src, s0)
     np.testing.assert_array_equal(dst, d0)
+
+
+def test_essential_same_seed_same_result() -> None:
+    p1, p2, K, _, _ = _essential_matches(5, 200, 0.5)
+    a = so.find_essential_mat(p1, p2, K, _RANSAC, 0.999, 1.0, 1000, random_state=11)
+    b = so.find_essential_mat(p1, p2, K, _RANSAC, 0.999, 1.0, 1000, random_state=11)
+    assert a[0].tobytes() == b[0].tobytes() and np.array_equal(a[1], b[1])
 
 
 @pytest.mark.parametrize("fn", [so.find_homography, so.find_fundamental_mat])
@@ -143,7 +264,7 @@ _ISA_SCRIPT = """
 import json, sys
 import numpy as np
 sys.path.insert(0, {tests!r})
-from test_native_loop import _homography_matches, _fundamental_matches, _RANSAC
+from test_native_loop import _homography_matches, _fundamental_matches, _essential_matches, _RANSAC
 from scgp_robust import _lean_native, opencv as so
 out = {{"avx2": bool(_lean_native.avx2)}}
 src, dst, _ = _homography_matches(3, 300, 0.5)
@@ -152,6 +273,9 @@ out["H"], out["mH"] = H.ravel().tolist(), m.ravel().tolist()
 src, dst, _ = _fundamental_matches(2, 250, 0.4)
 F, m = so.find_fundamental_mat(src, dst, _RANSAC, 1.0, random_state=1)
 out["F"], out["mF"] = (F / np.linalg.norm(F)).ravel().tolist(), m.ravel().tolist()
+p1, p2, K, _, _ = _essential_matches(1, 250, 0.4, noise=0.3)
+E, m = so.find_essential_mat(p1, p2, K, _RANSAC, 0.999, 1.0, 1000, random_state=1)
+out["E"], out["mE"] = E.ravel().tolist(), m.ravel().tolist()
 print(json.dumps(out))
 """
 
@@ -183,8 +307,9 @@ def test_avx2_build_agrees_with_the_baseline_build(tmp_path) -> None:
     assert base["avx2"] is False
     if not fast["avx2"]:
         pytest.skip("this CPU (or compiler) has no AVX2 build to compare")
-    for key in ("mH", "mF"):
+    for key in ("mH", "mF", "mE"):
         assert fast[key] == base[key]
     np.testing.assert_allclose(fast["H"], base["H"], rtol=1e-6, atol=1e-9)
-    F1, F2 = np.array(fast["F"]), np.array(base["F"])
-    assert min(np.abs(F1 - F2).max(), np.abs(F1 + F2).max()) < 1e-6
+    for key in ("F", "E"):
+        F1, F2 = np.array(fast[key]), np.array(base[key])
+        assert min(np.abs(F1 - F2).max(), np.abs(F1 + F2).max()) < 1e-6

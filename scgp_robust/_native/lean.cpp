@@ -79,12 +79,21 @@ py::array_t<double> consistency(py::array_t<double, py::array::c_style | py::arr
     return base_isa::consistency(data, k);
 }
 
+py::tuple five_point(py::array_t<double, py::array::c_style | py::array::forcecast> x1,
+                     py::array_t<double, py::array::c_style | py::array::forcecast> x2) {
+#ifdef SCGP_LEAN_AVX2
+    if (use_avx2()) return avx2_isa::five_point(x1, x2);
+#endif
+    return base_isa::five_point(x1, x2);
+}
+
 }  // namespace
 
 PYBIND11_MODULE(_lean_native, mod) {
     mod.def("thin", &base_isa::thin, py::arg("data"), py::arg("r2"), py::arg("t2"), py::arg("ratio"));
     mod.def("consistency", &consistency, py::arg("data"), py::arg("k"));
-    mod.doc() = "Compiled SCGP loop of scgp_robust's OpenCV adapters (homography, fundamental).";
+    mod.def("five_point", &five_point, py::arg("x1"), py::arg("x2"));
+    mod.doc() = "Compiled SCGP loop of scgp_robust's OpenCV adapters (homography, fundamental, essential).";
     mod.attr("avx2") = use_avx2();
     mod.def("run", &run, py::arg("model"), py::arg("data"), py::arg("spec_idx"), py::arg("order"),
             py::arg("seed"), py::arg("prior_fn"), py::arg("config"));
@@ -371,6 +380,8 @@ bool flat_scatter(double sw, double sx, double sy, double sxx, double sxy, doubl
 struct HModel {
     static constexpr int m = 4;
     static constexpr int fit_size = 4;
+    static constexpr int solutions = 1;       // most hypotheses of one minimal sample
+    static constexpr int prefilter_points = 0;  // no preemptive scoring
     static constexpr bool radial = true;  // residuals are 2-D transfer errors
 
     // Closed form through projective bases, with `_h_minimal`'s tests.
@@ -596,6 +607,8 @@ int cubic_roots(double c3, double c2, double c1, double c0, double* t) {
 struct FModel {
     static constexpr int m = 7;
     static constexpr int fit_size = 8;
+    static constexpr int solutions = 3;
+    static constexpr int prefilter_points = 0;
     static constexpr bool radial = false;  // Sampson distances are 1-D
 
     // 7-point pencil: the null space from a 7x7 solve, then the cubic.
@@ -712,6 +725,8 @@ struct FModel {
     }
 };
 
+#include "essential.hpp"
+
 // The noise scale (over the threshold) whose error distribution, truncated
 // at the threshold, has median q (the inliers' median residual over the
 // threshold): residuals are 2-D norms (Rayleigh) for homographies and 1-D
@@ -746,6 +761,7 @@ struct Config {
     int64_t parallax_h_samples, parallax_pairs;
     double parallax_plane_share;
     double guide_share;
+    epolish::SearchConfig search;  // E only: the final five-point search (rounds 0: none)
 };
 
 struct Best {
@@ -1291,6 +1307,44 @@ void parallax(const Pts& pts, const Pts& spec, const std::vector<int64_t>* spec_
     }
 }
 
+// Hypotheses a strided prefilter keeps at the least, and the share kept
+// (`_PRESCORE_MIN_KEEP`, `_PRESCORE_KEEP`).
+constexpr size_t kPrescoreMinKeep = 24;
+constexpr double kPrescoreKeep = 0.25;
+
+// `_strided_prefilter`: for models with many solutions per sample, only the
+// best quarter of a round's hypotheses by MSAC (squared width `w2`) on
+// evenly spaced points of the spectral set are scored on all of it, in
+// their drawn order (Nistér's preemptive test, with a fixed share).
+template <class Model>
+void prefilter(const Pts& spec, double w2, std::vector<Vec9>& hyps) {
+    const size_t k = hyps.size();
+    const size_t keep = std::max(kPrescoreMinKeep, static_cast<size_t>(std::ceil(kPrescoreKeep * k)));
+    const int64_t points = Model::prefilter_points;
+    if (k <= keep || spec.n <= 2 * points) return;
+    const int64_t step = spec.n / points;
+    const double inv = 1.0 / w2;
+    std::vector<double> q(k);
+    for (size_t h = 0; h < k; ++h) {
+        double s = 0;
+        for (int64_t j = 0; j < spec.n; j += step) {
+            const double e = 1.0 - Model::sq_one(hyps[h].data(), spec, j) * inv;
+            if (e > 0) s += e;
+        }
+        q[h] = s;
+    }
+    std::vector<size_t> idx(k);
+    std::iota(idx.begin(), idx.end(), 0);
+    std::nth_element(idx.begin(), idx.begin() + (keep - 1), idx.end(), [&](size_t a, size_t b) {
+        return q[a] > q[b] || (q[a] == q[b] && a < b);
+    });
+    idx.resize(keep);
+    std::sort(idx.begin(), idx.end());
+    std::vector<Vec9> kept(keep);
+    for (size_t r = 0; r < keep; ++r) kept[r] = hyps[idx[r]];
+    hyps.swap(kept);
+}
+
 template <class Model>
 py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* spec_idx,
                    const Config& cfg, Rng& rng, std::vector<int64_t> order,
@@ -1322,10 +1376,10 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
     int64_t drawn = 0, size = cfg.first, n_guided = 0, valid = 0;
     // max_iters counts the samples that give a hypothesis (cv2's
     // iterations); F counts every sample. All draws are capped too.
-    constexpr bool one_solution = !std::is_same_v<Model, FModel>;
+    constexpr bool one_solution = Model::solutions == 1;
     const int64_t max_draws = cfg.max_draw_factor * cfg.max_iters;
     std::vector<double> r2(pts.n);
-    Vec9 sols[3];
+    Vec9 sols[Model::solutions];
     int64_t id[8];
     while (valid < cfg.max_iters && drawn < max_draws) {
         const double rate = drawn ? static_cast<double>(valid) / static_cast<double>(drawn) : 1.0;
@@ -1352,6 +1406,7 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
         valid += one_solution ? static_cast<int64_t>(hyps.size()) : size;
         pools.clear();
         order.clear();
+        if constexpr (Model::prefilter_points > 0) prefilter<Model>(spec, cfg.t2 * cfg.score_width * cfg.score_width, hyps);
         if (!hyps.empty()) {
             const int64_t Kn = static_cast<int64_t>(hyps.size());
             // The spectral step sees the hypotheses of greatest MSAC
@@ -1517,6 +1572,21 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
         parallax(pts, spec, spec_idx, cfg, rng, loop, best);
     }
     best = widen<Model>(pts, spec, cfg, rng, loop.polish(best));
+    if constexpr (std::is_same_v<Model, EModel>) {
+        // The final five-point search and polish on the manifold; the mask
+        // follows the polished E unless it keeps fewer than five points.
+        if (cfg.search.rounds > 0) {
+            const Vec9 E = epolish::local_five_point(best.params, pts, std::sqrt(cfg.t2), rng, cfg.search);
+            std::vector<double> r2e(pts.n);
+            Model::sq_all(E.data(), pts, r2e.data());
+            int64_t count = 0;
+            for (double e : r2e) count += e <= cfg.t2;
+            if (count >= 5) {
+                best.params = E;
+                best.r2.swap(r2e);
+            }
+        }
+    }
     py::array_t<double> params(9);
     std::copy(best.params.begin(), best.params.end(), params.mutable_data());
     py::array_t<double> r2_out(pts.n);
@@ -1584,6 +1654,15 @@ py::tuple run(const std::string& model, py::array_t<double, py::array::c_style |
     cfg.parallax_pairs = c["parallax_pairs"].cast<int64_t>();
     cfg.parallax_plane_share = c["parallax_plane_share"].cast<double>();
     cfg.guide_share = c["guide_share"].cast<double>();
+    if (c.contains("search_rounds")) {
+        cfg.search.samples = c["search_samples"].cast<int64_t>();
+        cfg.search.polish = c["search_polish"].cast<int64_t>();
+        cfg.search.rounds = c["search_rounds"].cast<int64_t>();
+        cfg.search.widen = c["search_widen"].cast<double>();
+        cfg.search.width = c["search_width"].cast<double>();
+    } else {
+        cfg.search.rounds = 0;
+    }
     const int64_t n = data.shape(0);
     Pts pts(data.data(), n, nullptr);
     std::vector<int64_t> sidx(spec_idx.data(), spec_idx.data() + spec_idx.size());
@@ -1595,7 +1674,9 @@ py::tuple run(const std::string& model, py::array_t<double, py::array::c_style |
         return run_loop<HModel>(pts, sub ? spec : pts, sub ? &sidx : nullptr, cfg, rng, ord, prior_fn);
     if (model == "fundamental")
         return run_loop<FModel>(pts, sub ? spec : pts, sub ? &sidx : nullptr, cfg, rng, ord, prior_fn);
-    throw std::invalid_argument("model must be 'homography' or 'fundamental'");
+    if (model == "essential")
+        return run_loop<EModel>(pts, sub ? spec : pts, sub ? &sidx : nullptr, cfg, rng, ord, prior_fn);
+    throw std::invalid_argument("model must be 'homography', 'fundamental' or 'essential'");
 }
 
 // The k nearest other points of each of `n` points (`xy`, row stride
@@ -1699,6 +1780,45 @@ std::vector<int64_t> nearest(const double* xy, int64_t n, int64_t stride, int k)
         if (!(mean + dev > 0) || mean - dev < ratio * (mean + dev)) return true;
     }
     return false;
+}
+
+// The five-point solver on a batch of samples (`models.essential.five_point`'s
+// contract): x1, x2 of shape (M, 5, 2) -> (E (K, 9), sample index (K,)).
+[[maybe_unused]] py::tuple five_point(py::array_t<double, py::array::c_style | py::array::forcecast> x1,
+                                      py::array_t<double, py::array::c_style | py::array::forcecast> x2) {
+    if (x1.ndim() != 3 || x1.shape(1) != 5 || x1.shape(2) != 2 || x2.ndim() != 3 ||
+        x2.shape(0) != x1.shape(0) || x2.shape(1) != 5 || x2.shape(2) != 2)
+        throw std::invalid_argument("x1 and x2 must both have shape (M, 5, 2)");
+    const int64_t M = x1.shape(0);
+    const double* a = x1.data();
+    const double* b = x2.data();
+    std::vector<Vec9> sols;
+    std::vector<int64_t> owner;
+    {
+        py::gil_scoped_release release;
+        Vec9 out[10];
+        for (int64_t s = 0; s < M; ++s) {
+            double px[5], py_[5], qx[5], qy[5];
+            for (int k = 0; k < 5; ++k) {
+                px[k] = a[10 * s + 2 * k];
+                py_[k] = a[10 * s + 2 * k + 1];
+                qx[k] = b[10 * s + 2 * k];
+                qy[k] = b[10 * s + 2 * k + 1];
+            }
+            const int n = five::solve(px, py_, qx, qy, out);
+            for (int k = 0; k < n; ++k) {
+                sols.push_back(out[k]);
+                owner.push_back(s);
+            }
+        }
+    }
+    const auto K = static_cast<py::ssize_t>(sols.size());
+    py::array_t<double> E({K, static_cast<py::ssize_t>(9)});
+    py::array_t<int64_t> idx(K);
+    double* e = E.mutable_data();
+    for (py::ssize_t k = 0; k < K; ++k) std::copy(sols[k].begin(), sols[k].end(), e + 9 * k);
+    std::copy(owner.begin(), owner.end(), idx.mutable_data());
+    return py::make_tuple(E, idx);
 }
 
 }  // namespace

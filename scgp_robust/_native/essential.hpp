@@ -1,0 +1,1028 @@
+// The essential matrix for the compiled loop: Stewénius' five-point solver,
+// the 8-point refit projected to two equal singular values, and the final
+// five-point search and Levenberg-Marquardt polish on the manifold.
+//
+// Included by lean.cpp inside its per-instruction-set core (no include
+// guard on purpose: it is compiled once per ISA namespace), after FModel,
+// whose Sampson residuals E shares. A port of scgp_robust/models/essential.py
+// (the numpy solver) and of `_e_fit` in models/_kernels2d.py, step for step:
+//
+// 1. the 4-D null space E = x X + y Y + z Z + W of the 5 x 9 epipolar system
+//    (Householder QR of its transpose, as numpy's complete QR);
+// 2. the ten cubic constraints (det E and 2 E Eᵀ E - tr(E Eᵀ) E) as a
+//    10 x 20 matrix over the monomials of degree <= 3 (same order);
+// 3. Gauss-Jordan on the cubic block: the 10 x 10 action matrix of x;
+// 4. its real eigenvalues (balancing, Hessenberg reduction and Francis'
+//    double-shift QR, the EISPACK / Numerical Recipes hqr), and for each the
+//    null vector of (act - λ I) by elimination with complete pivoting,
+//    which is the monomial vector of one solution.
+//
+// numpy's eig runs LAPACK's dgeev on the same matrix: both find the same
+// real roots (the tests compare the solution sets).
+
+namespace five {
+
+// Monomials of degree <= 3 in (x, y, z): the ten cubic ones, then the
+// quotient basis [x², xy, y², xz, yz, z², x, y, z, 1] (essential.py's order).
+constexpr int kMono[20][3] = {
+    {3, 0, 0}, {2, 1, 0}, {1, 2, 0}, {0, 3, 0}, {2, 0, 1}, {1, 1, 1}, {0, 2, 1},
+    {1, 0, 2}, {0, 1, 2}, {0, 0, 3}, {2, 0, 0}, {1, 1, 0}, {0, 2, 0}, {1, 0, 1},
+    {0, 1, 1}, {0, 0, 2}, {1, 0, 0}, {0, 1, 0}, {0, 0, 1}, {0, 0, 0}};
+constexpr int kLin[4][3] = {{1, 0, 0}, {0, 1, 0}, {0, 0, 1}, {0, 0, 0}};
+
+struct Tables {
+    int lin_lin[4][4];    // linear x linear -> quadratic (index in the basis, 0..9)
+    int quad_lin[10][4];  // quadratic x linear -> degree <= 3 (index in kMono, 0..19)
+    // Action of x on the basis: row i is either -B[cubic] or a unit row.
+    int act_cubic[10];  // cubic monomial index of x * b_i, or -1
+    int act_basis[10];  // basis index of x * b_i, or -1
+    static constexpr int find(int a, int b, int c) {
+        for (int i = 0; i < 20; ++i)
+            if (kMono[i][0] == a && kMono[i][1] == b && kMono[i][2] == c) return i;
+        return -1;
+    }
+    // constexpr: the products below unroll over constant indices.
+    constexpr Tables() : lin_lin(), quad_lin(), act_cubic(), act_basis() {
+        for (int p = 0; p < 4; ++p)
+            for (int q = 0; q < 4; ++q)
+                lin_lin[p][q] = find(kLin[p][0] + kLin[q][0], kLin[p][1] + kLin[q][1],
+                                     kLin[p][2] + kLin[q][2]) -
+                                10;
+        for (int p = 0; p < 10; ++p)
+            for (int q = 0; q < 4; ++q)
+                quad_lin[p][q] = find(kMono[10 + p][0] + kLin[q][0], kMono[10 + p][1] + kLin[q][1],
+                                      kMono[10 + p][2] + kLin[q][2]);
+        for (int i = 0; i < 10; ++i) {
+            const int k = find(kMono[10 + i][0] + 1, kMono[10 + i][1], kMono[10 + i][2]);
+            act_cubic[i] = k < 10 ? k : -1;
+            act_basis[i] = k >= 10 ? k - 10 : -1;
+        }
+    }
+};
+
+constexpr Tables kTables{};
+
+inline const Tables& tables() { return kTables; }
+
+using Lin = std::array<double, 4>;
+using Quad = std::array<double, 10>;
+using Cub = std::array<double, 20>;
+
+inline void lin_mul_add(const Lin& a, const Lin& b, double s, Quad& out) {
+    for (int p = 0; p < 4; ++p)
+        for (int q = 0; q < 4; ++q) out[kTables.lin_lin[p][q]] += s * a[p] * b[q];
+}
+
+inline void quad_lin_mul_add(const Quad& a, const Lin& b, double s, Cub& out) {
+    for (int p = 0; p < 10; ++p)
+        for (int q = 0; q < 4; ++q) out[kTables.quad_lin[p][q]] += s * a[p] * b[q];
+}
+
+// The last four columns of the complete QR of the 9 x 5 matrix Qt (column
+// major: Qt[c * 9 + r]): the null space of the 5 x 9 epipolar system. False
+// when the 5th diagonal entry of R is below 1e-9 of the largest.
+inline bool null_space(double* Qt, double basis[4][9]) {
+    double vs[5][9], beta[5];
+    double dmax = 0, dmin = kInf;
+    for (int c = 0; c < 5; ++c) {
+        double* col = Qt + 9 * c;
+        double nrm = 0;
+        for (int r = c; r < 9; ++r) nrm += col[r] * col[r];
+        nrm = std::sqrt(nrm);
+        const double alpha = col[c] > 0 ? -nrm : nrm;
+        double* v = vs[c];
+        for (int r = 0; r < 9; ++r) v[r] = r < c ? 0.0 : col[r];
+        v[c] -= alpha;
+        double vn = 0;
+        for (int r = c; r < 9; ++r) vn += v[r] * v[r];
+        beta[c] = vn > 0 ? 2.0 / vn : 0.0;
+        for (int c2 = c; c2 < 5; ++c2) {  // apply the reflector to the remaining columns
+            double* col2 = Qt + 9 * c2;
+            double d = 0;
+            for (int r = c; r < 9; ++r) d += v[r] * col2[r];
+            d *= beta[c];
+            for (int r = c; r < 9; ++r) col2[r] -= d * v[r];
+        }
+        const double diag = std::fabs(col[c]);
+        if (!std::isfinite(diag)) return false;
+        dmax = std::max(dmax, diag);
+        dmin = std::min(dmin, diag);
+    }
+    if (!(dmin > 1e-9 * dmax)) return false;
+    for (int j = 0; j < 4; ++j) {  // Q e_{5+j} = H0 H1 ... H4 e_{5+j}
+        double* b = basis[j];
+        for (int r = 0; r < 9; ++r) b[r] = r == 5 + j ? 1.0 : 0.0;
+        for (int c = 4; c >= 0; --c) {
+            double d = 0;
+            for (int r = c; r < 9; ++r) d += vs[c][r] * b[r];
+            d *= beta[c];
+            for (int r = c; r < 9; ++r) b[r] -= d * vs[c][r];
+        }
+    }
+    return true;
+}
+
+// The 10 x 20 constraint matrix of E = x X + y Y + z Z + W (essential.py's
+// `_constraint_matrix`): det E, then the nine entries of 2 E Eᵀ E - tr(E Eᵀ) E.
+inline void constraints(const double basis[4][9], double A[10][20]) {
+    Lin E[3][3];
+    for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < 3; ++j)
+            for (int p = 0; p < 4; ++p) E[i][j][p] = basis[p][3 * i + j];
+    Quad EEt[3][3];
+    for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < 3; ++j) {
+            EEt[i][j].fill(0.0);
+            for (int k = 0; k < 3; ++k) lin_mul_add(E[i][k], E[j][k], 1.0, EEt[i][j]);
+        }
+    Quad tr;
+    for (int p = 0; p < 10; ++p) tr[p] = EEt[0][0][p] + EEt[1][1][p] + EEt[2][2][p];
+    for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < 3; ++j) {
+            Cub c{};
+            for (int k = 0; k < 3; ++k) quad_lin_mul_add(EEt[i][k], E[k][j], 2.0, c);
+            quad_lin_mul_add(tr, E[i][j], -1.0, c);
+            for (int e = 0; e < 20; ++e) A[1 + 3 * i + j][e] = c[e];
+        }
+    // det E = row0 · (row1 x row2)
+    Quad cof[3];
+    for (auto& q : cof) q.fill(0.0);
+    lin_mul_add(E[1][1], E[2][2], 1.0, cof[0]);
+    lin_mul_add(E[1][2], E[2][1], -1.0, cof[0]);
+    lin_mul_add(E[1][2], E[2][0], 1.0, cof[1]);
+    lin_mul_add(E[1][0], E[2][2], -1.0, cof[1]);
+    lin_mul_add(E[1][0], E[2][1], 1.0, cof[2]);
+    lin_mul_add(E[1][1], E[2][0], -1.0, cof[2]);
+    Cub det{};
+    for (int j = 0; j < 3; ++j) quad_lin_mul_add(cof[j], E[0][j], 1.0, det);
+    for (int e = 0; e < 20; ++e) A[0][e] = det[e];
+}
+
+// [I | B] row-equivalent to A (Gaussian elimination with partial pivoting on
+// the cubic block, as numpy.linalg.solve); false when that block is singular.
+inline bool eliminate(double A[10][20], double B[10][10]) {
+    for (int c = 0; c < 10; ++c) {
+        int piv = c;
+        for (int r = c + 1; r < 10; ++r)
+            if (std::fabs(A[r][c]) > std::fabs(A[piv][c])) piv = r;
+        if (!(std::fabs(A[piv][c]) > 0)) return false;
+        if (piv != c)
+            for (int e = 0; e < 20; ++e) std::swap(A[c][e], A[piv][e]);
+        const double inv = 1.0 / A[c][c];
+        for (int e = c; e < 20; ++e) A[c][e] *= inv;
+        for (int r = 0; r < 10; ++r) {
+            if (r == c) continue;
+            const double f = A[r][c];
+            if (f == 0) continue;
+            for (int e = c; e < 20; ++e) A[r][e] -= f * A[c][e];
+        }
+    }
+    for (int r = 0; r < 10; ++r)
+        for (int e = 0; e < 10; ++e) {
+            B[r][e] = A[r][10 + e];
+            if (!std::isfinite(B[r][e])) return false;
+        }
+    return true;
+}
+
+// Eigenvalues of a real n x n matrix (1-indexed, a[1..n][1..n], destroyed):
+// balancing, elimination to Hessenberg form and the shifted QR of hqr
+// (Numerical Recipes 11.5-11.6, after EISPACK). False without convergence.
+template <int N>
+bool eigenvalues(double a[N + 1][N + 1], double* wr, double* wi) {
+    const int n = N;
+    // balanc: rows and columns scaled by powers of 2 to similar norms.
+    for (bool done = false; !done;) {
+        done = true;
+        for (int i = 1; i <= n; ++i) {
+            double r = 0, c = 0;
+            for (int j = 1; j <= n; ++j)
+                if (j != i) {
+                    c += std::fabs(a[j][i]);
+                    r += std::fabs(a[i][j]);
+                }
+            if (c != 0 && r != 0) {
+                double g = r / 2.0, f = 1.0;
+                const double s = c + r;
+                while (c < g) {
+                    f *= 2.0;
+                    c *= 4.0;
+                }
+                g = r * 2.0;
+                while (c > g) {
+                    f /= 2.0;
+                    c /= 4.0;
+                }
+                if ((c + r) / f < 0.95 * s) {
+                    done = false;
+                    const double gi = 1.0 / f;
+                    for (int j = 1; j <= n; ++j) a[i][j] *= gi;
+                    for (int j = 1; j <= n; ++j) a[j][i] *= f;
+                }
+            }
+        }
+    }
+    // elmhes: Gaussian elimination with pivoting to upper Hessenberg form.
+    for (int m = 2; m < n; ++m) {
+        double x = 0.0;
+        int i = m;
+        for (int j = m; j <= n; ++j)
+            if (std::fabs(a[j][m - 1]) > std::fabs(x)) {
+                x = a[j][m - 1];
+                i = j;
+            }
+        if (i != m) {
+            for (int j = m - 1; j <= n; ++j) std::swap(a[i][j], a[m][j]);
+            for (int j = 1; j <= n; ++j) std::swap(a[j][i], a[j][m]);
+        }
+        if (x != 0.0) {
+            for (i = m + 1; i <= n; ++i) {
+                double y = a[i][m - 1];
+                if (y != 0.0) {
+                    y /= x;
+                    a[i][m - 1] = y;
+                    for (int j = m; j <= n; ++j) a[i][j] -= y * a[m][j];
+                    for (int j = 1; j <= n; ++j) a[j][m] += y * a[j][i];
+                }
+            }
+        }
+    }
+    for (int i = 3; i <= n; ++i)
+        for (int j = 1; j < i - 1; ++j) a[i][j] = 0.0;  // the multipliers elmhes left
+    // hqr
+    double anorm = 0.0;
+    for (int i = 1; i <= n; ++i)
+        for (int j = std::max(i - 1, 1); j <= n; ++j) anorm += std::fabs(a[i][j]);
+    if (!std::isfinite(anorm)) return false;
+    int nn = n, l = 1;
+    double t = 0.0, p = 0, q = 0, r = 0, s = 0, w = 0, x = 0, y = 0, z = 0;
+    while (nn >= 1) {
+        int its = 0;
+        do {
+            for (l = nn; l >= 2; --l) {
+                s = std::fabs(a[l - 1][l - 1]) + std::fabs(a[l][l]);
+                if (s == 0.0) s = anorm;
+                if (std::fabs(a[l][l - 1]) + s == s) {
+                    a[l][l - 1] = 0.0;
+                    break;
+                }
+            }
+            x = a[nn][nn];
+            if (l == nn) {
+                wr[nn - 1] = x + t;
+                wi[nn - 1] = 0.0;
+                --nn;
+            } else {
+                y = a[nn - 1][nn - 1];
+                w = a[nn][nn - 1] * a[nn - 1][nn];
+                if (l == nn - 1) {
+                    p = 0.5 * (y - x);
+                    q = p * p + w;
+                    z = std::sqrt(std::fabs(q));
+                    x += t;
+                    if (q >= 0.0) {
+                        z = p + (p >= 0 ? std::fabs(z) : -std::fabs(z));
+                        wr[nn - 2] = wr[nn - 1] = x + z;
+                        if (z != 0.0) wr[nn - 1] = x - w / z;
+                        wi[nn - 2] = wi[nn - 1] = 0.0;
+                    } else {
+                        wr[nn - 2] = wr[nn - 1] = x + p;
+                        wi[nn - 2] = -z;
+                        wi[nn - 1] = z;
+                    }
+                    nn -= 2;
+                } else {
+                    if (its == 60) return false;
+                    if (its == 10 || its == 20 || its == 40) {  // exceptional shifts
+                        t += x;
+                        for (int i = 1; i <= nn; ++i) a[i][i] -= x;
+                        s = std::fabs(a[nn][nn - 1]) + std::fabs(a[nn - 1][nn - 2]);
+                        y = x = 0.75 * s;
+                        w = -0.4375 * s * s;
+                    }
+                    ++its;
+                    int m = nn - 2;
+                    for (; m >= l; --m) {
+                        z = a[m][m];
+                        r = x - z;
+                        s = y - z;
+                        p = (r * s - w) / a[m + 1][m] + a[m][m + 1];
+                        q = a[m + 1][m + 1] - z - r - s;
+                        r = a[m + 2][m + 1];
+                        s = std::fabs(p) + std::fabs(q) + std::fabs(r);
+                        p /= s;
+                        q /= s;
+                        r /= s;
+                        if (m == l) break;
+                        const double u = std::fabs(a[m][m - 1]) * (std::fabs(q) + std::fabs(r));
+                        const double v =
+                            std::fabs(p) * (std::fabs(a[m - 1][m - 1]) + std::fabs(z) + std::fabs(a[m + 1][m + 1]));
+                        if (u + v == v) break;
+                    }
+                    for (int i = m + 2; i <= nn; ++i) {
+                        a[i][i - 2] = 0.0;
+                        if (i != m + 2) a[i][i - 3] = 0.0;
+                    }
+                    for (int k = m; k <= nn - 1; ++k) {
+                        if (k != m) {
+                            p = a[k][k - 1];
+                            q = a[k + 1][k - 1];
+                            r = 0.0;
+                            if (k != nn - 1) r = a[k + 2][k - 1];
+                            if ((x = std::fabs(p) + std::fabs(q) + std::fabs(r)) != 0.0) {
+                                p /= x;
+                                q /= x;
+                                r /= x;
+                            }
+                        }
+                        const double nrm = std::sqrt(p * p + q * q + r * r);
+                        if ((s = p >= 0 ? nrm : -nrm) != 0.0) {
+                            if (k == m) {
+                                if (l != m) a[k][k - 1] = -a[k][k - 1];
+                            } else {
+                                a[k][k - 1] = -s * x;
+                            }
+                            p += s;
+                            x = p / s;
+                            y = q / s;
+                            z = r / s;
+                            q /= p;
+                            r /= p;
+                            for (int j = k; j <= nn; ++j) {
+                                p = a[k][j] + q * a[k + 1][j];
+                                if (k != nn - 1) {
+                                    p += r * a[k + 2][j];
+                                    a[k + 2][j] -= p * z;
+                                }
+                                a[k + 1][j] -= p * y;
+                                a[k][j] -= p * x;
+                            }
+                            const int mmin = nn < k + 3 ? nn : k + 3;
+                            for (int i = l; i <= mmin; ++i) {
+                                p = x * a[i][k] + y * a[i][k + 1];
+                                if (k != nn - 1) {
+                                    p += z * a[i][k + 2];
+                                    a[i][k + 2] -= p * r;
+                                }
+                                a[i][k + 1] -= p * q;
+                                a[i][k] -= p;
+                            }
+                        }
+                    }
+                }
+            }
+        } while (nn >= 1 && l < nn - 1);
+    }
+    return true;
+}
+
+// A null vector of the 10 x 10 matrix M (destroyed) by Gaussian elimination
+// with complete pivoting: the last pivot is the (near) zero one, its
+// variable is set to 1 and the rest back-substituted.
+inline bool null_vector10(double M[10][10], double* v) {
+    int col[10];
+    for (int i = 0; i < 10; ++i) col[i] = i;
+    for (int k = 0; k < 9; ++k) {
+        int pr = k, pc = k;
+        double big = -1;
+        for (int r = k; r < 10; ++r)
+            for (int c = k; c < 10; ++c)
+                if (std::fabs(M[r][c]) > big) {
+                    big = std::fabs(M[r][c]);
+                    pr = r;
+                    pc = c;
+                }
+        if (!(big > 0)) return false;
+        if (pr != k)
+            for (int c = 0; c < 10; ++c) std::swap(M[k][c], M[pr][c]);
+        if (pc != k) {
+            for (int r = 0; r < 10; ++r) std::swap(M[r][k], M[r][pc]);
+            std::swap(col[k], col[pc]);
+        }
+        for (int r = k + 1; r < 10; ++r) {
+            const double f = M[r][k] / M[k][k];
+            if (f == 0) continue;
+            for (int c = k; c < 10; ++c) M[r][c] -= f * M[k][c];
+        }
+    }
+    double y[10];
+    y[9] = 1.0;
+    for (int k = 8; k >= 0; --k) {
+        double s = 0;
+        for (int c = k + 1; c < 10; ++c) s += M[k][c] * y[c];
+        y[k] = -s / M[k][k];
+    }
+    for (int k = 0; k < 10; ++k) v[col[k]] = y[k];
+    for (int k = 0; k < 10; ++k)
+        if (!std::isfinite(v[k])) return false;
+    return true;
+}
+
+// Eigenvalues whose imaginary part exceeds this share of their modulus are
+// complex roots (essential.py's _IMAG_TOL).
+constexpr double kImagTol = 1e-6;
+
+// The five-point essential matrices of one sample: x1, y1, x2, y2 of the five
+// points; unit Frobenius norm, up to 10. Returns how many.
+inline int solve(const double* x1, const double* y1, const double* x2, const double* y2, Vec9* out) {
+    double Qt[45];  // 9 x 5, column major: column k is the row kron(x2_k, x1_k)
+    for (int k = 0; k < 5; ++k) {
+        const double a[3] = {x1[k], y1[k], 1.0}, b[3] = {x2[k], y2[k], 1.0};
+        for (int i = 0; i < 3; ++i)
+            for (int j = 0; j < 3; ++j) Qt[9 * k + 3 * i + j] = b[i] * a[j];
+    }
+    double basis[4][9];
+    if (!null_space(Qt, basis)) return 0;
+    double A[10][20], B[10][10];
+    constraints(basis, A);
+    if (!eliminate(A, B)) return 0;
+    const Tables& T = tables();
+    double act[10][10];
+    for (int i = 0; i < 10; ++i) {
+        for (int j = 0; j < 10; ++j) act[i][j] = 0.0;
+        if (T.act_cubic[i] >= 0) {
+            for (int j = 0; j < 10; ++j) act[i][j] = -B[T.act_cubic[i]][j];
+        } else {
+            act[i][T.act_basis[i]] = 1.0;
+        }
+    }
+    double h[11][11];
+    for (int i = 0; i < 10; ++i)
+        for (int j = 0; j < 10; ++j) h[i + 1][j + 1] = act[i][j];
+    double wr[10], wi[10];
+    if (!eigenvalues<10>(h, wr, wi)) return 0;
+    int n_out = 0;
+    for (int k = 0; k < 10; ++k) {
+        const double mod = std::hypot(wr[k], wi[k]);
+        if (!(std::fabs(wi[k]) <= kImagTol * std::max(mod, 1.0))) continue;
+        double M[10][10], v[10];
+        for (int i = 0; i < 10; ++i)
+            for (int j = 0; j < 10; ++j) M[i][j] = act[i][j] - (i == j ? wr[k] : 0.0);
+        if (!null_vector10(M, v)) continue;
+        double vmax = 0;
+        for (double e : v) vmax = std::max(vmax, std::fabs(e));
+        // basis positions of x, y, z and 1: 6, 7, 8, 9
+        if (!(std::fabs(v[9]) > 1e-12 * vmax)) continue;
+        const double c[4] = {v[6] / v[9], v[7] / v[9], v[8] / v[9], 1.0};
+        Vec9& E = out[n_out];
+        double nrm = 0;
+        for (int e = 0; e < 9; ++e) {
+            E[e] = c[0] * basis[0][e] + c[1] * basis[1][e] + c[2] * basis[2][e] + c[3] * basis[3][e];
+            nrm += E[e] * E[e];
+        }
+        nrm = std::sqrt(nrm);
+        if (!(nrm > 0) || !std::isfinite(nrm)) continue;
+        for (double& e : E) e /= nrm;
+        ++n_out;
+    }
+    return n_out;
+}
+
+}  // namespace five
+
+// The nearest essential matrix to F (singular values (1, 1, 0), unit norm:
+// Hartley and Zisserman, Result 9.18); false when F is not finite or rank < 2.
+inline bool project_essential(Vec9& F) {
+    double FtF[9];
+    for (int a = 0; a < 3; ++a)
+        for (int b = 0; b < 3; ++b) {
+            double s = 0;
+            for (int k = 0; k < 3; ++k) s += F[3 * k + a] * F[3 * k + b];
+            FtF[3 * a + b] = s;
+        }
+    for (double e : FtF)
+        if (!std::isfinite(e)) return false;
+    double ev[3], V[9];
+    jacobi<3>(FtF, ev, V);
+    // sv[1] > 1e-12 sv[0] on the singular values, squared here.
+    if (!(ev[1] > 1e-24 * ev[2])) return false;
+    Vec9 E{};
+    for (int i = 1; i < 3; ++i) {
+        const double vi[3] = {V[i], V[3 + i], V[6 + i]};
+        double u[3], un = 0;
+        for (int a = 0; a < 3; ++a) {
+            u[a] = F[3 * a] * vi[0] + F[3 * a + 1] * vi[1] + F[3 * a + 2] * vi[2];
+            un += u[a] * u[a];
+        }
+        un = std::sqrt(un);
+        if (!(un > 0)) return false;
+        for (int a = 0; a < 3; ++a)
+            for (int b = 0; b < 3; ++b) E[3 * a + b] += u[a] / un * vi[b];
+    }
+    const double s = 1.0 / std::sqrt(2.0);
+    for (int e = 0; e < 9; ++e) F[e] = E[e] * s;
+    return true;
+}
+
+// ------------------------------------------------------------------ essential
+// Points are normalized camera coordinates and the frame is the identity:
+// F's Sampson residuals serve E as they are; the minimal solver and the
+// refit differ.
+struct EModel : FModel {
+    static constexpr int m = 5;
+    static constexpr int fit_size = 8;
+    static constexpr int solutions = 10;
+    // Hypotheses of each round are first scored on this many strided points
+    // of the spectral set (`_strided_prefilter`).
+    static constexpr int prefilter_points = 128;
+
+    static int minimal(const Pts& P, const int64_t* id, Vec9* out, double) {
+        double x1[5], y1[5], x2[5], y2[5];
+        for (int k = 0; k < 5; ++k) {
+            x1[k] = P.x[id[k]];
+            y1[k] = P.y[id[k]];
+            x2[k] = P.u[id[k]];
+            y2[k] = P.v[id[k]];
+        }
+        return five::solve(x1, y1, x2, y2, out);
+    }
+
+    // `_e_fit`: (weighted) 8-point fit on Hartley-normalized points (the
+    // frame must stay the identity for E, so the fit normalizes its own
+    // selection), mapped back and projected to the nearest essential matrix.
+    static bool fit(const Pts& P, const std::vector<int64_t>& sel, const double* w, Vec9& out) {
+        if (sel.size() < 8) return false;
+        double sw = 0, sx = 0, sy = 0, su = 0, sv = 0, sxx = 0, suu = 0;
+        for (size_t k = 0; k < sel.size(); ++k) {
+            const int64_t i = sel[k];
+            const double wk = w ? w[k] : 1.0;
+            const double x = P.x[i], y = P.y[i], u = P.u[i], v = P.v[i];
+            sw += wk;
+            sx += wk * x;
+            sy += wk * y;
+            su += wk * u;
+            sv += wk * v;
+            sxx += wk * (x * x + y * y);
+            suu += wk * (u * u + v * v);
+        }
+        if (!(sw > 0)) return false;
+        const double inv = 1.0 / sw;
+        const double m1x = sx * inv, m1y = sy * inv, m2x = su * inv, m2y = sv * inv;
+        const double v1 = sxx * inv - m1x * m1x - m1y * m1y;
+        const double v2 = suu * inv - m2x * m2x - m2y * m2y;
+        const double s1 = std::sqrt(2.0 / std::max(v1, 1e-300));
+        const double s2 = std::sqrt(2.0 / std::max(v2, 1e-300));
+        double M[81] = {0};
+        double r[9];
+        for (size_t k = 0; k < sel.size(); ++k) {
+            const int64_t i = sel[k];
+            const double wk = w ? w[k] : 1.0;
+            const double x = s1 * (P.x[i] - m1x), y = s1 * (P.y[i] - m1y);
+            const double u = s2 * (P.u[i] - m2x), v = s2 * (P.v[i] - m2y);
+            r[0] = u * x;
+            r[1] = u * y;
+            r[2] = u;
+            r[3] = v * x;
+            r[4] = v * y;
+            r[5] = v;
+            r[6] = x;
+            r[7] = y;
+            r[8] = 1.0;
+            for (int a = 0; a < 9; ++a) {
+                const double wa = wk * r[a];
+                for (int b = a; b < 9; ++b) M[a * 9 + b] += wa * r[b];
+            }
+        }
+        for (int a = 0; a < 9; ++a)
+            for (int b = 0; b < a; ++b) M[a * 9 + b] = M[b * 9 + a];
+        Vec9 Fn;
+        if (!smallest_eigvec9(M, Fn.data())) return false;
+        // F = T2ᵀ F' T1 with T = [[s, 0, -s m_x], [0, s, -s m_y], [0, 0, 1]].
+        const double T1[9] = {s1, 0, -s1 * m1x, 0, s1, -s1 * m1y, 0, 0, 1};
+        const double T2[9] = {s2, 0, -s2 * m2x, 0, s2, -s2 * m2y, 0, 0, 1};
+        double FT[9];
+        for (int a = 0; a < 3; ++a)
+            for (int b = 0; b < 3; ++b) {
+                double s = 0;
+                for (int c = 0; c < 3; ++c) s += Fn[3 * a + c] * T1[3 * c + b];
+                FT[3 * a + b] = s;
+            }
+        for (int a = 0; a < 3; ++a)
+            for (int b = 0; b < 3; ++b) {
+                double s = 0;
+                for (int c = 0; c < 3; ++c) s += T2[3 * c + a] * FT[3 * c + b];
+                out[3 * a + b] = s;
+            }
+        return project_essential(out);
+    }
+};
+
+// ------------------------------------------------- final search and polish
+// `local_five_point` and `_wider_polish` of models/essential.py: the loop's
+// refits are linear (8-point, projected); on a few dozen noisy matches they
+// stop at imprecise models. A last search draws five-point models from the
+// winner's widened inliers, polishes the best few by Levenberg-Marquardt on
+// Tukey-weighted Sampson distances over E = [t]ₓ R, and polishes the result
+// once more at the width of the fitted noise when a Gaussian-plus-uniform
+// model of the residuals finds that more likely.
+namespace epolish {
+
+struct Mat3 {
+    double a[9];
+};
+
+inline Mat3 mul(const Mat3& A, const Mat3& B) {
+    Mat3 C;
+    for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < 3; ++j)
+            C.a[3 * i + j] = A.a[3 * i] * B.a[j] + A.a[3 * i + 1] * B.a[3 + j] + A.a[3 * i + 2] * B.a[6 + j];
+    return C;
+}
+
+inline Mat3 skew(const double* v) { return Mat3{{0, -v[2], v[1], v[2], 0, -v[0], -v[1], v[0], 0}}; }
+
+// Rodrigues' formula: exp of the rotation vector w.
+inline Mat3 exp_so3(const double* w) {
+    const double th = std::sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
+    Mat3 R{{1, 0, 0, 0, 1, 0, 0, 0, 1}};
+    if (th < 1e-12) {
+        const Mat3 K = skew(w);
+        for (int i = 0; i < 9; ++i) R.a[i] += K.a[i];
+        return R;
+    }
+    const double k[3] = {w[0] / th, w[1] / th, w[2] / th};
+    const Mat3 K = skew(k), K2 = mul(K, K);
+    const double s = std::sin(th), c = 1.0 - std::cos(th);
+    for (int i = 0; i < 9; ++i) R.a[i] += s * K.a[i] + c * K2.a[i];
+    return R;
+}
+
+// Signed Sampson distance of point i under E (inf where undefined).
+inline double sampson(const double* E, double x, double y, double u, double v) {
+    const double l0 = E[0] * x + E[1] * y + E[2], l1 = E[3] * x + E[4] * y + E[5],
+                 l2 = E[6] * x + E[7] * y + E[8];
+    const double m0 = E[0] * u + E[3] * v + E[6], m1 = E[1] * u + E[4] * v + E[7];
+    const double e = u * l0 + v * l1 + l2;
+    const double den = l0 * l0 + l1 * l1 + m0 * m0 + m1 * m1;
+    return den > 0 ? e / std::sqrt(den) : kInf;
+}
+
+// Points as four coordinate arrays (a subset of the loop's, for the polish).
+struct Cols {
+    std::vector<double> x, y, u, v;
+    size_t size() const { return x.size(); }
+    void push(const Pts& P, int64_t i) {
+        x.push_back(P.x[i]);
+        y.push_back(P.y[i]);
+        u.push_back(P.u[i]);
+        v.push_back(P.v[i]);
+    }
+};
+
+inline void residuals(const double* E, const Cols& c, std::vector<double>& r) {
+    r.resize(c.size());
+    for (size_t i = 0; i < c.size(); ++i) r[i] = sampson(E, c.x[i], c.y[i], c.u[i], c.v[i]);
+}
+
+inline void residuals(const double* E, const Pts& P, std::vector<double>& r) {
+    r.resize(P.n);
+    for (int64_t i = 0; i < P.n; ++i) r[i] = sampson(E, P.x[i], P.y[i], P.u[i], P.v[i]);
+}
+
+inline bool unit(Vec9& E) {
+    double n = 0;
+    for (double e : E) n += e * e;
+    n = std::sqrt(n);
+    if (!(n > 0) || !std::isfinite(n)) return false;
+    for (double& e : E) e /= n;
+    return true;
+}
+
+inline Vec9 build(const Mat3& R, const double* t) {
+    const Mat3 E = mul(skew(t), R);
+    Vec9 out;
+    std::copy(E.a, E.a + 9, out.begin());
+    return out;
+}
+
+// Solve the 5 x 5 system A x = b (Gaussian elimination, partial pivoting).
+inline bool solve5(double A[5][5], double* b, double* x) {
+    for (int c = 0; c < 5; ++c) {
+        int p = c;
+        for (int r = c + 1; r < 5; ++r)
+            if (std::fabs(A[r][c]) > std::fabs(A[p][c])) p = r;
+        if (!(std::fabs(A[p][c]) > 0)) return false;
+        if (p != c) {
+            for (int k = 0; k < 5; ++k) std::swap(A[c][k], A[p][k]);
+            std::swap(b[c], b[p]);
+        }
+        for (int r = c + 1; r < 5; ++r) {
+            const double f = A[r][c] / A[c][c];
+            for (int k = c; k < 5; ++k) A[r][k] -= f * A[c][k];
+            b[r] -= f * b[c];
+        }
+    }
+    for (int r = 4; r >= 0; --r) {
+        double s = b[r];
+        for (int k = r + 1; k < 5; ++k) s -= A[r][k] * x[k];
+        x[r] = s / A[r][r];
+        if (!std::isfinite(x[r])) return false;
+    }
+    return true;
+}
+
+// `_refine_c`: Levenberg-Marquardt on Tukey's biweight (zero at c) of the
+// Sampson distances, over a rotation increment and a tangent step of the
+// unit t; each step kept only if the robust cost falls. Unit norm.
+inline Vec9 refine_c(const Vec9& E0, const Pts& P, double c, int iterations) {
+    Vec9 E = E0;
+    std::vector<double> r;
+    residuals(E.data(), P, r);
+    // E = U diag(s, s, 0) Vᵀ with det U = det V = 1 (right singular vectors
+    // from Eᵀ E, descending; the third ones completed by cross products).
+    double EtE[9];
+    for (int a = 0; a < 3; ++a)
+        for (int b = 0; b < 3; ++b) {
+            double s = 0;
+            for (int k = 0; k < 3; ++k) s += E[3 * k + a] * E[3 * k + b];
+            EtE[3 * a + b] = s;
+        }
+    double ev[3], V[9];
+    jacobi<3>(EtE, ev, V);
+    double va[3] = {V[2], V[5], V[8]}, vb[3] = {V[1], V[4], V[7]};
+    double ua[3], ub[3];
+    auto apply = [&E](const double* v, double* u) {
+        for (int a = 0; a < 3; ++a) u[a] = E[3 * a] * v[0] + E[3 * a + 1] * v[1] + E[3 * a + 2] * v[2];
+        const double n = std::sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2]);
+        if (!(n > 0)) return false;
+        for (int a = 0; a < 3; ++a) u[a] /= n;
+        return true;
+    };
+    Vec9 unitE = E0;
+    unit(unitE);
+    if (!apply(va, ua) || !apply(vb, ub)) return unitE;
+    auto cross = [](const double* p, const double* q, double* o) {
+        o[0] = p[1] * q[2] - p[2] * q[1];
+        o[1] = p[2] * q[0] - p[0] * q[2];
+        o[2] = p[0] * q[1] - p[1] * q[0];
+    };
+    double uc[3], vc[3];
+    cross(ua, ub, uc);
+    cross(va, vb, vc);
+    const Mat3 U{{ua[0], ub[0], uc[0], ua[1], ub[1], uc[1], ua[2], ub[2], uc[2]}};
+    const Mat3 Vt{{va[0], va[1], va[2], vb[0], vb[1], vb[2], vc[0], vc[1], vc[2]}};
+    const Mat3 W{{0, 1, 0, -1, 0, 0, 0, 0, 1}};
+    Mat3 R = mul(mul(U, W), Vt);
+    double t[3] = {uc[0], uc[1], uc[2]};
+    {
+        const Vec9 Et = build(R, t);
+        double d = 0;
+        for (int e = 0; e < 9; ++e) d += Et[e] * E[e];
+        if (d < 0)
+            for (double& x : t) x = -x;
+    }
+    auto cost = [c](const std::vector<double>& res) {
+        double f = 0;
+        for (double e : res) {
+            const double q = std::fabs(e) < c ? 1.0 - (e / c) * (e / c) : 0.0;
+            f += 1.0 - q * q * q;
+        }
+        return f;
+    };
+    Cols keep;  // the points that can matter during the polish
+    for (int64_t i = 0; i < P.n; ++i)
+        if (std::fabs(r[i]) <= 2.0 * c) keep.push(P, i);
+    std::vector<double> res, res_new, w(keep.size());
+    residuals(build(R, t).data(), keep, res);
+    double f0 = cost(res);
+    double lam = 1e-3;
+    const double eps = 1e-7;
+    std::vector<double> J(5 * keep.size()), rs;
+    for (int it = 0; it < iterations; ++it) {
+        int nz = 0;
+        for (size_t i = 0; i < res.size(); ++i) {
+            const double q = 1.0 - (res[i] / c) * (res[i] / c);
+            w[i] = std::fabs(res[i]) < c ? q * q : 0.0;
+            nz += w[i] != 0.0;
+        }
+        if (nz < 8) break;
+        // An orthonormal basis of t's orthogonal complement.
+        double B[3][2];
+        {
+            const int a = std::fabs(t[0]) < 0.6 ? 0 : (std::fabs(t[1]) < 0.6 ? 1 : 2);
+            double e[3] = {0, 0, 0};
+            e[a] = 1.0;
+            double b1[3], b2[3];
+            cross(t, e, b1);
+            const double n1 = std::sqrt(b1[0] * b1[0] + b1[1] * b1[1] + b1[2] * b1[2]);
+            for (double& x : b1) x /= n1;
+            cross(t, b1, b2);
+            for (int k = 0; k < 3; ++k) {
+                B[k][0] = b1[k];
+                B[k][1] = b2[k];
+            }
+        }
+        for (int j = 0; j < 5; ++j) {
+            Vec9 S;
+            if (j < 3) {
+                double dw[3] = {0, 0, 0};
+                dw[j] = eps;
+                S = build(mul(exp_so3(dw), R), t);
+            } else {
+                double tj[3];
+                for (int k = 0; k < 3; ++k) tj[k] = t[k] + eps * B[k][j - 3];
+                const double n = std::sqrt(tj[0] * tj[0] + tj[1] * tj[1] + tj[2] * tj[2]);
+                for (double& x : tj) x /= n;
+                S = build(R, tj);
+            }
+            residuals(S.data(), keep, rs);
+            for (size_t i = 0; i < keep.size(); ++i) J[5 * i + j] = (rs[i] - res[i]) * (1.0 / eps);
+        }
+        double H[5][5] = {{0}}, g[5] = {0};
+        for (size_t i = 0; i < keep.size(); ++i) {
+            if (w[i] == 0.0) continue;
+            const double* Ji = &J[5 * i];
+            // inf residuals give non-finite rows; their weight is 0.
+            for (int a = 0; a < 5; ++a) {
+                const double wa = w[i] * Ji[a];
+                g[a] += wa * res[i];
+                for (int b = a; b < 5; ++b) H[a][b] += wa * Ji[b];
+            }
+        }
+        for (int a = 0; a < 5; ++a)
+            for (int b = 0; b < a; ++b) H[a][b] = H[b][a];
+        bool improved = false;
+        double rel = 0.0;
+        for (int inner = 0; inner < 4; ++inner) {
+            double A[5][5], rhs[5], step[5];
+            for (int a = 0; a < 5; ++a) {
+                for (int b = 0; b < 5; ++b) A[a][b] = H[a][b];
+                A[a][a] += lam * (H[a][a] + 1e-12);
+                rhs[a] = -g[a];
+            }
+            if (!solve5(A, rhs, step)) break;
+            const Mat3 R_new = mul(exp_so3(step), R);
+            double t_new[3];
+            for (int k = 0; k < 3; ++k) t_new[k] = t[k] + B[k][0] * step[3] + B[k][1] * step[4];
+            const double n = std::sqrt(t_new[0] * t_new[0] + t_new[1] * t_new[1] + t_new[2] * t_new[2]);
+            for (double& x : t_new) x /= n;
+            residuals(build(R_new, t_new).data(), keep, res_new);
+            const double f_new = cost(res_new);
+            if (std::isfinite(f_new) && f_new < f0) {
+                R = R_new;
+                std::copy(t_new, t_new + 3, t);
+                res.swap(res_new);
+                rel = (f0 - f_new) / std::max(f0, 1e-300);
+                f0 = f_new;
+                lam = std::max(lam * 0.3, 1e-9);
+                improved = true;
+                break;
+            }
+            lam *= 10.0;
+        }
+        if (!improved || rel < 1e-7) break;
+    }
+    Vec9 out = build(R, t);
+    if (!unit(out)) return unitE;
+    return out;
+}
+
+// `refine_essential`: Tukey's width from the inliers' median distance.
+inline Vec9 refine(const Vec9& E, const Pts& P, double threshold) {
+    std::vector<double> r, a;
+    residuals(E.data(), P, r);
+    for (double e : r)
+        if (std::fabs(e) <= threshold) a.push_back(std::fabs(e));
+    if (a.size() < 8) {
+        Vec9 out = E;
+        unit(out);
+        return out;
+    }
+    // numpy's median: the mean of the two middle values of an even count.
+    const size_t k = a.size() / 2;
+    std::nth_element(a.begin(), a.begin() + k, a.end());
+    double med = a[k];
+    if (a.size() % 2 == 0) med = 0.5 * (med + *std::max_element(a.begin(), a.begin() + k));
+    const double c = std::min(std::max(4.685 * med / 0.6745, threshold), 3.0 * threshold);
+    return refine_c(E, P, c, 10);
+}
+
+// Truncated-quadratic consensus (squared width t2w) over P, or the points idx.
+inline double msac(const double* E, const Pts& P, double t2w, const std::vector<int64_t>* idx = nullptr) {
+    double s = 0;
+    const int64_t n = idx ? static_cast<int64_t>(idx->size()) : P.n;
+    for (int64_t k = 0; k < n; ++k) {
+        const int64_t i = idx ? (*idx)[k] : k;
+        const double r = sampson(E, P.x[i], P.y[i], P.u[i], P.v[i]);
+        const double q = 1.0 - r * r / t2w;
+        if (q > 0) s += q;
+    }
+    return s;
+}
+
+// `_mixture_fit`: (σ, inlier share) of the residuals within `window`, by EM.
+inline bool mixture_fit(const std::vector<double>& r, double window, double& sigma, double& share) {
+    std::vector<double> a;
+    for (double e : r)
+        if (std::fabs(e) <= window) a.push_back(std::fabs(e));
+    if (a.size() < 8) return false;
+    double var = (0.25 * window / 5.0) * (0.25 * window / 5.0);
+    share = 0.5;
+    const double p_out = 1.0 / window;
+    for (int step = 0; step < 30; ++step) {
+        const double cn = std::sqrt(2.0 / (M_PI * var));
+        double tot = 0, mom = 0;
+        for (double e : a) {
+            const double wi = share * std::exp(-0.5 * e * e / var) * cn;
+            const double w = wi / (wi + (1.0 - share) * p_out);
+            tot += w;
+            mom += w * e * e;
+        }
+        if (!(tot > 0)) return false;
+        const double nw = mom / tot;
+        share = std::min(std::max(tot / static_cast<double>(a.size()), 1e-3), 1.0 - 1e-3);
+        if (std::fabs(nw - var) <= 1e-6 * var) {
+            var = nw;
+            break;
+        }
+        var = std::max(nw, 1e-300);
+    }
+    sigma = std::sqrt(var);
+    return true;
+}
+
+inline double mixture_loglik(const std::vector<double>& r, double sigma, double share, double window) {
+    double s = 0;
+    const double cn = std::sqrt(2.0 / M_PI) / sigma, floor = (1.0 - share) / window;
+    for (double e : r) {
+        const double a = std::fabs(e);
+        s += std::log(a <= window ? share * std::exp(-0.5 * (a / sigma) * (a / sigma)) * cn + floor : floor);
+    }
+    return s;
+}
+
+// `_wider_polish`: a second polish at 4.685 fitted noise scales, kept when
+// the mixture (fitted once, at E) finds it more likely.
+inline Vec9 wider_polish(const Vec9& E, const Pts& P, double threshold) {
+    const double window = 5.0 * threshold;
+    std::vector<double> r, ra;
+    residuals(E.data(), P, r);
+    double sigma, share;
+    if (!mixture_fit(r, window, sigma, share)) return E;
+    const double c = std::min(std::max(4.685 * sigma, threshold), window);
+    const Vec9 alt = refine_c(E, P, c, 10);
+    residuals(alt.data(), P, ra);
+    return mixture_loglik(ra, sigma, share, window) > mixture_loglik(r, sigma, share, window) ? alt : E;
+}
+
+struct SearchConfig {
+    int64_t samples = 64, polish = 3, rounds = 3;
+    double widen = 2.0, width = 1.5, round_gain = 5e-3;
+};
+
+// `local_five_point`: up to `rounds` rounds of `samples` five-point models of
+// the points within `widen` thresholds of the best, the `polish` of greatest
+// consensus (on at most 256 of those points) polished; then `wider_polish`.
+inline Vec9 local_five_point(const Vec9& E0, const Pts& P, double threshold, Rng& rng,
+                             const SearchConfig& sc) {
+    const double t2w = (threshold * sc.width) * (threshold * sc.width);
+    Vec9 best = refine(E0, P, threshold);
+    double best_q = msac(best.data(), P, t2w);
+    std::vector<double> r;
+    std::vector<int64_t> idx, rank;
+    std::vector<Vec9> cand;
+    Vec9 sols[10];
+    for (int64_t round = 0; round < sc.rounds; ++round) {
+        residuals(best.data(), P, r);
+        idx.clear();
+        for (int64_t i = 0; i < P.n; ++i)
+            if (std::fabs(r[i]) <= sc.widen * threshold) idx.push_back(i);
+        const int64_t n_idx = static_cast<int64_t>(idx.size());
+        if (n_idx < 6) break;
+        cand.clear();
+        int64_t pick[5], gid[5];
+        for (int64_t s = 0; s < sc.samples; ++s) {
+            distinct(rng, n_idx, 5, pick);
+            for (int k = 0; k < 5; ++k) gid[k] = idx[pick[k]];
+            const int ns = EModel::minimal(P, gid, sols, 0.0);
+            for (int k = 0; k < ns; ++k) cand.push_back(sols[k]);
+        }
+        if (cand.empty()) break;
+        rank.clear();
+        const int64_t stride = std::max<int64_t>(1, n_idx / 256);
+        for (int64_t k = 0; k < n_idx; k += stride) rank.push_back(idx[k]);
+        std::vector<double> q(cand.size());
+        for (size_t k = 0; k < cand.size(); ++k) q[k] = msac(cand[k].data(), P, t2w, &rank);
+        std::vector<size_t> order(cand.size());
+        std::iota(order.begin(), order.end(), 0);
+        const size_t top = std::min<size_t>(static_cast<size_t>(sc.polish), order.size());
+        std::partial_sort(order.begin(), order.begin() + top, order.end(), [&](size_t a, size_t b) {
+            return q[a] > q[b] || (q[a] == q[b] && a < b);
+        });
+        const double before = best_q;
+        for (size_t k = 0; k < top; ++k) {
+            const Vec9 polished = refine(cand[order[k]], P, threshold);
+            const double pq = msac(polished.data(), P, t2w);
+            if (pq > best_q) {
+                best = polished;
+                best_q = pq;
+            }
+        }
+        // Another round only after a real gain (rounding-level gains would
+        // otherwise buy every round).
+        if (!(best_q > before * (1.0 + sc.round_gain))) break;
+    }
+    return wider_polish(best, P, threshold);
+}
+
+}  // namespace epolish
