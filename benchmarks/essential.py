@@ -179,7 +179,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="3 settings, 5 trials, 3 runs")
     parser.add_argument("--trials", type=int, default=20, help="synthetic problems per setting")
-    parser.add_argument("--runs", type=int, default=10, help="Motorcycle runs (random 80 %)")
+    parser.add_argument("--runs", type=int, default=10, help="Motorcycle runs (random 80 %%)")
     parser.add_argument("--repeat", type=int, default=1, help="timed calls per method (fastest)")
     parser.add_argument("--features", type=int, default=2000, help="SIFT features (Motorcycle)")
     parser.add_argument("--threshold", type=float, default=1.0, help="Motorcycle threshold, px")
