@@ -14,8 +14,8 @@
 // 3. Gauss-Jordan on the cubic block: the 10 x 10 action matrix of x;
 // 4. its real eigenvalues (balancing, Hessenberg reduction and Francis'
 //    double-shift QR, the EISPACK / Numerical Recipes hqr), and for each the
-//    null vector of (act - λ I) by elimination with complete pivoting,
-//    which is the monomial vector of one solution.
+//    eigenvector, which is the monomial vector of one solution (its
+//    structure leaves a 6 x 5 least-squares system in y, z).
 //
 // numpy's eig runs LAPACK's dgeev on the same matrix: both find the same
 // real roots (the tests compare the solution sets).
@@ -376,45 +376,74 @@ bool eigenvalues(double a[N + 1][N + 1], double* wr, double* wi) {
     return true;
 }
 
-// A null vector of the 10 x 10 matrix M (destroyed) by Gaussian elimination
-// with complete pivoting: the last pivot is the (near) zero one, its
-// variable is set to 1 and the rest back-substituted.
-inline bool null_vector10(double M[10][10], double* v) {
-    int col[10];
-    for (int i = 0; i < 10; ++i) col[i] = i;
-    for (int k = 0; k < 9; ++k) {
-        int pr = k, pc = k;
-        double big = -1;
-        for (int r = k; r < 10; ++r)
-            for (int c = k; c < 10; ++c)
-                if (std::fabs(M[r][c]) > big) {
-                    big = std::fabs(M[r][c]);
-                    pr = r;
-                    pc = c;
-                }
-        if (!(big > 0)) return false;
-        if (pr != k)
-            for (int c = 0; c < 10; ++c) std::swap(M[k][c], M[pr][c]);
-        if (pc != k) {
-            for (int r = 0; r < 10; ++r) std::swap(M[r][k], M[r][pc]);
-            std::swap(col[k], col[pc]);
-        }
-        for (int r = k + 1; r < 10; ++r) {
-            const double f = M[r][k] / M[k][k];
-            if (f == 0) continue;
-            for (int c = k; c < 10; ++c) M[r][c] -= f * M[k][c];
-        }
+// The unit rows of the action matrix: x * b_6 = x² = b_0, x * b_7 = xy = b_1,
+// x * b_8 = xz = b_3, x * 1 = x = b_6; rows 0-5 come from the elimination.
+static_assert(kTables.act_basis[6] == 0 && kTables.act_basis[7] == 1 &&
+                  kTables.act_basis[8] == 3 && kTables.act_basis[9] == 6,
+              "the eigenvector solve below assumes this basis order");
+static_assert(kTables.act_cubic[0] >= 0 && kTables.act_cubic[5] >= 0 && kTables.act_cubic[6] < 0,
+              "rows 0-5 of the action matrix are the eliminated ones");
+
+// The eigenvector of the action matrix for the real eigenvalue lam, as the
+// solution (x, y, z) = (lam, y, z) it is the monomial vector of. The unit
+// rows fix v_9 = 1, v_6 = x, v_0 = x², v_1 = x y, v_3 = x z; the six
+// eliminated rows are then linear in u = (y², yz, z², y, z), solved in least
+// squares (Householder QR of the 6 x 5 system): the same vector as the null
+// vector of (act - lam I) that numpy's eig returns, at a tenth of the cost.
+// False when it is not finite or is a solution at infinity (the "1" entry
+// below 1e-12 of the largest, numpy's test).
+inline bool eigen_solution(const double act[10][10], double lam, double* xyz) {
+    double C[6][5], d[6];
+    for (int i = 0; i < 6; ++i) {
+        double a[10];
+        for (int j = 0; j < 10; ++j) a[j] = act[i][j];
+        a[i] -= lam;
+        C[i][0] = a[2];
+        C[i][1] = a[4];
+        C[i][2] = a[5];
+        C[i][3] = a[7] + lam * a[1];
+        C[i][4] = a[8] + lam * a[3];
+        d[i] = -(a[9] + lam * (a[6] + lam * a[0]));
     }
-    double y[10];
-    y[9] = 1.0;
-    for (int k = 8; k >= 0; --k) {
+    double diag[5];
+    for (int c = 0; c < 5; ++c) {
+        double nrm = 0;
+        for (int r = c; r < 6; ++r) nrm += C[r][c] * C[r][c];
+        nrm = std::sqrt(nrm);
+        if (!(nrm > 0) || !std::isfinite(nrm)) return false;
+        const double alpha = C[c][c] > 0 ? -nrm : nrm;
+        double v[6];
+        for (int r = c; r < 6; ++r) v[r] = C[r][c];
+        v[c] -= alpha;
+        double vn = 0;
+        for (int r = c; r < 6; ++r) vn += v[r] * v[r];
+        const double beta = vn > 0 ? 2.0 / vn : 0.0;
+        for (int c2 = c + 1; c2 < 5; ++c2) {
+            double s = 0;
+            for (int r = c; r < 6; ++r) s += v[r] * C[r][c2];
+            s *= beta;
+            for (int r = c; r < 6; ++r) C[r][c2] -= s * v[r];
+        }
         double s = 0;
-        for (int c = k + 1; c < 10; ++c) s += M[k][c] * y[c];
-        y[k] = -s / M[k][k];
+        for (int r = c; r < 6; ++r) s += v[r] * d[r];
+        s *= beta;
+        for (int r = c; r < 6; ++r) d[r] -= s * v[r];
+        diag[c] = alpha;
     }
-    for (int k = 0; k < 10; ++k) v[col[k]] = y[k];
-    for (int k = 0; k < 10; ++k)
-        if (!std::isfinite(v[k])) return false;
+    double u[5];
+    for (int c = 4; c >= 0; --c) {
+        double s = d[c];
+        for (int k = c + 1; k < 5; ++k) s -= C[c][k] * u[k];
+        u[c] = s / diag[c];
+    }
+    const double y = u[3], z = u[4];
+    double vmax = 1.0;
+    for (double e : {lam * lam, lam * y, u[0], lam * z, u[1], u[2], lam, y, z})
+        vmax = std::max(vmax, std::fabs(e));
+    if (!std::isfinite(vmax) || !(1.0 > 1e-12 * vmax)) return false;
+    xyz[0] = lam;
+    xyz[1] = y;
+    xyz[2] = z;
     return true;
 }
 
@@ -455,15 +484,9 @@ inline int solve(const double* x1, const double* y1, const double* x2, const dou
     for (int k = 0; k < 10; ++k) {
         const double mod = std::hypot(wr[k], wi[k]);
         if (!(std::fabs(wi[k]) <= kImagTol * std::max(mod, 1.0))) continue;
-        double M[10][10], v[10];
-        for (int i = 0; i < 10; ++i)
-            for (int j = 0; j < 10; ++j) M[i][j] = act[i][j] - (i == j ? wr[k] : 0.0);
-        if (!null_vector10(M, v)) continue;
-        double vmax = 0;
-        for (double e : v) vmax = std::max(vmax, std::fabs(e));
-        // basis positions of x, y, z and 1: 6, 7, 8, 9
-        if (!(std::fabs(v[9]) > 1e-12 * vmax)) continue;
-        const double c[4] = {v[6] / v[9], v[7] / v[9], v[8] / v[9], 1.0};
+        double xyz[3];
+        if (!eigen_solution(act, wr[k], xyz)) continue;
+        const double c[4] = {xyz[0], xyz[1], xyz[2], 1.0};
         Vec9& E = out[n_out];
         double nrm = 0;
         for (int e = 0; e < 9; ++e) {
@@ -562,29 +585,54 @@ struct EModel : FModel {
         const double v2 = suu * inv - m2x * m2x - m2y * m2y;
         const double s1 = std::sqrt(2.0 / std::max(v1, 1e-300));
         const double s2 = std::sqrt(2.0 / std::max(v2, 1e-300));
-        double M[81] = {0};
-        double r[9];
-        for (size_t k = 0; k < sel.size(); ++k) {
+        // The moments of the rows r = kron(a, b), a = (u, v, 1), b = (x, y, 1):
+        // M[3i + j][3k + l] = Σ w a_i a_k b_j b_l, 36 distinct sums of the six
+        // products of each image, accumulated over the gathered (normalized)
+        // points one a-product at a time so that the passes vectorize.
+        const size_t n = sel.size();
+        thread_local std::vector<double> buf;
+        buf.resize(5 * n);
+        double* X = buf.data();
+        double* Y = X + n;
+        double* U = Y + n;
+        double* V = U + n;
+        double* Wt = V + n;
+        for (size_t k = 0; k < n; ++k) {
             const int64_t i = sel[k];
-            const double wk = w ? w[k] : 1.0;
-            const double x = s1 * (P.x[i] - m1x), y = s1 * (P.y[i] - m1y);
-            const double u = s2 * (P.u[i] - m2x), v = s2 * (P.v[i] - m2y);
-            r[0] = u * x;
-            r[1] = u * y;
-            r[2] = u;
-            r[3] = v * x;
-            r[4] = v * y;
-            r[5] = v;
-            r[6] = x;
-            r[7] = y;
-            r[8] = 1.0;
-            for (int a = 0; a < 9; ++a) {
-                const double wa = wk * r[a];
-                for (int b = a; b < 9; ++b) M[a * 9 + b] += wa * r[b];
-            }
+            X[k] = s1 * (P.x[i] - m1x);
+            Y[k] = s1 * (P.y[i] - m1y);
+            U[k] = s2 * (P.u[i] - m2x);
+            V[k] = s2 * (P.v[i] - m2y);
+            Wt[k] = w ? w[k] : 1.0;
         }
-        for (int a = 0; a < 9; ++a)
-            for (int b = 0; b < a; ++b) M[a * 9 + b] = M[b * 9 + a];
+        double S[6][6];  // S[a-product][b-product], products (·², ·, 1) ordered (uu, uv, u, vv, v, 1)
+        for (int qa = 0; qa < 6; ++qa) {
+            double s0 = 0, s1_ = 0, s2_ = 0, s3 = 0, s4 = 0, s5 = 0;
+#pragma omp simd reduction(+ : s0, s1_, s2_, s3, s4, s5)
+            for (size_t k = 0; k < n; ++k) {
+                const double u = U[k], v = V[k];
+                const double q = Wt[k] * (qa == 0 ? u * u : qa == 1 ? u * v : qa == 2 ? u : qa == 3 ? v * v : qa == 4 ? v : 1.0);
+                const double x = X[k], y = Y[k];
+                s0 += q * x * x;
+                s1_ += q * x * y;
+                s2_ += q * x;
+                s3 += q * y * y;
+                s4 += q * y;
+                s5 += q;
+            }
+            S[qa][0] = s0;
+            S[qa][1] = s1_;
+            S[qa][2] = s2_;
+            S[qa][3] = s3;
+            S[qa][4] = s4;
+            S[qa][5] = s5;
+        }
+        static constexpr int pair[3][3] = {{0, 1, 2}, {1, 3, 4}, {2, 4, 5}};
+        double M[81];
+        for (int i = 0; i < 3; ++i)
+            for (int j = 0; j < 3; ++j)
+                for (int k = 0; k < 3; ++k)
+                    for (int l = 0; l < 3; ++l) M[(3 * i + j) * 9 + 3 * k + l] = S[pair[i][k]][pair[j][l]];
         Vec9 Fn;
         if (!smallest_eigvec9(M, Fn.data())) return false;
         // F = T2ᵀ F' T1 with T = [[s, 0, -s m_x], [0, s, -s m_y], [0, 0, 1]].
@@ -669,14 +717,19 @@ struct Cols {
     }
 };
 
+inline void residuals(const double* E, const double* X, const double* Y, const double* U,
+                      const double* V, int64_t n, double* r) {
+    for (int64_t i = 0; i < n; ++i) r[i] = sampson(E, X[i], Y[i], U[i], V[i]);
+}
+
 inline void residuals(const double* E, const Cols& c, std::vector<double>& r) {
     r.resize(c.size());
-    for (size_t i = 0; i < c.size(); ++i) r[i] = sampson(E, c.x[i], c.y[i], c.u[i], c.v[i]);
+    residuals(E, c.x.data(), c.y.data(), c.u.data(), c.v.data(), static_cast<int64_t>(c.size()), r.data());
 }
 
 inline void residuals(const double* E, const Pts& P, std::vector<double>& r) {
     r.resize(P.n);
-    for (int64_t i = 0; i < P.n; ++i) r[i] = sampson(E, P.x[i], P.y[i], P.u[i], P.v[i]);
+    residuals(E, P.x.data(), P.y.data(), P.u.data(), P.v.data(), P.n, r.data());
 }
 
 inline bool unit(Vec9& E) {
@@ -897,17 +950,32 @@ inline Vec9 refine(const Vec9& E, const Pts& P, double threshold) {
     return refine_c(E, P, c, 10);
 }
 
-// Truncated-quadratic consensus (squared width t2w) over P, or the points idx.
-inline double msac(const double* E, const Pts& P, double t2w, const std::vector<int64_t>* idx = nullptr) {
+// Truncated-quadratic consensus (squared width t2w) of the n points X, Y, U, V
+// (squared Sampson distances: no square root; branch free, vectorized).
+inline double msac(const double* E, const double* X, const double* Y, const double* U,
+                   const double* V, int64_t n, double t2w) {
+    const double inv = 1.0 / t2w;
     double s = 0;
-    const int64_t n = idx ? static_cast<int64_t>(idx->size()) : P.n;
-    for (int64_t k = 0; k < n; ++k) {
-        const int64_t i = idx ? (*idx)[k] : k;
-        const double r = sampson(E, P.x[i], P.y[i], P.u[i], P.v[i]);
-        const double q = 1.0 - r * r / t2w;
-        if (q > 0) s += q;
+#pragma omp simd reduction(+ : s)
+    for (int64_t i = 0; i < n; ++i) {
+        const double x = X[i], y = Y[i], u = U[i], v = V[i];
+        const double l0 = E[0] * x + E[1] * y + E[2], l1 = E[3] * x + E[4] * y + E[5],
+                     l2 = E[6] * x + E[7] * y + E[8];
+        const double m0 = E[0] * u + E[3] * v + E[6], m1 = E[1] * u + E[4] * v + E[7];
+        const double e = u * l0 + v * l1 + l2;
+        const double den = l0 * l0 + l1 * l1 + m0 * m0 + m1 * m1;
+        const double q = 1.0 - e * e * inv / den;
+        s += den > 0 && q > 0 ? q : 0.0;
     }
     return s;
+}
+
+inline double msac(const double* E, const Pts& P, double t2w) {
+    return msac(E, P.x.data(), P.y.data(), P.u.data(), P.v.data(), P.n, t2w);
+}
+
+inline double msac(const double* E, const Cols& c, double t2w) {
+    return msac(E, c.x.data(), c.y.data(), c.u.data(), c.v.data(), static_cast<int64_t>(c.size()), t2w);
 }
 
 // `_mixture_fit`: (σ, inlier share) of the residuals within `window`, by EM.
@@ -979,7 +1047,7 @@ inline Vec9 local_five_point(const Vec9& E0, const Pts& P, double threshold, Rng
     Vec9 best = refine(E0, P, threshold);
     double best_q = msac(best.data(), P, t2w);
     std::vector<double> r;
-    std::vector<int64_t> idx, rank;
+    std::vector<int64_t> idx;
     std::vector<Vec9> cand;
     Vec9 sols[10];
     for (int64_t round = 0; round < sc.rounds; ++round) {
@@ -998,11 +1066,11 @@ inline Vec9 local_five_point(const Vec9& E0, const Pts& P, double threshold, Rng
             for (int k = 0; k < ns; ++k) cand.push_back(sols[k]);
         }
         if (cand.empty()) break;
-        rank.clear();
+        Cols rank;
         const int64_t stride = std::max<int64_t>(1, n_idx / 256);
-        for (int64_t k = 0; k < n_idx; k += stride) rank.push_back(idx[k]);
+        for (int64_t k = 0; k < n_idx; k += stride) rank.push(P, idx[k]);
         std::vector<double> q(cand.size());
-        for (size_t k = 0; k < cand.size(); ++k) q[k] = msac(cand[k].data(), P, t2w, &rank);
+        for (size_t k = 0; k < cand.size(); ++k) q[k] = msac(cand[k].data(), rank, t2w);
         std::vector<size_t> order(cand.size());
         std::iota(order.begin(), order.end(), 0);
         const size_t top = std::min<size_t>(static_cast<size_t>(sc.polish), order.size());

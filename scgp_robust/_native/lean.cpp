@@ -453,6 +453,10 @@ struct HModel {
         return ex * ex + ey * ey;
     }
 
+    static void sq_range(const double* h, const Pts& P, int64_t j0, int64_t j1, double* r2) {
+        for (int64_t i = j0; i < j1; ++i) r2[i] = sq_one(h, P, i);
+    }
+
     // Squared forward errors of every point; the majority side of the line at
     // infinity is the front (H is defined up to sign), as in `_h_sq`.
     static void sq_all(const double* h, const Pts& P, double* r2) {
@@ -693,9 +697,26 @@ struct FModel {
         return den > 0 ? e * e / den : kInf;
     }
 
-    static void sq_all(const double* f, const Pts& P, double* r2) {
-        for (int64_t i = 0; i < P.n; ++i) r2[i] = sq_one(f, P, i);
+    // Squared Sampson distances of points [j0, j1): branch free, so that it
+    // vectorizes (the scoring of every hypothesis runs through it).
+    static void sq_range(const double* f, const Pts& P, int64_t j0, int64_t j1, double* r2) {
+        const double* X = P.x.data();
+        const double* Y = P.y.data();
+        const double* U = P.u.data();
+        const double* V = P.v.data();
+#pragma omp simd
+        for (int64_t i = j0; i < j1; ++i) {
+            const double x = X[i], y = Y[i], u = U[i], v = V[i];
+            const double l0 = f[0] * x + f[1] * y + f[2], l1 = f[3] * x + f[4] * y + f[5],
+                         l2 = f[6] * x + f[7] * y + f[8];
+            const double m0 = f[0] * u + f[3] * v + f[6], m1 = f[1] * u + f[4] * v + f[7];
+            const double e = u * l0 + v * l1 + l2;
+            const double den = l0 * l0 + l1 * l1 + m0 * m0 + m1 * m1;
+            r2[i] = den > 0 ? e * e / den : kInf;
+        }
     }
+
+    static void sq_all(const double* f, const Pts& P, double* r2) { sq_range(f, P, 0, P.n, r2); }
 
     // (Weighted) 8-point fit: smallest eigenvector of the moments, rank 2, unit norm.
     static bool fit(const Pts& P, const std::vector<int64_t>& sel, const double* w, Vec9& out) {
@@ -1428,14 +1449,17 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
             for (int64_t k = 0; k < Kn; ++k) {
                 double ms = 0;
                 bool cut = false;
-                for (int64_t j = 0; j < n_spec; ++j) {
-                    e[j] = Model::sq_one(hyps[k].data(), spec, j);
-                    const double q = 1.0 - e[j] * msac_inv;
-                    if (q > 0) ms += q;
-                    if ((j & 15) == 15 && ms + static_cast<double>(n_spec - 1 - j) <= bail) {
-                        cut = true;
-                        break;
+                // Blocks of 16 residuals (vectorized), then their consensus
+                // in order and the bail test after each full block.
+                for (int64_t j0 = 0; j0 < n_spec && !cut; j0 += 16) {
+                    const int64_t j1 = std::min<int64_t>(j0 + 16, n_spec);
+                    Model::sq_range(hyps[k].data(), spec, j0, j1, e.data());
+                    for (int64_t j = j0; j < j1; ++j) {
+                        const double q = 1.0 - e[j] * msac_inv;
+                        if (q > 0) ms += q;
                     }
+                    const int64_t j = j1 - 1;
+                    if ((j & 15) == 15 && ms + static_cast<double>(n_spec - 1 - j) <= bail) cut = true;
                 }
                 if (cut) continue;
                 if (ms > best_msac) {
