@@ -1,4 +1,4 @@
-"""The compiled SCGP loop of the OpenCV adapters (homography, fundamental), when built.
+"""The compiled SCGP loop of the OpenCV adapters (homography, fundamental, essential), when built.
 
 ``scgp_robust._lean_native`` is a C++ port of `scgp_robust.opencv._lean_scgp`
 (``scgp_robust/_native/lean.cpp``), built by the package's ``setup.py``

@@ -1,9 +1,10 @@
-// The adapters' SCGP loop for homographies and fundamental matrices, compiled.
+// The adapters' SCGP loop for homographies, fundamental and essential matrices, compiled.
 //
 // A line-by-line port of the numpy loop `_lean_scgp` (its docstring and
 // docs/ARCHITECTURE.md describe every step and why it is there): the same
 // rounds, spectral selection, local optimization, MSAC comparison, biweight
-// polish and plane-and-parallax, on the same working-frame data. The numpy
+// polish and plane-and-parallax, on the same working-frame data (the
+// essential matrix's solver, refit and final polish are in essential.hpp). The numpy
 // loop costs 5-50 us per numpy call on arrays of a few hundred entries, which
 // is what kept it at 8-12x cv2's USAC; here those steps are plain loops.
 // Minimal solvers and fits are the numpy ones in exact arithmetic terms
