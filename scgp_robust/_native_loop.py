@@ -20,7 +20,7 @@ try:  # pragma: no cover - depends on the build
 except ImportError:  # pragma: no cover - built without a compiler
     _lean_native = None
 
-__all__ = ["available", "consistency_kernel", "run", "thin"]
+__all__ = ["available", "consistency_kernel", "five_point_kernel", "run", "thin"]
 
 _MODELS = ("homography", "fundamental", "essential")
 
@@ -39,6 +39,13 @@ def consistency_kernel() -> Callable[[np.ndarray, int], np.ndarray] | None:
     if _lean_native is None or os.environ.get("SCGP_ROBUST_NATIVE", "1") == "0":
         return None
     return _lean_native.consistency
+
+
+def five_point_kernel() -> Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None:
+    """Compiled `scgp_robust.models.essential.five_point` (same contract), if built."""
+    if _lean_native is None or os.environ.get("SCGP_ROBUST_NATIVE", "1") == "0":
+        return None
+    return _lean_native.five_point
 
 
 def thin(data: np.ndarray, r2: np.ndarray, t2: float, ratio: float) -> bool:

@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from . import _native_loop
 from ._validation import (
     _to_float_array,
     as_image_point_pairs,
@@ -436,7 +437,11 @@ def _lmeds_threshold(
         data = data[np.sort(rng.choice(n, size=_LMEDS_MAX_POINTS, replace=False))]
     pts = _Points(data)
     idx = _distinct_in_pools(rng, np.full(draws, pts.n), m)
-    E = _e_minimal(pts.cols[:, idx])
+    kernel = _native_loop.five_point_kernel()
+    if kernel is None:
+        E = _e_minimal(pts.cols[:, idx])
+    else:  # the compiled solver: the same solutions, a third of the time
+        E = kernel(pts.data[idx, 0:2], pts.data[idx, 2:4])[0]
     if E.shape[0] == 0:
         return None
     k = pts.n // 2
