@@ -1,4 +1,4 @@
-"""The compiled SCGP loop of the OpenCV adapters (homography, fundamental), when built.
+"""The compiled SCGP loop of the OpenCV adapters (homography, fundamental, essential), when built.
 
 ``scgp_robust._lean_native`` is a C++ port of `scgp_robust.opencv._lean_scgp`
 (``scgp_robust/_native/lean.cpp``), built by the package's ``setup.py``
@@ -20,9 +20,9 @@ try:  # pragma: no cover - depends on the build
 except ImportError:  # pragma: no cover - built without a compiler
     _lean_native = None
 
-__all__ = ["available", "consistency_kernel", "run"]
+__all__ = ["available", "consistency_kernel", "five_point_kernel", "run"]
 
-_MODELS = ("homography", "fundamental")
+_MODELS = ("homography", "fundamental", "essential")
 
 
 def available(model: str) -> bool:
@@ -39,6 +39,13 @@ def consistency_kernel() -> Callable[[np.ndarray, int], np.ndarray] | None:
     if _lean_native is None or os.environ.get("SCGP_ROBUST_NATIVE", "1") == "0":
         return None
     return _lean_native.consistency
+
+
+def five_point_kernel() -> Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None:
+    """Compiled `scgp_robust.models.essential.five_point` (same contract), if built."""
+    if _lean_native is None or os.environ.get("SCGP_ROBUST_NATIVE", "1") == "0":
+        return None
+    return _lean_native.five_point
 
 
 def run(

@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from . import _native_loop
 from ._validation import (
     _to_float_array,
     as_image_point_pairs,
@@ -49,7 +50,7 @@ from ._validation import (
 )
 from .engine_fast import _distinct_in_pools, fit_correspondences
 from .models._kernels2d import _e_minimal, _f_sq, _Points
-from .models.essential import five_point, local_five_point, sampson_distances
+from .models.essential import five_point
 
 __all__ = [
     "decompose_essential",
@@ -405,20 +406,10 @@ def _estimate(
     )
     if fit.params is None:
         return None, zeros
-    # The final search and polish on the essential manifold (the loop's
-    # refits are linear 8-point fits projected to it; on a few dozen noisy
-    # matches they stop at imprecise models): five-point models of the
-    # winner's inliers and the winner, polished by Levenberg-Marquardt on
-    # Tukey-weighted Sampson distances (`local_five_point`); the mask
-    # follows the polished E. Measured in benchmarks/essential.py.
-    rng = random_state if isinstance(random_state, np.random.Generator) else make_rng(
-        random_state
-    )
-    E = local_five_point(fit.params, x1, x2, threshold, rng, samples=64, polish=3, rounds=3)
-    mask = np.abs(sampson_distances(E, x1, x2)) <= threshold
-    if np.count_nonzero(mask) < 5:
-        E, mask = fit.params.reshape(9), fit.inlier_mask
-    return E.reshape(3, 3) * scale, mask.view(np.uint8).reshape(n, 1)
+    # The engine ends E with the five-point search and polish on the
+    # manifold (`engine_fast._essential_search`); the mask follows it.
+    E = fit.params.reshape(3, 3)
+    return E * scale, fit.inlier_mask.view(np.uint8).reshape(n, 1)
 
 
 def _lmeds_threshold(
@@ -446,7 +437,11 @@ def _lmeds_threshold(
         data = data[np.sort(rng.choice(n, size=_LMEDS_MAX_POINTS, replace=False))]
     pts = _Points(data)
     idx = _distinct_in_pools(rng, np.full(draws, pts.n), m)
-    E = _e_minimal(pts.cols[:, idx])
+    kernel = _native_loop.five_point_kernel()
+    if kernel is None:
+        E = _e_minimal(pts.cols[:, idx])
+    else:  # the compiled solver: the same solutions, a third of the time
+        E = kernel(pts.data[idx, 0:2], pts.data[idx, 2:4])[0]
     if E.shape[0] == 0:
         return None
     k = pts.n // 2
