@@ -146,12 +146,7 @@ def _stack_pairs(model: GeometricModel, X: np.ndarray, Y: Any) -> np.ndarray:
     return np.hstack([X, Y])
 
 
-# Parameter values already validated, as tuples of plain values: scikit-learn's
-# check (about 0.1 ms, called by ``fit`` and by its n_jobs wrapper) is a pure
-# function of the values, and costs a tenth of a small fit.
-_VALIDATED: dict[tuple[Any, ...], None] = {}
 _PLAIN_TYPES = (str, int, float, bool, type(None))
-_MAX_VALIDATED = 256
 
 
 class SCGPEstimator(OutlierMixin, BaseEstimator):
@@ -362,17 +357,22 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         self.n_jobs = n_jobs
 
     def _validate_params(self) -> None:
-        """scikit-learn's parameter validation, skipped for plain values it already passed."""
+        """scikit-learn's parameter validation, skipped when these plain values already passed.
+
+        The check (about 0.1 ms, called by ``fit`` and by its n_jobs
+        wrapper) is a pure function of the values and costs a tenth of a
+        small fit; the estimator remembers the last values that passed (on
+        itself, not in module state: fits in threads share nothing).
+        """
         values = tuple(getattr(self, name) for name in self._parameter_constraints)
         key = None
         if all(type(v) in _PLAIN_TYPES for v in values):
             # The types too: 1 == 1.0 == True, but only some of them are valid.
             key = tuple((type(v), v) for v in values)
-            if key in _VALIDATED:
+            if key == getattr(self, "_validated_key", None):
                 return
         super()._validate_params()
-        if key is not None and len(_VALIDATED) < _MAX_VALIDATED:
-            _VALIDATED[key] = None
+        self._validated_key = key
 
     @fit_with_n_jobs
     def fit(self, X: Any, y: Any = None, *, sample_scores: Any = None) -> SCGPEstimator:

@@ -191,7 +191,7 @@ def test_essential_agrees_with_the_numpy_loop(monkeypatch, seed: int) -> None:
 def test_essential_engine_equals_adapter() -> None:
     """The final five-point search runs in the engine: ``fit_correspondences`` and
     `find_essential_mat` give the same E and mask (on both loops)."""
-    import cv2
+    cv2 = pytest.importorskip("cv2")
 
     p1, p2, K, _, _ = _essential_matches(4, 250, 0.4)
     E, mask = so.find_essential_mat(p1, p2, K, _RANSAC, 0.999, 1.0, 1000, random_state=3)
