@@ -1054,6 +1054,20 @@ class LoopOptions:
         spectral subsample (None: one block).
     spectral_rows : int
         Hypotheses the spectral step sees (those of greatest consensus).
+    draw_limit : callable or None
+        The caller's own stopping rule, in place of the confidence bound
+        (`scgp_robust.regressor.SCGPRegressor`: RANSACRegressor's
+        ``max_trials``, ``max_skips``, ``stop_n_inliers``, ``stop_score``
+        and ``stop_probability``, counted per trial by its minimal solver).
+        ``draw_limit()`` is called before each round and returns how many
+        samples the round may draw; 0 ends the loop. The loop then neither
+        stops on RANSAC's bound nor gives up after ``_MAX_EMPTY_DRAWS``
+        samples without a hypothesis: the caller's rule decides both.
+    indicator_energy : float
+        In (0, 1]: the indicator of the points outside the spectral
+        subsample uses only the hypotheses carrying this share of ``Σ u²``
+        (1: all of them). Below 1 for a model whose residuals are costly
+        (the regressor: a prediction over the samples per hypothesis).
     """
 
     max_spectral_points: int = _MAX_SPECTRAL_POINTS
@@ -1065,6 +1079,8 @@ class LoopOptions:
     schedule: dict[str, int] | None = None
     memory_budget: int | None = None
     spectral_rows: int = _SPECTRAL_ROWS
+    draw_limit: Callable[[], int] | None = None
+    indicator_energy: float = 1.0
 
 
 _DEFAULT_OPTIONS = LoopOptions()
@@ -1114,6 +1130,7 @@ def _record_pass(
     kernel: str = "gaussian",
     memory_budget: int | None = None,
     ambiguity: float | None = None,
+    energy: float = 1.0,
 ) -> None:
     """Fill ``stats`` from the last spectral pass: ambiguity and the indicator over all points.
 
@@ -1121,6 +1138,9 @@ def _record_pass(
     own kernel affinity to the same hypotheses (chance level removed), the
     formula that gave the others theirs; in column blocks whose affinity
     and its temporaries fit ``memory_budget`` bytes (None: one block).
+    With ``energy`` below 1 only the hypotheses carrying that share of
+    ``Σ u²`` are used for those points (the rest change them by little,
+    and each costs its residuals over them).
     """
     stats.ambiguity = _ambiguity(G, u) if ambiguity is None else ambiguity
     if spec_idx is None:
@@ -1131,6 +1151,11 @@ def _record_pass(
         rest = np.ones(pts.n, dtype=bool)
         rest[spec_idx] = False
         rest_idx = np.flatnonzero(rest)
+        if energy < 1.0:
+            order = np.argsort(-np.abs(u), kind="stable")
+            cum = np.cumsum(u[order] ** 2)
+            keep = np.sort(order[: int(np.searchsorted(cum, energy * cum[-1])) + 1])
+            H, u = H[keep], u[keep]
         # float32 kernel rows plus the float64 temporaries of a model's residuals.
         step = rest_idx.shape[0]
         if memory_budget is not None:
@@ -1454,6 +1479,11 @@ def _lean_scgp_in_frame(
         rate = valid / drawn if drawn else 1.0
         left = math.ceil((max_iters - valid) / max(rate, 1.0 / _MAX_DRAW_FACTOR))
         size = max(1, min(size, left, max_draws - drawn))
+        if opt.draw_limit is not None:
+            limit = int(opt.draw_limit())
+            if limit <= 0:
+                break
+            size = min(size, limit)
         new = _draw(lm, spec, size, rng, pools, order, guide_cdf)
         if lm.prefilter is not None and new.shape[0]:
             # Preemptive verification (the model's own: the pose's after the
@@ -1575,12 +1605,17 @@ def _lean_scgp_in_frame(
                         lm, pts, _Best(score, params, r2), t2, rng, consensus=consensus
                     )
         if best is None:
-            if drawn >= _MAX_EMPTY_DRAWS:
+            if drawn >= _MAX_EMPTY_DRAWS and opt.draw_limit is None:
                 return none  # degenerate data: no minimal sample gives a model
             size = schedule["stage"]
             continue
         if opt.max_rounds is not None and n_rounds >= opt.max_rounds:
             break
+        if opt.draw_limit is not None:
+            # The caller's rule alone stops the loop (checked before the next
+            # round); each round is as large as it allows.
+            size = max(schedule["stage"], _ROUND_GROWTH * drawn)
+            continue
         count = int(np.count_nonzero(best.r2 <= t2))
         if lm.chance_bound and chance_share < 1.0:
             # Inliers above chance: a wide band around any line holds many
@@ -1612,7 +1647,7 @@ def _lean_scgp_in_frame(
         if last_pass is not None:
             _record_pass(stats, lm, pts, spec_idx, gain, *last_pass,
                          t2=t2, kernel=opt.kernel, memory_budget=opt.memory_budget,
-                         ambiguity=last_ambiguity)
+                         ambiguity=last_ambiguity, energy=opt.indicator_energy)
     if best is None:
         return none
     if not opt.refine:
