@@ -1,7 +1,18 @@
-"""`SCGPRegressor`: a drop-in replacement of scikit-learn's ``RANSACRegressor``."""
+"""`SCGPRegressor`: a drop-in replacement of scikit-learn's ``RANSACRegressor``.
+
+The fit runs the engine's one loop (`scgp_robust.engine_fast._lean_scgp`)
+through `_RegressorLoop`, a `_LeanModel` whose data is the column of row
+numbers: its minimal solver runs RANSACRegressor's trials (a fitted clone
+of the base estimator per sample, the validity checks, the skips and the
+stopping rules, counted per trial), its residuals are the loss on the
+samples, and the loop's ``draw_limit`` hook asks it how many samples each
+round may draw.
+"""
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import warnings
 from numbers import Integral, Real
 from typing import Any
@@ -14,35 +25,46 @@ from sklearn.linear_model._ransac import _dynamic_max_trials
 from sklearn.utils import check_consistent_length, check_random_state
 from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.metadata_routing import _raise_for_params, _routing_enabled, process_routing
-from sklearn.utils.random import sample_without_replacement
 from sklearn.utils.validation import _check_sample_weight, has_fit_parameter, validate_data
 
 from ._threads import fit_with_n_jobs, pairwise_threads, thread_pool
-from ._validation import check_numeric, naming_arguments
-from .affinity import (
-    DEFAULT_MEMORY_BUDGET,
-    KERNELS,
-    chance_level,
-    kernel_values,
-    remove_chance_level,
-)
+from ._validation import check_numeric, make_rng, naming_arguments
+from .affinity import DEFAULT_MEMORY_BUDGET, KERNELS
 from .engine import DEFAULT_MAX_SPECTRAL_POINTS
-from .spectral import scgp_rectangular
+from .engine_fast import _SPECTRAL_ROWS, LoopOptions, _lean_scgp, _LoopStats
+from .models._kernels2d import _F32, _LeanModel
+from .models._lean_generic import _identity_frame
 
 __all__ = ["SCGPRegressor"]
 
-_MAX_REFIT_STEPS = 20
-# Losses beyond which a kernel is 0 or negligible, in thresholds: the
-# Gaussian's exp(-2 (r/t)²) is 2e-22 at 5 t, below what a float64 sum of
-# affinities in [0, 1] can see.
-_KERNEL_SUPPORT = {"gaussian": 5.0, "binary": 1.0, "quadratic": 1.0}
+# Samples per round of the loop: 24 first (the single-set models' schedule:
+# a line at half outliers meets its bound in one round), then rounds of at
+# least 16, as many as RANSACRegressor's rules still allow.
+_SCHEDULE = {"first": 24, "stage": 16}
+# Bytes per (hypothesis, spectral sample) entry of a round: the float32
+# squared losses and kernel rows, with the float64 losses they come from.
+_BYTES_PER_ENTRY = 24
+# Largest share of the losses of a batch's hypotheses over every sample kept
+# between the minimal solver (which needs them for RANSAC's rules) and the
+# loop's scoring of the same hypotheses.
+_CACHE_BYTES = 16 << 20
+# ... and at most this many float64 arrays over the samples, or
+# _CACHE_FLOOR bytes (small sets: a whole round's losses, so the loop's
+# scoring of a round costs no second prediction).
+_CACHE_ARRAYS = 4
+_CACHE_FLOOR = 2 << 20
 # Share of the hypothesis indicator's energy (Σ u²) whose hypotheses give
-# the sample indicator of a subsampled affinity.
+# the sample indicator outside the spectral subset: each one costs a
+# prediction over those samples.
 _INDICATOR_ENERGY = 0.999
-# Bytes per (trial, spectral sample) entry while the affinity is built: the
-# float64 losses kept per trial, their stacked copy and the float32 kernel
-# with its float64 temporaries (measured: 38 at 2000 trials x 4000 samples).
-_BYTES_PER_ENTRY = 48
+# The loop's budget of one block of that indicator, in float64 arrays over
+# the samples, or _INDICATOR_FLOOR bytes for fewer samples (smaller blocks
+# cost a prediction per hypothesis each). The loop counts 24 bytes per
+# (hypothesis, sample) entry (a model's float64 residuals of every
+# hypothesis); the regressor's blocks hold about 4 (float32 rows, one
+# hypothesis's float64 losses at a time), so a block takes a sixth of it.
+_INDICATOR_ARRAYS = 6
+_INDICATOR_FLOOR = 8 << 20
 # Rows per thread block of one prediction over all samples (below twice
 # this, one call: threads cost more than they save).
 _PREDICT_ROWS = 1 << 17
@@ -110,26 +132,251 @@ def _loss_function(loss: Any, y: np.ndarray):
     return lambda y_true, y_pred: np.sum((y_true - y_pred) ** 2, axis=1)
 
 
-def _refit_to_fixed_point(
-    estimator, X, y, mask, min_samples, threshold, loss_function, subset_params
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """Refit on ``mask``, reselect by loss, repeat until the set is stable.
+class _Rows:
+    """Sample indices ``(n, 1)`` as the loop's point container (`_LeanModel.points`).
 
-    Returns the final mask and the losses of the model fit on it, or None
-    when ``mask`` is too small to fit.
+    The loop's data is the column of row numbers ``0 .. N - 1``: it draws
+    minimal samples, subsamples and masks rows, and the regressor's kernels
+    read ``X`` and ``y`` at them. ``full`` marks the container of every row
+    in order (the loop's ``pts``), whose predictions need no gather of ``X``.
     """
-    mask = np.asarray(mask, dtype=bool)
-    if np.count_nonzero(mask) < min_samples:
-        return None
-    for _ in range(_MAX_REFIT_STEPS):
-        idx = np.flatnonzero(mask)
-        estimator.fit(X[idx], y[idx], **subset_params(idx))
-        loss = _losses(estimator, X, y, loss_function)
-        new_mask = loss <= threshold
-        if np.count_nonzero(new_mask) < min_samples or np.array_equal(new_mask, mask):
-            break
-        mask = new_mask
-    return mask, loss
+
+    __slots__ = ("data", "n", "cols", "rows", "full")
+    n_total = 0
+    loop: _RegressorLoop | None = None
+
+    def __init__(self, data: np.ndarray) -> None:
+        self.data = data
+        self.n = data.shape[0]
+        self.cols = data.T
+        self.rows = data[:, 0].astype(np.intp)
+        # Only the loop's container of all points has every row (subsets are
+        # strict), and it holds them in order.
+        self.full = self.n == self.n_total
+        if not self.full and self.loop is not None and self.loop.spec is None:
+            self.loop.spec = self
+
+
+class _RegressorLoop:
+    """The regressor's `_LeanModel` pieces and RANSACRegressor's per-trial rules.
+
+    A hypothesis is a fitted clone of the base estimator, and its params
+    are its index in ``models`` (``(1,)`` float64). The minimal solver runs
+    RANSACRegressor's trial: ``is_data_valid``, a fit on the sample,
+    ``is_model_valid``, the loss on every sample (a trial without inliers is
+    skipped), the dynamic trial bound of ``stop_probability``,
+    ``stop_n_inliers`` and ``stop_score``; it counts ``n_trials`` and the
+    skips exactly as `SCGPRegressor`'s attributes report them, and stops
+    taking samples once a rule says so. `draw_limit` tells the loop how many
+    samples its next round may draw.
+    """
+
+    def __init__(
+        self, reg: SCGPRegressor, estimator: Any, X: Any, y: np.ndarray, min_samples: int,
+        threshold: float, loss_function: Any, subset_params: Any, round_cap: int,
+        cache_bytes: int,
+    ) -> None:
+        self.reg, self.estimator, self.X, self.y = reg, estimator, X, y
+        self.min_samples, self.threshold = min_samples, threshold
+        self.loss_function, self.subset_params = loss_function, subset_params
+        self.n = X.shape[0]
+        self.models: list[Any] = []
+        # Losses over every sample of the latest hypotheses (the minimal
+        # solver computes them for RANSAC's rules, and the loop scores the
+        # same hypotheses again), the oldest dropped beyond ``cache_bytes``.
+        self.cache: dict[int, np.ndarray] = {}
+        self.cache_bytes = cache_bytes
+        self.cached = 0
+        # Fits by the digest of their rows: the loop refits the same set
+        # several times (a reselection that changes nothing, local
+        # optimization's first fit, the final refit), and a fit on the same
+        # rows is the same estimator.
+        self.fits: dict[bytes, int] = {}
+        # The loop's spectral subset (its first container of a strict subset
+        # of the rows, made before any sample is drawn), and the current
+        # batch's float32 squared losses on it, from the minimal solver's
+        # losses over every sample.
+        self.spec: _Rows | None = None
+        self.spec_sq: dict[int, np.ndarray] = {}
+        self.round_cap = round_cap
+        self.max_trials = reg.max_trials
+        self.n_trials = self.n_valid = 0
+        self.skips = {"no_inliers": 0, "invalid_data": 0, "invalid_model": 0}
+        self.n_inliers_best = 0
+        self.score_best = -np.inf
+        self.stopped = False
+
+    # ------------------------------------------------ RANSACRegressor's rules
+    def _n_skips(self) -> int:
+        return sum(self.skips.values())
+
+    def draw_limit(self) -> int:
+        """Samples the loop's next round may draw (0: a stopping rule was met)."""
+        if not self.stopped and self.n_trials < self.max_trials and (
+            self._n_skips() > self.reg.max_skips
+        ):
+            # RANSACRegressor counts the trial that finds too many skips.
+            self.n_trials += 1
+            self.stopped = True
+        if self.stopped:
+            return 0
+        return max(0, min(self.max_trials - self.n_trials, self.round_cap))
+
+    def minimal(self, c: np.ndarray) -> np.ndarray:
+        """RANSACRegressor's trials on the samples ``c`` (``(1, M, m)`` row numbers)."""
+        reg, X, y = self.reg, self.X, self.y
+        ids = []
+        self.spec_sq.clear()
+        for sample in c[0]:
+            if self.stopped or self.n_trials >= self.max_trials:
+                break
+            self.n_trials += 1
+            if self._n_skips() > reg.max_skips:
+                self.stopped = True
+                break
+            subset = sample.astype(np.intp)
+            X_subset, y_subset = X[subset], y[subset]
+            if reg.is_data_valid is not None and not reg.is_data_valid(X_subset, y_subset):
+                self.skips["invalid_data"] += 1
+                continue
+            hypothesis = clone(self.estimator)
+            hypothesis.fit(X_subset, y_subset, **self.subset_params(subset))
+            if reg.is_model_valid is not None and not reg.is_model_valid(
+                hypothesis, X_subset, y_subset
+            ):
+                self.skips["invalid_model"] += 1
+                continue
+            loss = _clean(_losses(hypothesis, X, y, self.loss_function))
+            inliers = loss <= self.threshold
+            n_inliers = int(np.count_nonzero(inliers))
+            if n_inliers == 0:
+                self.skips["no_inliers"] += 1
+                continue
+            self.n_valid += 1
+            ids.append(len(self.models))
+            self._remember(len(self.models), loss)
+            if self.spec is not None:
+                # The loop scores this batch on the spectral subset next.
+                self.spec_sq[len(self.models)] = np.square(loss[self.spec.rows]).astype(_F32)
+            self.models.append(hypothesis)
+            if reg.stop_score < np.inf:
+                idx = np.flatnonzero(inliers)
+                self.score_best = max(self.score_best, hypothesis.score(X[idx], y[idx]))
+            if n_inliers > self.n_inliers_best:
+                self.n_inliers_best = n_inliers
+                self.max_trials = min(
+                    self.max_trials,
+                    _dynamic_max_trials(n_inliers, self.n, self.min_samples,
+                                        reg.stop_probability),
+                )
+            if self.n_inliers_best >= reg.stop_n_inliers or self.score_best >= reg.stop_score:
+                self.stopped = True
+                break
+        return np.array(ids, dtype=np.float64).reshape(-1, 1)
+
+    # ----------------------------------------------------- the loop's kernels
+    def _remember(self, i: int, loss: np.ndarray) -> None:
+        """Keep hypothesis ``i``'s losses over every sample, within ``cache_bytes``."""
+        if loss.nbytes > self.cache_bytes:
+            return
+        while self.cached + loss.nbytes > self.cache_bytes:
+            self.cached -= self.cache.pop(next(iter(self.cache))).nbytes
+        self.cache[i] = loss
+        self.cached += loss.nbytes
+
+    def _loss(self, i: int, pts: _Rows, Xy: tuple[Any, np.ndarray] | None = None) -> np.ndarray:
+        """Hypothesis ``i``'s losses on the rows of ``pts`` (``Xy``: those rows, gathered)."""
+        loss = self.cache.get(i)
+        if loss is not None:
+            return loss if pts.full else loss[pts.rows]
+        if pts.full:
+            loss = _clean(_losses(self.models[i], self.X, self.y, self.loss_function))
+            self._remember(i, loss)
+            return loss
+        if Xy is None:
+            Xy = self.X[pts.rows], self.y[pts.rows]
+        return _clean(_losses(self.models[i], Xy[0], Xy[1], self.loss_function))
+
+    def score_sq(self, H: np.ndarray, pts: _Rows) -> np.ndarray:
+        """Squared losses ``(K, n)`` of the hypotheses ``H`` on the rows of ``pts``, float32."""
+        out = np.empty((H.shape[0], pts.n), dtype=np.float32)
+        ids = H[:, 0].astype(np.intp).tolist()
+        on_spec = pts is self.spec
+        Xy = None
+        if not pts.full and not all(i in self.cache or (on_spec and i in self.spec_sq)
+                                    for i in ids):
+            Xy = self.X[pts.rows], self.y[pts.rows]  # one gather for every hypothesis
+        for k, i in enumerate(ids):
+            if on_spec and i in self.spec_sq:
+                out[k] = self.spec_sq[i]
+                continue
+            loss = self._loss(i, pts, Xy)
+            np.multiply(loss, loss, out=out[k], casting="unsafe")
+        return out
+
+    def sq(self, p: np.ndarray, pts: _Rows) -> np.ndarray:
+        """Squared losses ``(n,)`` of one hypothesis on the rows of ``pts``, float64."""
+        loss = self._loss(int(p[0]), pts)
+        return loss * loss
+
+    def fit(self, pts: _Rows, mask: np.ndarray, w: np.ndarray | None = None) -> np.ndarray | None:
+        """A clone of the estimator fitted on the selected rows (None below ``min_samples``)."""
+        rows = np.flatnonzero(mask) if pts.full else pts.rows[mask]
+        if rows.shape[0] < self.min_samples:
+            return None
+        return np.array([self.fit_rows(rows)], dtype=np.float64)
+
+    def fit_rows(self, rows: np.ndarray) -> int:
+        """The index of a clone of the estimator fitted on ``rows`` (sorted row numbers)."""
+        key = hashlib.blake2b(np.ascontiguousarray(rows, dtype=np.intp), digest_size=16).digest()
+        i = self.fits.get(key)
+        if i is None:
+            model = clone(self.estimator)
+            model.fit(self.X[rows], self.y[rows], **self.subset_params(rows))
+            i = self.fits[key] = len(self.models)
+            self.models.append(model)
+        return i
+
+    def lean_model(self) -> _LeanModel:
+        return _LeanModel(
+            # Not a name the loop special-cases; no frame, no polish: the
+            # answer is the fit of its own inliers, as RANSACRegressor's.
+            "generic:regressor",
+            self.min_samples,
+            self.minimal,
+            self.score_sq,
+            self.sq,
+            self.fit,
+            _unit_scale,
+            _index_params,
+            points=_Rows,
+            frame=_identity_frame,
+            schedule=_SCHEDULE,
+            polish=False,
+            lo_inner=1,
+            kernel_consensus=True,
+        )
+
+
+def _clean(loss: np.ndarray) -> np.ndarray:
+    """Losses as the loop's residuals: NaN is infinitely far, a negative loss is 0.
+
+    The loop compares squared residuals with the squared threshold, which is
+    ``loss <= threshold`` for a non-negative loss.
+    """
+    if not np.all(np.isfinite(loss)):
+        loss = np.where(np.isnan(loss), np.inf, loss)
+    if loss.shape[0] and loss.min() < 0:
+        loss = np.maximum(loss, 0.0)
+    return loss
+
+
+def _unit_scale(p: np.ndarray, pts: Any, mask: np.ndarray) -> np.ndarray:
+    return np.ones(int(np.count_nonzero(mask)))
+
+
+def _index_params(p: np.ndarray, frame: Any) -> np.ndarray:
+    return np.asarray(p, dtype=np.float64).copy()
 
 
 class SCGPRegressor(RANSACRegressor):
@@ -137,12 +384,23 @@ class SCGPRegressor(RANSACRegressor):
 
     Every argument of `sklearn.linear_model.RANSACRegressor` is accepted
     with the same meaning, so replacing the class name is the whole change.
-    Hypotheses are fits of ``estimator`` on random minimal samples, as in
-    RANSAC; instead of keeping the single best one, every hypothesis scores
-    every sample through a kernel of its loss, and the dominant singular pair
-    of that affinity selects the consensus set (Olson et al., RSS 2005). The
-    final estimator is refit on it, inliers are reselected by
-    ``loss <= residual_threshold`` and the refit repeated until stable.
+    The fit runs the engine's one SCGP loop
+    (`scgp_robust.engine_fast._lean_scgp`, as every other entry point):
+    its minimal solver is RANSACRegressor's trial (``is_data_valid``, a fit
+    of a clone of ``estimator`` on a random minimal sample,
+    ``is_model_valid``, the loss on every sample, a skip without inliers),
+    and its stopping rule RANSACRegressor's (``max_trials``,
+    ``max_skips``, ``stop_n_inliers``, ``stop_score``, the dynamic bound of
+    ``stop_probability``), counted per trial. Instead of keeping the single
+    best hypothesis, each round's hypotheses score the samples through a
+    kernel of their loss, and the dominant singular pair of that affinity
+    (chance level removed) selects a consensus set (Olson et al., RSS
+    2005); that selection and the round's strongest hypothesis are refit,
+    reselected by ``loss <= residual_threshold`` and grown by local
+    optimization, candidates compared by the kernel's consensus over every
+    sample. After the first round a quarter of the samples are drawn along
+    SCGP's sample indicator. The final estimator is fit on the inliers of
+    the winner, reselected to a fixed point.
 
     Parameters
     ----------
@@ -181,19 +439,21 @@ class SCGPRegressor(RANSACRegressor):
     dc_offset : {"median", "mean"} or bool, default="median"
         Removal of the chance level of consistency (the paper's DC offset).
     max_spectral_points : int, default=4000
-        Above this many samples, the affinity (and so the memory kept per
-        hypothesis) covers a seeded random subset of this size, as in
-        `SCGPEstimator`; every sample is still classified by its loss, and
-        the hypothesis of greatest consensus is judged over all of them.
-        Memory is then ``O(max_trials * max_spectral_points)`` instead of
-        ``O(max_trials * n_samples)``.
+        Above this many samples, the affinity covers a seeded random subset
+        of this size, as in `SCGPEstimator`; every sample is still
+        classified by its loss, and candidates are judged over all of them.
+        The loop keeps the affinity rows of at most 96 hypotheses (those of
+        greatest consensus), so its memory does not grow with
+        ``max_trials``.
     memory_budget : int, default=268435456
-        Bytes the spectral step's affinity may take while it is built
-        (about 48 bytes per trial and spectral sample): with more
-        ``max_trials`` than fit, the spectral subset shrinks below
-        ``max_spectral_points`` (at the defaults it never does). Beyond it
-        the fit holds a few float64 arrays of ``n_samples`` (the current
-        trial's losses and mask, the best one's), as RANSACRegressor does.
+        Bytes the spectral step's affinity may take (24 bytes per
+        hypothesis and spectral sample, for the 96 kept hypotheses and a
+        round as many again): a smaller budget shrinks the spectral subset
+        below ``max_spectral_points`` (at the default it never does) and
+        caps the samples a round draws. Beyond it the fit holds a few
+        float64 arrays of ``n_samples`` (the current trial's losses, the
+        best candidate's, a few recent hypotheses' kept so the loop does not
+        predict them twice), as RANSACRegressor holds some.
     n_jobs : int or None, default=None
         Threads that predict and score each trial over the samples, in
         blocks of 131072 rows (scikit-learn's reading: None is 1 unless
@@ -208,14 +468,16 @@ class SCGPRegressor(RANSACRegressor):
         The final estimator, fit on the inliers.
     inlier_mask_ : ndarray of shape (n_samples,), bool
     inlier_scores_ : ndarray of shape (n_samples,)
-        SCGP's continuous sample indicator, largest value 1 (with a
-        subsampled affinity, the kept hypotheses' affinities with every
-        sample weighted by the hypothesis indicator, which is the same
-        indicator on the subset).
+        SCGP's continuous sample indicator of the last spectral pass,
+        largest value 1 (with a subsampled affinity, the samples outside
+        the subset get the affinities of the hypotheses carrying 99.9 % of
+        the hypothesis indicator's energy, weighted by it: the formula that
+        gives the subset its indicator).
     ambiguity_ : float
-        Second over first singular value of the affinity.
+        Second over first singular value of the last pass's affinity.
     n_trials_ : int
-        Samples drawn.
+        Trials run (minimal samples drawn and checked), counted as
+        RANSACRegressor counts them.
     n_skips_no_inliers_, n_skips_invalid_data_, n_skips_invalid_model_ : int
         Samples skipped for each reason.
     n_features_in_ : int
@@ -395,23 +657,48 @@ class SCGPRegressor(RANSACRegressor):
                 for k, v in routed.items()
             }
 
-        threshold_k = threshold if threshold > 0 else np.finfo(float).tiny
-        spec_idx = None
-        # The spectral subset: max_spectral_points, fewer if max_trials rows
-        # of it would not fit the memory budget.
+        # The spectral subset: max_spectral_points, fewer if the loop's
+        # affinity (its kept hypotheses and a round as many again) would not
+        # fit the memory budget.
         n_spectral = min(
+            n_samples,
             self.max_spectral_points,
-            max(2, self.memory_budget // (_BYTES_PER_ENTRY * max(1, self.max_trials))),
+            max(2, self.memory_budget // (_BYTES_PER_ENTRY * 2 * _SPECTRAL_ROWS)),
         )
-        if n_samples > n_spectral:
-            spec_idx = np.sort(
-                sample_without_replacement(n_samples, n_spectral, random_state=random_state)
-            )
-        losses, hypotheses, top_mask = self._draw_hypotheses(
-            estimator, X, y, min_samples, threshold, threshold_k, loss_function, random_state,
-            subset_params, spec_idx,
+        loop = _RegressorLoop(
+            self, estimator, X, y, min_samples, threshold, loss_function, subset_params,
+            # A round's hypotheses x spectral samples (float32 kernel rows and
+            # their float64 losses) within the memory budget.
+            round_cap=max(1, self.memory_budget // (_BYTES_PER_ENTRY * n_spectral)),
+            cache_bytes=min(self.memory_budget // 8, _CACHE_BYTES,
+                            max(_CACHE_ARRAYS * 8 * n_samples, _CACHE_FLOOR)),
         )
-        if not losses:
+        options = LoopOptions(
+            max_spectral_points=int(n_spectral),
+            kernel=self.kernel,
+            dc_offset=self.dc_offset,
+            # The indicator over the samples outside the spectral subset, in
+            # blocks of a few float64 arrays over the samples (each block
+            # gathers its rows of X once per kept hypothesis).
+            memory_budget=int(min(
+                self.memory_budget, max(_INDICATOR_ARRAYS * 8 * n_samples, _INDICATOR_FLOOR)
+            )),
+            draw_limit=loop.draw_limit,
+            indicator_energy=_INDICATOR_ENERGY,
+        )
+        rows_type = type("_Rows", (_Rows,), {"n_total": n_samples, "loop": loop})
+        lm = dataclasses.replace(loop.lean_model(), points=rows_type)
+        data = np.arange(n_samples, dtype=np.float64).reshape(-1, 1)
+        stats = _LoopStats()
+        params, mask = _lean_scgp(
+            lm, data, data.sum(axis=0), threshold, max(1, int(self.max_trials)), 1.0, None,
+            make_rng(random_state), False, stats=stats, options=options,
+        )
+        self.n_trials_ = loop.n_trials
+        self.n_skips_no_inliers_ = loop.skips["no_inliers"]
+        self.n_skips_invalid_data_ = loop.skips["invalid_data"]
+        self.n_skips_invalid_model_ = loop.skips["invalid_model"]
+        if loop.n_valid == 0:
             if self._skips() > self.max_skips:
                 raise ValueError(
                     "RANSAC skipped more iterations than `max_skips` without"
@@ -426,6 +713,11 @@ class SCGPRegressor(RANSACRegressor):
                 " randomly chosen sub-sample failed the passing criteria."
                 " See estimator attributes for diagnostics (n_skips*)."
             )
+        if params is None:
+            raise ValueError(
+                "RANSAC could not find a valid consensus set: no candidate set had "
+                f"`min_samples` = {min_samples} inliers."
+            )
         if self._skips() > self.max_skips:
             warnings.warn(
                 "RANSAC found a valid consensus set but exited"
@@ -435,147 +727,13 @@ class SCGPRegressor(RANSACRegressor):
                 ConvergenceWarning,
                 stacklevel=2,
             )
-
-        A = kernel_values(np.vstack(losses), threshold_k, self.kernel)
-        del losses
-        chance = chance_level(A, self.dc_offset)
-        spectral = scgp_rectangular(remove_chance_level(A, chance), max_iter=30)
-        del A
-        selected = spectral.col_mask
-        if spec_idx is not None:
-            selected = np.zeros(n_samples, dtype=bool)
-            selected[spec_idx[spectral.col_mask]] = True
-        # Two starting sets compete: SCGP's selection and the inliers of the
-        # hypothesis of greatest consensus, so that a structured outlier
-        # cluster that wins the spectral objective cannot beat a larger true set.
-        starts = [selected, top_mask]
-        best = None
-        for start in starts:
-            fitted = _refit_to_fixed_point(
-                estimator, X, y, start, min_samples, threshold, loss_function, subset_params
-            )
-            if fitted is None:
-                continue
-            mask, loss = fitted
-            consensus = float(kernel_values(loss, threshold_k, self.kernel).sum(dtype=np.float64))
-            if best is None or consensus > best[0]:
-                best = (consensus, mask)
-        if best is None:
-            raise ValueError(
-                "RANSAC could not find a valid consensus set: no candidate set had "
-                f"`min_samples` = {min_samples} inliers."
-            )
-        mask = best[1]
-        idx = np.flatnonzero(mask)
-        estimator.fit(X[idx], y[idx], **subset_params(idx))
-        self.estimator_ = estimator
+        # The final estimator is fitted on exactly the reported inliers (the
+        # loop's last refit may be one reselection behind them; usually it
+        # is that fit).
+        self.estimator_ = loop.models[loop.fit_rows(np.flatnonzero(mask))]
         self.inlier_mask_ = mask
-        if spec_idx is None:
-            scores = np.asarray(spectral.col_indicator, dtype=np.float64)
-        else:
-            scores = self._indicator(
-                hypotheses, spectral.row_indicator, X, y, threshold_k, loss_function, chance
-            )
-        peak = np.max(np.abs(scores))
-        self.inlier_scores_ = scores / peak if peak > 0 else scores
-        self.ambiguity_ = float(spectral.ambiguity)
+        scores = stats.indicator if stats.indicator is not None else np.zeros(n_samples)
+        self.inlier_scores_ = np.asarray(scores, dtype=np.float64)
+        self.ambiguity_ = float(stats.ambiguity)
         self.residual_threshold_ = threshold
         return self
-
-    def _indicator(
-        self, hypotheses, u, X, y, threshold, loss_function, chance
-    ) -> np.ndarray:
-        """``Aᵀu`` over every sample, from the kept hypotheses (the subsampled case).
-
-        Only the hypotheses carrying 99.9 % of ``Σ u²`` are used: the rest
-        change the indicator by little, and each one costs a prediction
-        over every sample.
-        """
-        u = np.asarray(u, dtype=np.float64)
-        order = np.argsort(-np.abs(u), kind="stable")
-        energy = np.cumsum(u[order] ** 2)
-        keep = order[: int(np.searchsorted(energy, _INDICATOR_ENERGY * energy[-1])) + 1]
-        # Σ u_i (k_i - chance): the chance term is one offset for every sample,
-        # and each k_i is non-zero only within the kernel's support.
-        v = np.full(X.shape[0], -chance * float(u[keep].sum()))
-        for i in keep:
-            rows = self._supported(hypotheses[i], X, y, threshold, loss_function)
-            v[rows[0]] += u[i] * rows[1]
-        return v
-
-    def _supported(self, hypothesis, X, y, threshold, loss_function):
-        """Samples within the kernel's support of ``hypothesis``, and their kernel values."""
-        loss = _losses(hypothesis, X, y, loss_function)
-        idx = np.flatnonzero(loss <= _KERNEL_SUPPORT[self.kernel] * threshold)
-        return idx, kernel_values(loss[idx], threshold, self.kernel).astype(np.float64)
-
-    def _draw_hypotheses(
-        self, estimator, X, y, min_samples, threshold, threshold_k, loss_function, random_state,
-        subset_params, spec_idx,
-    ) -> tuple[list[np.ndarray], list[Any], np.ndarray | None]:
-        """RANSAC's sampling loop.
-
-        Returns each valid hypothesis's losses (on the ``spec_idx`` subset
-        when given), the hypotheses themselves when subsampled (for the
-        indicator over every sample; else an empty list), and the inlier
-        mask of the hypothesis of greatest kernel consensus over every
-        sample.
-        """
-        self.n_skips_no_inliers_ = 0
-        self.n_skips_invalid_data_ = 0
-        self.n_skips_invalid_model_ = 0
-        self.n_trials_ = 0
-        n_samples = X.shape[0]
-        max_trials = self.max_trials
-        losses: list[np.ndarray] = []
-        hypotheses: list[Any] = []
-        top_consensus, top_mask = -np.inf, None
-        n_inliers_best = 0
-        score_best = -np.inf
-        while self.n_trials_ < max_trials:
-            self.n_trials_ += 1
-            if self._skips() > self.max_skips:
-                break
-            subset = sample_without_replacement(n_samples, min_samples, random_state=random_state)
-            X_subset, y_subset = X[subset], y[subset]
-            if self.is_data_valid is not None and not self.is_data_valid(X_subset, y_subset):
-                self.n_skips_invalid_data_ += 1
-                continue
-            hypothesis = clone(estimator)
-            hypothesis.fit(X_subset, y_subset, **subset_params(subset))
-            if self.is_model_valid is not None and not self.is_model_valid(
-                hypothesis, X_subset, y_subset
-            ):
-                self.n_skips_invalid_model_ += 1
-                continue
-            loss = _losses(hypothesis, X, y, loss_function)
-            if not np.all(np.isfinite(loss)):
-                loss = np.where(np.isfinite(loss), loss, np.inf)
-            inliers = loss <= threshold
-            n_inliers = int(np.count_nonzero(inliers))
-            if n_inliers == 0:
-                self.n_skips_no_inliers_ += 1
-                continue
-            near = loss[loss <= _KERNEL_SUPPORT[self.kernel] * threshold_k]
-            consensus = float(kernel_values(near, threshold_k, self.kernel).sum(dtype=np.float64))
-            if consensus > top_consensus:
-                top_consensus, top_mask = consensus, inliers
-            if spec_idx is None:
-                losses.append(loss)
-            else:
-                losses.append(loss[spec_idx])
-                hypotheses.append(hypothesis)
-            if self.stop_score < np.inf:
-                idx = np.flatnonzero(inliers)
-                score_best = max(score_best, hypothesis.score(X[idx], y[idx]))
-            if n_inliers > n_inliers_best:
-                n_inliers_best = n_inliers
-                max_trials = min(
-                    max_trials,
-                    _dynamic_max_trials(
-                        n_inliers_best, n_samples, min_samples, self.stop_probability
-                    ),
-                )
-            if n_inliers_best >= self.stop_n_inliers or score_best >= self.stop_score:
-                break
-        return losses, hypotheses, top_mask

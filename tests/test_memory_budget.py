@@ -67,7 +67,8 @@ def test_regressor_budget_shrinks_the_spectral_subset() -> None:
     y[out] = rng.uniform(-20, 20, int(out.sum()))
 
     def fit(budget):
-        # stop_probability=1: all 100 trials run, each keeping its losses on the subset.
+        # stop_probability=1: all 100 trials run; the loop keeps the strongest
+        # hypotheses' affinity rows over the spectral subset.
         return SCGPRegressor(residual_threshold=0.2, max_trials=100, stop_probability=1.0,
                              random_state=0, memory_budget=budget).fit(X, y)
 
@@ -75,8 +76,9 @@ def test_regressor_budget_shrinks_the_spectral_subset() -> None:
     large_peak, large = _peak(lambda: fit(1024 * MiB))
     per_sample = 8 * n  # one float64 array over the samples
     assert small_peak < 2 * MiB + 12 * per_sample, f"peak {small_peak / MiB:.1f} MiB"
-    # 100 trials x 4000 samples: what the default subset holds.
-    assert large_peak > 100 * 4000 * 20 > 3 * small_peak
+    # The default subset (4000 samples): 96 kept rows and a round's, float32,
+    # with their copies while a round joins them.
+    assert large_peak > 2 * 96 * 4000 * 4 and large_peak > 2 * small_peak
     np.testing.assert_allclose(small.estimator_.coef_, [0.7], atol=0.01)
     assert np.count_nonzero(small.inlier_mask_ != large.inlier_mask_) < 0.002 * n
 
