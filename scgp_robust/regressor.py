@@ -65,6 +65,13 @@ _INDICATOR_ENERGY = 0.999
 # hypothesis's float64 losses at a time), so a block takes a sixth of it.
 _INDICATOR_ARRAYS = 6
 _INDICATOR_FLOOR = 8 << 20
+# Inner fits of the loop's local optimization of each new best: none. Each
+# step costs a fit and a prediction over every sample (6 % of a 10⁵-sample
+# fit of scale.py's line), and the refit and reselection of SCGP's seed and
+# of the strongest hypothesis already reach the inliers: on 45 lines (10²-10⁴
+# samples, 30-90 % outliers) 43 masks were identical with one inner fit, and
+# the slope errors' median and maximum the same.
+_LO_INNER = 0
 # Rows per thread block of one prediction over all samples (below twice
 # this, one call: threads cost more than they save).
 _PREDICT_ROWS = 1 << 17
@@ -353,7 +360,7 @@ class _RegressorLoop:
             frame=_identity_frame,
             schedule=_SCHEDULE,
             polish=False,
-            lo_inner=1,
+            lo_inner=_LO_INNER,
             kernel_consensus=True,
         )
 
@@ -395,11 +402,11 @@ class SCGPRegressor(RANSACRegressor):
     best hypothesis, each round's hypotheses score the samples through a
     kernel of their loss, and the dominant singular pair of that affinity
     (chance level removed) selects a consensus set (Olson et al., RSS
-    2005); that selection and the round's strongest hypothesis are refit,
-    reselected by ``loss <= residual_threshold`` and grown by local
-    optimization, candidates compared by the kernel's consensus over every
-    sample. After the first round a quarter of the samples are drawn along
-    SCGP's sample indicator. The final estimator is fit on the inliers of
+    2005); that selection and the round's strongest hypothesis are refit
+    and reselected by ``loss <= residual_threshold`` to a fixed point,
+    candidates compared by the kernel's consensus over every sample. After
+    the first round a quarter of the samples are drawn along SCGP's sample
+    indicator. The final estimator is fit on the inliers of
     the winner, reselected to a fixed point.
 
     Parameters
