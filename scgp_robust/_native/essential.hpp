@@ -507,12 +507,7 @@ inline int solve(const double* x1, const double* y1, const double* x2, const dou
 // Hartley and Zisserman, Result 9.18); false when F is not finite or rank < 2.
 inline bool project_essential(Vec9& F) {
     double FtF[9];
-    for (int a = 0; a < 3; ++a)
-        for (int b = 0; b < 3; ++b) {
-            double s = 0;
-            for (int k = 0; k < 3; ++k) s += F[3 * k + a] * F[3 * k + b];
-            FtF[3 * a + b] = s;
-        }
+    ata3(F.data(), FtF);
     for (double e : FtF)
         if (!std::isfinite(e)) return false;
     double ev[3], V[9];
@@ -784,12 +779,7 @@ inline Vec9 refine_c(const Vec9& E0, const Pts& P, double c, int iterations) {
     // E = U diag(s, s, 0) Vᵀ with det U = det V = 1 (right singular vectors
     // from Eᵀ E, descending; the third ones completed by cross products).
     double EtE[9];
-    for (int a = 0; a < 3; ++a)
-        for (int b = 0; b < 3; ++b) {
-            double s = 0;
-            for (int k = 0; k < 3; ++k) s += E[3 * k + a] * E[3 * k + b];
-            EtE[3 * a + b] = s;
-        }
+    ata3(E.data(), EtE);
     double ev[3], V[9];
     jacobi<3>(EtE, ev, V);
     double va[3] = {V[2], V[5], V[8]}, vb[3] = {V[1], V[4], V[7]};

@@ -564,15 +564,21 @@ inline void epipolar_row(const Pts& P, int64_t i, double* r) {
     r[8] = 1.0;
 }
 
-// The nearest rank-2 matrix (smallest singular value removed), unit norm.
-bool rank2_unit(Vec9& F) {
-    double FtF[9];
+// AᵀA of a row-major 3x3 matrix: its eigenvectors are A's right singular
+// vectors (the rank-2 and essential projections start from them).
+inline void ata3(const double* A, double* out) {
     for (int a = 0; a < 3; ++a)
         for (int b = 0; b < 3; ++b) {
             double s = 0;
-            for (int k = 0; k < 3; ++k) s += F[3 * k + a] * F[3 * k + b];
-            FtF[3 * a + b] = s;
+            for (int k = 0; k < 3; ++k) s += A[3 * k + a] * A[3 * k + b];
+            out[3 * a + b] = s;
         }
+}
+
+// The nearest rank-2 matrix (smallest singular value removed), unit norm.
+bool rank2_unit(Vec9& F) {
+    double FtF[9];
+    ata3(F.data(), FtF);
     double ev[3], V[9];
     jacobi<3>(FtF, ev, V);
     const double v2[3] = {V[0], V[3], V[6]};
