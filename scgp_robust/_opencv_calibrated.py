@@ -50,7 +50,7 @@ from ._validation import (
 )
 from .engine_fast import _distinct_in_pools, fit_correspondences
 from .models._kernels2d import _e_minimal, _f_sq, _Points
-from .models.essential import five_point
+from .models.essential import decompose_essential, five_point
 
 __all__ = [
     "decompose_essential",
@@ -456,23 +456,6 @@ def _lmeds_threshold(
 
 
 # ------------------------------------------------------------ recoverPose
-def decompose_essential(E: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(R1, R2, t)`` of ``E`` as ``cv2.decomposeEssentialMat``: the poses are ``(R1 | R2, ±t)``.
-
-    ``E = U diag(1, 1, 0) Vᵀ`` with ``U``, ``V`` proper rotations;
-    ``R1 = U W Vᵀ``, ``R2 = U Wᵀ Vᵀ`` (``W`` the quarter turn about z),
-    ``t`` the last column of ``U`` (unit length).
-    """
-    U, _, Vt = np.linalg.svd(np.asarray(E, dtype=np.float64).reshape(3, 3))
-    if np.linalg.det(U) < 0:
-        U = -U
-    if np.linalg.det(Vt) < 0:
-        Vt = -Vt
-    W = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
-    R1 = U @ W @ Vt
-    R2 = U @ W.T @ Vt
-    t = U[:, 2:3].copy()
-    return R1, R2, t
 
 
 def _triangulate(P1: np.ndarray, P2: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:

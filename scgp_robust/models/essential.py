@@ -36,6 +36,7 @@ import math
 import numpy as np
 
 __all__ = [
+    "decompose_essential",
     "essential_from_rt",
     "five_point",
     "project_to_essential",
@@ -288,6 +289,25 @@ def sampson_distances(E: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarr
         return e / np.sqrt(den)
 
 
+def decompose_essential(E: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(R1, R2, t)`` of ``E`` as ``cv2.decomposeEssentialMat``: the poses are ``(R1 | R2, ±t)``.
+
+    ``E = U diag(1, 1, 0) Vᵀ`` with ``U``, ``V`` proper rotations;
+    ``R1 = U W Vᵀ``, ``R2 = U Wᵀ Vᵀ`` (``W`` the quarter turn about z),
+    ``t`` the last column of ``U`` (unit length).
+    """
+    U, _, Vt = np.linalg.svd(np.asarray(E, dtype=np.float64).reshape(3, 3))
+    if np.linalg.det(U) < 0:
+        U = -U
+    if np.linalg.det(Vt) < 0:
+        Vt = -Vt
+    W = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    R1 = U @ W @ Vt
+    R2 = U @ W.T @ Vt
+    t = U[:, 2:3].copy()
+    return R1, R2, t
+
+
 def _skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
@@ -337,14 +357,8 @@ def _refine_c(
     """`refine_essential` at the Tukey width ``c``."""
     E = np.asarray(E, dtype=np.float64).reshape(3, 3)
     r = sampson_distances(E, x1, x2)
-    U, _, Vt = np.linalg.svd(E)
-    if np.linalg.det(U) < 0:
-        U = -U
-    if np.linalg.det(Vt) < 0:
-        Vt = -Vt
-    W = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
-    R = U @ W @ Vt
-    t = U[:, 2].copy()
+    R, _, t = decompose_essential(E)
+    t = t[:, 0]
     if np.einsum("ij,ij->", _skew(t) @ R, E) < 0:
         t = -t
 
