@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 #: The two-view scene's camera and the second view's motion.
@@ -30,3 +32,14 @@ def stereo_fundamental() -> np.ndarray:
     tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
     Ki = np.linalg.inv(STEREO_K)
     return Ki.T @ tx @ STEREO_R @ Ki
+
+
+def euler_rotation(pitch: float, yaw: float, roll: float) -> np.ndarray:
+    """OpenCV's test helper eulerAnglesToRotationMatrix: ``Rz(yaw) Ry(pitch) Rx(roll)``."""
+    cx, sx = math.cos(roll), math.sin(roll)
+    cy, sy = math.cos(pitch), math.sin(pitch)
+    cz, sz = math.cos(yaw), math.sin(yaw)
+    rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    return rz @ ry @ rx

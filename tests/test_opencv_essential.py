@@ -27,6 +27,7 @@ import math
 
 import numpy as np
 import pytest
+from _scenes import euler_rotation
 
 from scgp_robust import opencv as so
 from scgp_robust._opencv_calibrated import _recover_numpy, decompose_essential
@@ -440,19 +441,11 @@ def test_recover_pose_bad_input(problem) -> None:
 
 
 # ------------------------------------------------- test_usac.cpp, ported
-def _euler(pitch: float, yaw: float, roll: float) -> np.ndarray:
-    cx, sx = math.cos(roll), math.sin(roll)
-    cy, sy = math.cos(pitch), math.sin(pitch)
-    cz, sz = math.cos(yaw), math.sin(yaw)
-    rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
-    ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
-    rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
-    return rz @ ry @ rx
 
 
 def _generate_essential(rng, n: int, ratio: float, noise: float, two_calib: bool):
     """Upstream's generatePoints for TestSolver::Essen (points1, points2, K1, K2, inl_size)."""
-    R = _euler(*rng.uniform(-math.pi / 6, math.pi / 6, 3))
+    R = euler_rotation(*rng.uniform(-math.pi / 6, math.pi / 6, 3))
     t = np.array([rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), rng.uniform(1.0, 2.0)])
 
     def calib() -> np.ndarray:

@@ -46,6 +46,7 @@ import math
 
 import numpy as np
 import pytest
+from _scenes import euler_rotation
 
 from scgp_robust.opencv import estimate_affine_2d, find_fundamental_mat, find_homography
 
@@ -57,17 +58,6 @@ except ImportError:
 USAC_DEFAULT = 32
 CV2_FLAGS = [32, 36, 37, 35, 38]  # USAC_DEFAULT, _ACCURATE, _PROSAC, _FAST, _MAGSAC
 USAC_FM_8PTS = 34
-
-
-def _euler(pitch: float, yaw: float, roll: float) -> np.ndarray:
-    """Upstream's eulerAnglesToRotationMatrix: ``Rz(yaw) Ry(pitch) Rx(roll)``."""
-    cx, sx = math.cos(roll), math.sin(roll)
-    cy, sy = math.cos(pitch), math.sin(pitch)
-    cz, sz = math.cos(yaw), math.sin(yaw)
-    rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
-    ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
-    rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
-    return rz @ ry @ rx
 
 
 def generate_points(
@@ -82,7 +72,7 @@ def generate_points(
     inl_size : int
     """
     angles = rng.uniform(-math.pi / 6, math.pi / 6, 3)  # pitch, yaw, roll
-    R = _euler(*angles)
+    R = euler_rotation(*angles)
     t = np.array([rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), rng.uniform(1.0, 2.0)])
     K = np.array([[rng.uniform(100, 1000), 0, 100.0],  # upstream: rng.uniform(100.0, 100.0)
                   [0, rng.uniform(100, 1000), rng.uniform(-100, 100)], [0, 0, 1]])
