@@ -84,8 +84,10 @@ def test_budget_is_honoured_without_a_cap():
     assert found.n_samples <= engine_points.BATCH and found.count == 3000
 
 
-def test_segment_plane_passes_num_iterations_and_probability(monkeypatch):
-    seen = {}
+@pytest.fixture
+def consensus_kwargs(monkeypatch):
+    """The keyword arguments of the plane pipeline's last `consensus_search` call."""
+    seen: dict = {}
     real = plane_fit.consensus_search
 
     def spy(*args, **kwargs):
@@ -93,6 +95,11 @@ def test_segment_plane_passes_num_iterations_and_probability(monkeypatch):
         return real(*args, **kwargs)
 
     monkeypatch.setattr(plane_fit, "consensus_search", spy)
+    return seen
+
+
+def test_segment_plane_passes_num_iterations_and_probability(consensus_kwargs):
+    seen = consensus_kwargs
     pts, _ = slab_and_floor(0, n=1000)
     so3d.segment_plane(pts, 0.01, 3, 20_000, 1.0, seed=0)
     assert seen["max_iters"] == 20_000 and seen["confidence"] == 1.0
@@ -119,18 +126,11 @@ def test_estimator_plane_is_segment_plane(seed):
     assert 0.0 <= est.ambiguity_ <= 1.0 and est.n_hypotheses_ > 0
 
 
-def test_estimator_plane_budget_is_num_iterations(monkeypatch):
+def test_estimator_plane_budget_is_num_iterations(consensus_kwargs):
     """n_hypotheses is segment_plane's num_iterations ("auto": Open3D's 1000)."""
     from scgp_robust import SCGPEstimator
 
-    seen = {}
-    real = plane_fit.consensus_search
-
-    def spy(*args, **kwargs):
-        seen.update(kwargs)
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(plane_fit, "consensus_search", spy)
+    seen = consensus_kwargs
     pts, _ = slab_and_floor(0, n=1000)
     SCGPEstimator(model="plane", residual_threshold=0.01, random_state=0).fit(pts)
     assert seen["max_iters"] == 1000
