@@ -251,7 +251,8 @@ def neighbourhood_consistency(src: np.ndarray, dst: np.ndarray, k: int = 8) -> n
     if src.shape[1] == 2 == dst.shape[1]:
         native = _native_consistency()
         if native is not None:
-            return native(np.hstack([src, dst]).astype(np.float64), k)
+            # One float64 copy of the pairs (the compiled kernel takes (N, 4) rows).
+            return native(np.concatenate([src, dst], axis=1, dtype=np.float64), k)
     from scipy.spatial import cKDTree
 
     a = _other_neighbours(cKDTree(src).query(src, k=k + 1)[1])
