@@ -164,14 +164,11 @@ def fit_model(
     discretization: str | int = "optimal",
     dc_offset: str | bool = "median",
     refine: bool = True,
-    max_refine_iter: int = 20,
     resample_rounds: int = 2,
     sample_scores: np.ndarray | None = None,
     max_spectral_points: int = DEFAULT_MAX_SPECTRAL_POINTS,
-    spectral_max_iter: int = 30,
     memory_budget: int = DEFAULT_MEMORY_BUDGET,
     random_state: object = None,
-    stop_on_agreement: bool = False,
     confidence: float = DEFAULT_CONFIDENCE,
 ) -> EngineResult:
     """Fit ``model`` to ``data`` with SCGP (the engine's one loop).
@@ -201,8 +198,6 @@ def fit_model(
         optimization, and the answer is the least-squares fit of its own
         inliers, polished by the model's ``refine``. False: the paper's
         SCGP, the fit of the spectral selection, which is the inlier set.
-    max_refine_iter : int
-        Kept for compatibility; the loop bounds its own refit/reselect steps.
     resample_rounds : int
         0: a single spectral pass over all ``n_hypotheses`` (the paper's
         setting, no stopping rule). Otherwise rounds follow the confidence
@@ -213,15 +208,10 @@ def fit_model(
         on progressive sampling in the first round.
     max_spectral_points : int
         Size of the seeded subsample used for the spectral step.
-    spectral_max_iter : int
-        Kept for compatibility; the singular pair of the loop's few
-        hypotheses comes from powers of their Gram matrix.
     memory_budget : int
         Bytes of one block of the indicator over the points outside the
         spectral subsample.
     random_state : None, int or numpy Generator
-    stop_on_agreement : bool
-        Kept for compatibility: the confidence bound stops the loop.
     confidence : float
         In (0, 1]: RANSAC's stopping confidence (1: draw all ``n_hypotheses``).
 

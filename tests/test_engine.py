@@ -118,8 +118,8 @@ def test_an_easy_fit_stops_at_the_confidence_bound():
     assert easy.n_rounds == 1 and easy.n_hypotheses < 50
     every = fit_model(get_model("line"), data, confidence=1.0, **kw)
     assert every.n_hypotheses == 100 and every.n_rounds >= 2
-    # stop_on_agreement is kept for compatibility: the bound already stops the loop.
-    same = fit_model(get_model("line"), data, stop_on_agreement=True, **kw)
+    # The same seed gives the same answer.
+    same = fit_model(get_model("line"), data, **kw)
     assert np.array_equal(same.params, easy.params)
     for res in (easy, every):
         assert res.inlier_mask[:300].mean() > 0.97 and res.inlier_mask[300:].mean() < 0.1
