@@ -210,13 +210,14 @@ def run_set(
     error: Callable[[np.ndarray | None, Pair], float],
     seeds: int,
     repeat: int,
+    first_seed: int = 0,
 ) -> dict[float, dict[str, dict[str, list]]]:
-    """Errors and times per threshold, method and (pair, seed)."""
+    """Errors and times per threshold, method and (pair, seed), seeds ``first_seed ..``."""
     results: dict[float, dict[str, dict[str, list]]] = {}
     for t in thresholds:
         per = {m: {"err": [], "time": [], "pair": []} for m in methods}
         for pair in pairs:
-            for seed in range(seeds):
+            for seed in range(first_seed, first_seed + seeds):
                 perm = np.random.default_rng(seed).permutation(len(pair.src))
                 s = np.ascontiguousarray(pair.src[perm])
                 d = np.ascontiguousarray(pair.dst[perm])
@@ -307,6 +308,8 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("data", nargs="?", default=str(DEFAULT_DATA), help="real-pairs folder")
     parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--first-seed", type=int, default=0,
+                        help="seeds first-seed .. first-seed + seeds - 1 (the issue's: 0)")
     parser.add_argument("--repeat", type=int, default=3, help="timed calls per problem")
     parser.add_argument("--quick", action="store_true", help="2 seeds, 1 timed call")
     parser.add_argument("--details", action="store_true", help="per-pair errors")
@@ -315,7 +318,9 @@ def main(argv: list[str] | None = None) -> None:
     seeds, repeat = (2, 1) if args.quick else (args.seeds, args.repeat)
     data = Path(args.data)
     cv2.setNumThreads(1)
-    print(f"load average {os.getloadavg()[0]:.1f}; seeds {seeds}; repeat {repeat}")
+    first = args.first_seed
+    print(f"load average {os.getloadavg()[0]:.1f}; seeds {first}..{first + seeds - 1};"
+          f" repeat {repeat}")
     out: list[str] = []
     sets = {
         "homogr": ("homogr (homography)", homography_methods, H_THRESHOLDS, homography_error,
@@ -326,7 +331,8 @@ def main(argv: list[str] | None = None) -> None:
     with threadpool_limits(1):
         for name, (title, methods, thresholds, error, fail_px) in sets.items():
             if args.only in (None, name):
-                res = run_set(load_set(data / name), methods(), thresholds, error, seeds, repeat)
+                res = run_set(load_set(data / name), methods(), thresholds, error, seeds, repeat,
+                              first)
                 out += summarize(title, res, fail_px, args.details)
     print("\n".join(out))
 
