@@ -1178,19 +1178,23 @@ def _record_pass(
         full[spec_idx] = v
         rest = np.ones(pts.n, dtype=bool)
         rest[spec_idx] = False
-        rest_idx = np.flatnonzero(rest)
         if energy < 1.0:
             order = np.argsort(-np.abs(u), kind="stable")
             cum = np.cumsum(u[order] ** 2)
             keep = np.sort(order[: int(np.searchsorted(cum, energy * cum[-1])) + 1])
             H, u = H[keep], u[keep]
         # float32 kernel rows plus the float64 temporaries of a model's residuals.
-        step = rest_idx.shape[0]
+        step = pts.n
         if memory_budget is not None:
             step = max(1, int(memory_budget // (_BYTES_PER_ENTRY * max(1, H.shape[0]))))
         u32 = u.astype(_F32)
-        for s0 in range(0, rest_idx.shape[0], step):
-            idx = rest_idx[s0 : s0 + step]
+        # Blocks of consecutive points, less the subsample's: the indices of
+        # all the rest at once would be an int64 array over every point.
+        for s0 in range(0, pts.n, step):
+            idx = np.flatnonzero(rest[s0 : s0 + step])
+            if idx.shape[0] == 0:
+                continue
+            idx += s0
             A = _kernel_rows(lm.score_sq(H, type(pts)(pts.data[idx])), gain, t2, kernel)
             A -= chance
             vr = (u32 @ A).astype(np.float64)

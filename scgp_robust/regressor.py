@@ -44,27 +44,26 @@ _SCHEDULE = {"first": 24, "stage": 16}
 # Bytes per (hypothesis, spectral sample) entry of a round: the float32
 # squared losses and kernel rows, with the float64 losses they come from.
 _BYTES_PER_ENTRY = 24
-# Largest share of the losses of a batch's hypotheses over every sample kept
-# between the minimal solver (which needs them for RANSAC's rules) and the
-# loop's scoring of the same hypotheses.
-_CACHE_BYTES = 16 << 20
-# ... and at most this many float64 arrays over the samples, or
-# _CACHE_FLOOR bytes (small sets: a whole round's losses, so the loop's
-# scoring of a round costs no second prediction).
-_CACHE_ARRAYS = 4
-_CACHE_FLOOR = 2 << 20
+# Bytes of the squared losses over every sample kept between the minimal
+# solver (which needs them for RANSAC's rules) and the loop's scoring of the
+# same hypotheses: small sets keep a round's, so scoring it costs no second
+# prediction. On large sets the loop asks for few of them again (one
+# prediction of 10⁶ samples saved in 147 on scale.py's line), so they are
+# not worth an array over the samples each.
+_CACHE_BYTES = 2 << 20
 # Share of the hypothesis indicator's energy (Σ u²) whose hypotheses give
 # the sample indicator outside the spectral subset: each one costs a
 # prediction over those samples.
 _INDICATOR_ENERGY = 0.999
 # The loop's budget of one block of that indicator, in float64 arrays over
 # the samples, or _INDICATOR_FLOOR bytes for fewer samples (smaller blocks
-# cost a prediction per hypothesis each). The loop counts 24 bytes per
-# (hypothesis, sample) entry (a model's float64 residuals of every
-# hypothesis); the regressor's blocks hold about 4 (float32 rows, one
-# hypothesis's float64 losses at a time), so a block takes a sixth of it.
-_INDICATOR_ARRAYS = 6
-_INDICATOR_FLOOR = 8 << 20
+# cost a prediction per hypothesis each, but predict the same rows in all).
+# The loop counts 24 bytes per (hypothesis, sample) entry (a model's
+# float64 residuals of every hypothesis); the regressor's blocks hold about
+# 8 (float32 losses and kernel rows, one hypothesis's float64 losses at a
+# time), so a block takes a third of it: two thirds of one array.
+_INDICATOR_ARRAYS = 2
+_INDICATOR_FLOOR = 2 << 20
 # Inner fits of the loop's local optimization of each new best: none. Each
 # step costs a fit and a prediction over every sample (6 % of a 10⁵-sample
 # fit of scale.py's line), and the refit and reselection of SCGP's seed and
@@ -77,24 +76,39 @@ _LO_INNER = 0
 _PREDICT_ROWS = 1 << 17
 
 
-def _losses(estimator, X, y, loss_function) -> np.ndarray:
-    """``loss_function(y, estimator.predict(X))`` as float64, in row blocks across threads.
+def _squared_losses(estimator, X, y, loss_function) -> np.ndarray:
+    """``loss_function(y, estimator.predict(X))`` squared, as the loop's float64 residuals.
 
-    Predictions and losses are per sample, so the blocks give the same
-    values as one call; they run in threads only under an ``n_jobs`` above 1
-    (`scgp_robust.pairwise.pairwise_threads`).
+    A NaN loss is infinitely far and a negative one is 0, so that the
+    loop's ``r² <= t²`` is ``loss <= t``. Computed in row blocks (the
+    prediction and its loss temporaries stay a block's size, not arrays
+    over every sample), in threads only under an ``n_jobs`` above 1
+    (`scgp_robust.pairwise.pairwise_threads`); predictions and losses are
+    per sample, so the blocks give the values of one call.
     """
     n = X.shape[0]
-    n_threads = pairwise_threads() if n >= 2 * _PREDICT_ROWS else 1
-    if n_threads == 1:
-        return np.asarray(loss_function(y, estimator.predict(X)), dtype=np.float64)
     out = np.empty(n)
 
     def block(s: int) -> None:
         e = min(n, s + _PREDICT_ROWS)
-        out[s:e] = np.asarray(loss_function(y[s:e], estimator.predict(X[s:e])), dtype=np.float64)
+        seg = out[s:e]
+        loss = np.asarray(loss_function(y[s:e], estimator.predict(X[s:e])), dtype=np.float64)
+        if loss.shape != seg.shape:
+            raise ValueError(
+                f"loss must return one value per sample, shape ({e - s},), got shape {loss.shape}."
+            )
+        seg[...] = loss
+        seg[np.isnan(seg)] = np.inf
+        np.maximum(seg, 0.0, out=seg)
+        np.multiply(seg, seg, out=seg)
 
-    list(thread_pool(n_threads).map(block, range(0, n, _PREDICT_ROWS)))
+    starts = range(0, n, _PREDICT_ROWS)
+    n_threads = pairwise_threads() if n >= 2 * _PREDICT_ROWS else 1
+    if n_threads == 1:
+        for s in starts:
+            block(s)
+    else:
+        list(thread_pool(n_threads).map(block, starts))
     return out
 
 
@@ -156,10 +170,11 @@ class _Rows:
         self.data = data
         self.n = data.shape[0]
         self.cols = data.T
-        self.rows = data[:, 0].astype(np.intp)
         # Only the loop's container of all points has every row (subsets are
-        # strict), and it holds them in order.
+        # strict), and it holds them in order: its row numbers are never
+        # gathered, so they are not materialized (an array over every sample).
         self.full = self.n == self.n_total
+        self.rows = None if self.full else data[:, 0].astype(np.intp)
         if not self.full and self.loop is not None and self.loop.spec is None:
             self.loop.spec = self
 
@@ -253,18 +268,18 @@ class _RegressorLoop:
             ):
                 self.skips["invalid_model"] += 1
                 continue
-            loss = _clean(_losses(hypothesis, X, y, self.loss_function))
-            inliers = loss <= self.threshold
+            sq = _squared_losses(hypothesis, X, y, self.loss_function)
+            inliers = sq <= self.threshold * self.threshold
             n_inliers = int(np.count_nonzero(inliers))
             if n_inliers == 0:
                 self.skips["no_inliers"] += 1
                 continue
             self.n_valid += 1
             ids.append(len(self.models))
-            self._remember(len(self.models), loss)
+            self._remember(len(self.models), sq)
             if self.spec is not None:
                 # The loop scores this batch on the spectral subset next.
-                self.spec_sq[len(self.models)] = np.square(loss[self.spec.rows]).astype(_F32)
+                self.spec_sq[len(self.models)] = sq[self.spec.rows].astype(_F32)
             self.models.append(hypothesis)
             if reg.stop_score < np.inf:
                 idx = np.flatnonzero(inliers)
@@ -282,49 +297,48 @@ class _RegressorLoop:
         return np.array(ids, dtype=np.float64).reshape(-1, 1)
 
     # ----------------------------------------------------- the loop's kernels
-    def _remember(self, i: int, loss: np.ndarray) -> None:
-        """Keep hypothesis ``i``'s losses over every sample, within ``cache_bytes``."""
-        if loss.nbytes > self.cache_bytes:
+    def _remember(self, i: int, sq: np.ndarray) -> None:
+        """Keep hypothesis ``i``'s squared losses over every sample, within ``cache_bytes``."""
+        if sq.nbytes > self.cache_bytes:
             return
-        while self.cached + loss.nbytes > self.cache_bytes:
+        while self.cached + sq.nbytes > self.cache_bytes:
             self.cached -= self.cache.pop(next(iter(self.cache))).nbytes
-        self.cache[i] = loss
-        self.cached += loss.nbytes
+        self.cache[i] = sq
+        self.cached += sq.nbytes
 
-    def _loss(self, i: int, pts: _Rows, Xy: tuple[Any, np.ndarray] | None = None) -> np.ndarray:
-        """Hypothesis ``i``'s losses on the rows of ``pts`` (``Xy``: those rows, gathered)."""
-        loss = self.cache.get(i)
-        if loss is not None:
-            return loss if pts.full else loss[pts.rows]
+    def sq(self, p: np.ndarray, pts: _Rows, Xy: tuple[Any, np.ndarray] | None = None) -> np.ndarray:
+        """Squared losses ``(n,)`` of hypothesis ``p`` on the rows of ``pts``, float64.
+
+        ``Xy`` is those rows of ``X`` and ``y``, gathered once for a batch.
+        The array may be the cache's: the loop never writes its residuals.
+        """
+        i = int(p[0])
+        sq = self.cache.get(i)
+        if sq is not None:
+            return sq if pts.full else sq[pts.rows]
         if pts.full:
-            loss = _clean(_losses(self.models[i], self.X, self.y, self.loss_function))
-            self._remember(i, loss)
-            return loss
+            sq = _squared_losses(self.models[i], self.X, self.y, self.loss_function)
+            self._remember(i, sq)
+            return sq
         if Xy is None:
             Xy = self.X[pts.rows], self.y[pts.rows]
-        return _clean(_losses(self.models[i], Xy[0], Xy[1], self.loss_function))
+        return _squared_losses(self.models[i], Xy[0], Xy[1], self.loss_function)
 
     def score_sq(self, H: np.ndarray, pts: _Rows) -> np.ndarray:
         """Squared losses ``(K, n)`` of the hypotheses ``H`` on the rows of ``pts``, float32."""
         out = np.empty((H.shape[0], pts.n), dtype=np.float32)
-        ids = H[:, 0].astype(np.intp).tolist()
         on_spec = pts is self.spec
         Xy = None
         if not pts.full and not all(i in self.cache or (on_spec and i in self.spec_sq)
-                                    for i in ids):
+                                    for i in H[:, 0].astype(np.intp).tolist()):
             Xy = self.X[pts.rows], self.y[pts.rows]  # one gather for every hypothesis
-        for k, i in enumerate(ids):
+        for k in range(H.shape[0]):
+            i = int(H[k, 0])
             if on_spec and i in self.spec_sq:
                 out[k] = self.spec_sq[i]
-                continue
-            loss = self._loss(i, pts, Xy)
-            np.multiply(loss, loss, out=out[k], casting="unsafe")
+            else:
+                out[k] = self.sq(H[k], pts, Xy)
         return out
-
-    def sq(self, p: np.ndarray, pts: _Rows) -> np.ndarray:
-        """Squared losses ``(n,)`` of one hypothesis on the rows of ``pts``, float64."""
-        loss = self._loss(int(p[0]), pts)
-        return loss * loss
 
     def fit(self, pts: _Rows, mask: np.ndarray, w: np.ndarray | None = None) -> np.ndarray | None:
         """A clone of the estimator fitted on the selected rows (None below ``min_samples``)."""
@@ -363,19 +377,6 @@ class _RegressorLoop:
             lo_inner=_LO_INNER,
             kernel_consensus=True,
         )
-
-
-def _clean(loss: np.ndarray) -> np.ndarray:
-    """Losses as the loop's residuals: NaN is infinitely far, a negative loss is 0.
-
-    The loop compares squared residuals with the squared threshold, which is
-    ``loss <= threshold`` for a non-negative loss.
-    """
-    if not np.all(np.isfinite(loss)):
-        loss = np.where(np.isnan(loss), np.inf, loss)
-    if loss.shape[0] and loss.min() < 0:
-        loss = np.maximum(loss, 0.0)
-    return loss
 
 
 def _unit_scale(p: np.ndarray, pts: Any, mask: np.ndarray) -> np.ndarray:
@@ -677,8 +678,7 @@ class SCGPRegressor(RANSACRegressor):
             # A round's hypotheses x spectral samples (float32 kernel rows and
             # their float64 losses) within the memory budget.
             round_cap=max(1, self.memory_budget // (_BYTES_PER_ENTRY * n_spectral)),
-            cache_bytes=min(self.memory_budget // 8, _CACHE_BYTES,
-                            max(_CACHE_ARRAYS * 8 * n_samples, _CACHE_FLOOR)),
+            cache_bytes=min(self.memory_budget // 8, _CACHE_BYTES),
         )
         options = LoopOptions(
             max_spectral_points=int(n_spectral),

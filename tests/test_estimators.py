@@ -243,6 +243,30 @@ def test_regressor_mad_zero_threshold_and_errors():
         )
 
 
+def test_regressor_custom_loss_values_and_shape():
+    """A callable loss is RANSACRegressor's: NaN is an outlier, the caller's arrays are
+    not written (even by a loss that returns one of them), one value per sample."""
+    X, y, outliers = sklearn_corrupted_line()
+    y_before = y.copy()
+    kwargs = dict(min_samples=2, residual_threshold=5, random_state=0)
+
+    def loss(y_true, y_pred):
+        out = np.abs(y_true - y_pred)
+        out[::50] = np.nan
+        return out
+
+    reg = SCGPRegressor(loss=loss, **kwargs).fit(X, y)
+    nan_rows = np.zeros(len(y), bool)
+    nan_rows[::50] = True
+    assert not reg.inlier_mask_[nan_rows].any() and not reg.inlier_mask_[outliers].any()
+    SCGPRegressor(loss=lambda y_true, y_pred: y_true, residual_threshold=1e9,
+                  random_state=0).fit(X, y)
+    assert np.array_equal(y, y_before)
+    with pytest.raises(ValueError, match="one value per sample"):
+        SCGPRegressor(loss=lambda y_true, y_pred: np.abs(y_true - y_pred)[:, None],
+                      **kwargs).fit(X, y)
+
+
 def test_regressor_multioutput_sparse_and_weights():
     import scipy.sparse as sp
 
@@ -337,15 +361,27 @@ def test_regressor_subsampled_affinity_gives_the_full_answer():
 
 def test_regressor_memory_does_not_grow_with_trials_times_samples():
     # 200,000 samples and 100 trials: keeping every trial's float64 losses
-    # would take 160 MB; the subsampled affinity keeps 100 x 4000.
+    # would take 160 MB; the subsampled affinity keeps 100 x 4000. The peak
+    # stays within twice RANSACRegressor's on the same fit (1.5x measured;
+    # 2.2x before the losses were computed in blocks and cached squared).
+    X, y, _ = _noisy_line(200_000, seed=1)
+    kwargs = dict(residual_threshold=0.2, max_trials=100, stop_n_inliers=10**9,
+                  stop_probability=1.0, random_state=0)
+    scgp = SCGPRegressor(**kwargs)
+    peak = _traced_peak(lambda: scgp.fit(X, y))
+    ransac_peak = _traced_peak(lambda: RANSACRegressor(**kwargs).fit(X, y))
+    assert scgp.n_trials_ >= 50
+    mib = 2.0**20
+    assert peak < 40 * X.nbytes, f"peak {peak / mib:.0f} MiB for {X.nbytes / mib:.1f} MiB of X"
+    assert peak < 2 * ransac_peak, f"peak {peak / mib:.1f} MiB, RANSAC's {ransac_peak / mib:.1f}"
+
+
+def _traced_peak(call) -> int:
     import tracemalloc
 
-    X, y, _ = _noisy_line(200_000, seed=1)
-    reg = SCGPRegressor(residual_threshold=0.2, max_trials=100, stop_n_inliers=10**9,
-                        stop_probability=1.0, random_state=0)
     tracemalloc.start()
-    reg.fit(X, y)
-    peak = tracemalloc.get_traced_memory()[1]
-    tracemalloc.stop()
-    assert reg.n_trials_ >= 50
-    assert peak < 40 * X.nbytes, f"peak {peak / 2**20:.0f} MiB for {X.nbytes / 2**20:.1f} MiB of X"
+    try:
+        call()
+        return tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
