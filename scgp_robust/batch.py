@@ -219,6 +219,31 @@ def backend_session(
         yield session
 
 
+def _restore_nanny_environ(stack: contextlib.ExitStack) -> None:
+    """Give this process back the environment variables Dask's nannies set, when ``stack`` exits.
+
+    A nanny writes its ``pre-spawn-environ`` (``OMP_NUM_THREADS=1`` and the
+    like, meant for its worker) into the parent's ``os.environ`` and leaves
+    it there, so after a Dask batch every later ``n_jobs`` of this process
+    would be capped at one thread. Registered before the cluster starts, the
+    restore runs after it has stopped (worker restarts set them again).
+    """
+    import dask
+
+    keys = set(dask.config.get("distributed.nanny.pre-spawn-environ", {}) or {})
+    keys |= set(dask.config.get("distributed.nanny.environ", {}) or {})
+    before = {key: os.environ.get(key) for key in keys}
+
+    def restore() -> None:
+        for key, value in before.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+
+    stack.callback(restore)
+
+
 def _dask_session(stack: contextlib.ExitStack, n_jobs: int, workers: int,
                   scheduler: str | None) -> Session:
     try:
@@ -238,6 +263,7 @@ def _dask_session(stack: contextlib.ExitStack, n_jobs: int, workers: int,
             # own threads, and a crash takes down one job's process only. The
             # scheduler's HTTP server starts whatever the dashboard setting:
             # on a free port of this machine only, not 8787 on every interface.
+            _restore_nanny_environ(stack)
             cluster = stack.enter_context(LocalCluster(
                 n_workers=workers, threads_per_worker=1, processes=True,
                 dashboard_address="127.0.0.1:0", silence_logs=logging.CRITICAL,

@@ -130,6 +130,7 @@ def dask_cluster(tmp_path_factory):
 
     # Workers started in another folder: relative paths would fail there.
     here = os.getcwd()
+    environ = dict(os.environ)
     os.chdir(tmp_path_factory.mktemp("dask-cwd"))
     try:
         cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1,
@@ -137,8 +138,13 @@ def dask_cluster(tmp_path_factory):
                                            silence_logs=logging.CRITICAL)
     finally:
         os.chdir(here)
-    with cluster:
-        yield cluster
+    try:
+        with cluster:
+            yield cluster
+    finally:
+        # The nannies leave their OMP_NUM_THREADS=1 in this process's environment.
+        os.environ.clear()
+        os.environ.update(environ)
 
 
 def test_dask_cluster_equals_sequential(capsys, problems, expected, tmp_path, dask_cluster):
@@ -157,6 +163,7 @@ def test_dask_local_cluster_is_sized_by_n_jobs():
     # workers (default 3, each a worker restart), innocent tasks that waited
     # on a dying worker too: 0 keeps the test short, and has innocent rows
     # fail in the parallel round, to be run alone and succeed.
+    environ = dict(os.environ)
     with dask.config.set({"distributed.scheduler.allowed-failures": 0}), \
             backend_session("dask", n_jobs=2) as session:
         assert session.workers == 2
@@ -169,6 +176,9 @@ def test_dask_local_cluster_is_sized_by_n_jobs():
     assert sorted(out) == list(range(8))
     assert out[3]["status"] == "error" and "KilledWorker" in out[3]["error"]
     assert all(out[i] == {"status": "ok", "value": i * i} for i in range(8) if i != 3)
+    # The nannies' OMP_NUM_THREADS=1 and the like do not outlive the session
+    # (they would cap every later n_jobs of this process at one thread).
+    assert dict(os.environ) == environ
 
 
 @pytest.fixture(scope="module")
