@@ -42,6 +42,7 @@ import cv2
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from scgp_robust import SCGPEstimator
 from scgp_robust.opencv import find_fundamental_mat, find_homography
 
 REPO = Path(__file__).resolve().parent.parent
@@ -51,6 +52,9 @@ F_THRESHOLDS = (0.75, 1.5, 3.0)
 H_FAIL_PX = 10.0
 F_FAIL_PX = 5.0
 SCGP = "scgp_robust"
+# The estimator runs the adapter's loop: the issue asks for its answer, within
+# 1.5x the adapter's time.
+ESTIMATOR = "SCGPEstimator"
 PEER = "USAC_MAGSAC"
 USAC_PEERS = ("USAC_DEFAULT", "USAC_MAGSAC", "USAC_ACCURATE")
 
@@ -129,8 +133,15 @@ def homography_methods() -> dict[str, Method]:
         flag = getattr(cv2, name)
         methods[name] = lambda s, d, t, seed, f=flag: cv2.findHomography(s, d, f, t)[0]
     methods[SCGP] = lambda s, d, t, seed: find_homography(s, d, cv2.RANSAC, t, random_state=seed)[0]
+    methods[ESTIMATOR] = _estimator_homography
     methods.update(_optional_methods("homography"))
     return methods
+
+
+def _estimator_homography(s: np.ndarray, d: np.ndarray, t: float, seed: int) -> np.ndarray:
+    """`SCGPEstimator(model="homography")`, a new estimator per problem as a loop makes them."""
+    est = SCGPEstimator(model="homography", residual_threshold=t, random_state=seed).fit(s, d)
+    return np.asarray(est.model_).reshape(3, 3)
 
 
 def fundamental_methods() -> dict[str, Method]:
@@ -282,6 +293,16 @@ def summarize(
             f"{stats[PEER][1]:.2f} + 0.05 ({'ok' if ok_med else 'NOT MET'}); "
             f"time {ratio:.2f}x ({'ok' if ok_time else 'NOT MET'})"
         )
+        if ESTIMATOR in per:
+            est_ratio = float(np.median(np.asarray(per[ESTIMATOR]["time"])
+                                        / np.asarray(per[SCGP]["time"])))
+            same = np.mean(np.isclose(per[ESTIMATOR]["err"], per[SCGP]["err"],
+                                      rtol=1e-9, atol=1e-9))
+            verdicts.append(
+                f"- {title} at {t:g} px: {ESTIMATOR} time / find_homography {est_ratio:.2f}x "
+                f"({'ok' if est_ratio <= 1.5 else 'NOT MET'}), the same error on "
+                f"{same:.3f} of the problems"
+            )
         if details:
             lines += _details(per, fail_px)
     return lines + ["Bars:", ""] + verdicts + [""]

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from numbers import Integral, Real
 from typing import Any
 
 import numpy as np
 from sklearn.base import BaseEstimator, OutlierMixin
-from sklearn.utils._param_validation import Interval, StrOptions
+from sklearn.utils._param_validation import Interval, StrOptions, validate_parameter_constraints
 from sklearn.utils.validation import check_is_fitted, validate_data
 
 from ._threads import fit_with_n_jobs
@@ -147,6 +148,19 @@ def _stack_pairs(model: GeometricModel, X: np.ndarray, Y: Any) -> np.ndarray:
 
 
 _PLAIN_TYPES = (str, int, float, bool, type(None))
+
+
+def _check_constraints(cls: type, params: dict[str, Any]) -> None:
+    """``BaseEstimator._validate_params`` without `get_params`: the constrained values only."""
+    validate_parameter_constraints(cls._parameter_constraints, params, caller_name=cls.__name__)
+
+
+@functools.lru_cache(maxsize=256)
+def _plain_values_pass(
+    cls: type, names: tuple[str, ...], typed: tuple[tuple[type, Any], ...]
+) -> None:
+    """`_check_constraints` of plain values, remembered once passed (a failure raises, uncached)."""
+    _check_constraints(cls, {name: value for name, (_, value) in zip(names, typed, strict=True)})
 
 
 class SCGPEstimator(OutlierMixin, BaseEstimator):
@@ -357,22 +371,21 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         self.n_jobs = n_jobs
 
     def _validate_params(self) -> None:
-        """scikit-learn's parameter validation, skipped when these plain values already passed.
+        """scikit-learn's parameter validation, memoized for plain values.
 
-        The check (about 0.1 ms, called by ``fit`` and by its n_jobs
-        wrapper) is a pure function of the values and costs a tenth of a
-        small fit; the estimator remembers the last values that passed (on
-        itself, not in module state: fits in threads share nothing).
+        The check (about 65 µs, half of it `get_params`' signature
+        inspection) is a pure function of the values and was half the time
+        of a small homography fit by a new estimator, as a loop over image
+        pairs makes them: tuples of plain values that passed are remembered
+        (`_plain_values_pass`), other values are checked every time.
         """
-        values = tuple(getattr(self, name) for name in self._parameter_constraints)
-        key = None
+        names = tuple(self._parameter_constraints)
+        values = tuple(getattr(self, name) for name in names)
         if all(type(v) in _PLAIN_TYPES for v in values):
             # The types too: 1 == 1.0 == True, but only some of them are valid.
-            key = tuple((type(v), v) for v in values)
-            if key == getattr(self, "_validated_key", None):
-                return
-        super()._validate_params()
-        self._validated_key = key
+            _plain_values_pass(type(self), names, tuple((type(v), v) for v in values))
+        else:
+            _check_constraints(type(self), dict(zip(names, values, strict=True)))
 
     @fit_with_n_jobs
     def fit(self, X: Any, y: Any = None, *, sample_scores: Any = None) -> SCGPEstimator:

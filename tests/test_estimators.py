@@ -175,6 +175,23 @@ def test_bad_input_is_a_clear_value_error():
         SCGPEstimator(model="line", residual_threshold=0.1).fit(np.ones((20, 2)))
 
 
+def test_parameter_validation_is_remembered_only_when_it_passes():
+    """Validation of plain values is memoized; a bad value fails on every fit, an
+    equal value of a type the constraint refuses is not taken for a valid one, and
+    a value changed between fits (set_params) is checked again."""
+    X, _ = corrupted_line()
+    est = SCGPEstimator(model="line", residual_threshold=0.5, random_state=0)
+    for _ in range(2):
+        with pytest.raises(ValueError, match="kernel"):
+            clone(est).set_params(kernel="nope").fit(X)
+        est.fit(X)
+    with pytest.raises(ValueError, match="refine"):
+        clone(est).set_params(refine=1).fit(X)  # 1 == True, but not a bool
+    with pytest.raises(ValueError, match="n_hypotheses"):
+        est.set_params(n_hypotheses=-3).fit(X)
+    assert est.set_params(n_hypotheses=50).fit(X).inlier_mask_.sum() > 100
+
+
 def sklearn_corrupted_line():
     """The data of scikit-learn's RANSAC tests (sklearn/linear_model/tests/test_ransac.py)."""
     X = np.arange(-200, 200)
