@@ -12,6 +12,7 @@ import contextlib
 import math
 import numbers
 import re
+import sys
 from collections.abc import Iterator
 from typing import Any
 
@@ -49,6 +50,17 @@ class InputTypeError(ValueError, TypeError):
     """
 
 
+def issparse(x: Any) -> bool:
+    """``scipy.sparse.issparse(x)``, without importing scipy.sparse.
+
+    A sparse matrix exists only once scipy.sparse is imported, and its
+    import is most of this package's (0.2-0.3 s): the OpenCV adapters and
+    the estimators' dense paths never need it.
+    """
+    sp = sys.modules.get("scipy.sparse")
+    return sp is not None and bool(sp.issparse(x))
+
+
 def check_numeric(x: Any, name: str = "X") -> None:
     """Raise `InputTypeError` unless ``x`` holds real numbers (or can be read as such).
 
@@ -61,11 +73,7 @@ def check_numeric(x: Any, name: str = "X") -> None:
     """
     if x is None:
         return
-    try:
-        import scipy.sparse as sp
-    except ImportError:  # pragma: no cover - scipy ships with scikit-learn
-        sp = None
-    if sp is not None and sp.issparse(x):
+    if issparse(x):
         kind = x.dtype.kind
         arr = None
     else:
@@ -359,11 +367,9 @@ def as_matrix(A: Any, name: str = "A", *, square: bool = False) -> Any:
     as float32, integer and boolean input become float64); sparse input is
     returned in CSR form.
     """
-    try:
+    if issparse(A):
         import scipy.sparse as sp
-    except ImportError:  # pragma: no cover - scipy ships with scikit-learn
-        sp = None
-    if sp is not None and sp.issparse(A):
+
         M = sp.csr_matrix(A)
         if M.dtype not in (np.float32, np.float64):
             M = M.astype(np.float64)

@@ -60,7 +60,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.linalg import lapack as _lapack
 
 from . import _native_loop
 from ._validation import make_rng
@@ -72,6 +71,7 @@ from .models._kernels2d import (
     _f_sq,
     _h_minimal,
     _h_score_sq,
+    _lapack,
     _LeanModel,
     _Points,
 )
@@ -333,7 +333,7 @@ def _ambiguity(G: np.ndarray | None, x: np.ndarray) -> float:
     if M <= _AMBIGUITY_EXACT:
         # A few hypotheses: the eigenvalues themselves cost less than the
         # Krylov space (LAPACK directly: numpy's wrapper costs more than the work).
-        ev, _, info = _lapack.dsyevd(G, compute_v=0)
+        ev, _, info = _lapack().dsyevd(G, compute_v=0)
         if info == 0 and ev[-1] > 0:
             return min(math.sqrt(max(float(ev[-2]), 0.0) / float(ev[-1])), 1.0)
         return 0.0

@@ -55,7 +55,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 
 from ._threads import (
     _cpu_count,  # noqa: F401 - re-exported, as before the move
@@ -654,6 +653,8 @@ def rigid_length_affinity(
         return PairwiseAffinity(n, "dense", offset, A, A.nbytes, rows)
 
     if storage == "sparse":
+        import scipy.sparse as sp
+
         tasks = _triangle_tasks(n)
 
         def panel(lo: int, hi: int) -> tuple[sp.csr_matrix, float]:

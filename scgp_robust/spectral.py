@@ -45,9 +45,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 
-from ._validation import as_matrix, check_int, check_threshold
+from ._validation import as_matrix, check_int, check_threshold, issparse
 
 __all__ = ["SCGPResult", "RectangularSCGPResult", "scgp", "scgp_rectangular"]
 
@@ -159,7 +158,7 @@ def _check_discretization(discretization: Any, n: int, what: str) -> str | int:
 
 def _value_range(A: Any) -> tuple[float, float]:
     """Smallest and largest entry (implicit zeros of a sparse matrix included)."""
-    if sp.issparse(A):
+    if issparse(A):
         data = A.data
         lo = float(data.min()) if data.size else 0.0
         hi = float(data.max()) if data.size else 0.0
@@ -174,7 +173,7 @@ def _check_symmetric(A: Any, scale: float, name: str = "A") -> None:
     if scale == 0.0:
         return
     tol = float(np.sqrt(np.finfo(A.dtype).eps)) * scale
-    if sp.issparse(A):
+    if issparse(A):
         diff = (A - A.T).tocsr()
         worst = float(np.abs(diff.data).max()) if diff.nnz else 0.0
     else:
@@ -218,7 +217,7 @@ def _rescale_if_huge(A: Any, scale: float) -> tuple[Any, float]:
     if scale == 0.0 or low <= scale <= high:
         return A, 1.0
     exponent = int(np.frexp(scale)[1]) - 1
-    if sp.issparse(A):
+    if issparse(A):
         M = A.tocsr(copy=True)
         M.data = np.ldexp(M.data, -exponent).astype(A.dtype, copy=False)
     else:
@@ -290,7 +289,7 @@ def _matmul(A: Any, Q: np.ndarray, dtype: np.dtype) -> np.ndarray:
     float32: float32 @ float64 would silently copy the whole matrix.
     """
     Qt = Q.T.astype(dtype)
-    if sp.issparse(A):
+    if issparse(A):
         return np.asarray(A @ Qt.T, dtype=np.float64).reshape(A.shape[0], Q.shape[1])
     # b contiguous matrix-vector products beat one (n, b) product with
     # OpenBLAS (measured 2-4x for b = 2 and float32).
@@ -482,7 +481,7 @@ def _square_numerators(A: Any, order: np.ndarray) -> np.ndarray:
     n = order.size
     pos = np.empty(n, dtype=np.intp)
     pos[order] = np.arange(n)
-    if sp.issparse(A):
+    if issparse(A):
         rows, cols, data = _coo_parts(A)
         # Each stored entry enters when the later of its two items joins.
         step = np.maximum(pos[rows], pos[cols])
@@ -508,7 +507,7 @@ def _square_score(A: Any, mask: np.ndarray) -> float:
     if k == 0:
         return 0.0
     idx = np.flatnonzero(mask)
-    if sp.issparse(A):
+    if issparse(A):
         return float(A[idx][:, idx].sum(dtype=np.float64)) / k
     v = mask.astype(A.dtype)
     return float(np.dot((A @ v).astype(np.float64), mask)) / k
@@ -569,7 +568,7 @@ def _rect_numerators(A: Any, order: np.ndarray, m: int, n: int) -> np.ndarray:
     pos = np.empty(total, dtype=np.intp)
     pos[order] = np.arange(total)
     pr, pc = pos[:m], pos[m:]
-    if sp.issparse(A):
+    if issparse(A):
         rows, cols, data = _coo_parts(A)
         step = np.maximum(pr[rows], pc[cols])
         incr = 2.0 * np.bincount(step, weights=data, minlength=total)
@@ -631,13 +630,13 @@ def _complement_curve(num: np.ndarray, mass: np.ndarray, total: float, double: b
 
 
 def _row_sums(A: Any) -> np.ndarray:
-    if sp.issparse(A):
+    if issparse(A):
         return np.asarray(A.sum(axis=1, dtype=np.float64)).ravel()
     return (A @ np.ones(A.shape[1], dtype=A.dtype)).astype(np.float64)
 
 
 def _col_sums(A: Any) -> np.ndarray:
-    if sp.issparse(A):
+    if issparse(A):
         return np.asarray(A.sum(axis=0, dtype=np.float64)).ravel()
     return (np.ones(A.shape[0], dtype=A.dtype) @ A).astype(np.float64)
 

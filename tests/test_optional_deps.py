@@ -118,15 +118,21 @@ def test_open3d_adapter_without_open3d_names_the_extra() -> None:
 
 def test_opencv_adapter_does_not_import_scikit_learn() -> None:
     # A cv2 script that swaps in scgp_robust.opencv pays no scikit-learn import
-    # (about a second); the estimators import it on first use.
+    # (about a second) and no scipy one (0.2-0.3 s: the compiled loop needs
+    # neither); the estimators import them on first use.
     res = _run(
         """
         import sys
         import numpy as np
-        from scgp_robust.opencv import find_homography
+        from scgp_robust.opencv import find_fundamental_mat, find_homography
         src = np.random.default_rng(0).uniform(0, 100, (30, 2))
         H, mask = find_homography(src, src + 1.0, 8, 3.0)
         assert H is not None and "sklearn" not in sys.modules, sorted(sys.modules)
+        from scgp_robust import _native_loop
+        if _native_loop.available("homography"):
+            dst = src + np.c_[np.zeros(30), 0.01 * src[:, 0]]
+            find_fundamental_mat(src, dst, 8, 1.0)
+            assert "scipy" not in sys.modules, sorted(m for m in sys.modules if "scipy" in m)
         from scgp_robust import SCGPEstimator
         assert "sklearn" in sys.modules and SCGPEstimator.__name__ == "SCGPEstimator"
         print("ok")

@@ -30,13 +30,26 @@ from functools import partial
 from typing import Any
 
 import numpy as np
-from scipy.linalg import lapack as _lapack
 
 from . import _projective as pj
 from .essential import five_point
 from .fundamental import seven_point_roots
 
 _F32 = np.float32
+
+
+def _lapack() -> Any:
+    """``scipy.linalg.lapack``, imported on first use.
+
+    scipy's import is most of this package's (0.2-0.3 s), and the compiled
+    loop never needs it: only the numpy loop's fits and the estimators'
+    ambiguity do.
+    """
+    from scipy.linalg import lapack
+
+    return lapack
+
+
 # The four triangles of a 4-point sample (cv2's checkSubset uses the same).
 _TRIPLES4 = np.array([[0, 1, 2], [1, 2, 3], [0, 2, 3], [0, 1, 3]])
 # For the adjugate of [x0 x1 x2]: row i is x_(i+1) x x_(i+2).
@@ -270,9 +283,9 @@ def _h_fit(pts: _Points, mask: np.ndarray, w: np.ndarray | None = None) -> np.nd
     if n >= 8:
         if _moments_rank_deficient(Z.ravel()[_RANK_IDX].tolist()):
             return None
-        c, x, info = _lapack.dposv(G, _ONES9)
+        c, x, info = _lapack().dposv(G, _ONES9)
         if info == 0:
-            x, info = _lapack.dpotrs(c, x)
+            x, info = _lapack().dpotrs(c, x)
             if info == 0:
                 return _scale_like_cv2(x)
     # Nearly minimal or exact: the eigen test of a one-dimensional null space.
@@ -409,7 +422,7 @@ def _f_from_moments(G: np.ndarray) -> np.ndarray | None:
     LAPACK's symmetric eigensolver and 3x3 SVD are called directly: numpy's
     wrappers cost more than the work on matrices this small.
     """
-    ev, V, info = _lapack.dsyevd(G)
+    ev, V, info = _lapack().dsyevd(G)
     if info != 0 or not ev[1] > 1e-12 * ev[-1]:
         return None
     return _rank2_unit(V[:, 0].reshape(3, 3))
@@ -417,7 +430,7 @@ def _f_from_moments(G: np.ndarray) -> np.ndarray | None:
 
 def _rank2_unit(F: np.ndarray) -> np.ndarray | None:
     """The nearest rank-2 matrix to ``F`` (zero smallest singular value), unit norm, flat."""
-    u, s, vh, info = _lapack.dgesdd(F)
+    u, s, vh, info = _lapack().dgesdd(F)
     if info != 0:
         return None
     s[2] = 0.0
@@ -718,12 +731,12 @@ def _e_fit(pts: _Points, mask: np.ndarray, w: np.ndarray | None = None) -> np.nd
     # are kron(T2, T1) r, so the objective is f'ᵀ (Kr G Krᵀ) f'.
     Kr = (T2[:, None, :, None] * T1[None, :, None, :]).reshape(9, 9)
     Gn = Kr @ G @ Kr.T
-    ev, V, info = _lapack.dsyevd(Gn)
+    ev, V, info = _lapack().dsyevd(Gn)
     if info != 0 or not ev[1] > 1e-12 * ev[-1]:
         return None
     F = T2.T @ V[:, 0].reshape(3, 3) @ T1
     # The nearest essential matrix: singular values (1, 1, 0) (LAPACK directly).
-    u, sv, vh, info = _lapack.dgesdd(F)
+    u, sv, vh, info = _lapack().dgesdd(F)
     if info != 0 or not sv[1] > 1e-12 * sv[0]:
         return None
     E = (u[:, :2] @ vh[:2]).reshape(9)
