@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _scenes import stereo_projections
+from _scenes import euler_rotation, stereo_projections
 
 from scgp_robust import _native_loop
 from scgp_robust import opencv as so
@@ -122,19 +122,30 @@ def _unit_rows(E: np.ndarray) -> np.ndarray:
     return E * np.sign(E[np.arange(E.shape[0]), big])[:, None]
 
 
-@pytest.mark.parametrize("kind", ["geometric", "random"])
+@pytest.mark.parametrize("kind", ["geometric", "small_motion", "random"])
 def test_five_point_kernel_agrees_with_numpy(kind: str) -> None:
-    """The compiled five-point solver finds the numpy solver's solutions, as sets."""
+    """The compiled five-point solver finds the numpy solver's solutions, as sets.
+
+    The compiled one goes through Nistér's tenth-degree polynomial, numpy's
+    through the action matrix's eigenvalues; small motions (rotations of a
+    few degrees, short baselines: the relative-pose case) are where the
+    polynomial is worst conditioned.
+    """
     from scgp_robust import _lean_native
 
     rng = np.random.default_rng(3)
     M = 300
-    if kind == "geometric":
+    if kind != "random":
         X = np.c_[rng.uniform(-1, 1, (5 * M, 2)), rng.uniform(3, 6, 5 * M)].reshape(M, 5, 3)
-        A = rng.normal(size=(M, 3, 3))
-        Q = np.linalg.qr(A)[0]
+        if kind == "geometric":
+            Q = np.linalg.qr(rng.normal(size=(M, 3, 3)))[0]
+            t = rng.normal(size=(M, 1, 3))
+        else:
+            # OpenCV's test_usac.cpp style: Euler angles within ±15 degrees.
+            Q = np.array([euler_rotation(*a) for a in rng.uniform(-0.26, 0.26, (M, 3))])
+            t = 0.1 * rng.normal(size=(M, 1, 3))
         R = Q * np.sign(np.linalg.det(Q))[:, None, None]
-        Y = np.einsum("mij,mkj->mki", R, X) + rng.normal(size=(M, 1, 3))
+        Y = np.einsum("mij,mkj->mki", R, X) + t
         x1, x2 = X[:, :, :2] / X[:, :, 2:], Y[:, :, :2] / Y[:, :, 2:]
     else:
         x1, x2 = rng.normal(0, 0.3, (M, 5, 2)), rng.normal(0, 0.3, (M, 5, 2))

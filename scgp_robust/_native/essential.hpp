@@ -1,24 +1,26 @@
-// The essential matrix for the compiled loop: Stewénius' five-point solver,
-// the 8-point refit projected to two equal singular values, and the final
-// five-point search and Levenberg-Marquardt polish on the manifold.
+// The essential matrix for the compiled loop: the five-point solver (the
+// constraints of Stewénius' formulation, solved by Nistér's tenth-degree
+// polynomial), the 8-point refit projected to two equal singular values, and
+// the final five-point search and Levenberg-Marquardt polish on the manifold.
 //
 // Included by lean.cpp inside its per-instruction-set core (no include
 // guard on purpose: it is compiled once per ISA namespace), after FModel,
-// whose Sampson residuals E shares. A port of scgp_robust/models/essential.py
-// (the numpy solver) and of `_e_fit` in models/_kernels2d.py, step for step:
+// whose Sampson residuals E shares. The five-point solver:
 //
 // 1. the 4-D null space E = x X + y Y + z Z + W of the 5 x 9 epipolar system
 //    (Householder QR of its transpose, as numpy's complete QR);
 // 2. the ten cubic constraints (det E and 2 E Eᵀ E - tr(E Eᵀ) E) as a
-//    10 x 20 matrix over the monomials of degree <= 3 (same order);
-// 3. Gauss-Jordan on the cubic block: the 10 x 10 action matrix of x;
-// 4. its real eigenvalues (balancing, Hessenberg reduction and Francis'
-//    double-shift QR, the EISPACK / Numerical Recipes hqr), and for each the
-//    eigenvector, which is the monomial vector of one solution (its
-//    structure leaves a 6 x 5 least-squares system in y, z).
+//    10 x 20 matrix over the monomials of degree <= 3;
+// 3. Nistér's elimination: the real roots z of a tenth-degree polynomial
+//    (Sturm isolation, Newton refinement), (x, y) from a 3 x 3 null vector,
+//    a Gauss-Newton step on the constraints where a root is imprecise.
 //
-// numpy's eig runs LAPACK's dgeev on the same matrix: both find the same
-// real roots (the tests compare the solution sets).
+// numpy's five_point (models/essential.py) solves the same constraints by
+// the eigenvalues of the 10 x 10 action matrix of x (LAPACK's dgeev, batched
+// over samples): the same solutions (the tests compare the solution sets);
+// on near-degenerate samples (small motions, near-double roots) about one
+// sample in 200 differs by a root the tenth-degree polynomial loses or
+// splits, which a consensus loop does not notice.
 
 namespace five {
 
@@ -33,16 +35,13 @@ constexpr int kLin[4][3] = {{1, 0, 0}, {0, 1, 0}, {0, 0, 1}, {0, 0, 0}};
 struct Tables {
     int lin_lin[4][4];    // linear x linear -> quadratic (index in the basis, 0..9)
     int quad_lin[10][4];  // quadratic x linear -> degree <= 3 (index in kMono, 0..19)
-    // Action of x on the basis: row i is either -B[cubic] or a unit row.
-    int act_cubic[10];  // cubic monomial index of x * b_i, or -1
-    int act_basis[10];  // basis index of x * b_i, or -1
     static constexpr int find(int a, int b, int c) {
         for (int i = 0; i < 20; ++i)
             if (kMono[i][0] == a && kMono[i][1] == b && kMono[i][2] == c) return i;
         return -1;
     }
     // constexpr: the products below unroll over constant indices.
-    constexpr Tables() : lin_lin(), quad_lin(), act_cubic(), act_basis() {
+    constexpr Tables() : lin_lin(), quad_lin() {
         for (int p = 0; p < 4; ++p)
             for (int q = 0; q < 4; ++q)
                 lin_lin[p][q] = find(kLin[p][0] + kLin[q][0], kLin[p][1] + kLin[q][1],
@@ -52,11 +51,6 @@ struct Tables {
             for (int q = 0; q < 4; ++q)
                 quad_lin[p][q] = find(kMono[10 + p][0] + kLin[q][0], kMono[10 + p][1] + kLin[q][1],
                                       kMono[10 + p][2] + kLin[q][2]);
-        for (int i = 0; i < 10; ++i) {
-            const int k = find(kMono[10 + i][0] + 1, kMono[10 + i][1], kMono[10 + i][2]);
-            act_cubic[i] = k < 10 ? k : -1;
-            act_basis[i] = k >= 10 ? k - 10 : -1;
-        }
     }
 };
 
@@ -124,7 +118,7 @@ inline bool null_space(double* Qt, double basis[4][9]) {
 
 // The 10 x 20 constraint matrix of E = x X + y Y + z Z + W (essential.py's
 // `_constraint_matrix`): det E, then the nine entries of 2 E Eᵀ E - tr(E Eᵀ) E.
-inline void constraints(const double basis[4][9], double A[10][20]) {
+inline void constraints(const double basis[4][9], double A[10][20], const int* col = nullptr) {
     Lin E[3][3];
     for (int i = 0; i < 3; ++i)
         for (int j = 0; j < 3; ++j)
@@ -142,7 +136,7 @@ inline void constraints(const double basis[4][9], double A[10][20]) {
             Cub c{};
             for (int k = 0; k < 3; ++k) quad_lin_mul_add(EEt[i][k], E[k][j], 2.0, c);
             quad_lin_mul_add(tr, E[i][j], -1.0, c);
-            for (int e = 0; e < 20; ++e) A[1 + 3 * i + j][e] = c[e];
+            for (int e = 0; e < 20; ++e) A[1 + 3 * i + j][col ? col[e] : e] = c[e];
         }
     // det E = row0 · (row1 x row2)
     Quad cof[3];
@@ -155,301 +149,381 @@ inline void constraints(const double basis[4][9], double A[10][20]) {
     lin_mul_add(E[1][1], E[2][0], -1.0, cof[2]);
     Cub det{};
     for (int j = 0; j < 3; ++j) quad_lin_mul_add(cof[j], E[0][j], 1.0, det);
-    for (int e = 0; e < 20; ++e) A[0][e] = det[e];
+    for (int e = 0; e < 20; ++e) A[0][col ? col[e] : e] = det[e];
 }
 
-// [I | B] row-equivalent to A (Gaussian elimination with partial pivoting on
-// the cubic block, as numpy.linalg.solve); false when that block is singular.
-inline bool eliminate(double A[10][20], double B[10][10]) {
+// Rows 4-9 of B in [I | B] row-equivalent to A (the only rows Nistér's step
+// reads): Gaussian elimination with partial pivoting on the leading 10 x 10
+// block, then back substitution for those rows only (about half the work of
+// the full Gauss-Jordan of `eliminate`). Rows 0-3 of B are left unset.
+inline bool eliminate_lower(double A[10][20], double B[10][10]) {
     for (int c = 0; c < 10; ++c) {
         int piv = c;
         for (int r = c + 1; r < 10; ++r)
             if (std::fabs(A[r][c]) > std::fabs(A[piv][c])) piv = r;
         if (!(std::fabs(A[piv][c]) > 0)) return false;
         if (piv != c)
-            for (int e = 0; e < 20; ++e) std::swap(A[c][e], A[piv][e]);
+            for (int e = c; e < 20; ++e) std::swap(A[c][e], A[piv][e]);
         const double inv = 1.0 / A[c][c];
-        for (int e = c; e < 20; ++e) A[c][e] *= inv;
-        for (int r = 0; r < 10; ++r) {
-            if (r == c) continue;
-            const double f = A[r][c];
+        for (int r = c + 1; r < 10; ++r) {
+            const double f = A[r][c] * inv;
             if (f == 0) continue;
-            for (int e = c; e < 20; ++e) A[r][e] -= f * A[c][e];
+            for (int e = c + 1; e < 20; ++e) A[r][e] -= f * A[c][e];
         }
     }
-    for (int r = 0; r < 10; ++r)
+    for (int r = 9; r >= 4; --r) {
+        const double inv = 1.0 / A[r][r];
         for (int e = 0; e < 10; ++e) {
-            B[r][e] = A[r][10 + e];
+            double v = A[r][10 + e];
+            for (int k = r + 1; k < 10; ++k) v -= A[r][k] * B[k][e];
+            B[r][e] = v * inv;
             if (!std::isfinite(B[r][e])) return false;
         }
-    return true;
-}
-
-// Eigenvalues of a real n x n matrix (1-indexed, a[1..n][1..n], destroyed):
-// balancing, elimination to Hessenberg form and the shifted QR of hqr
-// (Numerical Recipes 11.5-11.6, after EISPACK). False without convergence.
-template <int N>
-bool eigenvalues(double a[N + 1][N + 1], double* wr, double* wi) {
-    const int n = N;
-    // balanc: rows and columns scaled by powers of 2 to similar norms.
-    for (bool done = false; !done;) {
-        done = true;
-        for (int i = 1; i <= n; ++i) {
-            double r = 0, c = 0;
-            for (int j = 1; j <= n; ++j)
-                if (j != i) {
-                    c += std::fabs(a[j][i]);
-                    r += std::fabs(a[i][j]);
-                }
-            if (c != 0 && r != 0) {
-                double g = r / 2.0, f = 1.0;
-                const double s = c + r;
-                while (c < g) {
-                    f *= 2.0;
-                    c *= 4.0;
-                }
-                g = r * 2.0;
-                while (c > g) {
-                    f /= 2.0;
-                    c /= 4.0;
-                }
-                if ((c + r) / f < 0.95 * s) {
-                    done = false;
-                    const double gi = 1.0 / f;
-                    for (int j = 1; j <= n; ++j) a[i][j] *= gi;
-                    for (int j = 1; j <= n; ++j) a[j][i] *= f;
-                }
-            }
-        }
-    }
-    // elmhes: Gaussian elimination with pivoting to upper Hessenberg form.
-    for (int m = 2; m < n; ++m) {
-        double x = 0.0;
-        int i = m;
-        for (int j = m; j <= n; ++j)
-            if (std::fabs(a[j][m - 1]) > std::fabs(x)) {
-                x = a[j][m - 1];
-                i = j;
-            }
-        if (i != m) {
-            for (int j = m - 1; j <= n; ++j) std::swap(a[i][j], a[m][j]);
-            for (int j = 1; j <= n; ++j) std::swap(a[j][i], a[j][m]);
-        }
-        if (x != 0.0) {
-            for (i = m + 1; i <= n; ++i) {
-                double y = a[i][m - 1];
-                if (y != 0.0) {
-                    y /= x;
-                    a[i][m - 1] = y;
-                    for (int j = m; j <= n; ++j) a[i][j] -= y * a[m][j];
-                    for (int j = 1; j <= n; ++j) a[j][m] += y * a[j][i];
-                }
-            }
-        }
-    }
-    for (int i = 3; i <= n; ++i)
-        for (int j = 1; j < i - 1; ++j) a[i][j] = 0.0;  // the multipliers elmhes left
-    // hqr
-    double anorm = 0.0;
-    for (int i = 1; i <= n; ++i)
-        for (int j = std::max(i - 1, 1); j <= n; ++j) anorm += std::fabs(a[i][j]);
-    if (!std::isfinite(anorm)) return false;
-    int nn = n, l = 1;
-    double t = 0.0, p = 0, q = 0, r = 0, s = 0, w = 0, x = 0, y = 0, z = 0;
-    while (nn >= 1) {
-        int its = 0;
-        do {
-            for (l = nn; l >= 2; --l) {
-                s = std::fabs(a[l - 1][l - 1]) + std::fabs(a[l][l]);
-                if (s == 0.0) s = anorm;
-                if (std::fabs(a[l][l - 1]) + s == s) {
-                    a[l][l - 1] = 0.0;
-                    break;
-                }
-            }
-            x = a[nn][nn];
-            if (l == nn) {
-                wr[nn - 1] = x + t;
-                wi[nn - 1] = 0.0;
-                --nn;
-            } else {
-                y = a[nn - 1][nn - 1];
-                w = a[nn][nn - 1] * a[nn - 1][nn];
-                if (l == nn - 1) {
-                    p = 0.5 * (y - x);
-                    q = p * p + w;
-                    z = std::sqrt(std::fabs(q));
-                    x += t;
-                    if (q >= 0.0) {
-                        z = p + (p >= 0 ? std::fabs(z) : -std::fabs(z));
-                        wr[nn - 2] = wr[nn - 1] = x + z;
-                        if (z != 0.0) wr[nn - 1] = x - w / z;
-                        wi[nn - 2] = wi[nn - 1] = 0.0;
-                    } else {
-                        wr[nn - 2] = wr[nn - 1] = x + p;
-                        wi[nn - 2] = -z;
-                        wi[nn - 1] = z;
-                    }
-                    nn -= 2;
-                } else {
-                    if (its == 60) return false;
-                    if (its == 10 || its == 20 || its == 40) {  // exceptional shifts
-                        t += x;
-                        for (int i = 1; i <= nn; ++i) a[i][i] -= x;
-                        s = std::fabs(a[nn][nn - 1]) + std::fabs(a[nn - 1][nn - 2]);
-                        y = x = 0.75 * s;
-                        w = -0.4375 * s * s;
-                    }
-                    ++its;
-                    int m = nn - 2;
-                    for (; m >= l; --m) {
-                        z = a[m][m];
-                        r = x - z;
-                        s = y - z;
-                        p = (r * s - w) / a[m + 1][m] + a[m][m + 1];
-                        q = a[m + 1][m + 1] - z - r - s;
-                        r = a[m + 2][m + 1];
-                        s = std::fabs(p) + std::fabs(q) + std::fabs(r);
-                        p /= s;
-                        q /= s;
-                        r /= s;
-                        if (m == l) break;
-                        const double u = std::fabs(a[m][m - 1]) * (std::fabs(q) + std::fabs(r));
-                        const double v =
-                            std::fabs(p) * (std::fabs(a[m - 1][m - 1]) + std::fabs(z) + std::fabs(a[m + 1][m + 1]));
-                        if (u + v == v) break;
-                    }
-                    for (int i = m + 2; i <= nn; ++i) {
-                        a[i][i - 2] = 0.0;
-                        if (i != m + 2) a[i][i - 3] = 0.0;
-                    }
-                    for (int k = m; k <= nn - 1; ++k) {
-                        if (k != m) {
-                            p = a[k][k - 1];
-                            q = a[k + 1][k - 1];
-                            r = 0.0;
-                            if (k != nn - 1) r = a[k + 2][k - 1];
-                            if ((x = std::fabs(p) + std::fabs(q) + std::fabs(r)) != 0.0) {
-                                p /= x;
-                                q /= x;
-                                r /= x;
-                            }
-                        }
-                        const double nrm = std::sqrt(p * p + q * q + r * r);
-                        if ((s = p >= 0 ? nrm : -nrm) != 0.0) {
-                            if (k == m) {
-                                if (l != m) a[k][k - 1] = -a[k][k - 1];
-                            } else {
-                                a[k][k - 1] = -s * x;
-                            }
-                            p += s;
-                            x = p / s;
-                            y = q / s;
-                            z = r / s;
-                            q /= p;
-                            r /= p;
-                            for (int j = k; j <= nn; ++j) {
-                                p = a[k][j] + q * a[k + 1][j];
-                                if (k != nn - 1) {
-                                    p += r * a[k + 2][j];
-                                    a[k + 2][j] -= p * z;
-                                }
-                                a[k + 1][j] -= p * y;
-                                a[k][j] -= p * x;
-                            }
-                            const int mmin = nn < k + 3 ? nn : k + 3;
-                            for (int i = l; i <= mmin; ++i) {
-                                p = x * a[i][k] + y * a[i][k + 1];
-                                if (k != nn - 1) {
-                                    p += z * a[i][k + 2];
-                                    a[i][k + 2] -= p * r;
-                                }
-                                a[i][k + 1] -= p * q;
-                                a[i][k] -= p;
-                            }
-                        }
-                    }
-                }
-            }
-        } while (nn >= 1 && l < nn - 1);
     }
     return true;
 }
 
-// The unit rows of the action matrix: x * b_6 = x² = b_0, x * b_7 = xy = b_1,
-// x * b_8 = xz = b_3, x * 1 = x = b_6; rows 0-5 come from the elimination.
-static_assert(kTables.act_basis[6] == 0 && kTables.act_basis[7] == 1 &&
-                  kTables.act_basis[8] == 3 && kTables.act_basis[9] == 6,
-              "the eigenvector solve below assumes this basis order");
-static_assert(kTables.act_cubic[0] >= 0 && kTables.act_cubic[5] >= 0 && kTables.act_cubic[6] < 0,
-              "rows 0-5 of the action matrix are the eliminated ones");
+// ---------------------------------------------- Nistér's tenth-degree step
+// The same solutions as the action matrix's eigenvalues, from a univariate
+// polynomial (Nistér, "An efficient solution to the five-point relative pose
+// problem", PAMI 2004; PoseLib's `relpose_5pt` is organized the same way):
+// Gauss-Jordan on the ten constraints with the monomials in Nistér's order
+// leaves three pairs of rows whose combination (row - z * next row) is linear
+// in (x, y, 1) with coefficients polynomial in z (degrees 3, 3, 4); their
+// 3 x 3 determinant is of degree 10 in z, its real roots are isolated by a
+// Sturm sequence and refined by safeguarded Newton steps, and (x, y) is the
+// null vector of the 3 x 3 matrix at each root. A Hessenberg QR of the 10 x
+// 10 action matrix costs several times as much.
 
-// The eigenvector of the action matrix for the real eigenvalue lam, as the
-// solution (x, y, z) = (lam, y, z) it is the monomial vector of. The unit
-// rows fix v_9 = 1, v_6 = x, v_0 = x², v_1 = x y, v_3 = x z; the six
-// eliminated rows are then linear in u = (y², yz, z², y, z), solved in least
-// squares (Householder QR of the 6 x 5 system): the same vector as the null
-// vector of (act - lam I) that numpy's eig returns, at a tenth of the cost.
-// False when it is not finite or is a solution at infinity (the "1" entry
-// below 1e-12 of the largest, numpy's test).
-inline bool eigen_solution(const double act[10][10], double lam, double* xyz) {
-    double C[6][5], d[6];
-    for (int i = 0; i < 6; ++i) {
-        double a[10];
-        for (int j = 0; j < 10; ++j) a[j] = act[i][j];
-        a[i] -= lam;
-        C[i][0] = a[2];
-        C[i][1] = a[4];
-        C[i][2] = a[5];
-        C[i][3] = a[7] + lam * a[1];
-        C[i][4] = a[8] + lam * a[3];
-        d[i] = -(a[9] + lam * (a[6] + lam * a[0]));
-    }
-    double diag[5];
-    for (int c = 0; c < 5; ++c) {
-        double nrm = 0;
-        for (int r = c; r < 6; ++r) nrm += C[r][c] * C[r][c];
-        nrm = std::sqrt(nrm);
-        if (!(nrm > 0) || !std::isfinite(nrm)) return false;
-        const double alpha = C[c][c] > 0 ? -nrm : nrm;
-        double v[6];
-        for (int r = c; r < 6; ++r) v[r] = C[r][c];
-        v[c] -= alpha;
-        double vn = 0;
-        for (int r = c; r < 6; ++r) vn += v[r] * v[r];
-        const double beta = vn > 0 ? 2.0 / vn : 0.0;
-        for (int c2 = c + 1; c2 < 5; ++c2) {
-            double s = 0;
-            for (int r = c; r < 6; ++r) s += v[r] * C[r][c2];
-            s *= beta;
-            for (int r = c; r < 6; ++r) C[r][c2] -= s * v[r];
+// Nistér's monomial order: the ten eliminated ones
+// [x³, y³, x²y, xy², x²z, x², y²z, y², xyz, xy], then
+// [xz², xz, x, yz², yz, y, z³, z², z, 1].
+constexpr int kNisterMono[20][3] = {
+    {3, 0, 0}, {0, 3, 0}, {2, 1, 0}, {1, 2, 0}, {2, 0, 1}, {2, 0, 0}, {0, 2, 1},
+    {0, 2, 0}, {1, 1, 1}, {1, 1, 0}, {1, 0, 2}, {1, 0, 1}, {1, 0, 0}, {0, 1, 2},
+    {0, 1, 1}, {0, 1, 0}, {0, 0, 3}, {0, 0, 2}, {0, 0, 1}, {0, 0, 0}};
+
+struct NisterPerm {
+    int col[20];  // Nistér's column of each kMono monomial (for `constraints`)
+    constexpr NisterPerm() : col() {
+        for (int i = 0; i < 20; ++i) col[i] = -1;
+        for (int i = 0; i < 20; ++i) {
+            const int k = Tables::find(kNisterMono[i][0], kNisterMono[i][1], kNisterMono[i][2]);
+            if (k >= 0) col[k] = i;
         }
-        double s = 0;
-        for (int r = c; r < 6; ++r) s += v[r] * d[r];
-        s *= beta;
-        for (int r = c; r < 6; ++r) d[r] -= s * v[r];
-        diag[c] = alpha;
     }
-    double u[5];
-    for (int c = 4; c >= 0; --c) {
-        double s = d[c];
-        for (int k = c + 1; k < 5; ++k) s -= C[c][k] * u[k];
-        u[c] = s / diag[c];
-    }
-    const double y = u[3], z = u[4];
-    double vmax = 1.0;
-    for (double e : {lam * lam, lam * y, u[0], lam * z, u[1], u[2], lam, y, z})
-        vmax = std::max(vmax, std::fabs(e));
-    if (!std::isfinite(vmax) || !(1.0 > 1e-12 * vmax)) return false;
-    xyz[0] = lam;
-    xyz[1] = y;
-    xyz[2] = z;
+};
+constexpr NisterPerm kNisterPerm{};
+static_assert([] {
+    for (int c : kNisterPerm.col)
+        if (c < 0) return false;
     return true;
+}());
+
+// Polynomials in z, ascending coefficients.
+template <int A, int B>
+inline void poly_mul(const double* a, const double* b, double* out) {  // degrees A, B
+    for (int k = 0; k <= A + B; ++k) out[k] = 0.0;
+    for (int i = 0; i <= A; ++i)
+        for (int j = 0; j <= B; ++j) out[i + j] += a[i] * b[j];
 }
 
-// Eigenvalues whose imaginary part exceeds this share of their modulus are
-// complex roots (essential.py's _IMAG_TOL).
-constexpr double kImagTol = 1e-6;
+inline double poly_eval(const double* c, int deg, double x) {
+    double s = c[deg];
+    for (int k = deg - 1; k >= 0; --k) s = s * x + c[k];
+    return s;
+}
+
+// A Sturm sequence of a polynomial of degree <= 10 (monic after trimming):
+// p0 = p, p1 = p', p_{k+1} = -rem(p_{k-1}, p_k), until a constant.
+struct Sturm {
+    double c[11][11];
+    int deg[11];
+    int len = 0;
+    bool build(const double* p, int d) {
+        for (int k = 0; k <= d; ++k) c[0][k] = p[k];
+        deg[0] = d;
+        for (int k = 0; k < d; ++k) c[1][k] = (k + 1) * p[k + 1];
+        deg[1] = d - 1;
+        len = 2;
+        while (deg[len - 1] > 0) {
+            const double* a = c[len - 2];
+            const double* b = c[len - 1];
+            const int da = deg[len - 2], db = deg[len - 1];
+            double r[11];
+            for (int k = 0; k <= da; ++k) r[k] = a[k];
+            for (int k = da - db; k >= 0; --k) {  // long division by b
+                const double q = r[k + db] / b[db];
+                for (int j = 0; j <= db; ++j) r[k + j] -= q * b[j];
+            }
+            // The remainder has degree < db; drop leading entries at the
+            // rounding level of the dividend (exact cancellation in theory).
+            double scale = 0;
+            for (int k = 0; k <= da; ++k) scale = std::max(scale, std::fabs(a[k]));
+            int dr = db - 1;
+            while (dr >= 0 && !(std::fabs(r[dr]) > 1e-13 * scale)) --dr;
+            if (dr < 0) break;  // a multiple root: the last term is the gcd
+            for (int k = 0; k <= dr; ++k) c[len][k] = -r[k];
+            deg[len] = dr;
+            ++len;
+        }
+        return true;
+    }
+    // Sign changes of the sequence at x.
+    int changes(double x) const {
+        int n = 0;
+        double prev = 0;
+        for (int s = 0; s < len; ++s) {
+            const double v = poly_eval(c[s], deg[s], x);
+            if (v == 0) continue;
+            if (prev != 0 && (v < 0) != (prev < 0)) ++n;
+            prev = v;
+        }
+        return n;
+    }
+};
+
+// The root of p in (lo, hi], where p changes sign once: Newton steps kept
+// inside the bracket, bisection otherwise.
+inline double refine_root(const double* p, int d, double lo, double hi) {
+    double flo = poly_eval(p, d, lo);
+    double x = 0.5 * (lo + hi);
+    // Stop at 1e-12 relative steps: the polynomial's own rounding noise keeps
+    // Newton from settling at machine precision, and polish_root restores
+    // the digits the solution needs.
+    for (int it = 0; it < 100; ++it) {  // bisection from a 2^60-wide bracket fits
+        double f = p[d], df = 0;
+        for (int k = d - 1; k >= 0; --k) {
+            df = df * x + f;
+            f = f * x + p[k];
+        }
+        if (f == 0) return x;
+        if ((f < 0) == (flo < 0)) {
+            lo = x;
+            flo = f;
+        } else {
+            hi = x;
+        }
+        double xn = df != 0 ? x - f / df : 0.5 * (lo + hi);
+        if (!(xn > lo && xn < hi)) xn = 0.5 * (lo + hi);
+        if (std::fabs(xn - x) <= 1e-12 * std::max(1.0, std::fabs(x))) return xn;
+        x = xn;
+    }
+    return x;
+}
+
+// The real roots of the degree-d polynomial p (d <= 10), ascending: Sturm
+// isolation by bisection from the Fujiwara bound, then refine_root.
+inline int real_roots(const double* p_in, int d, double* roots) {
+    double p[11];
+    double scale = 0;
+    for (int k = 0; k <= d; ++k) scale = std::max(scale, std::fabs(p_in[k]));
+    if (!(scale > 0) || !std::isfinite(scale)) return 0;
+    while (d > 0 && !(std::fabs(p_in[d]) > 1e-14 * scale)) --d;  // trim a vanishing lead
+    if (d < 1) return 0;
+    for (int k = 0; k <= d; ++k) p[k] = p_in[k] / p_in[d];
+    double bound = 0;  // Fujiwara: every root below 2 max |a_{d-k}|^{1/k} (the last halved)
+    for (int k = 1; k <= d; ++k) {
+        const double a = std::fabs(p[d - k]) * (k == d ? 0.5 : 1.0);
+        if (a > 0) bound = std::max(bound, std::pow(a, 1.0 / k));
+    }
+    bound = 2.0 * bound + 1e-12;
+    Sturm S;
+    S.build(p, d);
+    struct Interval {
+        double lo, hi;
+        int clo, chi, depth;
+    };
+    Interval stack[64];
+    int top = 0, n = 0;
+    stack[top++] = {-bound, bound, S.changes(-bound), S.changes(bound), 0};
+    while (top > 0) {
+        const Interval I = stack[--top];
+        const int count = I.clo - I.chi;
+        if (count <= 0) continue;
+        const double flo = poly_eval(p, d, I.lo), fhi = poly_eval(p, d, I.hi);
+        if (count == 1 && (flo < 0) != (fhi < 0)) {
+            roots[n++] = refine_root(p, d, I.lo, I.hi);
+            continue;
+        }
+        const double mid = 0.5 * (I.lo + I.hi);
+        if (I.depth >= 60 || !(mid > I.lo && mid < I.hi)) {
+            // A cluster below the resolution (a double root): one root.
+            if (n < 10) roots[n++] = mid;
+            continue;
+        }
+        if (top + 2 > 64) continue;
+        const int cm = S.changes(mid);
+        // Upper half first so that the roots come out ascending.
+        stack[top++] = {mid, I.hi, cm, I.chi, I.depth + 1};
+        stack[top++] = {I.lo, mid, I.clo, cm, I.depth + 1};
+        if (n >= 10) break;
+    }
+    return n;
+}
+
+// Solutions whose trace residual exceeds this get Gauss-Newton steps.
+constexpr double kPolishTol = 1e-10;
+
+// || 2 E Eᵀ E - tr(E Eᵀ) E || of a unit-norm E: zero on the essential
+// manifold (the nine trace constraints).
+inline double trace_residual(const Vec9& E) {
+    double EEt[9];
+    for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < 3; ++j)
+            EEt[3 * i + j] = E[3 * i] * E[3 * j] + E[3 * i + 1] * E[3 * j + 1] + E[3 * i + 2] * E[3 * j + 2];
+    const double tr = EEt[0] + EEt[4] + EEt[8];
+    double s = 0;
+    for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < 3; ++j) {
+            const double v = 2.0 * (EEt[3 * i] * E[j] + EEt[3 * i + 1] * E[3 + j] + EEt[3 * i + 2] * E[6 + j]) -
+                             tr * E[3 * i + j];
+            s += v * v;
+        }
+    return std::sqrt(s);
+}
+
+// Gauss-Newton steps on the ten cubic constraints A m(x, y, z) = 0 (A in
+// Nistér's order): the tenth-degree polynomial is worse conditioned than the
+// action matrix (its roots lose digits on near-degenerate samples), and
+// a few steps from its root recover the eigenvalue solver's precision.
+inline void polish_root(const double A[10][20], double* xyz) {
+    for (int it = 0; it < 3; ++it) {
+        const double x = xyz[0], y = xyz[1], z = xyz[2];
+        double m[20], dm[3][20];
+        for (int k = 0; k < 20; ++k) {
+            const int a = kNisterMono[k][0], b = kNisterMono[k][1], c = kNisterMono[k][2];
+            const double px[4] = {1, x, x * x, x * x * x}, py[4] = {1, y, y * y, y * y * y},
+                         pz[4] = {1, z, z * z, z * z * z};
+            m[k] = px[a] * py[b] * pz[c];
+            dm[0][k] = a ? a * px[a - 1] * py[b] * pz[c] : 0.0;
+            dm[1][k] = b ? b * px[a] * py[b - 1] * pz[c] : 0.0;
+            dm[2][k] = c ? c * px[a] * py[b] * pz[c - 1] : 0.0;
+        }
+        double r[10], J[10][3];
+        for (int i = 0; i < 10; ++i) {
+            r[i] = 0;
+            J[i][0] = J[i][1] = J[i][2] = 0;
+            for (int k = 0; k < 20; ++k) {
+                r[i] += A[i][k] * m[k];
+                for (int v = 0; v < 3; ++v) J[i][v] += A[i][k] * dm[v][k];
+            }
+        }
+        double H[3][3] = {{0}}, g[3] = {0};
+        for (int i = 0; i < 10; ++i)
+            for (int a = 0; a < 3; ++a) {
+                g[a] += J[i][a] * r[i];
+                for (int b = 0; b < 3; ++b) H[a][b] += J[i][a] * J[i][b];
+            }
+        // Cramer's rule on the 3 x 3 normal equations.
+        const double det = H[0][0] * (H[1][1] * H[2][2] - H[1][2] * H[2][1]) -
+                           H[0][1] * (H[1][0] * H[2][2] - H[1][2] * H[2][0]) +
+                           H[0][2] * (H[1][0] * H[2][1] - H[1][1] * H[2][0]);
+        if (!(std::fabs(det) > 0) || !std::isfinite(det)) return;
+        double step[3];
+        for (int v = 0; v < 3; ++v) {
+            double Hc[3][3];
+            for (int a = 0; a < 3; ++a)
+                for (int b = 0; b < 3; ++b) Hc[a][b] = b == v ? g[a] : H[a][b];
+            step[v] = (Hc[0][0] * (Hc[1][1] * Hc[2][2] - Hc[1][2] * Hc[2][1]) -
+                       Hc[0][1] * (Hc[1][0] * Hc[2][2] - Hc[1][2] * Hc[2][0]) +
+                       Hc[0][2] * (Hc[1][0] * Hc[2][1] - Hc[1][1] * Hc[2][0])) /
+                      det;
+        }
+        for (int v = 0; v < 3; ++v) xyz[v] -= step[v];
+        if (std::fabs(step[0]) + std::fabs(step[1]) + std::fabs(step[2]) <=
+            1e-14 * (1.0 + std::fabs(xyz[0]) + std::fabs(xyz[1]) + std::fabs(xyz[2])))
+            return;
+    }
+}
+
+// The five-point essential matrices of one sample by Nistér's polynomial.
+inline int solve_nister(const double basis[4][9], Vec9* out) {
+    double A0[10][20], A[10][20], B[10][10];
+    constraints(basis, A0, kNisterPerm.col);
+    std::memcpy(A, A0, sizeof(A));  // A0 stays for polish_root
+    if (!eliminate_lower(A, B)) return 0;
+    // Row 2i+4 - z * row 2i+5 (the x²z / x², y²z / y², xyz / xy pairs): the
+    // coefficients of x, y and 1 as polynomials in z (ascending).
+    double P[3][3][5];
+    for (int i = 0; i < 3; ++i) {
+        const double* e = B[4 + 2 * i];
+        const double* f = B[5 + 2 * i];
+        for (int v = 0; v < 2; ++v) {  // x: columns 0-2, y: 3-5 (z², z, 1)
+            const int o = 3 * v;
+            P[i][v][0] = e[o + 2];
+            P[i][v][1] = e[o + 1] - f[o + 2];
+            P[i][v][2] = e[o] - f[o + 1];
+            P[i][v][3] = -f[o];
+            P[i][v][4] = 0.0;
+        }
+        P[i][2][0] = e[9];  // 1: columns 6-9 (z³, z², z, 1)
+        P[i][2][1] = e[8] - f[9];
+        P[i][2][2] = e[7] - f[8];
+        P[i][2][3] = e[6] - f[7];
+        P[i][2][4] = -f[6];
+    }
+    // det = P00 (P11 P22 - P12 P21) - P01 (P10 P22 - P12 P20) + P02 (P10 P21 - P11 P20)
+    double t1[8], t2[8], t3[7], t4[7], m0[8], m1[8], m2[7], d0[11], d1[11], d2[11], det[11];
+    poly_mul<3, 4>(P[1][1], P[2][2], t1);
+    poly_mul<4, 3>(P[1][2], P[2][1], t2);
+    for (int k = 0; k < 8; ++k) m0[k] = t1[k] - t2[k];
+    poly_mul<3, 4>(P[1][0], P[2][2], t1);
+    poly_mul<4, 3>(P[1][2], P[2][0], t2);
+    for (int k = 0; k < 8; ++k) m1[k] = t1[k] - t2[k];
+    poly_mul<3, 3>(P[1][0], P[2][1], t3);
+    poly_mul<3, 3>(P[1][1], P[2][0], t4);
+    for (int k = 0; k < 7; ++k) m2[k] = t3[k] - t4[k];
+    poly_mul<3, 7>(P[0][0], m0, d0);
+    poly_mul<3, 7>(P[0][1], m1, d1);
+    poly_mul<4, 6>(P[0][2], m2, d2);
+    for (int k = 0; k < 11; ++k) det[k] = d0[k] - d1[k] + d2[k];
+    double zs[10];
+    const int nz = real_roots(det, 10, zs);
+    int n_out = 0;
+    for (int r = 0; r < nz; ++r) {
+        const double z = zs[r];
+        double M[3][3];
+        for (int i = 0; i < 3; ++i)
+            for (int v = 0; v < 3; ++v) M[i][v] = poly_eval(P[i][v], v == 2 ? 4 : 3, z);
+        // (x, y, 1) spans the null space: the largest cross product of two rows.
+        double best[3] = {0, 0, 0}, bn = -1;
+        for (int a = 0; a < 3; ++a) {
+            const double* p = M[a];
+            const double* q = M[(a + 1) % 3];
+            const double c[3] = {p[1] * q[2] - p[2] * q[1], p[2] * q[0] - p[0] * q[2],
+                                 p[0] * q[1] - p[1] * q[0]};
+            const double cn = c[0] * c[0] + c[1] * c[1] + c[2] * c[2];
+            if (cn > bn) {
+                bn = cn;
+                std::copy(c, c + 3, best);
+            }
+        }
+        if (!(std::fabs(best[2]) > 1e-12 * std::sqrt(bn))) continue;  // a solution at infinity
+        double cf[4] = {best[0] / best[2], best[1] / best[2], z, 1.0};
+        Vec9& E = out[n_out];
+        auto compose = [&]() {
+            double nrm = 0;
+            for (int e = 0; e < 9; ++e) {
+                E[e] = cf[0] * basis[0][e] + cf[1] * basis[1][e] + cf[2] * basis[2][e] + cf[3] * basis[3][e];
+                nrm += E[e] * E[e];
+            }
+            nrm = std::sqrt(nrm);
+            if (!(nrm > 0) || !std::isfinite(nrm)) return false;
+            for (double& e : E) e /= nrm;
+            return true;
+        };
+        if (!compose()) continue;
+        if (!(trace_residual(E) <= kPolishTol)) {  // rare: only imprecise roots pay for it
+            const Vec9 E0 = E;
+            const double q0 = trace_residual(E0);
+            polish_root(A0, cf);
+            if (!compose() || !(trace_residual(E) < q0)) E = E0;
+        }
+        ++n_out;
+    }
+    return n_out;
+}
 
 // The five-point essential matrices of one sample: x1, y1, x2, y2 of the five
 // points; unit Frobenius norm, up to 10. Returns how many.
@@ -462,43 +536,7 @@ inline int solve(const double* x1, const double* y1, const double* x2, const dou
     }
     double basis[4][9];
     if (!null_space(Qt, basis)) return 0;
-    double A[10][20], B[10][10];
-    constraints(basis, A);
-    if (!eliminate(A, B)) return 0;
-    const Tables& T = tables();
-    double act[10][10];
-    for (int i = 0; i < 10; ++i) {
-        for (int j = 0; j < 10; ++j) act[i][j] = 0.0;
-        if (T.act_cubic[i] >= 0) {
-            for (int j = 0; j < 10; ++j) act[i][j] = -B[T.act_cubic[i]][j];
-        } else {
-            act[i][T.act_basis[i]] = 1.0;
-        }
-    }
-    double h[11][11];
-    for (int i = 0; i < 10; ++i)
-        for (int j = 0; j < 10; ++j) h[i + 1][j + 1] = act[i][j];
-    double wr[10], wi[10];
-    if (!eigenvalues<10>(h, wr, wi)) return 0;
-    int n_out = 0;
-    for (int k = 0; k < 10; ++k) {
-        const double mod = std::hypot(wr[k], wi[k]);
-        if (!(std::fabs(wi[k]) <= kImagTol * std::max(mod, 1.0))) continue;
-        double xyz[3];
-        if (!eigen_solution(act, wr[k], xyz)) continue;
-        const double c[4] = {xyz[0], xyz[1], xyz[2], 1.0};
-        Vec9& E = out[n_out];
-        double nrm = 0;
-        for (int e = 0; e < 9; ++e) {
-            E[e] = c[0] * basis[0][e] + c[1] * basis[1][e] + c[2] * basis[2][e] + c[3] * basis[3][e];
-            nrm += E[e] * E[e];
-        }
-        nrm = std::sqrt(nrm);
-        if (!(nrm > 0) || !std::isfinite(nrm)) continue;
-        for (double& e : E) e /= nrm;
-        ++n_out;
-    }
-    return n_out;
+return solve_nister(basis, out);
 }
 
 }  // namespace five
