@@ -23,8 +23,14 @@ orientation", ISPRS 2006), with every step batched over samples in numpy:
    is a monomial vector evaluated at one solution, so ``x, y, z`` are read
    off it. Up to 10 real solutions per sample.
 
-OpenCV's ``five-point.cpp`` expands the same constraints into Nistér's
-tenth-degree polynomial instead; both find the same roots.
+OpenCV's ``five-point.cpp`` and the compiled loop
+(``scgp_robust/_native/essential.hpp``) solve the same constraints by
+Nistér's tenth-degree polynomial instead, at about half the cost per
+sample in C++; the roots are the same except on near-degenerate samples,
+where a near-double root may be lost or split (about one small-motion
+sample in 200; the tests compare the solution sets). In numpy the
+eigenvalue route batches over samples (one batched ``eig``); a per-root
+Sturm bisection would not.
 
 This module imports only numpy; it knows nothing of the loop.
 """
