@@ -100,8 +100,8 @@ class PointModel(Protocol):
     def distances(self, params: np.ndarray, XT: np.ndarray) -> np.ndarray:
         """Absolute distances ``(B, n)`` of the columns of ``XT`` (d, n) to ``params`` (B, P)."""
 
-    def fit(self, X: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray | None:
-        """Weighted least-squares model of the rows of ``X``, or None when degenerate."""
+    def fit(self, XT: np.ndarray) -> np.ndarray | None:
+        """Least-squares model of the columns of ``XT`` (d, n), or None when degenerate."""
 
 
 class PlaneModel:
@@ -136,17 +136,19 @@ class PlaneModel:
             np.abs(d, out=d)
         return d
 
-    def fit(self, X: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray | None:
-        """Weighted total-least-squares plane, or None when the points span no plane."""
-        if X.shape[0] < 3:
+    def fit(self, XT: np.ndarray) -> np.ndarray | None:
+        """Total-least-squares plane of the columns of ``XT`` (3, n), or None when they span none.
+
+        Columns, not rows: the loop keeps its points as (3, n) and gathers a
+        fit's points with ``take`` along the columns, and the scatter
+        ``Y Yᵀ`` of contiguous rows is one fast product (the LO calls this a
+        score of times per start; a row layout cost twice the time).
+        """
+        if XT.shape[1] < 3:
             return None
-        w = np.ones(X.shape[0]) if weights is None else np.asarray(weights, dtype=np.float64)
-        total = float(w.sum())
-        if not total > 0:
-            return None
-        c = (w @ X) / total
-        Y = X - c
-        evals, evecs = np.linalg.eigh((Y * w[:, None]).T @ Y)
+        c = XT.mean(axis=1)
+        Y = XT - c[:, None]
+        evals, evecs = np.linalg.eigh(Y @ Y.T)
         if not evals[1] > 1e-20 * evals[2]:
             return None
         normal = evecs[:, 0]
@@ -305,6 +307,9 @@ def consensus_search(
     extent = float(np.max(np.abs(S))) if S.size else 0.0
     dtype = np.float32 if 1e-30 < t < 1e30 and extent < 1e30 and extent / t < 1e30 else np.float64
     XT = np.ascontiguousarray(S.T, dtype=dtype)
+    # The fits' copy, float64 (3, ns): a fit gathers its points from it
+    # with ``take``, several times faster than fancy row indexing.
+    ST = XT if dtype == np.float64 else np.ascontiguousarray(S.T, dtype=np.float64)
     score = _Scorer(model, XT, t)
     ns = S.shape[0]
     # The preemptive test's points: every k-th scoring point (the scoring
@@ -321,7 +326,7 @@ def consensus_search(
             # With replacement: a least-squares fit does not mind, and it
             # spares a permutation of every selected index.
             idx = idx[rng.integers(0, idx.size, size=LO_FIT_POINTS)]
-        return model.fit(S[idx])
+        return model.fit(ST.take(idx, axis=1))
 
     def local_optimization(params: np.ndarray) -> tuple[np.ndarray, tuple[int, float]]:
         """LO-RANSAC from ``params``: the best of refits, inner fits and the schedule."""
@@ -335,7 +340,7 @@ def consensus_search(
             for _ in range(LO_INNER):
                 k = min(inl.size, max(m, LO_INNER_SIZE))
                 pick = rng.choice(inl, size=k, replace=False)
-                p = model.fit(S[pick])
+                p = model.fit(ST.take(pick, axis=1))
                 if p is not None:
                     trials.append(p)
         # The inner fits compete first (one batched score); the threshold
@@ -425,7 +430,7 @@ def consensus_search(
         b = int(min(BATCH, max_iters - drawn, max(16.0, np.ceil(bound - drawn))))
         idx = rng.integers(0, ns, size=(b, m))
         drawn += b
-        hyp = model.solve(S[idx])
+        hyp = model.solve(S.take(idx, axis=0))
         ok = np.all(np.isfinite(hyp), axis=1)
         if not np.any(ok):
             continue
@@ -486,7 +491,7 @@ def consensus_search(
         idx = np.flatnonzero(model.distances(p[None], full.XT)[0] < t)
         if idx.size > FINAL_FIT_POINTS:
             idx = idx[rng.integers(0, idx.size, size=FINAL_FIT_POINTS)]
-        q = model.fit(points[idx]) if idx.size >= m else None
+        q = model.fit(np.ascontiguousarray(points.take(idx, axis=0).T)) if idx.size >= m else None
         if q is None:
             break
         cq, gq = full(q[None])

@@ -176,9 +176,9 @@ class _CountingPlane:
     def distances(self, params, XT):
         return PLANE.distances(params, XT)
 
-    def fit(self, X, weights=None):
+    def fit(self, XT):
         self.fits += 1
-        return PLANE.fit(X, weights)
+        return PLANE.fit(XT)
 
 
 def test_a_seed_on_an_earlier_result_is_not_optimized_again():
