@@ -88,17 +88,23 @@ class _RowPoints:
         return self._hom32
 
     def moments(self) -> np.ndarray | None:
-        """``(N, 6)`` rows ``[1, x, y, x², xy, y²]`` of 2-D points (None beyond `_MOMENT_ROWS`)."""
+        """Moment rows of 2-D or 3-D points (None beyond `_MOMENT_ROWS` or in other dimensions).
+
+        2-D: ``(N, 6)`` rows ``[1, x, y, x², xy, y²]``; 3-D: ``(N, 10)`` rows
+        ``[1, x, y, z, x², xy, xz, y², yz, z²]``.
+        """
         if self._moments is None:
-            if self.n > _MOMENT_ROWS or self.data.shape[1] != 2:
+            d = self.data.shape[1]
+            if self.n > _MOMENT_ROWS or d not in (2, 3):
                 return None
-            x, y = self.data[:, 0], self.data[:, 1]
-            R = np.empty((self.n, 6))
+            R = np.empty((self.n, 1 + d + d * (d + 1) // 2))
             R[:, 0] = 1.0
-            R[:, 1:3] = self.data
-            R[:, 3] = x * x
-            R[:, 4] = x * y
-            R[:, 5] = y * y
+            R[:, 1 : 1 + d] = self.data
+            k = 1 + d
+            for i in range(d):
+                for j in range(i, d):
+                    np.multiply(self.data[:, i], self.data[:, j], out=R[:, k])
+                    k += 1
             self._moments = R
         return self._moments
 
@@ -107,6 +113,13 @@ class _RowPoints:
 # sum per fit) and single residuals are one product with the homogeneous
 # columns; beyond, those copies would cost more memory than they save time.
 _MOMENT_ROWS = 1 << 16
+#: A plane fit from moments is trusted when the selection's second scatter
+#: eigenvalue exceeds this share of the first, far above the moments'
+#: rounding (about 1e-16 in the unit frame); a flatter selection is fitted
+#: from its centred points, where `Hyperplane.fit`'s 1e-20 test applies.
+_MOMENT_SPAN = 1e-8
+#: The 3x3 second moments ``Σ x xᵀ`` as entries of a 3-D moment row.
+_SCATTER_INDEX = np.array([[4, 5, 6], [5, 7, 8], [6, 8, 9]])
 
 
 def _unit_frame(
@@ -197,7 +210,25 @@ def _hyperplane_fit(
     hyperplane, `Hyperplane.fit`'s test).
     """
     R = pts.moments() if w is None else None
-    if R is not None:
+    if R is not None and R.shape[1] == 10 and mask.dtype == np.bool_:
+        # A plane from the selection's moments in one product (the engine's
+        # refits call this dozens of times per call; gathering and centring
+        # the points cost about twice as much). In the working frame the
+        # cancellation is at rounding level; a selection that is nearly
+        # collinear at that level takes the exact path below.
+        m = mask.view(np.uint8) @ R
+        n = m[0]
+        if n >= 3:
+            mu = m[1:4] * (1.0 / n)
+            C = m[_SCATTER_INDEX]
+            C -= mu[:, None] * m[1:4]
+            ev, V = np.linalg.eigh(C)
+            if ev[-1] > 0 and ev[1] > _MOMENT_SPAN * ev[-1]:
+                out = np.empty(4)
+                out[:3] = V[:, 0]
+                out[3] = -float(V[:, 0] @ mu)
+                return out
+    if R is not None and R.shape[1] == 6:
         # Moments of the selection in one masked sum; the working frame
         # (centred, unit spread) keeps their cancellation at rounding level.
         n, sx, sy, sxx, sxy, syy = R[mask].sum(axis=0).tolist()
