@@ -179,15 +179,18 @@ def _open3d_sign(points: np.ndarray, mask: np.ndarray, plane: np.ndarray) -> np.
     """
     if not np.any(plane[:3]) or np.count_nonzero(mask) < 3:
         return plane
-    P = points[mask]
+    # The inliers as contiguous (3, k) rows: numpy's reductions along the
+    # long axis of (k, 3) rows are several times slower (0.45 ms of a 10k
+    # cloud's call went here).
+    QT = np.ascontiguousarray(points.compress(mask, axis=0).T)
     # The choice of axis is invariant to a positive scale of the scatter:
     # scaling to unit magnitude first keeps far clouds from overflowing.
-    scale = float(np.max(np.abs(P)))
+    scale = max(float(QT.max()), -float(QT.min()))
     if not np.isfinite(scale) or scale == 0.0:
         return plane
-    Q = P / scale
-    Q -= Q.mean(axis=0)
-    S = Q.T @ Q
+    QT *= 1.0 / scale
+    QT -= QT.mean(axis=1)[:, None]
+    S = QT @ QT.T
     det = np.array([
         S[1, 1] * S[2, 2] - S[1, 2] ** 2,
         S[0, 0] * S[2, 2] - S[0, 2] ** 2,
