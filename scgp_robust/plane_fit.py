@@ -279,7 +279,9 @@ def _maximize_consensus(
     inliers = np.abs(dist) < threshold
     if np.count_nonzero(inliers) < 3:
         return params, int(np.count_nonzero(inliers))
-    centroid = band[inliers].mean(axis=0)
+    # (A mean along the rows of (k, 3) is several times slower than along
+    # contiguous (3, k) ones.)
+    centroid = np.ascontiguousarray(band.compress(inliers, axis=0).T).mean(axis=1)
     helper = np.eye(3)[int(np.argmin(np.abs(normal)))]
     u = np.cross(normal, helper)
     u /= np.linalg.norm(u)
