@@ -398,8 +398,13 @@ def _kabsch_pair(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     computes the source's spread (an SVD of the whole set) for degeneracy
     tests, which ICP on a whole cloud does not need.
     """
-    ca, cb = A.mean(axis=0), B.mean(axis=0)
-    U, _, Vt = np.linalg.svd((A - ca).T @ (B - cb))
+    # On contiguous (3, n) rows: numpy's means and products along the long
+    # axis of (n, 3) rows are several times slower.
+    AT, BT = np.ascontiguousarray(A.T), np.ascontiguousarray(B.T)
+    ca, cb = AT.mean(axis=1), BT.mean(axis=1)
+    AT -= ca[:, None]
+    BT -= cb[:, None]
+    U, _, Vt = np.linalg.svd(AT @ BT.T)
     V = Vt.T
     if np.linalg.det(V @ U.T) < 0:
         V[:, 2] = -V[:, 2]
@@ -476,7 +481,7 @@ def register_in_clouds(
         if n_src > CLOUD_SCORE_POINTS
         else rng.permutation(n_src)
     )
-    S = source[score_idx]
+    S = source.take(score_idx, axis=0)
     S_icp = S[:_ICP_POINTS]
     S_wide = S[:_ICP_WIDE_POINTS]
 
@@ -504,7 +509,10 @@ def register_in_clouds(
     # RANSAC over triplets of correspondences, in vectorized batches, in
     # coordinates centred on the matches (float32 keeps the residuals exact
     # to far below the threshold there).
-    center = P.mean(axis=0)
+    # Means and sums along the long axis of (K, 3) rows are several times
+    # slower in numpy than along contiguous (3, K) ones: the loop keeps both.
+    PT64 = np.ascontiguousarray(P.T)
+    center = PT64.mean(axis=1)
     PT = np.ascontiguousarray((P - center).T, dtype=np.float32)
     QT = np.ascontiguousarray((Q - center).T, dtype=np.float32)
     drawn = 0
@@ -526,8 +534,9 @@ def register_in_clouds(
         # triplets' points cost a fraction of the batch. A repeated index
         # gives an edge of length 0, which fails ``lp > 0``.
         for head, tail in zip(_EDGE_HEADS, _EDGE_TAILS, strict=True):
-            ep = P[idx[:, head]] - P[idx[:, tail]]
-            eq = Q[idx[:, head]] - Q[idx[:, tail]]
+            # (``take`` gathers rows several times faster than indexing.)
+            ep = P.take(idx[:, head], axis=0) - P.take(idx[:, tail], axis=0)
+            eq = Q.take(idx[:, head], axis=0) - Q.take(idx[:, tail], axis=0)
             lp = np.einsum("ij,ij->i", ep, ep)
             lq = np.einsum("ij,ij->i", eq, eq)
             idx = idx[(lp > _EDGE_SIMILARITY_2 * lq) & (lq > _EDGE_SIMILARITY_2 * lp) & (lp > 0)]
@@ -535,7 +544,7 @@ def register_in_clouds(
                 break
         if idx.shape[0] == 0:
             continue
-        ps, qs = P[idx], Q[idx]
+        ps, qs = P.take(idx, axis=0), Q.take(idx, axis=0)
         R, t, spread = kabsch(ps, qs)
         good = spread[:, 1] > COLLINEAR * np.maximum(spread[:, 0], 1e-300)
         # Open3D's CorrespondenceCheckerBasedOnDistance: the triplet's own
@@ -564,7 +573,7 @@ def register_in_clouds(
             pool_R, pool_t, pool_c = [R_all[keep]], [t_all[keep]], [c_all[keep]]
     # Two motions are the same candidate when they move the source's points
     # by less than a threshold (RMS over its extent) from each other.
-    radius = float(np.sqrt(np.mean(np.sum((P - P.mean(axis=0)) ** 2, axis=1))))
+    radius = float(np.sqrt(np.mean(np.sum(np.square(PT64 - center[:, None]), axis=0))))
 
     def same(R1: np.ndarray, t1: np.ndarray, R2: np.ndarray, t2: np.ndarray) -> bool:
         return np.linalg.norm(R1 - R2) * radius + np.linalg.norm(t1 - t2) < threshold
@@ -581,7 +590,8 @@ def register_in_clouds(
             seen.append((R_all[j], t_all[j]))
             # A hypothesis on a candidate's matches refits to that candidate:
             # the refit below is the costly step, so skip it.
-            raw = np.sum((_apply(R_all[j], t_all[j], P) - Q) ** 2, axis=1) < threshold**2
+            diff = _apply(R_all[j], t_all[j], P) - Q
+            raw = np.einsum("ij,ij->i", diff, diff) < threshold**2
             n_raw = np.count_nonzero(raw)
             if any(np.count_nonzero(raw & cm) > _SAME_INLIERS * n_raw for cm in cand_masks):
                 continue
@@ -647,7 +657,9 @@ def register_in_clouds(
                         break
                 if n_inside < 3:
                     break
-                R2, t2 = _kabsch_pair(X[inside], target[j[inside]])
+                R2, t2 = _kabsch_pair(
+                    X.compress(inside, axis=0), target.take(j.compress(inside), axis=0)
+                )
                 step = np.linalg.norm(R2 - R1) * radius + np.linalg.norm(t2 - t1)
                 R1, t1 = R2, t2
                 # The wide reaches stop once a step is small against the
@@ -668,7 +680,8 @@ def register_in_clouds(
     _, R, t, from_seed = best
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, t
-    residual = np.linalg.norm(_apply(R, t, P) - Q, axis=1)
+    diff = _apply(R, t, P) - Q
+    residual = np.sqrt(np.einsum("ij,ij->i", diff, diff))
 
     def evaluate() -> tuple[float, float, np.ndarray]:
         d, j = tree.query(_apply(R, t, source), distance_upper_bound=threshold)
