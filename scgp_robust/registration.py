@@ -583,7 +583,16 @@ def register_in_clouds(
         c_all = np.concatenate(pool_c)
         seen: list[tuple[np.ndarray, np.ndarray]] = []
         for j in np.argsort(-c_all, kind="stable"):
-            if len(candidates) >= _CLOUD_CANDIDATES + 1 or c_all[j] < 3:
+            # A triplet's motion that no correspondence beyond its own three
+            # supports (the edge and distance checks guarantee those) is no
+            # evidence of a motion: once a candidate exists, such triplets
+            # are not refit and scored on the clouds (at 95 % wrong matches
+            # they were most of the candidates and of the cloud stage's time).
+            if (
+                len(candidates) >= _CLOUD_CANDIDATES + 1
+                or c_all[j] < 3
+                or (c_all[j] == 3 and candidates)
+            ):
                 break
             if any(same(R_all[j], t_all[j], a, b) for a, b in seen):
                 continue
