@@ -173,6 +173,7 @@ def fit_model(
     random_state: object = None,
     stop_on_agreement: bool = False,
     confidence: float = DEFAULT_CONFIDENCE,
+    stop_share: float | None = None,
 ) -> EngineResult:
     """Fit ``model`` to ``data`` with SCGP (the engine's one loop).
 
@@ -224,6 +225,10 @@ def fit_model(
         Kept for compatibility: the confidence bound stops the loop.
     confidence : float
         In (0, 1]: RANSAC's stopping confidence (1: draw all ``n_hypotheses``).
+    stop_share : float, optional
+        Also stop after a round whose best model holds this share of the
+        spectral points above chance (`engine_fast.LoopOptions.stop_share`):
+        for a caller that verifies the model with its own RANSAC.
 
     Returns
     -------
@@ -264,6 +269,7 @@ def fit_model(
         max_rounds=1 if single else None,
         schedule={"first": budget, "stage": budget} if single else None,
         memory_budget=int(memory_budget),
+        stop_share=None if stop_share is None else float(stop_share),
         # The paper's single pass: the spectral step sees every hypothesis.
         **({"spectral_rows": budget} if single else {}),
     )

@@ -1096,6 +1096,12 @@ class LoopOptions:
         subsample uses only the hypotheses carrying this share of ``Σ u²``
         (1: all of them). Below 1 for a model whose residuals are costly
         (the regressor: a prediction over the samples per hypothesis).
+    stop_share : float or None
+        The loop also ends after a round whose best model holds at least
+        this share of the spectral set above chance (None: only the
+        confidence bound). For a caller whose own RANSAC over all points
+        follows and is sure, at its confidence, to sample any structure at
+        least this large (the plane pipeline's seeds, `plane_fit`).
     """
 
     max_spectral_points: int = _MAX_SPECTRAL_POINTS
@@ -1109,6 +1115,7 @@ class LoopOptions:
     spectral_rows: int = _SPECTRAL_ROWS
     draw_limit: Callable[[], int] | None = None
     indicator_energy: float = 1.0
+    stop_share: float | None = None
 
 
 _DEFAULT_OPTIONS = LoopOptions()
@@ -1652,6 +1659,8 @@ def _lean_scgp_in_frame(
             # uniform outliers, and counting them would stop the loop long
             # before a clean sample of the true structure is likely.
             count = max(1, round((count - chance_share * n) / (1.0 - chance_share)))
+        if opt.stop_share is not None and count >= opt.stop_share * n:
+            break
         need = _samples_needed(count, n, m, log_miss)
         # RANSAC's bound is for uniform samples: the guided ones do not count.
         uniform = drawn - n_guided

@@ -40,7 +40,10 @@ import numpy as np
 
 from .models._linalg import SIGN_TOL
 
-__all__ = ["PointModel", "PlaneModel", "PLANE", "PointFit", "consensus_search", "ransac_bound"]
+__all__ = [
+    "PointModel", "PlaneModel", "PLANE", "PointFit", "consensus_search", "ransac_bound",
+    "ransac_share",
+]
 
 #: Points the candidates are scored on (a seeded uniform subset, scaled):
 #: at 20 000 the count of a plane holding 5 % of a cloud has a relative
@@ -200,6 +203,22 @@ def ransac_bound(inlier_share: float, min_samples: int, confidence: float) -> fl
     if clean >= 1.0:
         return 1.0
     return float(np.log1p(-confidence) / np.log1p(-clean))
+
+
+def ransac_share(samples: int, min_samples: int, confidence: float) -> float:
+    """Smallest inlier share whose `ransac_bound` at ``confidence`` is at most ``samples``.
+
+    Uniform sampling with this budget draws a clean sample of any structure
+    holding this share of the points (or more) with probability at least
+    ``confidence``. 1 when no share below 1 is sure (``confidence`` 1, no
+    samples).
+    """
+    if samples <= 0 or confidence >= 1.0:
+        return 1.0
+    if confidence <= 0.0:
+        return 0.0
+    clean = -np.expm1(np.log1p(-confidence) / samples)
+    return float(min(1.0, clean ** (1.0 / min_samples)))
 
 
 class _Scorer:

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from ._validation import NoModelFoundError
-from .engine_points import PLANE, consensus_search
+from .engine_points import PLANE, consensus_search, ransac_share
 from .models._linalg import canonical_signs
 from .pairwise import single_threaded_blas
 
@@ -393,6 +393,13 @@ def _segment_plane_array(
         # clouds it gives the same planes as the exact one for a quarter less
         # engine time. (The loop stops at RANSAC's bound by itself.)
         "discretization": "fast",
+        # SCGP's plane is a seed of the consensus loop, whose own uniform
+        # samples (``max_iters`` at most, to ``confidence``) are sure to
+        # sample any plane holding this share of the points: once SCGP's
+        # best plane holds that much, more SCGP hypotheses cannot find a
+        # structure the loop would miss. Below it (a plane of 10 % at 90 %
+        # outliers, a wall's depth slice) SCGP runs its whole budget.
+        "stop_share": ransac_share(max_iters, PLANE.min_samples, confidence),
     }
     density_prior = options.pop("density_prior", True)
     maximize = options.pop("maximize_consensus", False)

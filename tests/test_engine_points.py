@@ -67,6 +67,46 @@ def test_ransac_bound():
     assert ransac_bound(1.0, 3, 0.99) == 1.0
 
 
+def test_ransac_share_inverts_the_bound():
+    """`ransac_share` is the share whose bound is the budget; 1 when nothing is sure."""
+    for samples, confidence in ((1000, 0.99999999), (50, 0.99), (20_000, 0.999)):
+        share = engine_points.ransac_share(samples, 3, confidence)
+        assert 0 < share < 1
+        assert ransac_bound(share, 3, confidence) == pytest.approx(samples, rel=1e-9)
+        assert ransac_bound(share * 1.01, 3, confidence) < samples
+    assert engine_points.ransac_share(1000, 3, 1.0) == 1.0
+    assert engine_points.ransac_share(0, 3, 0.99) == 1.0
+
+
+def test_seed_engine_stops_once_the_loop_is_sure_to_sample_its_plane():
+    """SCGP's seed engine stops after the round whose plane holds the share the loop's
+    own budget is sure to sample (`fit_model`'s ``stop_share``); a small plane
+    (90 % outliers) keeps SCGP's whole budget."""
+    from scgp_robust.engine import fit_model
+    from scgp_robust.models import get_model
+
+    rng = np.random.default_rng(3)
+    n_in = 400
+    plane = np.c_[rng.uniform(-1, 1, (n_in, 2)), rng.normal(0, 0.005, n_in)]
+    pts = np.vstack([plane, rng.uniform(-1, 1, (1000 - n_in, 3))])
+    share = engine_points.ransac_share(1000, 3, 0.99999999)
+    fewer = 0
+    for state in range(6):
+        runs = [fit_model(get_model("plane"), pts, residual_threshold=0.0125, n_hypotheses=100,
+                          random_state=state, stop_share=stop) for stop in (None, share)]
+        assert runs[1].n_rounds <= runs[0].n_rounds
+        assert np.count_nonzero(runs[1].inlier_mask) == np.count_nonzero(runs[0].inlier_mask)
+        assert angle_deg(runs[1].params, [0, 0, 1]) < 1.0
+        fewer += runs[1].n_rounds < runs[0].n_rounds
+    assert fewer > 0
+    sparse = np.vstack([plane[:100], rng.uniform(-1, 1, (900, 3))])
+    a = fit_model(get_model("plane"), sparse, residual_threshold=0.0125, n_hypotheses=100,
+                  random_state=0, stop_share=share)
+    b = fit_model(get_model("plane"), sparse, residual_threshold=0.0125, n_hypotheses=100,
+                  random_state=0)
+    assert a.n_rounds == b.n_rounds and np.array_equal(a.params, b.params)
+
+
 def test_budget_is_honoured_without_a_cap():
     rng = np.random.default_rng(0)
     pts = np.vstack([np.c_[rng.uniform(-1, 1, (100, 2)), np.zeros(100)],
