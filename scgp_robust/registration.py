@@ -534,11 +534,12 @@ def register_in_clouds(
         # triplets' points cost a fraction of the batch. A repeated index
         # gives an edge of length 0, which fails ``lp > 0``.
         for head, tail in zip(_EDGE_HEADS, _EDGE_TAILS, strict=True):
-            # (``take`` gathers rows several times faster than indexing.)
-            ep = P.take(idx[:, head], axis=0) - P.take(idx[:, tail], axis=0)
-            eq = Q.take(idx[:, head], axis=0) - Q.take(idx[:, tail], axis=0)
-            lp = np.einsum("ij,ij->i", ep, ep)
-            lq = np.einsum("ij,ij->i", eq, eq)
+            # Both clouds' edges from one gather of the (K, 6) pairs (``take``
+            # gathers rows several times faster than indexing).
+            e = data.take(idx[:, head], axis=0)
+            e -= data.take(idx[:, tail], axis=0)
+            lp = np.einsum("ij,ij->i", e[:, :3], e[:, :3])
+            lq = np.einsum("ij,ij->i", e[:, 3:], e[:, 3:])
             idx = idx[(lp > _EDGE_SIMILARITY_2 * lq) & (lq > _EDGE_SIMILARITY_2 * lp) & (lp > 0)]
             if idx.shape[0] == 0:
                 break
