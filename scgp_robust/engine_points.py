@@ -7,8 +7,9 @@ loop takes SCGP's planes as seeds and ends at the structure of greatest
 consensus the data support, with the steps the correspondence loop of
 `scgp_robust.engine_fast` uses for 2-D models:
 
-1. every seed (SCGP's plane) is locally optimized (see 3.) and becomes
-   the first best model;
+1. every seed (SCGP's plane) is locally optimized (see 3.; without the
+   inner fits on minimal subsets, which correct a minimal sample's noise)
+   and becomes the first best model;
 2. rounds of minimal samples drawn uniformly, scored in one float32 batch
    against a seeded random subset of the points (scaled to the whole
    cloud) -- after a preemptive test on 1024 of them that only samples

@@ -293,16 +293,19 @@ def segment_plane(
     Notes
     -----
     1. SCGP (`fit_model`, at most 100 hypotheses, fewer once RANSAC's
-       bound on the inliers above chance is met) runs on 1000 points of a seeded,
+       bound on the inliers above chance is met or once its plane holds the
+       share the consensus loop's ``num_iterations`` samples are sure, at
+       ``probability``, to sample) runs on 1000 points of a seeded,
        median-centred subsample of at most 20 000, with uniform samples.
        If the plane it finds holds so few points that uniform samples are
        rarely clean (a fraction f with 50 f³ < 1), a second pass draws its
        first hypotheses from dense voxels (the density prior).
     2. SCGP's planes seed the consensus loop
        (`scgp_robust.engine_points.consensus_search`): local optimization
-       of every seed, then rounds of uniform minimal samples scored on a
-       seeded 20 000-point subset until RANSAC's bound at ``probability``
-       is met or ``num_iterations`` samples were drawn, LO-RANSAC on every
+       of every seed (without LO-RANSAC's inner minimal-subset fits), then
+       rounds of uniform minimal samples scored on a seeded 20 000-point
+       subset until RANSAC's bound at ``probability`` is met or
+       ``num_iterations`` samples were drawn, LO-RANSAC on every
        new best sample, and the best distinct candidates rescored on all
        points. Candidates compete by the number of points within the
        threshold (Open3D's objective), ties by MSAC's truncated quadratic:
