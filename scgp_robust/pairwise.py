@@ -487,6 +487,19 @@ _SHUFFLE_PAIRS = 20_000
 _AUTO_SHUFFLE_FACTOR = 2.0
 
 
+def _pair_lengths(X: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """``‖X[i] − X[j]‖`` per pair, in float64 (the values `np.linalg.norm` gives).
+
+    Rows gathered with ``take`` and the three squares summed as columns:
+    fancy indexing and a reduction along the short axis of (n, 3) rows
+    cost five times more (1.5 of the 3.4 ms of a chance level).
+    """
+    d = X.take(i, axis=0).astype(np.float64)
+    d -= X.take(j, axis=0)
+    np.square(d, out=d)
+    return np.sqrt(d[:, 0] + d[:, 1] + d[:, 2])
+
+
 def shuffled_chance_level(rows: _KernelRows, n_pairs: int = _SHUFFLE_PAIRS) -> float:
     """Expected kernel value between two *random* correspondences.
 
@@ -505,8 +518,8 @@ def shuffled_chance_level(rows: _KernelRows, n_pairs: int = _SHUFFLE_PAIRS) -> f
     i, j, a, b = (order[gen.integers(0, n, n_pairs)] for _ in range(4))
     keep_p = i != j
     keep_q = a != b
-    x = np.linalg.norm(rows.P[i[keep_p]].astype(np.float64) - rows.P[j[keep_p]], axis=1)
-    y = np.linalg.norm(rows.Q[a[keep_q]].astype(np.float64) - rows.Q[b[keep_q]], axis=1)
+    x = _pair_lengths(rows.P, i[keep_p], j[keep_p])
+    y = _pair_lengths(rows.Q, a[keep_q], b[keep_q])
     if x.size == 0 or y.size == 0:
         return 0.0
     h = 1.0 / 16.0
