@@ -213,7 +213,7 @@ def _mixture_refit(
         idx = np.flatnonzero(band)
         if rng is not None and idx.size > PLANE_REFIT_POINTS:
             idx = np.sort(rng.choice(idx, size=PLANE_REFIT_POINTS, replace=False))
-        XT = np.ascontiguousarray(points[idx].T)
+        XT = np.ascontiguousarray(points.take(idx, axis=0).T)
         if XT.shape[1] < 3:
             break
         center = XT.mean(axis=1)
@@ -364,7 +364,7 @@ def _segment_plane_array(
     none = np.zeros(4), np.zeros(n, dtype=bool)
     if n > PLANE_PRIOR_POINTS:
         sub = np.sort(rng.choice(n, size=PLANE_PRIOR_POINTS, replace=False))
-        prior_points = points[sub]
+        prior_points = points.take(sub, axis=0)
     else:
         prior_points = points
     # The engine works on coordinates centred on a robust centre (a few stray
@@ -483,7 +483,7 @@ def _segment_plane_array(
     if band.size > PLANE_REFIT_POINTS:
         band = np.sort(rng.choice(band, size=PLANE_REFIT_POINTS, replace=False))
     if band.size >= 3:
-        climbed, _ = _maximize_consensus(points[band], params, t)
+        climbed, _ = _maximize_consensus(points.take(band, axis=0), params, t)
         n_climbed = int(np.count_nonzero(_distances(climbed, points) < t))
         if n_climbed > count:
             params, count = climbed, n_climbed
@@ -498,7 +498,7 @@ def _segment_plane_array(
     if inl.size > PLANE_REFIT_POINTS:
         inl = rng.choice(inl, size=PLANE_REFIT_POINTS, replace=False)
     if refit != "none" and inl.size >= 3:
-        lsq = _weighted_plane(np.ascontiguousarray(points[inl].T), np.ones(inl.size))
+        lsq = _weighted_plane(np.ascontiguousarray(points.take(inl, axis=0).T), np.ones(inl.size))
         if lsq is not None:
             params, count = lsq, int(np.count_nonzero(_distances(lsq, points) < t))
     if refit == "em":
