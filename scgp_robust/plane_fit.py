@@ -297,7 +297,9 @@ def _maximize_consensus(
     # so the cast never overflows.
     with np.errstate(over="ignore", invalid="ignore"):
         local = ((band - centroid) @ frame).T / threshold
-    local = np.clip(local, -1e30, 1e30).astype(np.float32)
+    # C order: the steps' (k, 3) x (3, N) products on the transposed
+    # (Fortran-order) copy took 1.7x as long.
+    local = np.ascontiguousarray(np.clip(local, -1e30, 1e30), dtype=np.float32)
     xy = local[:2, inliers].astype(np.float64)
     radius = max(float(np.sqrt(np.mean(np.sum(xy**2, axis=0)))), 1.0)
     # A slope step moves the plane by half a threshold at the inliers' RMS
