@@ -7,8 +7,9 @@ loop takes SCGP's planes as seeds and ends at the structure of greatest
 consensus the data support, with the steps the correspondence loop of
 `scgp_robust.engine_fast` uses for 2-D models:
 
-1. every seed (SCGP's plane) is locally optimized (see 3.) and becomes
-   the first best model;
+1. every seed (SCGP's plane) is locally optimized (see 3.; without the
+   inner fits on minimal subsets, which correct a minimal sample's noise)
+   and becomes the first best model;
 2. rounds of minimal samples drawn uniformly, scored in one float32 batch
    against a seeded random subset of the points (scaled to the whole
    cloud) -- after a preemptive test on 1024 of them that only samples
@@ -40,7 +41,10 @@ import numpy as np
 
 from .models._linalg import SIGN_TOL
 
-__all__ = ["PointModel", "PlaneModel", "PLANE", "PointFit", "consensus_search", "ransac_bound"]
+__all__ = [
+    "PointModel", "PlaneModel", "PLANE", "PointFit", "consensus_search", "ransac_bound",
+    "ransac_share",
+]
 
 #: Points the candidates are scored on (a seeded uniform subset, scaled):
 #: at 20 000 the count of a plane holding 5 % of a cloud has a relative
@@ -100,8 +104,8 @@ class PointModel(Protocol):
     def distances(self, params: np.ndarray, XT: np.ndarray) -> np.ndarray:
         """Absolute distances ``(B, n)`` of the columns of ``XT`` (d, n) to ``params`` (B, P)."""
 
-    def fit(self, X: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray | None:
-        """Weighted least-squares model of the rows of ``X``, or None when degenerate."""
+    def fit(self, XT: np.ndarray) -> np.ndarray | None:
+        """Least-squares model of the columns of ``XT`` (d, n), or None when degenerate."""
 
 
 class PlaneModel:
@@ -136,17 +140,19 @@ class PlaneModel:
             np.abs(d, out=d)
         return d
 
-    def fit(self, X: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray | None:
-        """Weighted total-least-squares plane, or None when the points span no plane."""
-        if X.shape[0] < 3:
+    def fit(self, XT: np.ndarray) -> np.ndarray | None:
+        """Total-least-squares plane of the columns of ``XT`` (3, n), or None when they span none.
+
+        Columns, not rows: the loop keeps its points as (3, n) and gathers a
+        fit's points with ``take`` along the columns, and the scatter
+        ``Y Yᵀ`` of contiguous rows is one fast product (the LO calls this a
+        score of times per start; a row layout cost twice the time).
+        """
+        if XT.shape[1] < 3:
             return None
-        w = np.ones(X.shape[0]) if weights is None else np.asarray(weights, dtype=np.float64)
-        total = float(w.sum())
-        if not total > 0:
-            return None
-        c = (w @ X) / total
-        Y = X - c
-        evals, evecs = np.linalg.eigh((Y * w[:, None]).T @ Y)
+        c = XT.mean(axis=1)
+        Y = XT - c[:, None]
+        evals, evecs = np.linalg.eigh(Y @ Y.T)
         if not evals[1] > 1e-20 * evals[2]:
             return None
         normal = evecs[:, 0]
@@ -198,6 +204,22 @@ def ransac_bound(inlier_share: float, min_samples: int, confidence: float) -> fl
     if clean >= 1.0:
         return 1.0
     return float(np.log1p(-confidence) / np.log1p(-clean))
+
+
+def ransac_share(samples: int, min_samples: int, confidence: float) -> float:
+    """Smallest inlier share whose `ransac_bound` at ``confidence`` is at most ``samples``.
+
+    Uniform sampling with this budget draws a clean sample of any structure
+    holding this share of the points (or more) with probability at least
+    ``confidence``. 1 when no share below 1 is sure (``confidence`` 1, no
+    samples).
+    """
+    if samples <= 0 or confidence >= 1.0:
+        return 1.0
+    if confidence <= 0.0:
+        return 0.0
+    clean = -np.expm1(np.log1p(-confidence) / samples)
+    return float(min(1.0, clean ** (1.0 / min_samples)))
 
 
 class _Scorer:
@@ -305,6 +327,9 @@ def consensus_search(
     extent = float(np.max(np.abs(S))) if S.size else 0.0
     dtype = np.float32 if 1e-30 < t < 1e30 and extent < 1e30 and extent / t < 1e30 else np.float64
     XT = np.ascontiguousarray(S.T, dtype=dtype)
+    # The fits' copy, float64 (3, ns): a fit gathers its points from it
+    # with ``take``, several times faster than fancy row indexing.
+    ST = XT if dtype == np.float64 else np.ascontiguousarray(S.T, dtype=np.float64)
     score = _Scorer(model, XT, t)
     ns = S.shape[0]
     # The preemptive test's points: every k-th scoring point (the scoring
@@ -321,21 +346,29 @@ def consensus_search(
             # With replacement: a least-squares fit does not mind, and it
             # spares a permutation of every selected index.
             idx = idx[rng.integers(0, idx.size, size=LO_FIT_POINTS)]
-        return model.fit(S[idx])
+        return model.fit(ST.take(idx, axis=1))
 
-    def local_optimization(params: np.ndarray) -> tuple[np.ndarray, tuple[int, float]]:
-        """LO-RANSAC from ``params``: the best of refits, inner fits and the schedule."""
+    def local_optimization(
+        params: np.ndarray, inner: bool = True
+    ) -> tuple[np.ndarray, tuple[int, float]]:
+        """LO-RANSAC from ``params``: the best of refits, inner fits and the schedule.
+
+        ``inner=False`` skips the inner fits on small random subsets of the
+        start's inliers (LO-RANSAC's inner RANSAC, which corrects the
+        imprecision of a *minimal* sample): for a seed, already a
+        least-squares fit of SCGP's selection refit to a fixed point.
+        """
         best_p = params
         c, g = score(params[None])
         best_s = (int(c[0]), float(g[0]))
         trials: list[np.ndarray] = []
         d = model.distances(params[None], XT)[0]
         inl = np.flatnonzero(d < t)
-        if inl.size >= m:
+        if inner and inl.size >= m:
             for _ in range(LO_INNER):
                 k = min(inl.size, max(m, LO_INNER_SIZE))
                 pick = rng.choice(inl, size=k, replace=False)
-                p = model.fit(S[pick])
+                p = model.fit(ST.take(pick, axis=1))
                 if p is not None:
                     trials.append(p)
         # The inner fits compete first (one batched score); the threshold
@@ -397,7 +430,13 @@ def consensus_search(
                                                         - np.count_nonzero(mask & other)):
                 candidates.append((raw, start, from_seed))
                 return
-        p, s = local_optimization(start)
+        # A seed is a least-squares model of many points, not a minimal
+        # sample: the inner fits, which correct a minimal sample's noise,
+        # are skipped (the threshold schedule, which moves a start off a
+        # compact part of a structure, runs as for a sample). On office1 at
+        # 1, 2 and 5 cm over 30 seeds every plane stayed on the reference
+        # (29 of 30 at 5 cm with the inner fits), for 1-2 ms less per call.
+        p, s = local_optimization(start, inner=not from_seed)
         candidates.append((s, p, from_seed))
         optimized.append(model.distances(p[None], XT)[0] < t)
 
@@ -425,7 +464,7 @@ def consensus_search(
         b = int(min(BATCH, max_iters - drawn, max(16.0, np.ceil(bound - drawn))))
         idx = rng.integers(0, ns, size=(b, m))
         drawn += b
-        hyp = model.solve(S[idx])
+        hyp = model.solve(S.take(idx, axis=0))
         ok = np.all(np.isfinite(hyp), axis=1)
         if not np.any(ok):
             continue
@@ -486,7 +525,7 @@ def consensus_search(
         idx = np.flatnonzero(model.distances(p[None], full.XT)[0] < t)
         if idx.size > FINAL_FIT_POINTS:
             idx = idx[rng.integers(0, idx.size, size=FINAL_FIT_POINTS)]
-        q = model.fit(points[idx]) if idx.size >= m else None
+        q = model.fit(np.ascontiguousarray(points.take(idx, axis=0).T)) if idx.size >= m else None
         if q is None:
             break
         cq, gq = full(q[None])

@@ -179,15 +179,18 @@ def _open3d_sign(points: np.ndarray, mask: np.ndarray, plane: np.ndarray) -> np.
     """
     if not np.any(plane[:3]) or np.count_nonzero(mask) < 3:
         return plane
-    P = points[mask]
+    # The inliers as contiguous (3, k) rows: numpy's reductions along the
+    # long axis of (k, 3) rows are several times slower (0.45 ms of a 10k
+    # cloud's call went here).
+    QT = np.ascontiguousarray(points.compress(mask, axis=0).T)
     # The choice of axis is invariant to a positive scale of the scatter:
     # scaling to unit magnitude first keeps far clouds from overflowing.
-    scale = float(np.max(np.abs(P)))
+    scale = max(float(QT.max()), -float(QT.min()))
     if not np.isfinite(scale) or scale == 0.0:
         return plane
-    Q = P / scale
-    Q -= Q.mean(axis=0)
-    S = Q.T @ Q
+    QT *= 1.0 / scale
+    QT -= QT.mean(axis=1)[:, None]
+    S = QT @ QT.T
     det = np.array([
         S[1, 1] * S[2, 2] - S[1, 2] ** 2,
         S[0, 0] * S[2, 2] - S[0, 2] ** 2,
@@ -290,16 +293,19 @@ def segment_plane(
     Notes
     -----
     1. SCGP (`fit_model`, at most 100 hypotheses, fewer once RANSAC's
-       bound on the inliers above chance is met) runs on 1000 points of a seeded,
+       bound on the inliers above chance is met or once its plane holds the
+       share the consensus loop's ``num_iterations`` samples are sure, at
+       ``probability``, to sample) runs on 1000 points of a seeded,
        median-centred subsample of at most 20 000, with uniform samples.
        If the plane it finds holds so few points that uniform samples are
        rarely clean (a fraction f with 50 f³ < 1), a second pass draws its
        first hypotheses from dense voxels (the density prior).
     2. SCGP's planes seed the consensus loop
        (`scgp_robust.engine_points.consensus_search`): local optimization
-       of every seed, then rounds of uniform minimal samples scored on a
-       seeded 20 000-point subset until RANSAC's bound at ``probability``
-       is met or ``num_iterations`` samples were drawn, LO-RANSAC on every
+       of every seed (without LO-RANSAC's inner minimal-subset fits), then
+       rounds of uniform minimal samples scored on a seeded 20 000-point
+       subset until RANSAC's bound at ``probability`` is met or
+       ``num_iterations`` samples were drawn, LO-RANSAC on every
        new best sample, and the best distinct candidates rescored on all
        points. Candidates compete by the number of points within the
        threshold (Open3D's objective), ties by MSAC's truncated quadratic:

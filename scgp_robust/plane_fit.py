@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from ._validation import NoModelFoundError
-from .engine_points import PLANE, consensus_search
+from .engine_points import PLANE, consensus_search, ransac_share
 from .models._linalg import canonical_signs
 from .pairwise import single_threaded_blas
 
@@ -213,7 +213,7 @@ def _mixture_refit(
         idx = np.flatnonzero(band)
         if rng is not None and idx.size > PLANE_REFIT_POINTS:
             idx = np.sort(rng.choice(idx, size=PLANE_REFIT_POINTS, replace=False))
-        XT = np.ascontiguousarray(points[idx].T)
+        XT = np.ascontiguousarray(points.take(idx, axis=0).T)
         if XT.shape[1] < 3:
             break
         center = XT.mean(axis=1)
@@ -279,7 +279,9 @@ def _maximize_consensus(
     inliers = np.abs(dist) < threshold
     if np.count_nonzero(inliers) < 3:
         return params, int(np.count_nonzero(inliers))
-    centroid = band[inliers].mean(axis=0)
+    # (A mean along the rows of (k, 3) is several times slower than along
+    # contiguous (3, k) ones.)
+    centroid = np.ascontiguousarray(band.compress(inliers, axis=0).T).mean(axis=1)
     helper = np.eye(3)[int(np.argmin(np.abs(normal)))]
     u = np.cross(normal, helper)
     u /= np.linalg.norm(u)
@@ -295,7 +297,9 @@ def _maximize_consensus(
     # so the cast never overflows.
     with np.errstate(over="ignore", invalid="ignore"):
         local = ((band - centroid) @ frame).T / threshold
-    local = np.clip(local, -1e30, 1e30).astype(np.float32)
+    # C order: the steps' (k, 3) x (3, N) products on the transposed
+    # (Fortran-order) copy took 1.7x as long.
+    local = np.ascontiguousarray(np.clip(local, -1e30, 1e30), dtype=np.float32)
     xy = local[:2, inliers].astype(np.float64)
     radius = max(float(np.sqrt(np.mean(np.sum(xy**2, axis=0)))), 1.0)
     # A slope step moves the plane by half a threshold at the inliers' RMS
@@ -362,14 +366,16 @@ def _segment_plane_array(
     none = np.zeros(4), np.zeros(n, dtype=bool)
     if n > PLANE_PRIOR_POINTS:
         sub = np.sort(rng.choice(n, size=PLANE_PRIOR_POINTS, replace=False))
-        prior_points = points[sub]
+        prior_points = points.take(sub, axis=0)
     else:
         prior_points = points
     # The engine works on coordinates centred on a robust centre (a few stray
     # points cannot move a median); points beyond `_FAR_COORDINATE` of it are
     # left out of sampling and fitting (their squares would overflow) and
     # only classified by distance at the end.
-    center = np.median(prior_points, axis=0)
+    # Per coordinate on a contiguous copy: the same medians as along axis 0
+    # of the (N, 3) rows, a third faster (no strided partition).
+    center = np.median(np.ascontiguousarray(prior_points.T), axis=1)
     with np.errstate(over="ignore", invalid="ignore"):
         local = prior_points - center
     # Two flat reductions decide the usual case (no far point) without an
@@ -389,6 +395,13 @@ def _segment_plane_array(
         # clouds it gives the same planes as the exact one for a quarter less
         # engine time. (The loop stops at RANSAC's bound by itself.)
         "discretization": "fast",
+        # SCGP's plane is a seed of the consensus loop, whose own uniform
+        # samples (``max_iters`` at most, to ``confidence``) are sure to
+        # sample any plane holding this share of the points: once SCGP's
+        # best plane holds that much, more SCGP hypotheses cannot find a
+        # structure the loop would miss. Below it (a plane of 10 % at 90 %
+        # outliers, a wall's depth slice) SCGP runs its whole budget.
+        "stop_share": ransac_share(max_iters, PLANE.min_samples, confidence),
     }
     density_prior = options.pop("density_prior", True)
     maximize = options.pop("maximize_consensus", False)
@@ -472,7 +485,7 @@ def _segment_plane_array(
     if band.size > PLANE_REFIT_POINTS:
         band = np.sort(rng.choice(band, size=PLANE_REFIT_POINTS, replace=False))
     if band.size >= 3:
-        climbed, _ = _maximize_consensus(points[band], params, t)
+        climbed, _ = _maximize_consensus(points.take(band, axis=0), params, t)
         n_climbed = int(np.count_nonzero(_distances(climbed, points) < t))
         if n_climbed > count:
             params, count = climbed, n_climbed
@@ -487,7 +500,7 @@ def _segment_plane_array(
     if inl.size > PLANE_REFIT_POINTS:
         inl = rng.choice(inl, size=PLANE_REFIT_POINTS, replace=False)
     if refit != "none" and inl.size >= 3:
-        lsq = _weighted_plane(np.ascontiguousarray(points[inl].T), np.ones(inl.size))
+        lsq = _weighted_plane(np.ascontiguousarray(points.take(inl, axis=0).T), np.ones(inl.size))
         if lsq is not None:
             params, count = lsq, int(np.count_nonzero(_distances(lsq, points) < t))
     if refit == "em":
