@@ -669,9 +669,19 @@ class PosePoints:
     for the hypothesis-by-point products); ``world`` and ``image`` contiguous
     ``(N, 3)`` / ``(N, 2)`` rows for the fits. Same constructor as `_kernels2d._Points`
     (the loop builds subsets with ``type(pts)(data[mask])``).
+
+    ``fits`` and ``residuals`` memoize `_pnp_fit` (by the inlier indices and
+    weights) and `_pnp_sq` (by the pose's bytes) on these points: the loop
+    refits the same inlier set again and again (`_refit_reselect` stops on a
+    set it has just fitted, and `_local_optimize`'s first fit is that set
+    again), about half of its fits per call at 500 points / 70 % outliers.
+    Both are deterministic, so a hit returns exactly what the call would.
+    A container lives for one call of the loop, which bounds the caches.
     """
 
-    __slots__ = ("data", "n", "cols", "wh", "wh32", "img32", "world", "image")
+    __slots__ = (
+        "data", "n", "cols", "wh", "wh32", "img32", "world", "image", "fits", "residuals",
+    )
 
     def __init__(self, data: np.ndarray) -> None:
         self.data = data
@@ -686,6 +696,8 @@ class PosePoints:
         self.wh = wh
         self.wh32 = wh.astype(_F32)
         self.img32 = self.cols[3:5].astype(_F32)
+        self.fits: dict[bytes, np.ndarray | None] = {}
+        self.residuals: dict[bytes, np.ndarray] = {}
 
 
 def _pnp_minimal(c: np.ndarray, focal: tuple[float, float]) -> np.ndarray:
@@ -760,8 +772,13 @@ def _pnp_sq(p: np.ndarray, pts: PosePoints, focal: tuple[float, float]) -> np.nd
     """Squared reprojection errors ``(N,)`` of one pose in pixels, float64; inf behind.
 
     `pose_residuals_sq` on the container's coordinate rows (contiguous planes:
-    a few fused row operations instead of ``(N, 3)`` column arithmetic).
+    a few fused row operations instead of ``(N, 3)`` column arithmetic),
+    memoized in ``pts.residuals`` (a copy is returned: callers may own it).
     """
+    key = p.tobytes()
+    hit = pts.residuals.get(key)
+    if hit is not None:
+        return hit.copy()
     M = np.empty((3, 4))
     M[:, 0:3] = p[:9].reshape(3, 3)
     M[:, 3] = p[9:12]
@@ -776,7 +793,13 @@ def _pnp_sq(p: np.ndarray, pts: PosePoints, focal: tuple[float, float]) -> np.nd
     r2 = e[0]
     r2 += e[1]
     r2[~(z > 0)] = np.inf
+    if len(pts.residuals) < _MEMO_SIZE:
+        pts.residuals[key] = r2.copy()
     return r2
+
+
+# Entries of each memo of a `PosePoints` (a call makes 30-200 fits).
+_MEMO_SIZE = 1024
 
 
 def _pnp_fit(
@@ -787,10 +810,36 @@ def _pnp_fit(
     focal: tuple[float, float],
     use_cv2: bool | None,
 ) -> np.ndarray | None:
+    """The loop's refit of the points ``mask`` (boolean or indices), weighted by ``w``, or None.
+
+    Memoized in ``pts.fits`` by the indices (in their order) and weights, so
+    the same inlier set is solved once per call (a copy is returned).
+    """
     # Boolean indexing of (N, k) rows costs ~8x a take on the indices.
     idx = np.flatnonzero(mask) if mask.dtype == bool else mask
     if idx.shape[0] < 4:
         return None
+    key = idx.astype(np.int64, copy=False).tobytes()
+    if w is not None:
+        key += b"w" + np.asarray(w, dtype=np.float64).tobytes()
+    if key in pts.fits:
+        hit = pts.fits[key]
+        return None if hit is None else hit.copy()
+    out = _pnp_fit_uncached(pts, idx, w, focal=focal, use_cv2=use_cv2)
+    if len(pts.fits) < _MEMO_SIZE:
+        pts.fits[key] = None if out is None else out.copy()
+    return out
+
+
+def _pnp_fit_uncached(
+    pts: PosePoints,
+    idx: np.ndarray,
+    w: np.ndarray | None,
+    *,
+    focal: tuple[float, float],
+    use_cv2: bool | None,
+) -> np.ndarray | None:
+    """`_pnp_fit` without its memo, on the inlier indices ``idx``."""
     world, image = pts.world.take(idx, axis=0), pts.image.take(idx, axis=0)
     if w is None and use_cv2 is not False:
         # The loop's unweighted refits (dozens per call): straight to cv2.
