@@ -841,11 +841,19 @@ def _pnp_fit_uncached(
 ) -> np.ndarray | None:
     """`_pnp_fit` without its memo, on the inlier indices ``idx``."""
     world, image = pts.world.take(idx, axis=0), pts.image.take(idx, axis=0)
-    if w is None and use_cv2 is not False:
-        # The loop's unweighted refits (dozens per call): straight to cv2.
-        cv2 = _cv2()
-        if cv2 is not None:
+    cv2 = _cv2() if use_cv2 is not False else None
+    if cv2 is not None:
+        if w is None:
+            # The loop's unweighted refits (dozens per call): straight to cv2.
             return _cv2_pose(cv2, world, image, focal, "SOLVEPNP_SQPNP")
+        # The polish's weighted steps start where `fit_pose` would, from the
+        # unweighted SQPnP of the same points, taken from the memo: the
+        # polish's domain rarely changes between its steps, its weights do.
+        start = _pnp_fit(pts, idx, None, focal=focal, use_cv2=use_cv2)
+        if start is not None:
+            out = refine_pose(start, world, image, focal, w, _POLISH_LM_ITER)
+            return out if np.all(np.isfinite(out)) else None
+        # SQPnP failed: `fit_pose` falls back to its own P3P start.
     # Weighted fits are the polish's reweighted steps, each a small move from
     # the last: a few iterations suffice.
     return fit_pose(
