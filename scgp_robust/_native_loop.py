@@ -20,7 +20,7 @@ try:  # pragma: no cover - depends on the build
 except ImportError:  # pragma: no cover - built without a compiler
     _lean_native = None
 
-__all__ = ["available", "consistency_kernel", "five_point_kernel", "run"]
+__all__ = ["available", "consistency_kernel", "five_point_kernel", "p3p_kernel", "run"]
 
 _MODELS = ("homography", "fundamental", "essential")
 
@@ -46,6 +46,17 @@ def five_point_kernel() -> Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, 
     if _lean_native is None or os.environ.get("SCGP_ROBUST_NATIVE", "1") == "0":
         return None
     return _lean_native.five_point
+
+
+def p3p_kernel() -> Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None:
+    """Compiled `scgp_robust.models.pnp.p3p` (same contract), if built.
+
+    None also for an extension built before the solver was added (an old
+    in-place build): the numpy solver runs then.
+    """
+    if _lean_native is None or os.environ.get("SCGP_ROBUST_NATIVE", "1") == "0":
+        return None
+    return getattr(_lean_native, "p3p", None)
 
 
 def run(

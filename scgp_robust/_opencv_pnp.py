@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from . import _native_loop
 from ._validation import _to_float_array, check_fraction, check_int, check_threshold
 from .engine_pose import fit_pose_correspondences
 from .models.affine3d import AFFINE_3D, TRANSLATION_3D, umeyama
@@ -297,7 +298,9 @@ def _fit_pnp(
     use_cv2: bool | None = None,
 ) -> tuple[np.ndarray | None, np.ndarray]:
     """The loop's pose, then LM on its inliers: ``(pose (12,) or None, inlier mask)``."""
-    lm = pnp_lean_model(focal, use_cv2=use_cv2)
+    # The compiled P3P when built: the numpy solver's fixed cost per round
+    # (~350 us for 32-48 samples) was a fifth of a call at 500 points.
+    lm = pnp_lean_model(focal, use_cv2=use_cv2, p3p_solver=_native_loop.p3p_kernel())
     fit = fit_pose_correspondences(
         lm,
         obj,

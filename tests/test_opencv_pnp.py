@@ -18,6 +18,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 
+from scgp_robust import _native_loop
 from scgp_robust import opencv as so
 from scgp_robust._opencv_pnp import _fit_pnp
 from scgp_robust.models.pnp import (
@@ -101,6 +102,53 @@ def test_p3p_degenerate_samples_give_no_pose():
     X = np.array([[[0, 0, 5.0], [1, 0, 5.0], [2, 0, 5.0]]])  # collinear
     xn = X[..., :2] / X[..., 2:]
     assert p3p(X, xn)[0].shape == (0, 12)
+
+
+_P3P_NATIVE = _native_loop.p3p_kernel()
+_needs_native_p3p = pytest.mark.skipif(_P3P_NATIVE is None, reason="the compiled P3P was not built")
+
+
+@_needs_native_p3p
+def test_native_p3p_agrees_with_numpy():
+    """The compiled P3P: the same poses in the same order as `p3p`, to rounding.
+
+    Samples of a true pose and random ones (many with 4 roots, some with
+    near-double roots, where both solvers are only as exact as the root).
+    """
+    rng = np.random.default_rng(3)
+    close = near = total = 0
+    for _ in range(50):
+        M = 48
+        X = rng.uniform(-1, 1, (M, 3, 3)) + [0, 0, rng.uniform(2, 8)]
+        R = rvec_to_rotation(rng.uniform(-1, 1, 3))
+        Xc = X @ R.T + rng.uniform(-1, 1, 3)
+        xn = Xc[..., :2] / Xc[..., 2:]
+        xn[M // 2 :] = rng.uniform(-0.3, 0.3, (M - M // 2, 3, 2))
+        P, sample = p3p(X, xn)
+        Pn, sample_n = _P3P_NATIVE(X, xn)
+        assert Pn.dtype == np.float64 and Pn.shape == P.shape and sample_n.dtype == np.int64
+        np.testing.assert_array_equal(sample_n, sample)
+        d = np.abs(Pn - P).max(axis=1)
+        close += int(np.count_nonzero(d < 1e-9))
+        near += int(np.count_nonzero(d < 1e-6))
+        total += d.shape[0]
+        # Where they differ (near-double roots) the compiled pose explains
+        # its sample as well as the numpy one.
+        Rk = Pn[:, :9].reshape(-1, 3, 3)
+        Xk = np.einsum("kij,kpj->kpi", Rk, X[sample]) + Pn[:, None, 9:12]
+        assert np.abs(Xk[..., :2] / Xk[..., 2:] - xn[sample]).max() < 1e-5
+    assert close >= 0.95 * total and near >= 0.99 * total
+
+
+@_needs_native_p3p
+def test_native_p3p_degenerate_empty_and_bad_shapes():
+    X = np.array([[[0, 0, 5.0], [1, 0, 5.0], [2, 0, 5.0]]])  # collinear
+    P, sample = _P3P_NATIVE(X, X[..., :2] / X[..., 2:])
+    assert P.shape == (0, 12) and sample.shape == (0,)
+    P, sample = _P3P_NATIVE(np.empty((0, 3, 3)), np.empty((0, 3, 2)))
+    assert P.shape == (0, 12) and sample.shape == (0,)
+    with pytest.raises(ValueError):
+        _P3P_NATIVE(np.zeros((2, 3, 3)), np.zeros((2, 3, 3)))
 
 
 def test_rotation_vector_round_trip():

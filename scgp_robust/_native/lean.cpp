@@ -89,11 +89,225 @@ py::tuple five_point(py::array_t<double, py::array::c_style | py::array::forceca
     return base_isa::five_point(x1, x2);
 }
 
+// ------------------------------------------------------------------ P3P
+// `scgp_robust.models.pnp.p3p` (Grunert's quartic, Ferrari's roots), one
+// sample at a time: the numpy solver's ~100 array operations cost ~350 us
+// per round of 32-48 samples whatever the batch, a fifth of a 500-point PnP
+// call at 70 % outliers. Same formulas, tolerances and output order (the
+// roots of the split quartics first, sample by sample, then those of the
+// nearly biquadratic ones); those take the biquadratic's roots here instead
+// of numpy's companion-matrix eigenvalues (both polished by the same Newton
+// steps on the full quartic).
+constexpr double kP3PFlatTol = 1e-4;  // models/pnp.py: _P3P_FLAT_TOL
+
+struct P3PRoot {
+    int64_t sample;
+    double v;
+};
+
+inline void frame_of(const double* P0, const double* P1, const double* P2, double F[3][3]) {
+    // Columns e1, e2, n of the triangle's orthonormal frame (`_frames`).
+    double d1[3], d2[3], e1[3], n[3], e2[3];
+    for (int i = 0; i < 3; ++i) {
+        d1[i] = P1[i] - P0[i];
+        d2[i] = P2[i] - P0[i];
+    }
+    const double l1 = std::sqrt(d1[0] * d1[0] + d1[1] * d1[1] + d1[2] * d1[2]);
+    for (int i = 0; i < 3; ++i) e1[i] = d1[i] / l1;
+    n[0] = d1[1] * d2[2] - d1[2] * d2[1];
+    n[1] = d1[2] * d2[0] - d1[0] * d2[2];
+    n[2] = d1[0] * d2[1] - d1[1] * d2[0];
+    const double ln = std::sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
+    for (int i = 0; i < 3; ++i) n[i] /= ln;
+    e2[0] = n[1] * e1[2] - n[2] * e1[1];
+    e2[1] = n[2] * e1[0] - n[0] * e1[2];
+    e2[2] = n[0] * e1[1] - n[1] * e1[0];
+    for (int i = 0; i < 3; ++i) {
+        F[i][0] = e1[i];
+        F[i][1] = e2[i];
+        F[i][2] = n[i];
+    }
+}
+
+inline double newton_quartic(double x, const double c[5]) {
+    for (int it = 0; it < 2; ++it) {
+        const double f = (((x + c[1]) * x + c[2]) * x + c[3]) * x + c[4];
+        const double df = ((4.0 * x + 3.0 * c[1]) * x + 2.0 * c[2]) * x + c[3];
+        x = x - (std::abs(df) > 1e-300 ? f / (df == 0 ? 1.0 : df) : 0.0);
+    }
+    return x;
+}
+
+py::tuple p3p(py::array_t<double, py::array::c_style | py::array::forcecast> world_in,
+              py::array_t<double, py::array::c_style | py::array::forcecast> image_in) {
+    if (world_in.ndim() != 3 || world_in.shape(1) != 3 || world_in.shape(2) != 3 ||
+        image_in.ndim() != 3 || image_in.shape(1) != 3 || image_in.shape(2) != 2 ||
+        image_in.shape(0) != world_in.shape(0))
+        throw std::invalid_argument("p3p: world (M, 3, 3) and image (M, 3, 2) expected");
+    const int64_t M = world_in.shape(0);
+    const double* W = world_in.data();
+    const double* X = image_in.data();
+    std::vector<double> J(static_cast<size_t>(M) * 9), Pq(M);
+    std::vector<double> cf(static_cast<size_t>(M) * 5);  // monic quartics
+    std::vector<double> coef(static_cast<size_t>(M) * 6);  // p, b2, ca, cb, cg, ok
+    std::vector<P3PRoot> split_roots, rest_roots;
+    for (int64_t s = 0; s < M; ++s) {
+        const double* P = W + 9 * s;
+        double* j = J.data() + 9 * s;
+        for (int k = 0; k < 3; ++k) {
+            const double x = X[6 * s + 2 * k], y = X[6 * s + 2 * k + 1];
+            const double inv = 1.0 / std::sqrt(1.0 + (x * x + y * y));
+            j[3 * k] = x * inv;
+            j[3 * k + 1] = y * inv;
+            j[3 * k + 2] = inv;
+        }
+        auto d2 = [&](int a, int b) {
+            double acc = 0;
+            for (int i = 0; i < 3; ++i) acc += (P[3 * a + i] - P[3 * b + i]) * (P[3 * a + i] - P[3 * b + i]);
+            return acc;
+        };
+        const double a2 = d2(1, 2), b2 = d2(0, 2), c2 = d2(0, 1);
+        double u1[3], u2[3];
+        for (int i = 0; i < 3; ++i) {
+            u1[i] = P[3 + i] - P[i];
+            u2[i] = P[6 + i] - P[i];
+        }
+        const double cx = u1[1] * u2[2] - u1[2] * u2[1], cy = u1[2] * u2[0] - u1[0] * u2[2],
+                     cz = u1[0] * u2[1] - u1[1] * u2[0];
+        const double area2 = std::sqrt(cx * cx + cy * cy + cz * cz);
+        auto dot = [&](int a, int b) { return j[3 * a] * j[3 * b] + j[3 * a + 1] * j[3 * b + 1] + j[3 * a + 2] * j[3 * b + 2]; };
+        const double ca = dot(1, 2), cb = dot(0, 2), cg = dot(0, 1);
+        double* co = coef.data() + 6 * s;
+        co[5] = 0.0;
+        if (!(area2 > kP3PFlatTol * (a2 + b2 + c2)) || !(std::max(std::max(ca, cb), cg) < 1.0 - 1e-12)) continue;
+        const double p = (a2 - c2) / b2, q = (a2 + c2) / b2, ab = a2 / b2, cbb = c2 / b2;
+        const double ca2 = ca * ca, cb2 = cb * cb, cg2 = cg * cg;
+        double A[5];
+        A[0] = (p - 1.0) * (p - 1.0) - 4.0 * cbb * ca2;
+        A[1] = 4.0 * (p * (1.0 - p) * cb - (1.0 - q) * ca * cg + 2.0 * cbb * ca2 * cb);
+        A[2] = 2.0 * (p * p - 1.0 + 2.0 * p * p * cb2 + 2.0 * (1.0 - cbb) * ca2 - 4.0 * q * ca * cb * cg +
+                      2.0 * (1.0 - ab) * cg2);
+        A[3] = 4.0 * (-p * (1.0 + p) * cb + 2.0 * ab * cg2 * cb - (1.0 - q) * ca * cg);
+        A[4] = (1.0 + p) * (1.0 + p) - 4.0 * ab * cg2;
+        co[0] = p; co[1] = b2; co[2] = ca; co[3] = cb; co[4] = cg;
+        double amax = 0;
+        for (double a : A) amax = std::max(amax, std::abs(a));
+        if (!(std::abs(A[0]) > 1e-12 * amax)) continue;
+        co[5] = 1.0;
+        double* c = cf.data() + 5 * s;
+        c[0] = 1.0;
+        for (int i = 1; i < 5; ++i) c[i] = A[i] / A[0];
+        // Ferrari (`_quartic_real_roots`).
+        const double a1 = c[1], b1 = c[2], c1 = c[3], dd = c[4];
+        const double aa = a1 * a1;
+        const double pp = b1 - 0.375 * aa;
+        const double qq = c1 - 0.5 * a1 * b1 + 0.125 * aa * a1;
+        const double rr = dd - 0.25 * a1 * c1 + 0.0625 * aa * b1 - (3.0 / 256.0) * aa * aa;
+        const double k2 = pp, k1 = 0.25 * pp * pp - rr, k0 = -0.125 * qq * qq;
+        const double PP = k1 - k2 * k2 / 3.0;
+        const double QQ = 2.0 * k2 * k2 * k2 / 27.0 - k2 * k1 / 3.0 + k0;
+        const double disc = 0.25 * QQ * QQ + PP * PP * PP / 27.0;
+        double m;
+        if (disc > 0) {
+            const double sq = std::sqrt(disc);
+            m = std::cbrt(-0.5 * QQ + sq) + std::cbrt(-0.5 * QQ - sq);
+        } else {
+            const double Pn = std::min(PP, -1e-300);
+            double arg = (1.5 * QQ / Pn) * std::sqrt(-3.0 / Pn);
+            arg = std::isnan(arg) ? arg : std::min(std::max(arg, -1.0), 1.0);
+            m = 2.0 * std::sqrt(-Pn / 3.0) * std::cos(std::acos(arg) / 3.0);
+        }
+        m -= k2 / 3.0;
+        for (int it = 0; it < 2; ++it) {
+            const double f = ((m + k2) * m + k1) * m + k0;
+            const double df = (3.0 * m + 2.0 * k2) * m + k1;
+            m = m - (std::abs(df) > 1e-300 ? f / (df == 0 ? 1.0 : df) : 0.0);
+        }
+        const double scale = 1.0 + std::abs(pp) + std::sqrt(std::abs(rr));
+        const bool split = m > 1e-10 * scale;
+        if (split) {
+            const double s2 = std::sqrt(2.0 * m);
+            const double h = 0.5 * pp + m, g = qq / (2.0 * s2);
+            const double tol = 1e-9 * scale * scale;
+            for (double sign : {1.0, -1.0}) {
+                const double dq = s2 * s2 - 4.0 * (h + sign * g);
+                if (!(dq >= -tol)) continue;
+                const double rt = std::sqrt(std::max(dq, 0.0));
+                split_roots.push_back({s, newton_quartic(0.5 * (sign * s2 + rt) - 0.25 * a1, c)});
+                split_roots.push_back({s, newton_quartic(0.5 * (sign * s2 - rt) - 0.25 * a1, c)});
+            }
+        } else {
+            // Nearly biquadratic (q ~ 0): y⁴ + p y² + r, so y² = (-p ± sqrt(p² - 4r)) / 2.
+            const double tol = 1e-9 * scale * scale;
+            const double dz = pp * pp - 4.0 * rr;
+            if (dz >= -tol) {
+                const double rz = std::sqrt(std::max(dz, 0.0));
+                for (double z : {0.5 * (-pp + rz), 0.5 * (-pp - rz)}) {
+                    if (!(z >= -tol)) continue;
+                    const double y = std::sqrt(std::max(z, 0.0));
+                    rest_roots.push_back({s, newton_quartic(y - 0.25 * a1, c)});
+                    rest_roots.push_back({s, newton_quartic(-y - 0.25 * a1, c)});
+                }
+            }
+        }
+    }
+    split_roots.insert(split_roots.end(), rest_roots.begin(), rest_roots.end());
+    std::vector<double> out;
+    std::vector<int64_t> smp;
+    out.reserve(split_roots.size() * 12);
+    for (const P3PRoot& rt : split_roots) {
+        const int64_t s = rt.sample;
+        const double* co = coef.data() + 6 * s;
+        const double p = co[0], b2 = co[1], ca = co[2], cb = co[3], cg = co[4];
+        const double v = rt.v;
+        const double den = 2.0 * (cg - v * ca);
+        const double u = ((p - 1.0) * v * v - 2.0 * p * cb * v + 1.0 + p) / (den == 0 ? 1.0 : den);
+        const double s1sq = b2 / (1.0 + v * v - 2.0 * v * cb);
+        if (!(v > 0 && u > 0 && s1sq > 0 && den != 0 && std::isfinite(u) && std::isfinite(s1sq))) continue;
+        const double s1 = std::sqrt(s1sq);
+        const double depth[3] = {s1, u * s1, v * s1};
+        const double* j = J.data() + 9 * s;
+        const double* P = W + 9 * s;
+        double cam[9];
+        for (int k = 0; k < 3; ++k)
+            for (int i = 0; i < 3; ++i) cam[3 * k + i] = j[3 * k + i] * depth[k];
+        double Fw[3][3], Fc[3][3];
+        frame_of(P, P + 3, P + 6, Fw);
+        frame_of(cam, cam + 3, cam + 6, Fc);
+        double R[9], t[3];
+        for (int r = 0; r < 3; ++r)
+            for (int cc = 0; cc < 3; ++cc)
+                R[3 * r + cc] = Fc[r][0] * Fw[cc][0] + Fc[r][1] * Fw[cc][1] + Fc[r][2] * Fw[cc][2];
+        bool fin = true;
+        for (int r = 0; r < 3; ++r) {
+            const double mc = (cam[r] + cam[3 + r] + cam[6 + r]) * (1.0 / 3.0);
+            double rw = 0;
+            for (int cc = 0; cc < 3; ++cc) rw += R[3 * r + cc] * ((P[cc] + P[3 + cc] + P[6 + cc]) * (1.0 / 3.0));
+            t[r] = mc - rw;
+        }
+        for (double x : R) fin = fin && std::isfinite(x);
+        for (double x : t) fin = fin && std::isfinite(x);
+        if (!fin) continue;
+        out.insert(out.end(), R, R + 9);
+        out.insert(out.end(), t, t + 3);
+        smp.push_back(s);
+    }
+    const py::ssize_t K = static_cast<py::ssize_t>(smp.size());
+    py::array_t<double> params({K, static_cast<py::ssize_t>(12)});
+    py::array_t<int64_t> sample(K);
+    if (K) {
+        std::memcpy(params.mutable_data(), out.data(), out.size() * sizeof(double));
+        std::memcpy(sample.mutable_data(), smp.data(), smp.size() * sizeof(int64_t));
+    }
+    return py::make_tuple(params, sample);
+}
+
 }  // namespace
 
 PYBIND11_MODULE(_lean_native, mod) {
     mod.def("consistency", &consistency, py::arg("data"), py::arg("k"));
     mod.def("five_point", &five_point, py::arg("x1"), py::arg("x2"));
+    mod.def("p3p", &p3p, py::arg("world"), py::arg("image"));
     mod.doc() = "Compiled SCGP loop of scgp_robust's OpenCV adapters (homography, fundamental, essential).";
     mod.attr("avx2") = use_avx2();
     mod.def("run", &run, py::arg("model"), py::arg("data"), py::arg("spec_idx"), py::arg("order"),

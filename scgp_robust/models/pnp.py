@@ -700,13 +700,20 @@ class PosePoints:
         self.residuals: dict[bytes, np.ndarray] = {}
 
 
-def _pnp_minimal(c: np.ndarray, focal: tuple[float, float]) -> np.ndarray:
-    """P3P poses ``(K, 12)`` of samples ``c`` (``(5, M, 3)``: X, Y, Z, fx x_n, fy y_n planes)."""
+def _pnp_minimal(
+    c: np.ndarray,
+    focal: tuple[float, float],
+    solver: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] = p3p,
+) -> np.ndarray:
+    """P3P poses ``(K, 12)`` of samples ``c`` (``(5, M, 3)``: X, Y, Z, fx x_n, fy y_n planes).
+
+    ``solver`` has `p3p`'s contract (the compiled one when the adapter has it).
+    """
     # Contiguous (M, 3, k) copies: the solver's many small operations run
     # several times faster on them than on the gathered planes' views.
     world = np.ascontiguousarray(np.moveaxis(c[0:3], 0, -1))
-    xn = np.moveaxis(c[3:5], 0, -1) * (1.0 / np.asarray(focal))
-    return p3p(world, xn)[0]
+    xn = np.ascontiguousarray(np.moveaxis(c[3:5], 0, -1) * (1.0 / np.asarray(focal)))
+    return solver(world, xn)[0]
 
 
 def _pnp_score_sq(P: np.ndarray, pts: PosePoints, focal: tuple[float, float]) -> np.ndarray:
@@ -899,19 +906,25 @@ def _pnp_to_world(p: np.ndarray, frame: tuple[Any, ...]) -> np.ndarray | None:
 
 
 def pnp_lean_model(
-    focal: tuple[float, float] = (1.0, 1.0), *, use_cv2: bool | None = None
+    focal: tuple[float, float] = (1.0, 1.0),
+    *,
+    use_cv2: bool | None = None,
+    p3p_solver: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> _LeanModel:
     """The engine loop's model of the absolute pose of a camera with focal lengths ``focal``.
 
     ``use_cv2``: refit with ``cv2.solvePnP`` (True), with `fit_pose`'s own
     start and Levenberg-Marquardt (False), or cv2 when importable (None).
+    ``p3p_solver``: the minimal solver, with `p3p`'s contract (None: `p3p`;
+    the adapter passes the compiled one, `scgp_robust._native_loop.p3p_kernel`,
+    which this layer does not import).
     """
     f = (float(focal[0]), float(focal[1]))
     fit: Callable[..., np.ndarray | None] = partial(_pnp_fit, focal=f, use_cv2=use_cv2)
     return _LeanModel(
         "pnp",
         3,
-        partial(_pnp_minimal, focal=f),
+        partial(_pnp_minimal, focal=f, solver=p3p if p3p_solver is None else p3p_solver),
         partial(_pnp_score_sq, focal=f),
         partial(_pnp_sq, focal=f),
         fit,
