@@ -12,7 +12,8 @@ Parameters of a pose are a flat float64 ``(12,)`` vector: ``R`` row-major
   world triangle onto the camera one through two orthonormal frames (no
   SVD). Up to 4 poses per sample. It is the same family of solvers as
   cv2's ``SOLVEPNP_P3P`` (Gao et al. 2003: a quartic from the law of
-  cosines), not Lambda Twist.
+  cosines), not Lambda Twist. ``scgp_robust._lean_native.p3p`` is the same
+  solver compiled (`pnp_lean_model`'s ``p3p_solver``).
 * `refine_pose`: Gauss-Newton / Levenberg-Marquardt on the rotation vector
   and the translation, on (weighted) reprojection errors in pixels.
 * `fit_pose`: a pose from ``n >= 4`` points with no starting guess (the
