@@ -151,6 +151,38 @@ def test_native_p3p_degenerate_empty_and_bad_shapes():
         _P3P_NATIVE(np.zeros((2, 3, 3)), np.zeros((2, 3, 3)))
 
 
+def test_refit_memo_returns_what_the_fit_would(monkeypatch):
+    """The loop's refits and residuals are memoized per container: same values, fresh arrays."""
+    import scgp_robust.models.pnp as pnp_mod
+
+    rng = np.random.default_rng(5)
+    X = rng.uniform(-1, 1, (60, 3)) + [0, 0, 6]
+    R = rvec_to_rotation(np.array([0.1, -0.2, 0.3]))
+    Xc = X @ R.T + [0.1, 0.0, 0.5]
+    data = np.hstack([X, 800.0 * Xc[:, :2] / Xc[:, 2:]])
+    lm = pnp_lean_model((800.0, 800.0))
+    pts = lm.points(data)
+    mask = np.zeros(60, dtype=bool)
+    mask[:40] = True
+    first = lm.fit(pts, mask)
+    again = lm.fit(pts, mask)
+    assert again is not first
+    np.testing.assert_array_equal(again, first)
+    w = rng.uniform(0.5, 1.0, 40)
+    np.testing.assert_array_equal(lm.fit(pts, mask, w), lm.fit(pts, mask, w))
+    fresh = lm.points(data)  # a new container knows nothing of the first
+    assert not fresh.fits and not fresh.residuals
+    np.testing.assert_array_equal(lm.fit(fresh, mask), first)
+    r1 = lm.sq(first, pts)
+    r1[:] = -1.0  # a caller owning its residuals cannot corrupt the memo
+    assert np.all(lm.sq(first, pts) >= 0)
+    # Over the byte bound nothing more is kept, and the answers stay the same.
+    monkeypatch.setattr(pnp_mod, "_MEMO_BYTES", 0)
+    full = lm.points(data)
+    np.testing.assert_array_equal(lm.fit(full, mask), first)
+    assert not full.fits and not full.residuals
+
+
 def test_rotation_vector_round_trip():
     rng = np.random.default_rng(0)
     for r in [*rng.normal(size=(20, 3)), np.zeros(3), np.array([np.pi - 1e-6, 0, 0])]:

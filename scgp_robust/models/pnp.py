@@ -677,11 +677,12 @@ class PosePoints:
     set it has just fitted, and `_local_optimize`'s first fit is that set
     again), about half of its fits per call at 500 points / 70 % outliers.
     Both are deterministic, so a hit returns exactly what the call would.
-    A container lives for one call of the loop, which bounds the caches.
+    A container lives for one call of the loop; `_MEMO_BYTES` bounds its memos.
     """
 
     __slots__ = (
         "data", "n", "cols", "wh", "wh32", "img32", "world", "image", "fits", "residuals",
+        "memo_bytes",
     )
 
     def __init__(self, data: np.ndarray) -> None:
@@ -699,6 +700,7 @@ class PosePoints:
         self.img32 = self.cols[3:5].astype(_F32)
         self.fits: dict[bytes, np.ndarray | None] = {}
         self.residuals: dict[bytes, np.ndarray] = {}
+        self.memo_bytes = 0
 
 
 def _pnp_minimal(
@@ -801,13 +803,17 @@ def _pnp_sq(p: np.ndarray, pts: PosePoints, focal: tuple[float, float]) -> np.nd
     r2 = e[0]
     r2 += e[1]
     r2[~(z > 0)] = np.inf
-    if len(pts.residuals) < _MEMO_SIZE:
+    if pts.memo_bytes + r2.nbytes <= _MEMO_BYTES:
         pts.residuals[key] = r2.copy()
+        pts.memo_bytes += r2.nbytes
     return r2
 
 
-# Entries of each memo of a `PosePoints` (a call makes 30-200 fits).
-_MEMO_SIZE = 1024
+# Bytes each `PosePoints` may hold in its memos (keys and residual
+# vectors): a call makes 30-200 fits, so at 500 points the memos take
+# well under 1 MB; on 10⁵ points they stop growing after some 80 entries
+# (misses then only cost the work the memo saves).
+_MEMO_BYTES = 64 << 20
 
 
 def _pnp_fit(
@@ -834,8 +840,9 @@ def _pnp_fit(
         hit = pts.fits[key]
         return None if hit is None else hit.copy()
     out = _pnp_fit_uncached(pts, idx, w, focal=focal, use_cv2=use_cv2)
-    if len(pts.fits) < _MEMO_SIZE:
+    if pts.memo_bytes + len(key) <= _MEMO_BYTES:
         pts.fits[key] = None if out is None else out.copy()
+        pts.memo_bytes += len(key)
     return out
 
 
