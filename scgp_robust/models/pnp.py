@@ -12,7 +12,8 @@ Parameters of a pose are a flat float64 ``(12,)`` vector: ``R`` row-major
   world triangle onto the camera one through two orthonormal frames (no
   SVD). Up to 4 poses per sample. It is the same family of solvers as
   cv2's ``SOLVEPNP_P3P`` (Gao et al. 2003: a quartic from the law of
-  cosines), not Lambda Twist.
+  cosines), not Lambda Twist. ``scgp_robust._lean_native.p3p`` is the same
+  solver compiled (`pnp_lean_model`'s ``p3p_solver``).
 * `refine_pose`: Gauss-Newton / Levenberg-Marquardt on the rotation vector
   and the translation, on (weighted) reprojection errors in pixels.
 * `fit_pose`: a pose from ``n >= 4`` points with no starting guess (the
@@ -669,9 +670,20 @@ class PosePoints:
     for the hypothesis-by-point products); ``world`` and ``image`` contiguous
     ``(N, 3)`` / ``(N, 2)`` rows for the fits. Same constructor as `_kernels2d._Points`
     (the loop builds subsets with ``type(pts)(data[mask])``).
+
+    ``fits`` and ``residuals`` memoize `_pnp_fit` (by the inlier indices and
+    weights) and `_pnp_sq` (by the pose's bytes) on these points: the loop
+    refits the same inlier set again and again (`_refit_reselect` stops on a
+    set it has just fitted, and `_local_optimize`'s first fit is that set
+    again), about half of its fits per call at 500 points / 70 % outliers.
+    Both are deterministic, so a hit returns exactly what the call would.
+    A container lives for one call of the loop; `_MEMO_BYTES` bounds its memos.
     """
 
-    __slots__ = ("data", "n", "cols", "wh", "wh32", "img32", "world", "image")
+    __slots__ = (
+        "data", "n", "cols", "wh", "wh32", "img32", "world", "image", "fits", "residuals",
+        "memo_bytes",
+    )
 
     def __init__(self, data: np.ndarray) -> None:
         self.data = data
@@ -686,15 +698,25 @@ class PosePoints:
         self.wh = wh
         self.wh32 = wh.astype(_F32)
         self.img32 = self.cols[3:5].astype(_F32)
+        self.fits: dict[bytes, np.ndarray | None] = {}
+        self.residuals: dict[bytes, np.ndarray] = {}
+        self.memo_bytes = 0
 
 
-def _pnp_minimal(c: np.ndarray, focal: tuple[float, float]) -> np.ndarray:
-    """P3P poses ``(K, 12)`` of samples ``c`` (``(5, M, 3)``: X, Y, Z, fx x_n, fy y_n planes)."""
+def _pnp_minimal(
+    c: np.ndarray,
+    focal: tuple[float, float],
+    solver: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] = p3p,
+) -> np.ndarray:
+    """P3P poses ``(K, 12)`` of samples ``c`` (``(5, M, 3)``: X, Y, Z, fx x_n, fy y_n planes).
+
+    ``solver`` has `p3p`'s contract (the compiled one when the adapter has it).
+    """
     # Contiguous (M, 3, k) copies: the solver's many small operations run
     # several times faster on them than on the gathered planes' views.
     world = np.ascontiguousarray(np.moveaxis(c[0:3], 0, -1))
-    xn = np.moveaxis(c[3:5], 0, -1) * (1.0 / np.asarray(focal))
-    return p3p(world, xn)[0]
+    xn = np.ascontiguousarray(np.moveaxis(c[3:5], 0, -1) * (1.0 / np.asarray(focal)))
+    return solver(world, xn)[0]
 
 
 def _pnp_score_sq(P: np.ndarray, pts: PosePoints, focal: tuple[float, float]) -> np.ndarray:
@@ -760,8 +782,13 @@ def _pnp_sq(p: np.ndarray, pts: PosePoints, focal: tuple[float, float]) -> np.nd
     """Squared reprojection errors ``(N,)`` of one pose in pixels, float64; inf behind.
 
     `pose_residuals_sq` on the container's coordinate rows (contiguous planes:
-    a few fused row operations instead of ``(N, 3)`` column arithmetic).
+    a few fused row operations instead of ``(N, 3)`` column arithmetic),
+    memoized in ``pts.residuals`` (a copy is returned: callers may own it).
     """
+    key = p.tobytes()
+    hit = pts.residuals.get(key)
+    if hit is not None:
+        return hit.copy()
     M = np.empty((3, 4))
     M[:, 0:3] = p[:9].reshape(3, 3)
     M[:, 3] = p[9:12]
@@ -776,7 +803,17 @@ def _pnp_sq(p: np.ndarray, pts: PosePoints, focal: tuple[float, float]) -> np.nd
     r2 = e[0]
     r2 += e[1]
     r2[~(z > 0)] = np.inf
+    if pts.memo_bytes + r2.nbytes <= _MEMO_BYTES:
+        pts.residuals[key] = r2.copy()
+        pts.memo_bytes += r2.nbytes
     return r2
+
+
+# Bytes each `PosePoints` may hold in its memos (keys and residual
+# vectors): a call makes 30-200 fits, so at 500 points the memos take
+# well under 1 MB; on 10⁵ points they stop growing after some 80 entries
+# (misses then only cost the work the memo saves).
+_MEMO_BYTES = 64 << 20
 
 
 def _pnp_fit(
@@ -787,16 +824,51 @@ def _pnp_fit(
     focal: tuple[float, float],
     use_cv2: bool | None,
 ) -> np.ndarray | None:
+    """The loop's refit of the points ``mask`` (boolean or indices), weighted by ``w``, or None.
+
+    Memoized in ``pts.fits`` by the indices (in their order) and weights, so
+    the same inlier set is solved once per call (a copy is returned).
+    """
     # Boolean indexing of (N, k) rows costs ~8x a take on the indices.
     idx = np.flatnonzero(mask) if mask.dtype == bool else mask
     if idx.shape[0] < 4:
         return None
+    key = idx.astype(np.int64, copy=False).tobytes()
+    if w is not None:
+        key += b"w" + np.asarray(w, dtype=np.float64).tobytes()
+    if key in pts.fits:
+        hit = pts.fits[key]
+        return None if hit is None else hit.copy()
+    out = _pnp_fit_uncached(pts, idx, w, focal=focal, use_cv2=use_cv2)
+    if pts.memo_bytes + len(key) <= _MEMO_BYTES:
+        pts.fits[key] = None if out is None else out.copy()
+        pts.memo_bytes += len(key)
+    return out
+
+
+def _pnp_fit_uncached(
+    pts: PosePoints,
+    idx: np.ndarray,
+    w: np.ndarray | None,
+    *,
+    focal: tuple[float, float],
+    use_cv2: bool | None,
+) -> np.ndarray | None:
+    """`_pnp_fit` without its memo, on the inlier indices ``idx``."""
     world, image = pts.world.take(idx, axis=0), pts.image.take(idx, axis=0)
-    if w is None and use_cv2 is not False:
-        # The loop's unweighted refits (dozens per call): straight to cv2.
-        cv2 = _cv2()
-        if cv2 is not None:
+    cv2 = _cv2() if use_cv2 is not False else None
+    if cv2 is not None:
+        if w is None:
+            # The loop's unweighted refits (dozens per call): straight to cv2.
             return _cv2_pose(cv2, world, image, focal, "SOLVEPNP_SQPNP")
+        # The polish's weighted steps start where `fit_pose` would, from the
+        # unweighted SQPnP of the same points, taken from the memo: the
+        # polish's domain rarely changes between its steps, its weights do.
+        start = _pnp_fit(pts, idx, None, focal=focal, use_cv2=use_cv2)
+        if start is not None:
+            out = refine_pose(start, world, image, focal, w, _POLISH_LM_ITER)
+            return out if np.all(np.isfinite(out)) else None
+        # SQPnP failed: `fit_pose` falls back to its own P3P start.
     # Weighted fits are the polish's reweighted steps, each a small move from
     # the last: a few iterations suffice.
     return fit_pose(
@@ -842,19 +914,25 @@ def _pnp_to_world(p: np.ndarray, frame: tuple[Any, ...]) -> np.ndarray | None:
 
 
 def pnp_lean_model(
-    focal: tuple[float, float] = (1.0, 1.0), *, use_cv2: bool | None = None
+    focal: tuple[float, float] = (1.0, 1.0),
+    *,
+    use_cv2: bool | None = None,
+    p3p_solver: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> _LeanModel:
     """The engine loop's model of the absolute pose of a camera with focal lengths ``focal``.
 
     ``use_cv2``: refit with ``cv2.solvePnP`` (True), with `fit_pose`'s own
     start and Levenberg-Marquardt (False), or cv2 when importable (None).
+    ``p3p_solver``: the minimal solver, with `p3p`'s contract (None: `p3p`;
+    the adapter passes the compiled one, `scgp_robust._native_loop.p3p_kernel`,
+    which this layer does not import).
     """
     f = (float(focal[0]), float(focal[1]))
     fit: Callable[..., np.ndarray | None] = partial(_pnp_fit, focal=f, use_cv2=use_cv2)
     return _LeanModel(
         "pnp",
         3,
-        partial(_pnp_minimal, focal=f),
+        partial(_pnp_minimal, focal=f, solver=p3p if p3p_solver is None else p3p_solver),
         partial(_pnp_score_sq, focal=f),
         partial(_pnp_sq, focal=f),
         fit,
