@@ -48,6 +48,16 @@ def five_point_kernel() -> Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, 
     return _lean_native.five_point
 
 
+def ambiguity_kernel() -> Callable[[np.ndarray, np.ndarray], float] | None:
+    """Compiled Krylov step of `scgp_robust.engine_fast._ambiguity` (same result), if built.
+
+    None also for an extension built before it was added (the numpy step runs then).
+    """
+    if _lean_native is None or os.environ.get("SCGP_ROBUST_NATIVE", "1") == "0":
+        return None
+    return getattr(_lean_native, "ambiguity", None)
+
+
 def p3p_kernel() -> Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None:
     """Compiled `scgp_robust.models.pnp.p3p` (same contract), if built.
 

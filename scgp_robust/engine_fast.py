@@ -337,6 +337,11 @@ def _ambiguity(G: np.ndarray | None, x: np.ndarray) -> float:
         if info == 0 and ev[-1] > 0:
             return min(math.sqrt(max(float(ev[-2]), 0.0) / float(ev[-1])), 1.0)
         return 0.0
+    kernel = _native_loop.ambiguity_kernel()
+    if kernel is not None:
+        # The same Krylov space and Ritz value, compiled (Lanczos): numpy's
+        # dozen small calls took 0.1 ms, a fifth of a small estimator fit.
+        return float(kernel(G, x))
     D = G - lam1 * np.outer(x, x)
     k = min(M - 1, _AMBIGUITY_KRYLOV)
     K = np.empty((M, k))

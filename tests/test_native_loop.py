@@ -185,6 +185,36 @@ def test_five_point_kernel_bad_shapes_and_degenerate() -> None:
     assert E.shape == (0, 9)
 
 
+def test_ambiguity_kernel_agrees_with_numpy(monkeypatch) -> None:
+    """`_lean_native.ambiguity` is `engine_fast._ambiguity`'s Krylov step: the same Ritz
+    value (to rounding) on Gram matrices above the exact size, including rank-deficient
+    ones (an invariant Krylov subspace) and two equal structures (ambiguity 1)."""
+    from scgp_robust import _lean_native, engine_fast
+
+    rng = np.random.default_rng(0)
+    cases = []
+    for M in (25, 40, 96):
+        A = rng.random((M, 300))
+        cases.append(A @ A.T)
+    B = rng.random((2, 300))
+    low = rng.random((30, 2)) @ B  # rank 2
+    cases.append(low @ low.T)
+    twin = np.kron(np.eye(2), np.ones((15, 15)))  # two identical blocks: ratio 1
+    cases.append(twin + 1e-9 * np.eye(30))
+    for G in cases:
+        w, V = np.linalg.eigh(G)
+        x = V[:, -1]
+        monkeypatch.setattr(_native_loop, "ambiguity_kernel", lambda: None)
+        numpy_value = engine_fast._ambiguity(G, x)
+        monkeypatch.undo()
+        assert _native_loop.ambiguity_kernel() is _lean_native.ambiguity
+        compiled = engine_fast._ambiguity(G, x)
+        assert compiled == pytest.approx(numpy_value, abs=1e-9)
+        assert compiled == pytest.approx(np.sqrt(max(w[-2], 0) / w[-1]), abs=2e-3)
+    with pytest.raises(ValueError, match="ambiguity"):
+        _lean_native.ambiguity(np.eye(3), np.ones(4))
+
+
 @pytest.mark.parametrize("seed", range(3))
 def test_essential_agrees_with_the_numpy_loop(monkeypatch, seed: int) -> None:
     p1, p2, K, E_true, truth = _essential_matches(seed, 300, 0.5, noise=0.3)

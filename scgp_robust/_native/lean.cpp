@@ -302,12 +302,107 @@ py::tuple p3p(py::array_t<double, py::array::c_style | py::array::forcecast> wor
     return py::make_tuple(params, sample);
 }
 
+// `engine_fast._ambiguity` for more than kAmbiguityExact hypotheses: the
+// second over the first singular value of the affinity with Gram matrix G
+// (M x M, row-major), x its dominant eigenvector. The same Rayleigh-Ritz
+// step on the same Krylov space of the deflated D = G - l1 x x^T (dimension
+// kAmbiguityKrylov, started from ones orthogonal to x), built by Lanczos
+// with full reorthogonalization; the largest eigenvalue of its tridiagonal
+// matrix by Sturm bisection. numpy's version costs 0.1 ms a fit.
+// `_lean_native.ambiguity` (`engine_fast._ambiguity` calls it).
+constexpr int64_t kAmbiguityKrylov = 10;
+
+double krylov_ambiguity(const double* G, const std::vector<double>& x, int64_t M) {
+    if (M < 2) return 0.0;
+    auto dot = [M](const double* p, const double* q) {
+        double s = 0;
+#pragma omp simd reduction(+ : s)
+        for (int64_t a = 0; a < M; ++a) s += p[a] * q[a];
+        return s;
+    };
+    double l1 = 0;
+    for (int64_t a = 0; a < M; ++a) l1 += x[a] * dot(&G[a * M], x.data());
+    if (!(l1 > 0)) return 0.0;
+    const int64_t k = std::min<int64_t>(M - 1, kAmbiguityKrylov);
+    std::vector<double> Q(k * M), y(M, 1.0), w(M);
+    double xy = 0;
+    for (int64_t a = 0; a < M; ++a) xy += x[a];
+    for (int64_t a = 0; a < M; ++a) y[a] -= xy * x[a];
+    std::vector<double> alpha, beta;
+    double scale = 0;
+    for (int64_t a = 0; a < M; ++a) scale = std::max(scale, std::abs(G[a * M + a]));
+    for (int64_t j = 0; j < k; ++j) {
+        // Orthogonalize against x and the basis so far, twice (Lanczos loses
+        // orthogonality in rounding; the Krylov space is what counts).
+        for (int pass = 0; pass < 2; ++pass) {
+            const double cx = dot(x.data(), y.data());
+            for (int64_t a = 0; a < M; ++a) y[a] -= cx * x[a];
+            for (int64_t i = 0; i < j; ++i) {
+                const double* q = &Q[i * M];
+                const double c = dot(q, y.data());
+                for (int64_t a = 0; a < M; ++a) y[a] -= c * q[a];
+            }
+        }
+        const double nrm = std::sqrt(dot(y.data(), y.data()));
+        if (j > 0) {
+            if (!(nrm > 1e-13 * std::max(scale, 1e-300))) break;  // an invariant subspace
+            beta.push_back(nrm);
+        } else if (!(nrm > 0)) {
+            return 0.0;
+        }
+        double* q = &Q[j * M];
+        for (int64_t a = 0; a < M; ++a) q[a] = y[a] / nrm;
+        // w = D q = G q - l1 x (x . q)
+        const double xq = dot(x.data(), q);
+        for (int64_t a = 0; a < M; ++a) w[a] = dot(&G[a * M], q) - l1 * x[a] * xq;
+        alpha.push_back(dot(q, w.data()));
+        y = w;
+    }
+    const int64_t m = static_cast<int64_t>(alpha.size());
+    if (m == 0) return 0.0;
+    // Largest eigenvalue of the tridiagonal (alpha, beta): bisection on the
+    // Sturm count inside the Gershgorin interval.
+    double lo = std::numeric_limits<double>::infinity(), hi = -lo;
+    for (int64_t i = 0; i < m; ++i) {
+        const double r = (i > 0 ? std::abs(beta[i - 1]) : 0.0) + (i + 1 < m ? std::abs(beta[i]) : 0.0);
+        lo = std::min(lo, alpha[i] - r);
+        hi = std::max(hi, alpha[i] + r);
+    }
+    auto below = [&](double mu) {  // eigenvalues < mu
+        int64_t count = 0;
+        double d = 1.0;
+        for (int64_t i = 0; i < m; ++i) {
+            d = alpha[i] - mu - (i > 0 ? beta[i - 1] * beta[i - 1] / d : 0.0);
+            if (d == 0.0) d = -1e-300;
+            if (d < 0) ++count;
+        }
+        return count;
+    };
+    for (int it = 0; it < 200 && hi - lo > 1e-15 * std::max(std::abs(hi), std::abs(lo)); ++it) {
+        const double mid = 0.5 * (lo + hi);
+        if (below(mid) == m) hi = mid; else lo = mid;
+    }
+    const double l2 = 0.5 * (lo + hi);
+    return std::min(std::sqrt(std::max(l2, 0.0) / l1), 1.0);
+}
+
+double ambiguity(py::array_t<double, py::array::c_style | py::array::forcecast> G,
+                 py::array_t<double, py::array::c_style | py::array::forcecast> x) {
+    const int64_t M = static_cast<int64_t>(x.size());
+    if (G.ndim() != 2 || G.shape(0) != M || G.shape(1) != M)
+        throw std::invalid_argument("ambiguity: G must be (M, M) for x of shape (M,)");
+    std::vector<double> xv(x.data(), x.data() + M);
+    py::gil_scoped_release release;
+    return krylov_ambiguity(G.data(), xv, M);
+}
+
 }  // namespace
 
 PYBIND11_MODULE(_lean_native, mod) {
     mod.def("consistency", &consistency, py::arg("data"), py::arg("k"));
     mod.def("five_point", &five_point, py::arg("x1"), py::arg("x2"));
     mod.def("p3p", &p3p, py::arg("world"), py::arg("image"));
+    mod.def("ambiguity", &ambiguity, py::arg("G"), py::arg("x"));
     mod.doc() = "Compiled SCGP loop of scgp_robust's OpenCV adapters (homography, fundamental, essential).";
     mod.attr("avx2") = use_avx2();
     mod.def("run", &run, py::arg("model"), py::arg("data"), py::arg("spec_idx"), py::arg("order"),
