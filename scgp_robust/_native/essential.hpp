@@ -765,15 +765,6 @@ inline void residuals(const double* E, const Pts& P, std::vector<double>& r) {
     residuals(E, P.x.data(), P.y.data(), P.u.data(), P.v.data(), P.n, r.data());
 }
 
-inline bool unit(Vec9& E) {
-    double n = 0;
-    for (double e : E) n += e * e;
-    n = std::sqrt(n);
-    if (!(n > 0) || !std::isfinite(n)) return false;
-    for (double& e : E) e /= n;
-    return true;
-}
-
 inline Vec9 build(const Mat3& R, const double* t) {
     const Mat3 E = mul(skew(t), R);
     Vec9 out;
@@ -830,7 +821,7 @@ inline Vec9 refine_c(const Vec9& E0, const Pts& P, double c, int iterations) {
         return true;
     };
     Vec9 unitE = E0;
-    unit(unitE);
+    unit_norm(unitE);
     if (!apply(va, ua) || !apply(vb, ub)) return unitE;
     auto cross = [](const double* p, const double* q, double* o) {
         o[0] = p[1] * q[2] - p[2] * q[1];
@@ -954,7 +945,7 @@ inline Vec9 refine_c(const Vec9& E0, const Pts& P, double c, int iterations) {
         if (!improved || rel < 1e-7) break;
     }
     Vec9 out = build(R, t);
-    if (!unit(out)) return unitE;
+    if (!unit_norm(out)) return unitE;
     return out;
 }
 
@@ -966,7 +957,7 @@ inline Vec9 refine(const Vec9& E, const Pts& P, double threshold) {
         if (std::fabs(e) <= threshold) a.push_back(std::fabs(e));
     if (a.size() < 8) {
         Vec9 out = E;
-        unit(out);
+        unit_norm(out);
         return out;
     }
     // numpy's median: the mean of the two middle values of an even count.

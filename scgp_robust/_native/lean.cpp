@@ -885,6 +885,17 @@ inline void ata3(const double* A, double* out) {
         }
 }
 
+// Scale a 3x3 matrix to unit Frobenius norm; false (untouched) when its
+// norm is zero or not finite.
+inline bool unit_norm(Vec9& M) {
+    double n = 0;
+    for (double e : M) n += e * e;
+    n = std::sqrt(n);
+    if (!(n > 0) || !std::isfinite(n)) return false;
+    for (double& e : M) e /= n;
+    return true;
+}
+
 // The nearest rank-2 matrix (smallest singular value removed), unit norm.
 bool rank2_unit(Vec9& F) {
     double FtF[9];
@@ -897,12 +908,7 @@ bool rank2_unit(Vec9& F) {
         const double fv = F[3 * a] * v2[0] + F[3 * a + 1] * v2[1] + F[3 * a + 2] * v2[2];
         for (int b = 0; b < 3; ++b) F[3 * a + b] -= fv * v2[b];
     }
-    double nrm = 0;
-    for (double e : F) nrm += e * e;
-    nrm = std::sqrt(nrm);
-    if (!(nrm > 0) || !std::isfinite(nrm)) return false;
-    for (double& e : F) e /= nrm;
-    return true;
+    return unit_norm(F);
 }
 
 // Real roots of c3 t^3 + c2 t^2 + c1 t + c0 (c3 != 0), Newton-polished.
@@ -1005,15 +1011,8 @@ struct FModel {
         int n_out = 0;
         for (int i = 0; i < k; ++i) {
             Vec9& F = out[n_out];
-            double nrm = 0;
-            for (int e = 0; e < 9; ++e) {
-                F[e] = flip ? F1[e] + t[i] * F2[e] : t[i] * F1[e] + F2[e];
-                nrm += F[e] * F[e];
-            }
-            nrm = std::sqrt(nrm);
-            if (!(nrm > 0) || !std::isfinite(nrm)) continue;
-            for (double& e : F) e /= nrm;
-            ++n_out;
+            for (int e = 0; e < 9; ++e) F[e] = flip ? F1[e] + t[i] * F2[e] : t[i] * F1[e] + F2[e];
+            if (unit_norm(F)) ++n_out;
         }
         return n_out;
     }
