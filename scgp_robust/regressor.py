@@ -33,7 +33,7 @@ from .affinity import DEFAULT_MEMORY_BUDGET, KERNELS
 from .engine import DEFAULT_MAX_SPECTRAL_POINTS
 from .engine_fast import _SPECTRAL_ROWS, LoopOptions, _lean_scgp, _LoopStats
 from .models._kernels2d import _F32, _LeanModel
-from .models._lean_generic import _identity_frame
+from .models._lean_generic import _identity_frame, _unit_scale
 
 __all__ = ["SCGPRegressor"]
 
@@ -71,8 +71,9 @@ _INDICATOR_FLOOR = 2 << 20
 # samples, 30-90 % outliers) 43 masks were identical with one inner fit, and
 # the slope errors' median and maximum the same.
 _LO_INNER = 0
-# Rows per thread block of one prediction over all samples (below twice
-# this, one call: threads cost more than they save).
+# Rows per block of a prediction and its losses (so their temporaries stay
+# a block's size); the blocks run in threads from twice this many samples
+# (below it threads cost more than they save).
 _PREDICT_ROWS = 1 << 17
 
 
@@ -203,9 +204,10 @@ class _RegressorLoop:
         self.loss_function, self.subset_params = loss_function, subset_params
         self.n = X.shape[0]
         self.models: list[Any] = []
-        # Losses over every sample of the latest hypotheses (the minimal
-        # solver computes them for RANSAC's rules, and the loop scores the
-        # same hypotheses again), the oldest dropped beyond ``cache_bytes``.
+        # Squared losses over every sample of the latest hypotheses (the
+        # minimal solver computes them for RANSAC's rules, and the loop
+        # scores the same hypotheses again), the oldest dropped beyond
+        # ``cache_bytes``.
         self.cache: dict[int, np.ndarray] = {}
         self.cache_bytes = cache_bytes
         self.cached = 0
@@ -377,10 +379,6 @@ class _RegressorLoop:
             lo_inner=_LO_INNER,
             kernel_consensus=True,
         )
-
-
-def _unit_scale(p: np.ndarray, pts: Any, mask: np.ndarray) -> np.ndarray:
-    return np.ones(int(np.count_nonzero(mask)))
 
 
 def _index_params(p: np.ndarray, frame: Any) -> np.ndarray:
@@ -600,7 +598,7 @@ class SCGPRegressor(RANSACRegressor):
             If no valid consensus set could be found, with RANSACRegressor's
             messages.
         """
-        self._validate_params()
+        # The parameters were validated by `fit_with_n_jobs`.
         check_numeric(X, "X")
         check_numeric(y, "y")
         _raise_for_params(fit_params, self, "fit")

@@ -327,7 +327,8 @@ def _hyperplane_lean(model: GeometricModel, d: int) -> _LeanModel:
 
 
 def _unit_scale(p: np.ndarray, pts: Any, mask: np.ndarray) -> np.ndarray:
-    """Total least squares minimizes the geometric error itself."""
+    """Unit scales: the fit minimizes the residual itself (total least squares, a
+    regressor's own loss), so the polish needs no algebraic rescaling."""
     return np.ones(int(np.count_nonzero(mask)))
 
 
