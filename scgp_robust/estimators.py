@@ -407,7 +407,7 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
         -------
         self : SCGPEstimator
         """
-        self._validate_params()
+        # The parameters were validated by `fit_with_n_jobs`.
         check_numeric(X, "X")
         model = get_model(self.model)
         data = _image_pairs(model, X, y) if y is not None else None

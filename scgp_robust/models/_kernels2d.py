@@ -283,9 +283,10 @@ def _h_fit(pts: _Points, mask: np.ndarray, w: np.ndarray | None = None) -> np.nd
     if n >= 8:
         if _moments_rank_deficient(Z.ravel()[_RANK_IDX].tolist()):
             return None
-        c, x, info = _lapack().dposv(G, _ONES9)
+        lapack = _lapack()
+        c, x, info = lapack.dposv(G, _ONES9)
         if info == 0:
-            x, info = _lapack().dpotrs(c, x)
+            x, info = lapack.dpotrs(c, x)
             if info == 0:
                 return _scale_like_cv2(x)
     # Nearly minimal or exact: the eigen test of a one-dimensional null space.
