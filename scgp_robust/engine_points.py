@@ -39,7 +39,7 @@ from typing import Protocol
 
 import numpy as np
 
-from .models._linalg import SIGN_TOL
+from .models._linalg import canonical_sign
 
 __all__ = [
     "PointModel", "PlaneModel", "PLANE", "PointFit", "consensus_search", "ransac_bound",
@@ -155,12 +155,9 @@ class PlaneModel:
         evals, evecs = np.linalg.eigh(Y @ Y.T)
         if not evals[1] > 1e-20 * evals[2]:
             return None
-        normal = evecs[:, 0]
-        # `canonical_signs` of one vector, without its array machinery: LO
-        # calls this fit a score of times per start.
-        lead = next((float(x) for x in normal if abs(x) > SIGN_TOL), 1.0)
         out = np.empty(4)
-        out[:3] = -normal if lead < 0 else normal
+        # One vector's sign (LO calls this fit a score of times per start).
+        out[:3] = evecs[:, 0] * canonical_sign(evecs[:, 0])
         out[3] = -(out[:3] @ c)
         return out + 0.0
 

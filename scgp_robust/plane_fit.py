@@ -18,7 +18,7 @@ import numpy as np
 
 from ._validation import NoModelFoundError
 from .engine_points import PLANE, consensus_search, ransac_share
-from .models._linalg import canonical_signs
+from .models._linalg import canonical_sign
 from .pairwise import single_threaded_blas
 
 __all__ = [
@@ -181,7 +181,7 @@ def _weighted_plane(XT: np.ndarray, w: np.ndarray) -> np.ndarray | None:
     evals, evecs = np.linalg.eigh(scatter)
     if not evals[1] > _PLANE_SPAN_TOL * evals[2]:
         return None  # collinear or coincident: no plane
-    normal = evecs[:, 0] * canonical_signs(evecs[:, 0])
+    normal = evecs[:, 0] * canonical_sign(evecs[:, 0])
     return np.r_[normal, -(normal @ centroid)] + 0.0
 
 
@@ -333,7 +333,7 @@ def _maximize_consensus(
     norm = float(np.linalg.norm(n))
     n /= norm
     plane = np.r_[n, -(n @ centroid) - x[2] * threshold / norm]
-    plane *= canonical_signs(plane[:3])
+    plane *= canonical_sign(plane[:3])
     return plane + 0.0, best
 
 
@@ -636,7 +636,7 @@ def fit_plane(
             info=info,
         )
     return PlaneResult(
-        params=params * canonical_signs(params[:3]) + 0.0,
+        params=params * canonical_sign(params[:3]) + 0.0,
         mask=mask,
         ambiguity=float(info.get("ambiguity", 1.0)),
         n_hypotheses=int(info.get("n_hypotheses", 0)),

@@ -35,6 +35,7 @@ __all__ = [
     "check_weights",
     "normalize_points",
     "principal_axes",
+    "canonical_sign",
     "canonical_signs",
     "coincident_samples",
     "as_param_batch",
@@ -179,6 +180,19 @@ def canonical_signs(vectors: np.ndarray, tol: float = SIGN_TOL) -> np.ndarray:
     first = np.argmax(significant, axis=-1)
     lead = np.take_along_axis(vectors, first[..., None], axis=-1)[..., 0]
     return np.where(lead < 0, -1.0, 1.0)
+
+
+def canonical_sign(vector: np.ndarray, tol: float = SIGN_TOL) -> float:
+    """`canonical_signs` of one vector, as a float, without the array machinery.
+
+    For fits called many times per call (a plane's local optimization),
+    where the vectorized version's handful of numpy calls cost more than
+    the fit's own product.
+    """
+    for x in np.asarray(vector).tolist():
+        if abs(x) > tol:
+            return -1.0 if x < 0 else 1.0
+    return 1.0
 
 
 def coincident_samples(samples: np.ndarray) -> np.ndarray:
