@@ -730,11 +730,8 @@ inline Mat3 exp_so3(const double* w) {
 
 // Signed Sampson distance of point i under E (inf where undefined).
 inline double sampson(const double* E, double x, double y, double u, double v) {
-    const double l0 = E[0] * x + E[1] * y + E[2], l1 = E[3] * x + E[4] * y + E[5],
-                 l2 = E[6] * x + E[7] * y + E[8];
-    const double m0 = E[0] * u + E[3] * v + E[6], m1 = E[1] * u + E[4] * v + E[7];
-    const double e = u * l0 + v * l1 + l2;
-    const double den = l0 * l0 + l1 * l1 + m0 * m0 + m1 * m1;
+    double e, den;
+    sampson_terms(E, x, y, u, v, e, den);
     return den > 0 ? e / std::sqrt(den) : kInf;
 }
 
@@ -977,12 +974,8 @@ inline double msac(const double* E, const double* X, const double* Y, const doub
     double s = 0;
 #pragma omp simd reduction(+ : s)
     for (int64_t i = 0; i < n; ++i) {
-        const double x = X[i], y = Y[i], u = U[i], v = V[i];
-        const double l0 = E[0] * x + E[1] * y + E[2], l1 = E[3] * x + E[4] * y + E[5],
-                     l2 = E[6] * x + E[7] * y + E[8];
-        const double m0 = E[0] * u + E[3] * v + E[6], m1 = E[1] * u + E[4] * v + E[7];
-        const double e = u * l0 + v * l1 + l2;
-        const double den = l0 * l0 + l1 * l1 + m0 * m0 + m1 * m1;
+        double e, den;
+        sampson_terms(E, X[i], Y[i], U[i], V[i], e, den);
         const double q = 1.0 - e * e * inv / den;
         s += den > 0 && q > 0 ? q : 0.0;
     }

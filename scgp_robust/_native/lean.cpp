@@ -945,6 +945,20 @@ int cubic_roots(double c3, double c2, double c1, double c0, double* t) {
     return k;
 }
 
+// Sampson's terms of the correspondence (x, y) -> (u, v) under F (or E in
+// normalized coordinates): the algebraic error e = [u v 1] F [x y 1]^T and
+// the squared norm den of its gradient, so that e^2 / den is the squared
+// Sampson distance. Inline and branch-free: the vectorized scoring loops
+// call it.
+inline void sampson_terms(const double* f, double x, double y, double u, double v, double& e,
+                          double& den) {
+    const double l0 = f[0] * x + f[1] * y + f[2], l1 = f[3] * x + f[4] * y + f[5],
+                 l2 = f[6] * x + f[7] * y + f[8];
+    const double m0 = f[0] * u + f[3] * v + f[6], m1 = f[1] * u + f[4] * v + f[7];
+    e = u * l0 + v * l1 + l2;
+    den = l0 * l0 + l1 * l1 + m0 * m0 + m1 * m1;
+}
+
 struct FModel {
     static constexpr int m = 7;
     static constexpr int fit_size = 8;
@@ -1018,12 +1032,8 @@ struct FModel {
     }
 
     static double sq_one(const double* f, const Pts& P, int64_t i) {
-        const double x = P.x[i], y = P.y[i], u = P.u[i], v = P.v[i];
-        const double l0 = f[0] * x + f[1] * y + f[2], l1 = f[3] * x + f[4] * y + f[5],
-                     l2 = f[6] * x + f[7] * y + f[8];
-        const double m0 = f[0] * u + f[3] * v + f[6], m1 = f[1] * u + f[4] * v + f[7];
-        const double e = u * l0 + v * l1 + l2;
-        const double den = l0 * l0 + l1 * l1 + m0 * m0 + m1 * m1;
+        double e, den;
+        sampson_terms(f, P.x[i], P.y[i], P.u[i], P.v[i], e, den);
         return den > 0 ? e * e / den : kInf;
     }
 
@@ -1035,12 +1045,8 @@ struct FModel {
         const double* pv = P.v.data();
 #pragma omp simd
         for (int64_t i = j0; i < j1; ++i) {
-            const double x = px[i], y = py[i], u = pu[i], v = pv[i];
-            const double l0 = f[0] * x + f[1] * y + f[2], l1 = f[3] * x + f[4] * y + f[5],
-                         l2 = f[6] * x + f[7] * y + f[8];
-            const double m0 = f[0] * u + f[3] * v + f[6], m1 = f[1] * u + f[4] * v + f[7];
-            const double err = u * l0 + v * l1 + l2;
-            const double den = l0 * l0 + l1 * l1 + m0 * m0 + m1 * m1;
+            double err, den;
+            sampson_terms(f, px[i], py[i], pu[i], pv[i], err, den);
             e[i] = den > 0 ? err * err / den : kInf;
         }
     }
@@ -1068,10 +1074,9 @@ struct FModel {
 
     // Squared ratio of the algebraic error to the Sampson distance: its denominator.
     static double alg_scale(const double* f, const Pts& P, int64_t i) {
-        const double x = P.x[i], y = P.y[i], u = P.u[i], v = P.v[i];
-        const double l0 = f[0] * x + f[1] * y + f[2], l1 = f[3] * x + f[4] * y + f[5];
-        const double m0 = f[0] * u + f[3] * v + f[6], m1 = f[1] * u + f[4] * v + f[7];
-        return l0 * l0 + l1 * l1 + m0 * m0 + m1 * m1;
+        double e, den;
+        sampson_terms(f, P.x[i], P.y[i], P.u[i], P.v[i], e, den);
+        return den;
     }
 };
 
