@@ -83,6 +83,42 @@ def expected(problems, tmp_path_factory):
     return out.read_bytes()
 
 
+SLOW = 10  # the row of the slow problem
+
+
+@pytest.fixture(scope="module")
+def slow_problems(problems, tmp_path_factory):
+    """The batch with row `SLOW` a problem that takes about a second.
+
+    The kill tests need a batch that is still running when they kill it;
+    on a fast machine the 50 small problems are done before the test sees
+    its third line. In input order nothing past `SLOW` can be written
+    before the slow problem ends, and in completion order it holds one
+    row back.
+    """
+    import shutil
+
+    d = tmp_path_factory.mktemp("slow_batch")
+    for f in problems.iterdir():
+        shutil.copy(f, d / f.name)
+    rng = np.random.default_rng(SLOW)
+    n = 10_000  # all outliers: the loop runs to its iteration cap
+    np.savez(d / f"m{SLOW:03d}.npz", src=rng.uniform(0, 640, (n, 2)),
+             dst=rng.uniform(0, 640, (n, 2)))
+    return d
+
+
+@pytest.fixture(scope="module")
+def slow_expected(slow_problems, tmp_path_factory):
+    """The sequential run's file of `slow_problems`."""
+    out = tmp_path_factory.mktemp("slow_expected") / "sequential.jsonl"
+    code = main(["batch", str(slow_problems / "list.csv"), "--task", "homography",
+                 "--no-progress", "--no-timing", "--backend", "sequential", "--ordered",
+                 "--out", str(out)])
+    assert code == 1
+    return out.read_bytes()
+
+
 def _by_index(data: bytes) -> dict[int, bytes]:
     lines = data.splitlines()
     rows = {json.loads(line)["index"]: line for line in lines}
@@ -283,8 +319,9 @@ def _loky_workers(pid: int) -> list:
             if "LokyProcess" in " ".join(c.cmdline())]
 
 
-def test_kill_9_of_a_loky_worker_mid_batch(problems, expected, tmp_path):
+def test_kill_9_of_a_loky_worker_mid_batch(slow_problems, slow_expected, tmp_path):
     """What an out-of-memory kill looks like: the batch goes on, and loses nothing."""
+    problems, expected = slow_problems, slow_expected
     big = tmp_path / "big.csv"  # twice the batch, so that it runs long enough
     rows = [ln for ln in (problems / "list.csv").read_text().splitlines()[1:]]
     big.write_text("\n".join(str(problems / r) for r in rows * 2) + "\n")
@@ -304,15 +341,17 @@ def test_kill_9_of_a_loky_worker_mid_batch(problems, expected, tmp_path):
     # Rows 0-49 are the batch itself (rows 50+ have other seeds).
     assert {i: rows[i] for i in range(N_PROBLEMS)} == _by_index(expected)
     statuses = [json.loads(rows[i])["status"] for i in range(100)]
-    assert [i for i, st in enumerate(statuses) if st != "ok"] == [CORRUPT, CORRUPT + 50]
+    assert [i for i, st in enumerate(statuses) if st == "error"] == [CORRUPT, CORRUPT + 50]
+    assert statuses[SLOW] == statuses[SLOW + 50] == "no_model"
 
 
 # --------------------------------------------------------------------------- resume
 
 
 @pytest.mark.parametrize("ordered", [True, False])
-def test_resume_after_a_kill_gives_the_uninterrupted_file(capsys, problems, expected, tmp_path,
-                                                        ordered):
+def test_resume_after_a_kill_gives_the_uninterrupted_file(capsys, slow_problems, slow_expected,
+                                                        tmp_path, ordered):
+    problems, expected = slow_problems, slow_expected
     out = tmp_path / "out.jsonl"
     order = ["--ordered"] if ordered else []
     proc = _cli("batch", str(problems / "list.csv"), "--task", "homography", "--no-progress",
