@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import pickle
-import time
 
 import numpy as np
 import pytest
@@ -669,23 +668,3 @@ def test_refine_lowers_cost(rng, hdata):
     r = m.refine(p, fd)
     assert np.sum(m.residuals(r, fd) ** 2) < np.sum(m.residuals(p, fd) ** 2)
     assert np.linalg.svd(r.reshape(3, 3), compute_uv=False)[2] < 1e-12
-
-
-# --------------------------------------------------------------------- speed
-
-
-def test_speed_report(rng, hdata, capsys):
-    """Not a timed assertion: prints the hot-path timings (run with -s)."""
-    src = rng.uniform(0, 1000, (2000, 2))
-    data = np.hstack([src, project(H_TRUE, src) + rng.normal(0, 1, (2000, 2))])
-    S = data[random_samples(rng, 2000, 4, 1000)]
-    m = Homography()
-    t0 = time.perf_counter()
-    P = m.solve_minimal(S)
-    t1 = time.perf_counter()
-    P = np.resize(P, (1000, 9))
-    m.residuals(P, data)
-    t2 = time.perf_counter()
-    with capsys.disabled():
-        print(f"\n[speed] homography solve_minimal x1000: {1e3 * (t1 - t0):.1f} ms; "
-              f"residuals 1000x2000: {1e3 * (t2 - t1):.1f} ms")
