@@ -170,6 +170,71 @@ def test_refine_essential_improves_a_perturbed_model() -> None:
     assert np.abs(sampson_distances(E1, x1, x2)).max() < 1e-6
 
 
+def _behind_matches(rng: np.random.Generator, R: np.ndarray, t: np.ndarray, n: int):
+    """Normalized matches of points behind both cameras, on the epipolar lines of ``R`` ≈ R."""
+    X = np.c_[rng.uniform(-2, 2, n), rng.uniform(-1.5, 1.5, n), -rng.uniform(4, 10, n)]
+    R_off = cv2.Rodrigues(np.array([0.0, 0.003, 0.0]))[0] @ R  # a pull, 2-3 px
+    Y = X @ R_off.T + t
+    assert np.all(Y[:, 2] < 0)
+    return X[:, :2] / X[:, 2:], Y[:, :2] / Y[:, 2:]
+
+
+def test_chirality_mask() -> None:
+    """Matches behind a camera are rejected, under whichever of E's four poses is right."""
+    from scgp_robust.models.essential import _chirality_mask, decompose_essential
+
+    rng = np.random.default_rng(8)
+    R = _rotation(rng, 0.3)
+    t = np.array([1.0, 0.2, 0.1])
+    X = np.c_[rng.uniform(-2, 2, 40), rng.uniform(-1.5, 1.5, 40), rng.uniform(4, 10, 40)]
+    far = np.array([[1e7, -2e7, 1e9]])  # no parallax: not judged
+    pts = np.r_[X, -X[:10], far]  # -X: behind both cameras
+    Y = pts @ R.T + t
+    x1, x2 = pts[:, :2] / pts[:, 2:], Y[:, :2] / Y[:, 2:]
+    want = np.r_[np.ones(40, bool), np.zeros(10, bool), True]
+    R1, R2, tu = decompose_essential(essential_from_rt(R, t))
+    for a, b, s in ((R1, R2, 1.0), (R2, R1, -1.0)):
+        np.testing.assert_array_equal(_chirality_mask(a, b, s * tu[:, 0], x1, x2, 1e-3), want)
+
+
+def test_polish_ignores_matches_behind_the_cameras(monkeypatch) -> None:
+    """Wrong matches near the epipolar lines but behind the cameras take no part in the polish.
+
+    Without the chirality test they are in the polish (within its Tukey
+    width) and move it.
+    """
+    from scgp_robust.models import essential as me
+
+    rng = np.random.default_rng(5)
+    p1, p2, K, R, t, _ = _scene(rng, n=150, outliers=0.0, sigma=0.2)
+    x1 = cv2.undistortPoints(p1.reshape(-1, 1, 2), K, None).reshape(-1, 2)
+    x2 = cv2.undistortPoints(p2.reshape(-1, 1, 2), K, None).reshape(-1, 2)
+    b1, b2 = _behind_matches(rng, R, t, 15)
+    E_true, c = essential_from_rt(R, t), 3.0 / K[0, 0]
+    assert np.all(np.abs(sampson_distances(E_true, b1, b2)) < 2 * c)
+    clean = me._refine_c(E_true, x1, x2, c, 10)
+    mixed = me._refine_c(E_true, np.r_[x1, b1], np.r_[x2, b2], c, 10)
+    np.testing.assert_array_equal(mixed, clean)
+    monkeypatch.setattr(me, "_chirality_mask", lambda R1, R2, t, a, b, s: np.ones(len(a), bool))
+    pulled = me._refine_c(E_true, np.r_[x1, b1], np.r_[x2, b2], c, 10)
+    assert _same_up_to_sign(pulled, clean) > 1e-4
+
+
+def test_adapter_pose_ignores_matches_behind_the_cameras() -> None:
+    """The compiled polish does the same: the pose with those matches is the pose without them."""
+    rng = np.random.default_rng(5)
+    p1, p2, K, R, t, _ = _scene(rng, n=150, outliers=0.0, sigma=0.2)
+    b1, b2 = _behind_matches(rng, R, t, 15)
+    q1 = (np.c_[b1, np.ones(len(b1))] @ K.T)[:, :2]
+    q2 = (np.c_[b2, np.ones(len(b2))] @ K.T)[:, :2]
+    errors = []
+    for a, b in ((p1, p2), (np.r_[p1, q1], np.r_[p2, q2])):
+        E, mask = so.find_essential_mat(a, b, K, cv2.RANSAC, 0.999, 1.0, 1000)
+        _, Rr, _, _ = cv2.recoverPose(E[:3], a, b, K, mask=mask.copy())
+        errors.append(_rot_err(Rr, R))
+    assert abs(errors[1] - errors[0]) < 0.01  # degrees, of about 0.07
+
+
 def test_loop_model_recovers_pose() -> None:
     """fit_correspondences('essential') on normalized points: the true pose, within noise."""
     rng = np.random.default_rng(4)

@@ -795,9 +795,69 @@ inline bool solve5(double A[5][5], double* b, double* x) {
     return true;
 }
 
+// `_chirality_mask`: whether match i may be an inlier of the pose E stands
+// for (Ra or Rb with t or -t, the one with the most matches in front of
+// both cameras): false when it triangulates behind either camera with more
+// parallax than `min_sin` (the sine of the angle between its rays).
+inline std::vector<char> chirality_mask(const Mat3& Ra, const Mat3& Rb, const double* t,
+                                        const Cols& c, double min_sin) {
+    const size_t n = c.size();
+    std::vector<signed char> side[2];
+    int64_t best_count = -1;
+    int best_pose = 0;
+    const double min_sin2 = min_sin * min_sin;
+    for (int k = 0; k < 2; ++k) {
+        const Mat3& R = k == 0 ? Ra : Rb;
+        side[k].assign(n, 0);
+        int64_t plus = 0, minus = 0;
+        for (size_t i = 0; i < n; ++i) {
+            const double h[3] = {c.x[i], c.y[i], 1.0};
+            double a[3];
+            for (int r = 0; r < 3; ++r) a[r] = R.a[3 * r] * h[0] + R.a[3 * r + 1] * h[1] + R.a[3 * r + 2] * h[2];
+            const double b[3] = {c.u[i], c.v[i], 1.0};
+            const double aa = a[0] * a[0] + a[1] * a[1] + a[2] * a[2];
+            const double bb = b[0] * b[0] + b[1] * b[1] + 1.0;
+            const double ab = a[0] * b[0] + a[1] * b[1] + a[2];
+            const double det = aa * bb - ab * ab;
+            if (!(det > min_sin2 * aa * bb)) continue;  // too little parallax to judge
+            const double at = a[0] * t[0] + a[1] * t[1] + a[2] * t[2];
+            const double bt = b[0] * t[0] + b[1] * t[1] + t[2];
+            // Depths along both rays: [a, -b] (l1, l2) = -t in least squares.
+            const double l1 = (ab * bt - at * bb) / det, l2 = (aa * bt - ab * at) / det;
+            if (l1 > 0 && l2 > 0) {
+                side[k][i] = 1;
+                ++plus;
+            } else if (l1 < 0 && l2 < 0) {
+                side[k][i] = -1;
+                ++minus;
+            } else {
+                side[k][i] = 2;  // behind one camera whatever the sign of t
+            }
+        }
+        if (plus > best_count) {
+            best_count = plus;
+            best_pose = 2 * k;
+        }
+        if (minus > best_count) {
+            best_count = minus;
+            best_pose = 2 * k + 1;
+        }
+    }
+    const std::vector<signed char>& s = side[best_pose / 2];
+    const signed char front = best_pose % 2 == 0 ? 1 : -1;
+    std::vector<char> ok(n);
+    for (size_t i = 0; i < n; ++i) ok[i] = s[i] == 0 || s[i] == front;
+    return ok;
+}
+
+// `models.essential._CHIRAL_SIGMAS`.
+constexpr double kChiralSigmas = 3.0;
+
 // `_refine_c`: Levenberg-Marquardt on Tukey's biweight (zero at c) of the
 // Sampson distances, over a rotation increment and a tangent step of the
-// unit t; each step kept only if the robust cost falls. Unit norm.
+// unit t; each step kept only if the robust cost falls. Matches behind a
+// camera (`chirality_mask`, parallax above 3 noise scales, c / 4.685 each)
+// take no part. Unit norm.
 inline Vec9 refine_c(const Vec9& E0, const Pts& P, double c, int iterations) {
     Vec9 E = E0;
     std::vector<double> r;
@@ -848,9 +908,22 @@ inline Vec9 refine_c(const Vec9& E0, const Pts& P, double c, int iterations) {
         }
         return f;
     };
-    Cols keep;  // the points that can matter during the polish
+    Cols near;  // the points that can matter during the polish
     for (int64_t i = 0; i < P.n; ++i)
-        if (std::fabs(r[i]) <= 2.0 * c) keep.push(P, i);
+        if (std::fabs(r[i]) <= 2.0 * c) near.push(P, i);
+    Cols keep;
+    {
+        const Mat3 Wt{{0, -1, 0, 1, 0, 0, 0, 0, 1}};
+        const std::vector<char> ok = chirality_mask(R, mul(mul(U, Wt), Vt), t, near,
+                                                    kChiralSigmas * c / 4.685);
+        for (size_t i = 0; i < near.size(); ++i) {
+            if (!ok[i]) continue;
+            keep.x.push_back(near.x[i]);
+            keep.y.push_back(near.y[i]);
+            keep.u.push_back(near.u[i]);
+            keep.v.push_back(near.v[i]);
+        }
+    }
     std::vector<double> res, res_new, w(keep.size());
     residuals(build(R, t).data(), keep, res);
     double f0 = cost(res);

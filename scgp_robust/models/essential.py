@@ -357,13 +357,62 @@ def refine_essential(
     return _refine_c(E, x1, x2, c, iterations)
 
 
+# Matches with more parallax than this many noise scales (``c / 4.685``)
+# that triangulate behind a camera take no part in the polish.
+_CHIRAL_SIGMAS = 3.0
+
+
+def _chirality_mask(
+    R1: np.ndarray, R2: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray,
+    min_sin: float,
+) -> np.ndarray:
+    """Whether each match may be an inlier of the pose ``E`` stands for.
+
+    Of the four poses ``(R1 | R2, ±t)``, the one with the most matches in
+    front of both cameras is E's; a match is rejected when it lies behind
+    either camera under it with rays more than ``min_sin`` (a sine) apart.
+    A wrong match near its epipolar line has a Sampson distance like an
+    inlier's but a depth that is anywhere, behind the cameras about half the
+    time, and with the leverage of a point off the scene's structure it
+    pulls a polish off (on synthetic scenes with half the matches wrong,
+    1-2 of them within two thresholds raised the median rotation error of
+    least squares by half). Matches with less parallax than the noise are
+    not judged: far points change sides with the noise.
+    """
+    n = x1.shape[0]
+    h1 = np.empty((n, 3))
+    h1[:, :2], h1[:, 2] = x1, 1.0
+    h2 = np.empty((n, 3))
+    h2[:, :2], h2[:, 2] = x2, 1.0
+    bb = np.einsum("ij,ij->i", h2, h2)
+    bt = h2 @ t
+    best = None
+    for R in (R1, R2):
+        a = h1 @ R.T
+        aa = np.einsum("ij,ij->i", a, a)
+        ab = np.einsum("ij,ij->i", a, h2)
+        at = a @ t
+        det = aa * bb - ab * ab
+        judged = det > min_sin * min_sin * aa * bb
+        with np.errstate(all="ignore"):
+            l1 = (ab * bt - at * bb) / det
+            l2 = (aa * bt - ab * at) / det
+        plus = judged & (l1 > 0) & (l2 > 0)
+        minus = judged & (l1 < 0) & (l2 < 0)
+        for front in (plus, minus):
+            count = int(np.count_nonzero(front))
+            if best is None or count > best[0]:
+                best = (count, front | ~judged)
+    return best[1]
+
+
 def _refine_c(
     E: np.ndarray, x1: np.ndarray, x2: np.ndarray, c: float, iterations: int
 ) -> np.ndarray:
-    """`refine_essential` at the Tukey width ``c``."""
+    """`refine_essential` at the Tukey width ``c``, without the matches behind a camera."""
     E = np.asarray(E, dtype=np.float64).reshape(3, 3)
     r = sampson_distances(E, x1, x2)
-    R, _, t = decompose_essential(E)
+    R, R2, t = decompose_essential(E)
     t = t[:, 0]
     if np.einsum("ij,ij->", _skew(t) @ R, E) < 0:
         t = -t
@@ -376,7 +425,8 @@ def _refine_c(
         q = np.where(np.abs(res) < c, q, 0.0)
         return float(np.sum(1.0 - q**3))
 
-    keep = np.abs(r) <= 2.0 * c  # the points that can matter during the polish
+    keep = np.flatnonzero(np.abs(r) <= 2.0 * c)  # the points that can matter during the polish
+    keep = keep[_chirality_mask(R, R2, t, x1[keep], x2[keep], _CHIRAL_SIGMAS * c / 4.685)]
     h1 = _homogeneous_rows(x1[keep])
     h2 = _homogeneous_rows(x2[keep])
     res = _sampson_batch(build(R, t)[None], h1, h2)[0]
