@@ -89,6 +89,33 @@ def _require_cv2(what: str) -> Any:
 
 
 # ------------------------------------------------------------ validation
+def _det3(m: list[list[float]]) -> float:
+    return (m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))
+
+
+def _inverse3(K: np.ndarray) -> np.ndarray:
+    """The inverse of an invertible ``3 x 3`` matrix by its adjugate.
+
+    On Python floats: once per call, where a LAPACK call through numpy costs
+    tens of microseconds, more when the caches are cold.
+    """
+    m = K.tolist()
+    inv_det = 1.0 / _det3(m)
+    return np.array([
+        [(m[1][1] * m[2][2] - m[1][2] * m[2][1]) * inv_det,
+         (m[0][2] * m[2][1] - m[0][1] * m[2][2]) * inv_det,
+         (m[0][1] * m[1][2] - m[0][2] * m[1][1]) * inv_det],
+        [(m[1][2] * m[2][0] - m[1][0] * m[2][2]) * inv_det,
+         (m[0][0] * m[2][2] - m[0][2] * m[2][0]) * inv_det,
+         (m[0][2] * m[1][0] - m[0][0] * m[1][2]) * inv_det],
+        [(m[1][0] * m[2][1] - m[1][1] * m[2][0]) * inv_det,
+         (m[0][1] * m[2][0] - m[0][0] * m[2][1]) * inv_det,
+         (m[0][0] * m[1][1] - m[0][1] * m[1][0]) * inv_det],
+    ])
+
+
 def _camera_matrix(K: Any, name: str) -> np.ndarray:
     """A finite ``3 x 3`` intrinsic matrix with non-zero focal lengths, float64 (a copy)."""
     arr = _to_float_array(K, name)
@@ -96,7 +123,7 @@ def _camera_matrix(K: Any, name: str) -> np.ndarray:
         raise ValueError(f"{name} must be a 3x3 camera matrix, got shape {arr.shape}.")
     if not np.isfinite(arr).all():
         raise ValueError(f"{name} contains NaN or infinite values; all values must be finite.")
-    if arr[0, 0] == 0 or arr[1, 1] == 0 or abs(np.linalg.det(arr)) < 1e-300:
+    if arr[0, 0] == 0 or arr[1, 1] == 0 or abs(_det3(arr.tolist())) < 1e-300:
         raise ValueError(f"{name} must be invertible with non-zero focal lengths fx and fy.")
     return arr
 
@@ -154,11 +181,10 @@ def normalize_points(points: np.ndarray, K: np.ndarray, dist: np.ndarray | None)
         cv2 = _require_cv2("undistorting points (non-zero distCoeffs)")
         pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 1, 2)
         return cv2.undistortPoints(pts, K, dist).reshape(-1, 2).astype(np.float64)
-    h = np.empty((points.shape[0], 3))
-    h[:, 0:2] = points
-    h[:, 2] = 1.0
-    q = np.linalg.solve(K, h.T)
-    return (q[0:2] / q[2]).T
+    Ki = _inverse3(K)
+    q = points @ Ki[:, 0:2].T
+    q += Ki[:, 2]
+    return q[:, 0:2] / q[:, 2:3]
 
 
 def _method_estimator(method: Any) -> str:

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from . import _native_loop
+from ._opencv_calibrated import _det3, normalize_points
 from ._validation import _to_float_array, check_fraction, check_int, check_threshold
 from .engine_pose import fit_pose_correspondences
 from .models.affine3d import AFFINE_3D, TRANSLATION_3D, umeyama
@@ -89,7 +90,7 @@ def _camera(K: Any) -> np.ndarray:
         raise ValueError(f"cameraMatrix must be a 3x3 matrix, got shape {arr.shape}.")
     if not np.all(np.isfinite(arr)):
         raise ValueError("cameraMatrix must be finite.")
-    if not (arr[0, 0] > 0 and arr[1, 1] > 0) or abs(np.linalg.det(arr)) == 0:
+    if not (arr[0, 0] > 0 and arr[1, 1] > 0) or _det3(arr.tolist()) == 0:
         raise ValueError(
             "cameraMatrix must be an invertible intrinsic matrix with positive focal lengths "
             f"fx = K[0, 0] and fy = K[1, 1], got {arr.tolist()}."
@@ -126,11 +127,7 @@ def _normalized_image(img: np.ndarray, K: np.ndarray, dist: np.ndarray | None) -
             ) from exc
         xn = cv2.undistortPoints(img.reshape(-1, 1, 2), K, dist).reshape(-1, 2)
     else:
-        h = np.empty((img.shape[0], 3))
-        h[:, 0:2] = img
-        h[:, 2] = 1.0
-        q = np.linalg.solve(K, h.T)
-        xn = (q[0:2] / q[2]).T
+        xn = normalize_points(img, K, None)
     return xn * np.array([K[0, 0], K[1, 1]])
 
 
