@@ -50,6 +50,7 @@ from ._validation import (
 )
 from .engine_fast import _distinct_in_pools, fit_correspondences
 from .models._kernels2d import _e_minimal, _f_sq, _Points
+from .models._projective import adjugates, det3
 from .models.essential import decompose_essential, five_point
 
 __all__ = [
@@ -89,33 +90,6 @@ def _require_cv2(what: str) -> Any:
 
 
 # ------------------------------------------------------------ validation
-def _det3(m: list[list[float]]) -> float:
-    return (m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
-            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))
-
-
-def _inverse3(K: np.ndarray) -> np.ndarray:
-    """The inverse of an invertible ``3 x 3`` matrix by its adjugate.
-
-    On Python floats: once per call, where a LAPACK call through numpy costs
-    tens of microseconds, more when the caches are cold.
-    """
-    m = K.tolist()
-    inv_det = 1.0 / _det3(m)
-    return np.array([
-        [(m[1][1] * m[2][2] - m[1][2] * m[2][1]) * inv_det,
-         (m[0][2] * m[2][1] - m[0][1] * m[2][2]) * inv_det,
-         (m[0][1] * m[1][2] - m[0][2] * m[1][1]) * inv_det],
-        [(m[1][2] * m[2][0] - m[1][0] * m[2][2]) * inv_det,
-         (m[0][0] * m[2][2] - m[0][2] * m[2][0]) * inv_det,
-         (m[0][2] * m[1][0] - m[0][0] * m[1][2]) * inv_det],
-        [(m[1][0] * m[2][1] - m[1][1] * m[2][0]) * inv_det,
-         (m[0][1] * m[2][0] - m[0][0] * m[2][1]) * inv_det,
-         (m[0][0] * m[1][1] - m[0][1] * m[1][0]) * inv_det],
-    ])
-
-
 def _camera_matrix(K: Any, name: str) -> np.ndarray:
     """A finite ``3 x 3`` intrinsic matrix with non-zero focal lengths, float64 (a copy)."""
     arr = _to_float_array(K, name)
@@ -123,7 +97,8 @@ def _camera_matrix(K: Any, name: str) -> np.ndarray:
         raise ValueError(f"{name} must be a 3x3 camera matrix, got shape {arr.shape}.")
     if not np.isfinite(arr).all():
         raise ValueError(f"{name} contains NaN or infinite values; all values must be finite.")
-    if arr[0, 0] == 0 or arr[1, 1] == 0 or abs(_det3(arr.tolist())) < 1e-300:
+    # Closed form, not LAPACK: 80-110 us a call when the caches are cold.
+    if arr[0, 0] == 0 or arr[1, 1] == 0 or abs(float(det3(arr))) < 1e-300:
         raise ValueError(f"{name} must be invertible with non-zero focal lengths fx and fy.")
     return arr
 
@@ -181,7 +156,8 @@ def normalize_points(points: np.ndarray, K: np.ndarray, dist: np.ndarray | None)
         cv2 = _require_cv2("undistorting points (non-zero distCoeffs)")
         pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 1, 2)
         return cv2.undistortPoints(pts, K, dist).reshape(-1, 2).astype(np.float64)
-    Ki = _inverse3(K)
+    # K⁻¹ in closed form (one LAPACK solve per call cost more, cold).
+    Ki = adjugates(K) * (1.0 / float(det3(K)))
     q = points @ Ki[:, 0:2].T
     q += Ki[:, 2]
     return q[:, 0:2] / q[:, 2:3]
