@@ -181,7 +181,11 @@ def _behind_matches(rng: np.random.Generator, R: np.ndarray, t: np.ndarray, n: i
 
 def test_chirality_mask() -> None:
     """Matches behind a camera are rejected, under whichever of E's four poses is right."""
-    from scgp_robust.models.essential import _chirality_mask, decompose_essential
+    from scgp_robust.models.essential import (
+        _chirality_mask,
+        _homogeneous_rows,
+        decompose_essential,
+    )
 
     rng = np.random.default_rng(8)
     R = _rotation(rng, 0.3)
@@ -194,7 +198,9 @@ def test_chirality_mask() -> None:
     want = np.r_[np.ones(40, bool), np.zeros(10, bool), True]
     R1, R2, tu = decompose_essential(essential_from_rt(R, t))
     for a, b, s in ((R1, R2, 1.0), (R2, R1, -1.0)):
-        np.testing.assert_array_equal(_chirality_mask(a, b, s * tu[:, 0], x1, x2, 1e-3), want)
+        mask = _chirality_mask(a, b, s * tu[:, 0], _homogeneous_rows(x1), _homogeneous_rows(x2),
+                               1e-3)
+        np.testing.assert_array_equal(mask, want)
 
 
 def test_polish_ignores_matches_behind_the_cameras(monkeypatch) -> None:
@@ -215,7 +221,7 @@ def test_polish_ignores_matches_behind_the_cameras(monkeypatch) -> None:
     clean = me._refine_c(E_true, x1, x2, c, 10)
     mixed = me._refine_c(E_true, np.r_[x1, b1], np.r_[x2, b2], c, 10)
     np.testing.assert_array_equal(mixed, clean)
-    monkeypatch.setattr(me, "_chirality_mask", lambda R1, R2, t, a, b, s: np.ones(len(a), bool))
+    monkeypatch.setattr(me, "_chirality_mask", lambda R1, R2, t, a, b, s: np.ones(a.shape[1], bool))
     pulled = me._refine_c(E_true, np.r_[x1, b1], np.r_[x2, b2], c, 10)
     assert _same_up_to_sign(pulled, clean) > 1e-4
 

@@ -745,6 +745,22 @@ struct Cols {
         u.push_back(P.u[i]);
         v.push_back(P.v[i]);
     }
+    // Keep the points whose flag is set, in order.
+    void keep_if(const std::vector<char>& ok) {
+        size_t k = 0;
+        for (size_t i = 0; i < x.size(); ++i) {
+            if (!ok[i]) continue;
+            x[k] = x[i];
+            y[k] = y[i];
+            u[k] = u[i];
+            v[k] = v[i];
+            ++k;
+        }
+        x.resize(k);
+        y.resize(k);
+        u.resize(k);
+        v.resize(k);
+    }
 };
 
 inline void residuals(const double* E, const double* X, const double* Y, const double* U,
@@ -908,22 +924,11 @@ inline Vec9 refine_c(const Vec9& E0, const Pts& P, double c, int iterations) {
         }
         return f;
     };
-    Cols near;  // the points that can matter during the polish
+    Cols keep;  // the points that can matter during the polish, in front of the cameras
     for (int64_t i = 0; i < P.n; ++i)
-        if (std::fabs(r[i]) <= 2.0 * c) near.push(P, i);
-    Cols keep;
-    {
-        const Mat3 Wt{{0, -1, 0, 1, 0, 0, 0, 0, 1}};
-        const std::vector<char> ok = chirality_mask(R, mul(mul(U, Wt), Vt), t, near,
-                                                    kChiralSigmas * c / 4.685);
-        for (size_t i = 0; i < near.size(); ++i) {
-            if (!ok[i]) continue;
-            keep.x.push_back(near.x[i]);
-            keep.y.push_back(near.y[i]);
-            keep.u.push_back(near.u[i]);
-            keep.v.push_back(near.v[i]);
-        }
-    }
+        if (std::fabs(r[i]) <= 2.0 * c) keep.push(P, i);
+    const Mat3 Wt{{0, -1, 0, 1, 0, 0, 0, 0, 1}};
+    keep.keep_if(chirality_mask(R, mul(mul(U, Wt), Vt), t, keep, kChiralSigmas * c / 4.685));
     std::vector<double> res, res_new, w(keep.size());
     residuals(build(R, t).data(), keep, res);
     double f0 = cost(res);

@@ -363,10 +363,10 @@ _CHIRAL_SIGMAS = 3.0
 
 
 def _chirality_mask(
-    R1: np.ndarray, R2: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray,
+    R1: np.ndarray, R2: np.ndarray, t: np.ndarray, h1: np.ndarray, h2: np.ndarray,
     min_sin: float,
 ) -> np.ndarray:
-    """Whether each match may be an inlier of the pose ``E`` stands for.
+    """Whether each match (homogeneous ``(3, n)`` rows ``h1``, ``h2``) may be an inlier of E's pose.
 
     Of the four poses ``(R1 | R2, ±t)``, the one with the most matches in
     front of both cameras is E's; a match is rejected when it lies behind
@@ -379,19 +379,14 @@ def _chirality_mask(
     least squares by half). Matches with less parallax than the noise are
     not judged: far points change sides with the noise.
     """
-    n = x1.shape[0]
-    h1 = np.empty((n, 3))
-    h1[:, :2], h1[:, 2] = x1, 1.0
-    h2 = np.empty((n, 3))
-    h2[:, :2], h2[:, 2] = x2, 1.0
-    bb = np.einsum("ij,ij->i", h2, h2)
-    bt = h2 @ t
+    bb = np.einsum("ij,ij->j", h2, h2)
+    bt = t @ h2
     best = None
     for R in (R1, R2):
-        a = h1 @ R.T
-        aa = np.einsum("ij,ij->i", a, a)
-        ab = np.einsum("ij,ij->i", a, h2)
-        at = a @ t
+        a = R @ h1
+        aa = np.einsum("ij,ij->j", a, a)
+        ab = np.einsum("ij,ij->j", a, h2)
+        at = t @ a
         det = aa * bb - ab * ab
         judged = det > min_sin * min_sin * aa * bb
         with np.errstate(all="ignore"):
@@ -425,10 +420,11 @@ def _refine_c(
         q = np.where(np.abs(res) < c, q, 0.0)
         return float(np.sum(1.0 - q**3))
 
-    keep = np.flatnonzero(np.abs(r) <= 2.0 * c)  # the points that can matter during the polish
-    keep = keep[_chirality_mask(R, R2, t, x1[keep], x2[keep], _CHIRAL_SIGMAS * c / 4.685)]
-    h1 = _homogeneous_rows(x1[keep])
-    h2 = _homogeneous_rows(x2[keep])
+    near = np.abs(r) <= 2.0 * c  # the points that can matter during the polish
+    h1 = _homogeneous_rows(x1[near])
+    h2 = _homogeneous_rows(x2[near])
+    ok = _chirality_mask(R, R2, t, h1, h2, _CHIRAL_SIGMAS * c / 4.685)
+    h1, h2 = h1[:, ok], h2[:, ok]
     res = _sampson_batch(build(R, t)[None], h1, h2)[0]
     f0 = cost(res)
     lam = 1e-3
