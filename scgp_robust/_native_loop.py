@@ -20,53 +20,48 @@ try:  # pragma: no cover - depends on the build
 except ImportError:  # pragma: no cover - built without a compiler
     _lean_native = None
 
-__all__ = ["available", "consistency_kernel", "five_point_kernel", "p3p_kernel", "run"]
+__all__ = [
+    "ambiguity_kernel", "available", "consistency_kernel", "five_point_kernel", "p3p_kernel",
+    "run",
+]
 
 _MODELS = ("homography", "fundamental", "essential")
 
 
+def _kernel(name: str) -> Callable[..., Any] | None:
+    """The compiled function ``name``, or None: not built, switched off, or an older build.
+
+    An extension built before the function was added (an old in-place
+    build) lacks it; the numpy code runs then.
+    """
+    if _lean_native is None or os.environ.get("SCGP_ROBUST_NATIVE", "1") == "0":
+        return None
+    return getattr(_lean_native, name, None)
+
+
 def available(model: str) -> bool:
     """Whether the compiled loop serves ``model`` here."""
-    return (
-        _lean_native is not None
-        and model in _MODELS
-        and os.environ.get("SCGP_ROBUST_NATIVE", "1") != "0"
-    )
+    return model in _MODELS and _kernel("run") is not None
 
 
 def consistency_kernel() -> Callable[[np.ndarray, int], np.ndarray] | None:
     """Compiled `scgp_robust.hypotheses.neighbourhood_consistency` of (N, 4) rows, if built."""
-    if _lean_native is None or os.environ.get("SCGP_ROBUST_NATIVE", "1") == "0":
-        return None
-    return _lean_native.consistency
+    return _kernel("consistency")
 
 
 def five_point_kernel() -> Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None:
     """Compiled `scgp_robust.models.essential.five_point` (same contract), if built."""
-    if _lean_native is None or os.environ.get("SCGP_ROBUST_NATIVE", "1") == "0":
-        return None
-    return _lean_native.five_point
+    return _kernel("five_point")
 
 
 def ambiguity_kernel() -> Callable[[np.ndarray, np.ndarray], float] | None:
-    """Compiled Krylov step of `scgp_robust.engine_fast._ambiguity` (same result), if built.
-
-    None also for an extension built before it was added (the numpy step runs then).
-    """
-    if _lean_native is None or os.environ.get("SCGP_ROBUST_NATIVE", "1") == "0":
-        return None
-    return getattr(_lean_native, "ambiguity", None)
+    """Compiled Krylov step of `scgp_robust.engine_fast._ambiguity` (same result), if built."""
+    return _kernel("ambiguity")
 
 
 def p3p_kernel() -> Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None:
-    """Compiled `scgp_robust.models.pnp.p3p` (same contract), if built.
-
-    None also for an extension built before the solver was added (an old
-    in-place build): the numpy solver runs then.
-    """
-    if _lean_native is None or os.environ.get("SCGP_ROBUST_NATIVE", "1") == "0":
-        return None
-    return getattr(_lean_native, "p3p", None)
+    """Compiled `scgp_robust.models.pnp.p3p` (same contract), if built."""
+    return _kernel("p3p")
 
 
 def run(
