@@ -75,6 +75,7 @@ from .models._kernels2d import (
     _LeanModel,
     _Points,
 )
+from .models._linalg import mixture_noise
 from .models.essential import local_five_point
 from .models.fundamental import lies_on_one_line
 
@@ -654,39 +655,15 @@ def _polish(lm: _LeanModel, pts: _Points, cand: _Best, t2: float) -> _Best:
 
 
 def _noise_scale(r2: np.ndarray, t2: float, radial: bool) -> float | None:
-    """Noise scale of the inliers of a model, by EM on a Gaussian-plus-uniform mixture.
+    """Noise scale of the inliers of a model (`models._linalg.mixture_noise`).
 
-    The residuals within ``_NOISE_WINDOW`` thresholds are modelled as
-    inliers with Gaussian errors (their squared 2-D norms exponential for
-    the maps, their 1-D distances half-normal for F) and outliers spread
-    uniformly (uniform in the squared norm for 2-D residuals, in the
-    distance for 1-D ones), as MLESAC models them. Unlike a quantile of the
+    The residuals within ``_NOISE_WINDOW`` thresholds, Gaussian inliers and
+    uniform outliers (``radial``: 2-D residuals). Unlike a quantile of the
     inliers it is not capped by the threshold. None with fewer than 8
     residuals in the window.
     """
-    w2 = t2 * _NOISE_WINDOW * _NOISE_WINDOW
-    s = r2[r2 <= w2]
-    if s.shape[0] < 8:
-        return None
-    p_out = 1.0 / w2 if radial else 1.0 / math.sqrt(w2)
-    var, share = 0.25 * t2, 0.5
-    for _ in range(_NOISE_EM_STEPS):
-        if radial:
-            p_in = np.exp(s * (-0.5 / var)) * (0.5 / var)
-        else:
-            p_in = np.exp(s * (-0.5 / var)) * math.sqrt(2.0 / (math.pi * var))
-        w = share * p_in
-        w /= w + (1.0 - share) * p_out
-        total = float(w.sum())
-        if not total > 0:
-            return None
-        new = float(w @ s) / total * (0.5 if radial else 1.0)
-        share = min(max(total / s.shape[0], 1e-3), 1.0 - 1e-3)
-        done = abs(new - var) <= 1e-6 * var
-        var = max(new, 1e-300)
-        if done:
-            break
-    return math.sqrt(var)
+    fit = mixture_noise(r2, t2 * _NOISE_WINDOW * _NOISE_WINDOW, radial, 0.25 * t2, _NOISE_EM_STEPS)
+    return None if fit is None else fit[0]
 
 
 def _widening(lm: _LeanModel, r2: np.ndarray, t2: float) -> float:

@@ -1068,35 +1068,12 @@ inline double msac(const double* E, const Cols& c, double t2w) {
     return msac(E, c.x.data(), c.y.data(), c.u.data(), c.v.data(), static_cast<int64_t>(c.size()), t2w);
 }
 
-// `_mixture_fit`: (σ, inlier share) of the residuals within `window`, by EM.
+// `_mixture_fit`: (σ, inlier share) of the residuals within `window` (`mixture_noise`).
 inline bool mixture_fit(const std::vector<double>& r, double window, double& sigma, double& share) {
-    std::vector<double> a;
-    for (double e : r)
-        if (std::fabs(e) <= window) a.push_back(std::fabs(e));
-    if (a.size() < 8) return false;
-    double var = (0.25 * window / 5.0) * (0.25 * window / 5.0);
-    share = 0.5;
-    const double p_out = 1.0 / window;
-    for (int step = 0; step < 30; ++step) {
-        const double cn = std::sqrt(2.0 / (M_PI * var));
-        double tot = 0, mom = 0;
-        for (double e : a) {
-            const double wi = share * std::exp(-0.5 * e * e / var) * cn;
-            const double w = wi / (wi + (1.0 - share) * p_out);
-            tot += w;
-            mom += w * e * e;
-        }
-        if (!(tot > 0)) return false;
-        const double nw = mom / tot;
-        share = std::min(std::max(tot / static_cast<double>(a.size()), 1e-3), 1.0 - 1e-3);
-        if (std::fabs(nw - var) <= 1e-6 * var) {
-            var = nw;
-            break;
-        }
-        var = std::max(nw, 1e-300);
-    }
-    sigma = std::sqrt(var);
-    return true;
+    std::vector<double> r2(r.size());
+    for (size_t i = 0; i < r.size(); ++i) r2[i] = r[i] * r[i];
+    const double var = (0.25 * window / 5.0) * (0.25 * window / 5.0);
+    return mixture_noise(r2, window * window, false, var, 30, sigma, share);
 }
 
 inline double mixture_loglik(const std::vector<double>& r, double sigma, double share, double window) {

@@ -1080,6 +1080,38 @@ struct FModel {
     }
 };
 
+// `models._linalg.mixture_noise`: (sigma, inlier share) of squared residuals
+// r2 within w2 by EM of Gaussian inliers (2-D norms when radial, 1-D
+// distances otherwise) and uniform outliers, from variance var, at most
+// `steps` steps; false with fewer than 8 residuals in the window.
+bool mixture_noise(const std::vector<double>& r2, double w2, bool radial, double var, int64_t steps,
+                   double& sigma, double& share) {
+    std::vector<double> s;
+    for (double e : r2)
+        if (e <= w2) s.push_back(e);
+    if (s.size() < 8) return false;
+    const double p_out = radial ? 1.0 / w2 : 1.0 / std::sqrt(w2);
+    share = 0.5;
+    for (int64_t it = 0; it < steps; ++it) {
+        const double c = radial ? 0.5 / var : std::sqrt(2.0 / (M_PI * var));
+        double total = 0, moment = 0;
+        for (double e : s) {
+            const double w_in = share * std::exp(e * (-0.5 / var)) * c;
+            const double w = w_in / (w_in + (1.0 - share) * p_out);
+            total += w;
+            moment += w * e;
+        }
+        if (!(total > 0)) return false;
+        const double nw = moment / total * (radial ? 0.5 : 1.0);
+        share = std::min(std::max(total / static_cast<double>(s.size()), 1e-3), 1.0 - 1e-3);
+        const bool done = std::abs(nw - var) <= 1e-6 * var;
+        var = std::max(nw, 1e-300);
+        if (done) break;
+    }
+    sigma = std::sqrt(var);
+    return true;
+}
+
 #include "essential.hpp"
 
 // The noise scale (over the threshold) whose error distribution, truncated
@@ -1302,33 +1334,14 @@ struct Loop {
     }
 };
 
-// `_noise_scale`: EM of Gaussian inliers and uniform outliers on the
-// residuals within noise_window thresholds; a negative value for "too few".
+// `_noise_scale`: the noise scale of the residuals within noise_window
+// thresholds (`mixture_noise`); a negative value for "too few".
 double noise_scale(const std::vector<double>& r2, double t2, bool radial, const Config& cfg) {
-    const double w2 = t2 * cfg.noise_window * cfg.noise_window;
-    std::vector<double> s;
-    for (double e : r2)
-        if (e <= w2) s.push_back(e);
-    if (s.size() < 8) return -1.0;
-    const double p_out = radial ? 1.0 / w2 : 1.0 / std::sqrt(w2);
-    double var = 0.25 * t2, share = 0.5;
-    for (int64_t it = 0; it < cfg.noise_em_steps; ++it) {
-        const double c = radial ? 0.5 / var : std::sqrt(2.0 / (M_PI * var));
-        double total = 0, moment = 0;
-        for (double e : s) {
-            const double w_in = share * std::exp(e * (-0.5 / var)) * c;
-            const double w = w_in / (w_in + (1.0 - share) * p_out);
-            total += w;
-            moment += w * e;
-        }
-        if (!(total > 0)) return -1.0;
-        const double nw = moment / total * (radial ? 0.5 : 1.0);
-        share = std::min(std::max(total / static_cast<double>(s.size()), 1e-3), 1.0 - 1e-3);
-        const bool done = std::abs(nw - var) <= 1e-6 * var;
-        var = std::max(nw, 1e-300);
-        if (done) break;
-    }
-    return std::sqrt(var);
+    double sigma, share;
+    if (!mixture_noise(r2, t2 * cfg.noise_window * cfg.noise_window, radial, 0.25 * t2,
+                       cfg.noise_em_steps, sigma, share))
+        return -1.0;
+    return sigma;
 }
 
 // `_widen`: local optimization and polish of the winner at a widened

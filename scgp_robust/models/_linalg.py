@@ -23,6 +23,7 @@ SIGN_TOL
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -38,6 +39,7 @@ __all__ = [
     "canonical_sign",
     "canonical_signs",
     "coincident_samples",
+    "mixture_noise",
     "as_param_batch",
 ]
 
@@ -193,6 +195,43 @@ def canonical_sign(vector: np.ndarray, tol: float = SIGN_TOL) -> float:
         if abs(x) > tol:
             return -1.0 if x < 0 else 1.0
     return 1.0
+
+
+def mixture_noise(
+    r2: np.ndarray, w2: float, radial: bool, var: float, steps: int
+) -> tuple[float, float] | None:
+    """``(σ, inlier share)`` of residuals by EM on a Gaussian-plus-uniform mixture.
+
+    ``r2`` are squared residuals; those within ``w2`` are modelled as
+    inliers with Gaussian errors (their squared 2-D norms exponential when
+    ``radial``, their 1-D distances half-normal otherwise) and outliers
+    spread uniformly (in the squared norm for 2-D residuals, in the
+    distance for 1-D ones), as MLESAC models them. ``var`` starts the
+    variance; at most ``steps`` EM steps, until it moves by less than 1e-6
+    of itself. None with fewer than 8 residuals in the window.
+    """
+    s = r2[r2 <= w2]
+    if s.shape[0] < 8:
+        return None
+    p_out = 1.0 / w2 if radial else 1.0 / math.sqrt(w2)
+    share = 0.5
+    for _ in range(steps):
+        if radial:
+            p_in = np.exp(s * (-0.5 / var)) * (0.5 / var)
+        else:
+            p_in = np.exp(s * (-0.5 / var)) * math.sqrt(2.0 / (math.pi * var))
+        w = share * p_in
+        w /= w + (1.0 - share) * p_out
+        total = float(w.sum())
+        if not total > 0:
+            return None
+        new = float(w @ s) / total * (0.5 if radial else 1.0)
+        share = min(max(total / s.shape[0], 1e-3), 1.0 - 1e-3)
+        done = abs(new - var) <= 1e-6 * var
+        var = max(new, 1e-300)
+        if done:
+            break
+    return math.sqrt(var), share
 
 
 def coincident_samples(samples: np.ndarray) -> np.ndarray:

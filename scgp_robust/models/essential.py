@@ -32,7 +32,8 @@ sample in 200; the tests compare the solution sets). In numpy the
 eigenvalue route batches over samples (one batched ``eig``); a per-root
 Sturm bisection would not.
 
-This module imports only numpy; it knows nothing of the loop.
+This module imports only numpy (and the models' `_linalg`); it knows nothing of the
+loop.
 """
 
 from __future__ import annotations
@@ -40,6 +41,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from ._linalg import mixture_noise
 
 __all__ = [
     "decompose_essential",
@@ -562,25 +565,7 @@ def local_five_point(
 
 def _mixture_fit(r: np.ndarray, window: float, steps: int = 30) -> tuple[float, float] | None:
     """``(σ, inlier share)`` of 1-D residuals within ``window`` (Gaussian + uniform, by EM)."""
-    a = np.abs(r[np.abs(r) <= window])
-    if a.shape[0] < 8:
-        return None
-    var, share = (0.25 * window / 5.0) ** 2, 0.5
-    p_out = 1.0 / window
-    for _ in range(steps):
-        p_in = np.exp(-0.5 * a * a / var) * math.sqrt(2.0 / (math.pi * var))
-        w = share * p_in
-        w /= w + (1.0 - share) * p_out
-        tot = float(w.sum())
-        if not tot > 0:
-            return None
-        new = float(w @ (a * a)) / tot
-        share = min(max(tot / a.shape[0], 1e-3), 1.0 - 1e-3)
-        if abs(new - var) <= 1e-6 * var:
-            var = new
-            break
-        var = max(new, 1e-300)
-    return math.sqrt(var), share
+    return mixture_noise(r * r, window * window, False, (0.25 * window / 5.0) ** 2, steps)
 
 
 def _mixture_loglik(r: np.ndarray, sigma: float, share: float, window: float) -> float:
