@@ -50,7 +50,7 @@ from ._validation import (
 )
 from .engine_fast import _distinct_in_pools, fit_correspondences
 from .models._kernels2d import _e_minimal, _f_sq, _Points
-from .models._projective import adjugates, det3
+from .models._projective import det3_of, inverse3
 from .models.essential import decompose_essential, five_point
 
 __all__ = [
@@ -97,8 +97,7 @@ def _camera_matrix(K: Any, name: str) -> np.ndarray:
         raise ValueError(f"{name} must be a 3x3 camera matrix, got shape {arr.shape}.")
     if not np.isfinite(arr).all():
         raise ValueError(f"{name} contains NaN or infinite values; all values must be finite.")
-    # Closed form, not LAPACK: 80-110 us a call when the caches are cold.
-    if arr[0, 0] == 0 or arr[1, 1] == 0 or abs(float(det3(arr))) < 1e-300:
+    if arr[0, 0] == 0 or arr[1, 1] == 0 or abs(det3_of(arr)) < 1e-300:
         raise ValueError(f"{name} must be invertible with non-zero focal lengths fx and fy.")
     return arr
 
@@ -156,8 +155,7 @@ def normalize_points(points: np.ndarray, K: np.ndarray, dist: np.ndarray | None)
         cv2 = _require_cv2("undistorting points (non-zero distCoeffs)")
         pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 1, 2)
         return cv2.undistortPoints(pts, K, dist).reshape(-1, 2).astype(np.float64)
-    # K⁻¹ in closed form (one LAPACK solve per call cost more, cold).
-    Ki = adjugates(K) * (1.0 / float(det3(K)))
+    Ki = inverse3(K)
     q = points @ Ki[:, 0:2].T
     q += Ki[:, 2]
     return q[:, 0:2] / q[:, 2:3]
@@ -360,7 +358,10 @@ def find_essential_mat(
         return None, None
     x1 = normalize_points(a, K1, d1)
     x2 = normalize_points(b, K2, d2)
-    if not (np.isfinite(x1).all() and np.isfinite(x2).all()):
+    # Two sums first (a finite total is the common case), the exact test only after.
+    if not math.isfinite(float(x1.sum()) + float(x2.sum())) and not (
+        np.isfinite(x1).all() and np.isfinite(x2).all()
+    ):
         raise ValueError("points1 / points2 map to non-finite normalized coordinates.")
     t_norm = t / abs(focal)
     E, mask = _estimate(x1, x2, estimator, t_norm, iters, conf, s, random_state, usac)
@@ -380,19 +381,18 @@ def _estimate(
 ) -> tuple[np.ndarray | None, np.ndarray]:
     """E of normalized points by SCGP (at ``threshold``) or cv2's least-median threshold."""
     n = x1.shape[0]
-    zeros = np.zeros((n, 1), dtype=np.uint8)
     scale = math.sqrt(2.0) if usac else 1.0
     if n == 5:
         E, _ = five_point(x1[None], x2[None])
         if E.shape[0] == 0:
-            return None, zeros
+            return None, np.zeros((n, 1), dtype=np.uint8)
         if usac:
             E = E[:1]
         return (E.reshape(-1, 3, 3) * scale).reshape(-1, 3), np.ones((n, 1), dtype=np.uint8)
     if estimator == "lmeds":
         lm = _lmeds_threshold(x1, x2, max_iters, confidence, random_state)
         if lm is None:
-            return None, zeros
+            return None, np.zeros((n, 1), dtype=np.uint8)
         threshold = lm
     fit = fit_correspondences(
         "essential",
@@ -407,7 +407,7 @@ def _estimate(
         names=("points1", "points2"),
     )
     if fit.params is None:
-        return None, zeros
+        return None, np.zeros((n, 1), dtype=np.uint8)
     # The engine ends E with the five-point search and polish on the
     # manifold (`engine_fast._essential_search`); the mask follows it.
     E = fit.params.reshape(3, 3)

@@ -37,7 +37,7 @@ from . import _native_loop
 from ._opencv_calibrated import normalize_points
 from ._validation import _to_float_array, check_fraction, check_int, check_threshold
 from .engine_pose import fit_pose_correspondences
-from .models._projective import det3
+from .models._projective import det3_of
 from .models.affine3d import AFFINE_3D, TRANSLATION_3D, umeyama
 from .models.pnp import (
     pnp_lean_model,
@@ -91,7 +91,7 @@ def _camera(K: Any) -> np.ndarray:
         raise ValueError(f"cameraMatrix must be a 3x3 matrix, got shape {arr.shape}.")
     if not np.all(np.isfinite(arr)):
         raise ValueError("cameraMatrix must be finite.")
-    if not (arr[0, 0] > 0 and arr[1, 1] > 0) or float(det3(arr)) == 0:
+    if not (arr[0, 0] > 0 and arr[1, 1] > 0) or det3_of(arr) == 0:
         raise ValueError(
             "cameraMatrix must be an invertible intrinsic matrix with positive focal lengths "
             f"fx = K[0, 0] and fy = K[1, 1], got {arr.tolist()}."

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from scgp_robust.models import get_model
-from scgp_robust.models._projective import residual_cap
+from scgp_robust.models._projective import adjugates, det3, det3_of, inverse3, residual_cap
 from scgp_robust.models.affine import Affine2D, PartialAffine2D
 from scgp_robust.models.fundamental import FundamentalMatrix
 from scgp_robust.models.homography import Homography
@@ -668,3 +668,17 @@ def test_refine_lowers_cost(rng, hdata):
     r = m.refine(p, fd)
     assert np.sum(m.residuals(r, fd) ** 2) < np.sum(m.residuals(p, fd) ** 2)
     assert np.linalg.svd(r.reshape(3, 3), compute_uv=False)[2] < 1e-12
+
+
+def test_closed_form_determinants_and_inverses() -> None:
+    """The batched and the one-matrix closed forms agree with LAPACK and with each other."""
+    rng = np.random.default_rng(4)
+    A = rng.normal(size=(20, 3, 3, 3))
+    np.testing.assert_allclose(det3(A), np.linalg.det(A), rtol=1e-12, atol=1e-12)
+    inv = adjugates(A) / det3(A)[..., None, None]
+    np.testing.assert_allclose(inv, np.linalg.inv(A), rtol=1e-9, atol=1e-9)
+    assert adjugates(A.astype(np.float32)).dtype == np.float32
+    for K in A[:, 0]:
+        # Bit-identical: the same formulas on Python floats.
+        assert det3_of(K) == float(det3(K))
+        np.testing.assert_array_equal(inverse3(K), adjugates(K) * (1.0 / float(det3(K))))

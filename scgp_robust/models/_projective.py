@@ -20,6 +20,8 @@ data's magnitude, not a fixed number of pixels.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 __all__ = [
@@ -465,29 +467,69 @@ def symmetric_squared_transfer(
     return x
 
 
+def _adjugate_terms(m: Any) -> list[list[Any]]:
+    """The adjugate's entries of ``m``, indexed ``m[i][j]``: floats or arrays over a batch."""
+    return [
+        [
+            m[1][1] * m[2][2] - m[1][2] * m[2][1],
+            m[0][2] * m[2][1] - m[0][1] * m[2][2],
+            m[0][1] * m[1][2] - m[0][2] * m[1][1],
+        ],
+        [
+            m[1][2] * m[2][0] - m[1][0] * m[2][2],
+            m[0][0] * m[2][2] - m[0][2] * m[2][0],
+            m[0][2] * m[1][0] - m[0][0] * m[1][2],
+        ],
+        [
+            m[1][0] * m[2][1] - m[1][1] * m[2][0],
+            m[0][1] * m[2][0] - m[0][0] * m[2][1],
+            m[0][0] * m[1][1] - m[0][1] * m[1][0],
+        ],
+    ]
+
+
+def _det_terms(m: Any) -> Any:
+    """The determinant of ``m``, indexed ``m[i][j]``: a float or an array over a batch."""
+    return (
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    )
+
+
+def _rows_first(a: np.ndarray) -> np.ndarray:
+    """``(..., 3, 3)`` as a ``(3, 3, ...)`` view: ``m[i][j]`` is the batch of entries ``(i, j)``."""
+    return np.moveaxis(a, (-2, -1), (0, 1))
+
+
 def adjugates(H: np.ndarray) -> np.ndarray:
     """Adjugates of ``(..., 3, 3)`` matrices: ``H^-1`` up to scale, never singular-failing."""
-    a = H
-    adj = np.empty_like(a)
-    adj[..., 0, 0] = a[..., 1, 1] * a[..., 2, 2] - a[..., 1, 2] * a[..., 2, 1]
-    adj[..., 0, 1] = a[..., 0, 2] * a[..., 2, 1] - a[..., 0, 1] * a[..., 2, 2]
-    adj[..., 0, 2] = a[..., 0, 1] * a[..., 1, 2] - a[..., 0, 2] * a[..., 1, 1]
-    adj[..., 1, 0] = a[..., 1, 2] * a[..., 2, 0] - a[..., 1, 0] * a[..., 2, 2]
-    adj[..., 1, 1] = a[..., 0, 0] * a[..., 2, 2] - a[..., 0, 2] * a[..., 2, 0]
-    adj[..., 1, 2] = a[..., 0, 2] * a[..., 1, 0] - a[..., 0, 0] * a[..., 1, 2]
-    adj[..., 2, 0] = a[..., 1, 0] * a[..., 2, 1] - a[..., 1, 1] * a[..., 2, 0]
-    adj[..., 2, 1] = a[..., 0, 1] * a[..., 2, 0] - a[..., 0, 0] * a[..., 2, 1]
-    adj[..., 2, 2] = a[..., 0, 0] * a[..., 1, 1] - a[..., 0, 1] * a[..., 1, 0]
+    adj = np.empty_like(H)
+    for i, row in enumerate(_adjugate_terms(_rows_first(H))):
+        for j, entry in enumerate(row):
+            adj[..., i, j] = entry
     return adj
 
 
 def det3(a: np.ndarray) -> np.ndarray:
     """Closed-form determinants of ``(..., 3, 3)`` matrices."""
-    return (
-        a[..., 0, 0] * (a[..., 1, 1] * a[..., 2, 2] - a[..., 1, 2] * a[..., 2, 1])
-        - a[..., 0, 1] * (a[..., 1, 0] * a[..., 2, 2] - a[..., 1, 2] * a[..., 2, 0])
-        + a[..., 0, 2] * (a[..., 1, 0] * a[..., 2, 1] - a[..., 1, 1] * a[..., 2, 0])
-    )
+    return _det_terms(_rows_first(a))
+
+
+# One 3 x 3 matrix (a camera's intrinsics, per call of an adapter): the same
+# formulas on Python floats, the same values. On a (3, 3) array they are
+# about 80 numpy scalar operations: K's inverse took 18 us that way, 2.6 us
+# on floats (LAPACK's solve: 80-110 us when the caches were cold).
+def det3_of(K: np.ndarray) -> float:
+    """`det3` of one ``(3, 3)`` matrix, as a Python float."""
+    return float(_det_terms(K.tolist()))
+
+
+def inverse3(K: np.ndarray) -> np.ndarray:
+    """``adjugates(K) * (1 / det3(K))`` of one invertible ``(3, 3)`` matrix."""
+    k = K.tolist()
+    s = 1.0 / _det_terms(k)
+    return np.array([[x * s for x in row] for row in _adjugate_terms(k)])
 
 
 def affine_residuals(A: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
