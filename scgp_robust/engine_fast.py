@@ -1283,6 +1283,14 @@ def _spec_order(q: np.ndarray, spec_idx: np.ndarray | None) -> np.ndarray:
     return np.argsort(-(q if spec_idx is None else q[spec_idx]), kind="stable")
 
 
+def _no_model(n: int) -> tuple[None, np.ndarray]:
+    """The loop's "no model" result: no parameters, an all-false mask of ``n`` points.
+
+    Built only when returned, not ahead of every call.
+    """
+    return None, np.zeros(n, dtype=bool)
+
+
 def _run_native(
     lm: _LeanModel,
     data: np.ndarray,
@@ -1301,7 +1309,6 @@ def _run_native(
 ) -> tuple[np.ndarray | None, np.ndarray]:
     """The rest of `_lean_scgp`, compiled (`scgp_robust._native_loop`): same steps and contract."""
     n = data.shape[0]
-    none = (None, np.zeros(n, dtype=bool))
     prior = None
     if spatial_prior:
 
@@ -1315,7 +1322,7 @@ def _run_native(
     if out is None:
         if stats is not None:
             stats.n_samples = 0
-        return none
+        return _no_model(n)
     params, r2, last, drawn = out
     if stats is not None:
         stats.n_samples = int(drawn)
@@ -1327,10 +1334,10 @@ def _run_native(
             )
     mask = r2 <= t2
     if np.count_nonzero(mask) < lm.min_samples:
-        return none
+        return _no_model(n)
     px = lm.to_pixels(params, frame)
     if px is None or not math.isfinite(float(px.sum())):
-        return none
+        return _no_model(n)
     return px, mask
 
 def _lean_scgp(
@@ -1440,7 +1447,6 @@ def _lean_scgp_in_frame(
 
     n = data.shape[0]
     m = lm.min_samples
-    none = (None, np.zeros(n, dtype=bool))
     if least_squares:
         # cv2's method 0: the normalized DLT on every point, polished by
         # Levenberg-Marquardt on the reprojection error (the homography model
@@ -1454,7 +1460,7 @@ def _lean_scgp_in_frame(
             fitted = model.refine(fitted, data)
         out = None if fitted is None else lm.to_pixels(fitted, frame)
         if out is None or not np.all(np.isfinite(out)):
-            return none
+            return _no_model(n)
         return out, every
     spec_idx = None
     if n > opt.max_spectral_points:
@@ -1634,7 +1640,7 @@ def _lean_scgp_in_frame(
                     )
         if best is None:
             if drawn >= _MAX_EMPTY_DRAWS and opt.draw_limit is None:
-                return none  # degenerate data: no minimal sample gives a model
+                return _no_model(n)  # degenerate data: no minimal sample gives a model
             size = schedule["stage"]
             continue
         if opt.max_rounds is not None and n_rounds >= opt.max_rounds:
@@ -1679,7 +1685,7 @@ def _lean_scgp_in_frame(
                          t2=t2, kernel=opt.kernel, memory_budget=opt.memory_budget,
                          ambiguity=last_ambiguity, energy=opt.indicator_energy)
     if best is None:
-        return none
+        return _no_model(n)
     if not opt.refine:
         return _finish(lm, best, best_selection, frame, t2, opt.kernel, stats)
     if not lm.polish:
@@ -1720,10 +1726,10 @@ def _lean_scgp_in_frame(
         best = _essential_search(pts, best, t2, rng)
     mask = best.r2 <= t2
     if np.count_nonzero(mask) < m:
-        return none
+        return _no_model(n)
     out = lm.to_pixels(best.params, frame)
     if out is None or not math.isfinite(float(out.sum())):
-        return none
+        return _no_model(n)
     return out, mask
 
 
@@ -1850,51 +1856,53 @@ def fit_correspondences(
     data = np.empty((n, 4))
     data[:, 0:2] = src
     data[:, 2:4] = dst
-    # Column sums: the centroids, and a finiteness check of every coordinate
-    # in one product (a NaN or inf anywhere makes its column sum non-finite).
-    # (inf and -inf in one column give NaN: expected here, not a warning.)
-    with np.errstate(invalid="ignore", over="ignore"):
+    # One floating-point context for the whole call: the checks and the
+    # loop compute with infinities and NaNs on purpose (inf - inf in one
+    # column gives NaN, not a warning).
+    with np.errstate(all="ignore"):
+        # Column sums: the centroids, and a finiteness check of every
+        # coordinate in one product (a NaN or inf anywhere makes its column
+        # sum non-finite).
         sums = np.ones(n) @ data
-        finite = math.isfinite(float(sums.sum()))
-    if not finite:
-        bad = ~np.isfinite(data)
-        for name, cols in ((names[0], bad[:, 0:2]), (names[1], bad[:, 2:4])):
-            if cols.any():
-                raise ValueError(
-                    f"{name} contains {int(np.count_nonzero(cols))} NaN or infinite "
-                    "value(s); all values must be finite."
-                )
-        sums = data.sum(axis=0)  # finite values whose sum overflowed
-    rng = _seeded_rng(random_state)
-    lm = _LEAN_MODELS[model_name]
-    if n < lm.min_samples:
-        return CorrespondenceFit(None, np.zeros(n, dtype=bool))
-    s = scores
-    if s is not None:
-        # Bring the caller's scores to the [0, 1] range of the neighbourhood
-        # prior they may be added to (a new array: the caller's is not written).
-        lo = float(s.min())
-        span = float(s.max()) - lo
-        s = (s - lo) * (1.0 / span) if span > 1.0 else s
-    stats = _LoopStats() if diagnostics else None
-    # The compiled loop calls no BLAS: limiting its threads (a few
-    # threadpoolctl calls) would cost a fifth of an easy problem's time.
-    native = _native_loop.available(model_name) and not least_squares
-    blas = contextlib.nullcontext() if native else _OneBlasThread()
-    with blas, np.errstate(all="ignore"):
-        params, mask = _lean_scgp(
-            lm,
-            data,
-            sums,
-            threshold,
-            max_iters,
-            float(confidence),
-            s,
-            rng,
-            spatial_prior,
-            least_squares,
-            stats=stats,
-        )
+        if not math.isfinite(float(sums.sum())):
+            bad = ~np.isfinite(data)
+            for name, cols in ((names[0], bad[:, 0:2]), (names[1], bad[:, 2:4])):
+                if cols.any():
+                    raise ValueError(
+                        f"{name} contains {int(np.count_nonzero(cols))} NaN or infinite "
+                        "value(s); all values must be finite."
+                    )
+            sums = data.sum(axis=0)  # finite values whose sum overflowed
+        rng = _seeded_rng(random_state)
+        lm = _LEAN_MODELS[model_name]
+        if n < lm.min_samples:
+            return CorrespondenceFit(None, np.zeros(n, dtype=bool))
+        s = scores
+        if s is not None:
+            # Bring the caller's scores to the [0, 1] range of the neighbourhood
+            # prior they may be added to (a new array: the caller's is not written).
+            lo = float(s.min())
+            span = float(s.max()) - lo
+            s = (s - lo) * (1.0 / span) if span > 1.0 else s
+        stats = _LoopStats() if diagnostics else None
+        # The compiled loop calls no BLAS: limiting its threads (a few
+        # threadpoolctl calls) would cost a fifth of an easy problem's time.
+        native = _native_loop.available(model_name) and not least_squares
+        blas = contextlib.nullcontext() if native else _OneBlasThread()
+        with blas:
+            params, mask = _lean_scgp(
+                lm,
+                data,
+                sums,
+                threshold,
+                max_iters,
+                float(confidence),
+                s,
+                rng,
+                spatial_prior,
+                least_squares,
+                stats=stats,
+            )
     if (
         model_name == "fundamental"
         and params is not None

@@ -621,10 +621,14 @@ def _identity_frame(
     rank-2 matrix in the frame, which the five-point solver cannot represent.
     None when every point coincides in one image.
     """
-    if not (np.ptp(data[:, 0:2], axis=0).any() and np.ptp(data[:, 2:4], axis=0).any()):
+    x0, y0, x1, y1 = np.ptp(data, axis=0).tolist()  # one reduction for both images
+    if not ((x0 or y0) and (x1 or y1)):
         return None
-    eye = np.eye(3)
-    return (eye, eye, eye), threshold
+    return (_EYE3, _EYE3, _EYE3), threshold
+
+
+_EYE3 = np.eye(3)
+_EYE3.flags.writeable = False  # shared by every call's frame
 
 
 # Hypotheses a strided prefilter keeps at the least, and the share kept.
