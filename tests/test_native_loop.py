@@ -240,10 +240,7 @@ def test_essential_engine_equals_adapter() -> None:
     x2 = cv2.undistortPoints(p2.reshape(-1, 1, 2), K, None).reshape(-1, 2)
     fit = fit_correspondences("essential", x1, x2, threshold=1.0 / 800, max_iters=1000,
                               confidence=0.999, random_state=3)
-    # The inputs differ by rounding (cv2's normalization here, the adapter's
-    # own there); the final polish stops at a relative cost change of 1e-7,
-    # which rounding can put one step earlier or later.
-    np.testing.assert_allclose(fit.params, E, atol=1e-7)
+    np.testing.assert_allclose(fit.params, E, atol=1e-9)
     np.testing.assert_array_equal(fit.inlier_mask, mask.ravel().astype(bool))
 
 

@@ -170,47 +170,6 @@ def test_refine_essential_improves_a_perturbed_model() -> None:
     assert np.abs(sampson_distances(E1, x1, x2)).max() < 1e-6
 
 
-def test_mixture_loss_is_the_mixture_likelihood() -> None:
-    """The wide polish's cost is the mixture's negative log-likelihood, its weights EM's."""
-    from scgp_robust.models.essential import _mixture_loglik, _mixture_loss
-
-    rng = np.random.default_rng(2)
-    sigma, share, window = 0.3, 0.7, 5.0
-    r = np.r_[rng.normal(0, sigma, 50), rng.uniform(-window, window, 20), 7.0, -9.0]
-    cost, w = _mixture_loss(sigma, share, window)(r)
-    zero = np.zeros_like(r)
-    assert cost == pytest.approx(
-        _mixture_loglik(zero, sigma, share, window) - _mixture_loglik(r, sigma, share, window)
-    )
-    g = share * np.exp(-0.5 * (r / sigma) ** 2) * np.sqrt(2 / np.pi) / sigma
-    inside = np.abs(r) <= window
-    np.testing.assert_allclose(w[inside], (g / (g + (1 - share) / window))[inside])
-    assert np.all(w[~inside] == 0.0)
-    assert _mixture_loss(sigma, share, window)(zero)[0] == 0.0
-
-
-def test_wide_polish_is_least_squares_without_outliers() -> None:
-    """With no wrong matches the mixture's weights are all near 1: the wide polish is least squares.
-
-    Tukey's biweight weighs the inliers near its width down: at the
-    threshold (2 noise scales) it lands 0.02 from the least-squares E, at
-    4.685 fitted noise scales (the wide polish before) 0.003.
-    """
-    from scgp_robust.models import essential as me
-
-    rng = np.random.default_rng(11)
-    p1, p2, K, R, t, _ = _scene(rng, n=120, outliers=0.0, sigma=0.5)
-    x1 = cv2.undistortPoints(p1.reshape(-1, 1, 2), K, None).reshape(-1, 2)
-    x2 = cv2.undistortPoints(p2.reshape(-1, 1, 2), K, None).reshape(-1, 2)
-    E_true, threshold = essential_from_rt(R, t), 1.0 / K[0, 0]
-    sigma = 0.5 / K[0, 0]
-    lsq = me._refine_c(E_true, x1, x2, 0.0, 50, (sigma, 1.0 - 1e-12, 5 * threshold))
-    wide = me._wider_polish(me.refine_essential(E_true, x1, x2, threshold), x1, x2, threshold)
-    tight = me._refine_c(E_true, x1, x2, threshold, 50)
-    assert _same_up_to_sign(wide, lsq) < 1e-4
-    assert _same_up_to_sign(tight, lsq) > 1e-2
-
-
 def _behind_matches(rng: np.random.Generator, R: np.ndarray, t: np.ndarray, n: int):
     """Normalized matches of points behind both cameras, on the epipolar lines of ``R`` ≈ R."""
     X = np.c_[rng.uniform(-2, 2, n), rng.uniform(-1.5, 1.5, n), -rng.uniform(4, 10, n)]

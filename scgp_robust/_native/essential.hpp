@@ -694,8 +694,8 @@ struct EModel : FModel {
 // stop at imprecise models. A last search draws five-point models from the
 // winner's widened inliers, polishes the best few by Levenberg-Marquardt on
 // Tukey-weighted Sampson distances over E = [t]ₓ R, and polishes the result
-// once more by maximum likelihood under a Gaussian-plus-uniform model of its
-// residuals, kept when that model finds it more likely.
+// once more at the width of the fitted noise when a Gaussian-plus-uniform
+// model of the residuals finds that more likely.
 namespace epolish {
 
 struct Mat3 {
@@ -869,56 +869,12 @@ inline std::vector<char> chirality_mask(const Mat3& Ra, const Mat3& Rb, const do
 // `models.essential._CHIRAL_SIGMAS`.
 constexpr double kChiralSigmas = 3.0;
 
-// The polish's robust cost and IRLS weights: Tukey's biweight (zero at c),
-// or (`mixture`) the Gaussian-plus-uniform model's negative log-likelihood
-// relative to a zero residual's, whose weights are the posterior inlier
-// probabilities (`_tukey_loss`, `_mixture_loss`).
-struct Loss {
-    bool mixture = false;
-    double c = 0, sigma = 0, share = 0, window = 0;
-    static Loss tukey(double c) {
-        Loss l;
-        l.c = c;
-        l.sigma = c / 4.685;
-        return l;
-    }
-    static Loss mixture_of(double sigma, double share, double window) {
-        Loss l;
-        l.mixture = true;
-        l.sigma = sigma;
-        l.share = share;
-        l.window = window;
-        return l;
-    }
-    // Matches farther than this cannot matter during the polish.
-    double reach() const { return mixture ? 1.5 * window : 2.0 * c; }
-    double operator()(const std::vector<double>& res, std::vector<double>& w) const {
-        w.resize(res.size());
-        double f = 0;
-        if (!mixture) {
-            for (size_t i = 0; i < res.size(); ++i) {
-                const double q = std::fabs(res[i]) < c ? 1.0 - (res[i] / c) * (res[i] / c) : 0.0;
-                f += 1.0 - q * q * q;
-                w[i] = q * q;
-            }
-            return f;
-        }
-        const double floor = (1.0 - share) / window, peak = share * std::sqrt(2.0 / M_PI) / sigma;
-        for (size_t i = 0; i < res.size(); ++i) {
-            const double a = std::fabs(res[i]);
-            const double g = a <= window ? peak * std::exp(-0.5 * (a / sigma) * (a / sigma)) : 0.0;
-            f += std::log((peak + floor) / (g + floor));
-            w[i] = g / (g + floor);
-        }
-        return f;
-    }
-};
-
-// `_refine_c`: Levenberg-Marquardt on a robust cost (`Loss`) of the
+// `_refine_c`: Levenberg-Marquardt on Tukey's biweight (zero at c) of the
 // Sampson distances, over a rotation increment and a tangent step of the
-// unit t; each step kept only if the cost falls. Matches behind a camera
-// (`chirality_mask`, parallax above 3 noise scales) take no part. Unit norm.
-inline Vec9 refine_c(const Vec9& E0, const Pts& P, const Loss& loss, int iterations) {
+// unit t; each step kept only if the robust cost falls. Matches behind a
+// camera (`chirality_mask`, parallax above 3 noise scales, c / 4.685 each)
+// take no part. Unit norm.
+inline Vec9 refine_c(const Vec9& E0, const Pts& P, double c, int iterations) {
     Vec9 E = E0;
     std::vector<double> r;
     residuals(E.data(), P, r);
@@ -960,21 +916,32 @@ inline Vec9 refine_c(const Vec9& E0, const Pts& P, const Loss& loss, int iterati
         if (d < 0)
             for (double& x : t) x = -x;
     }
+    auto cost = [c](const std::vector<double>& res) {
+        double f = 0;
+        for (double e : res) {
+            const double q = std::fabs(e) < c ? 1.0 - (e / c) * (e / c) : 0.0;
+            f += 1.0 - q * q * q;
+        }
+        return f;
+    };
     Cols keep;  // the points that can matter during the polish, in front of the cameras
-    const double reach = loss.reach();
     for (int64_t i = 0; i < P.n; ++i)
-        if (std::fabs(r[i]) <= reach) keep.push(P, i);
+        if (std::fabs(r[i]) <= 2.0 * c) keep.push(P, i);
     const Mat3 Wt{{0, -1, 0, 1, 0, 0, 0, 0, 1}};
-    keep.keep_if(chirality_mask(R, mul(mul(U, Wt), Vt), t, keep, kChiralSigmas * loss.sigma));
-    std::vector<double> res, res_new, w, w_new;
+    keep.keep_if(chirality_mask(R, mul(mul(U, Wt), Vt), t, keep, kChiralSigmas * c / 4.685));
+    std::vector<double> res, res_new, w(keep.size());
     residuals(build(R, t).data(), keep, res);
-    double f0 = loss(res, w);
+    double f0 = cost(res);
     double lam = 1e-3;
     const double eps = 1e-7;
     std::vector<double> J(5 * keep.size()), rs;
     for (int it = 0; it < iterations; ++it) {
         int nz = 0;
-        for (double wi : w) nz += wi != 0.0;
+        for (size_t i = 0; i < res.size(); ++i) {
+            const double q = 1.0 - (res[i] / c) * (res[i] / c);
+            w[i] = std::fabs(res[i]) < c ? q * q : 0.0;
+            nz += w[i] != 0.0;
+        }
         if (nz < 8) break;
         // An orthonormal basis of t's orthogonal complement.
         double B[3][2];
@@ -1037,12 +1004,11 @@ inline Vec9 refine_c(const Vec9& E0, const Pts& P, const Loss& loss, int iterati
             const double n = std::sqrt(t_new[0] * t_new[0] + t_new[1] * t_new[1] + t_new[2] * t_new[2]);
             for (double& x : t_new) x /= n;
             residuals(build(R_new, t_new).data(), keep, res_new);
-            const double f_new = loss(res_new, w_new);
+            const double f_new = cost(res_new);
             if (std::isfinite(f_new) && f_new < f0) {
                 R = R_new;
                 std::copy(t_new, t_new + 3, t);
                 res.swap(res_new);
-                w.swap(w_new);
                 rel = (f0 - f_new) / std::max(f0, 1e-300);
                 f0 = f_new;
                 lam = std::max(lam * 0.3, 1e-9);
@@ -1075,7 +1041,7 @@ inline Vec9 refine(const Vec9& E, const Pts& P, double threshold) {
     double med = a[k];
     if (a.size() % 2 == 0) med = 0.5 * (med + *std::max_element(a.begin(), a.begin() + k));
     const double c = std::min(std::max(4.685 * med / 0.6745, threshold), 3.0 * threshold);
-    return refine_c(E, P, Loss::tukey(c), 10);
+    return refine_c(E, P, c, 10);
 }
 
 // Truncated-quadratic consensus (squared width t2w) of the n points X, Y, U, V
@@ -1120,16 +1086,16 @@ inline double mixture_loglik(const std::vector<double>& r, double sigma, double 
     return s;
 }
 
-// `_wider_polish`: a second polish by maximum likelihood under the
-// Gaussian-plus-uniform model fitted once at E, kept when that model finds
-// it more likely.
+// `_wider_polish`: a second polish at 4.685 fitted noise scales, kept when
+// the mixture (fitted once, at E) finds it more likely.
 inline Vec9 wider_polish(const Vec9& E, const Pts& P, double threshold) {
     const double window = 5.0 * threshold;
     std::vector<double> r, ra;
     residuals(E.data(), P, r);
     double sigma, share;
     if (!mixture_fit(r, window, sigma, share)) return E;
-    const Vec9 alt = refine_c(E, P, Loss::mixture_of(sigma, share, window), 10);
+    const double c = std::min(std::max(4.685 * sigma, threshold), window);
+    const Vec9 alt = refine_c(E, P, c, 10);
     residuals(alt.data(), P, ra);
     return mixture_loglik(ra, sigma, share, window) > mixture_loglik(r, sigma, share, window) ? alt : E;
 }

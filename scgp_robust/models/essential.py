@@ -39,7 +39,6 @@ loop.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 
 import numpy as np
 
@@ -405,58 +404,10 @@ def _chirality_mask(
     return best[1]
 
 
-def _tukey_loss(c: float) -> Callable[[np.ndarray], tuple[float, np.ndarray]]:
-    """Tukey's biweight (zero at ``c``): ``res -> (cost, IRLS weights)``."""
-
-    def loss(res: np.ndarray) -> tuple[float, np.ndarray]:
-        inside = np.abs(res) < c
-        q = np.where(inside, 1.0 - (res / c) ** 2, 0.0)
-        return float(np.sum(1.0 - q**3)), np.where(inside, q * q, 0.0)
-
-    return loss
-
-
-def _mixture_loss(
-    sigma: float, share: float, window: float
-) -> Callable[[np.ndarray], tuple[float, np.ndarray]]:
-    """The negative log-likelihood of the Gaussian-plus-uniform residual model.
-
-    Relative to a zero residual's (so it is 0 at a perfect fit, as Tukey's
-    cost); its IRLS weights are the posterior inlier probabilities (EM's).
-    """
-    floor = (1.0 - share) / window
-    peak = share * math.sqrt(2.0 / math.pi) / sigma
-
-    def loss(res: np.ndarray) -> tuple[float, np.ndarray]:
-        a = np.abs(res)
-        inside = a <= window
-        g = np.where(inside, peak * np.exp(-0.5 * (a / sigma) ** 2), 0.0)
-        return float(np.sum(np.log((peak + floor) / (g + floor)))), g / (g + floor)
-
-    return loss
-
-
 def _refine_c(
-    E: np.ndarray,
-    x1: np.ndarray,
-    x2: np.ndarray,
-    c: float,
-    iterations: int,
-    mixture: tuple[float, float, float] | None = None,
+    E: np.ndarray, x1: np.ndarray, x2: np.ndarray, c: float, iterations: int
 ) -> np.ndarray:
-    """`refine_essential` at the Tukey width ``c``, without the matches behind a camera.
-
-    With ``mixture = (σ, share, window)`` the cost is instead that
-    Gaussian-plus-uniform model's negative log-likelihood (``c`` unused):
-    the maximum-likelihood E under MLESAC's model, whose weights fall off
-    with the fitted noise, not at a fixed width.
-    """
-    if mixture is None:
-        loss, reach, sigma = _tukey_loss(c), 2.0 * c, c / 4.685
-    else:
-        sigma, share, window = mixture
-        # Beyond the window a match's cost is constant; these can enter it.
-        loss, reach = _mixture_loss(sigma, share, window), 1.5 * window
+    """`refine_essential` at the Tukey width ``c``, without the matches behind a camera."""
     E = np.asarray(E, dtype=np.float64).reshape(3, 3)
     r = sampson_distances(E, x1, x2)
     R, R2, t = decompose_essential(E)
@@ -467,17 +418,23 @@ def _refine_c(
     def build(R_: np.ndarray, t_: np.ndarray) -> np.ndarray:
         return _skew(t_) @ R_
 
-    near = np.abs(r) <= reach  # the points that can matter during the polish
+    def cost(res: np.ndarray) -> float:
+        q = 1.0 - (res / c) ** 2
+        q = np.where(np.abs(res) < c, q, 0.0)
+        return float(np.sum(1.0 - q**3))
+
+    near = np.abs(r) <= 2.0 * c  # the points that can matter during the polish
     h1 = _homogeneous_rows(x1[near])
     h2 = _homogeneous_rows(x2[near])
-    ok = _chirality_mask(R, R2, t, h1, h2, _CHIRAL_SIGMAS * sigma)
+    ok = _chirality_mask(R, R2, t, h1, h2, _CHIRAL_SIGMAS * c / 4.685)
     h1, h2 = h1[:, ok], h2[:, ok]
     res = _sampson_batch(build(R, t)[None], h1, h2)[0]
-    f0, w = loss(res)
+    f0 = cost(res)
     lam = 1e-3
     eps = 1e-7
     steps = np.zeros((5, 3, 3))
     for _ in range(iterations):
+        w = np.where(np.abs(res) < c, (1.0 - (res / c) ** 2) ** 2, 0.0)
         if np.count_nonzero(w) < 8:
             break
         # Tangent basis of t; the five perturbed models scored in one batch.
@@ -504,9 +461,9 @@ def _refine_c(
             t_new = t + B @ step[3:]
             t_new /= np.linalg.norm(t_new)
             res_new = _sampson_batch(build(R_new, t_new)[None], h1, h2)[0]
-            f_new, w_new = loss(res_new)
+            f_new = cost(res_new)
             if np.isfinite(f_new) and f_new < f0:
-                R, t, res, w, improved = R_new, t_new, res_new, w_new, True
+                R, t, res, improved = R_new, t_new, res_new, True
                 rel = (f0 - f_new) / max(f0, 1e-300)
                 f0 = f_new
                 lam = max(lam * 0.3, 1e-9)
@@ -619,18 +576,14 @@ def _mixture_loglik(r: np.ndarray, sigma: float, share: float, window: float) ->
 
 
 def _wider_polish(E: np.ndarray, x1: np.ndarray, x2: np.ndarray, threshold: float) -> np.ndarray:
-    """Polish again by maximum likelihood under a fitted Gaussian-plus-uniform model.
+    """Polish again with Tukey's width from the fitted noise (not capped by the threshold).
 
-    `refine_essential`'s Tukey width comes from the inliers' median, which
-    a tight threshold truncates, and a fixed width weighs inliers near it
-    down however few outliers there are. Here the residuals within 5
-    thresholds are fitted by a Gaussian-plus-uniform mixture (MLESAC's
-    model, once, at ``E``) and E is polished on its likelihood: the weights
-    are the posterior inlier probabilities, near 1 for every inlier when
-    outliers are few (least squares), falling off within a few noise scales
-    when they are many. The result is kept when that mixture finds it more
-    likely than ``E`` (see docs/ARCHITECTURE.md for what it gained over a
-    biweight at 4.685 fitted noise scales).
+    `refine_essential` takes its width from the inliers' median, which a
+    tight threshold truncates; with few outliers a width of 4.685 real noise
+    scales (from a Gaussian-plus-uniform fit of the residuals within 5
+    thresholds, as MLESAC models them) is more accurate, with many it admits
+    outliers. The two are compared by that mixture's likelihood (its
+    parameters fitted once, at ``E``), and the more likely is kept.
     """
     window = 5.0 * threshold
     r = sampson_distances(E, x1, x2)
@@ -638,7 +591,8 @@ def _wider_polish(E: np.ndarray, x1: np.ndarray, x2: np.ndarray, threshold: floa
     if fit is None:
         return E
     sigma, share = fit
-    alt = _refine_c(E, x1, x2, 0.0, 10, (sigma, share, window))
+    c = min(max(4.685 * sigma, threshold), window)
+    alt = _refine_c(E, x1, x2, c, 10)
     if _mixture_loglik(sampson_distances(alt, x1, x2), sigma, share, window) > _mixture_loglik(
         r, sigma, share, window
     ):
