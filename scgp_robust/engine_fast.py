@@ -257,10 +257,11 @@ _GUIDE_EVERY = max(1, round(1 / _GUIDED_SHARE)) if _GUIDED_SHARE > 0 else 1
 # MSAC at ``width`` thresholds. Before it, success at N = 100 / 50 %
 # outliers was 0.90 and the median rotation errors a third higher
 # (benchmarks/README.md). Since the polish leaves out matches behind the
-# cameras, 24 samples a round and one polished candidate do what 64 and
+# cameras, 24 samples a round and one polished candidate did what 64 and
 # three did (within noise over 60 problems per setting) in 0.65x the time
-# of an easy problem.
-_E_SEARCH = {"samples": 24, "polish": 1, "rounds": 3, "widen": 2.0, "width": 1.5}
+# of an easy problem, and 12 do what 24 did (the same 60-problem medians
+# within 2 %, the same Motorcycle pose) in 0.86x the time at N = 100.
+_E_SEARCH = {"samples": 12, "polish": 1, "rounds": 3, "widen": 2.0, "width": 1.5}
 
 
 def _dominant_pair(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:

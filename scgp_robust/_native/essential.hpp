@@ -1101,7 +1101,7 @@ inline Vec9 wider_polish(const Vec9& E, const Pts& P, double threshold) {
 }
 
 struct SearchConfig {
-    int64_t samples = 24, polish = 1, rounds = 3;  // engine_fast._E_SEARCH sets them
+    int64_t samples = 12, polish = 1, rounds = 3;  // engine_fast._E_SEARCH sets them
     double widen = 2.0, width = 1.5, round_gain = 5e-3;
 };
 
