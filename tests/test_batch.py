@@ -83,28 +83,32 @@ def expected(problems, tmp_path_factory):
     return out.read_bytes()
 
 
-SLOW = 10  # the row of the slow problem
+SLOW = (10, 20, 30, 40)  # the rows of the slow problems
 
 
 @pytest.fixture(scope="module")
 def slow_problems(problems, tmp_path_factory):
-    """The batch with row `SLOW` a problem that takes about a second.
+    """The batch with rows `SLOW` problems that take about half a second each.
 
     The kill tests need a batch that is still running when they kill it;
     on a fast machine the 50 small problems are done before the test sees
-    its third line. In input order nothing past `SLOW` can be written
-    before the slow problem ends, and in completion order it holds one
-    row back.
+    its third line. In input order nothing past a slow row can be written
+    before it ends, and in completion order the slow rows are held back:
+    the batch runs for a second or more after its first lines whatever
+    the machine's speed, which is more than a loaded machine takes to
+    stop it (one slow row of 0.2 s was not, in a CI run with other jobs
+    on the same cores).
     """
     import shutil
 
     d = tmp_path_factory.mktemp("slow_batch")
     for f in problems.iterdir():
         shutil.copy(f, d / f.name)
-    rng = np.random.default_rng(SLOW)
-    n = 10_000  # all outliers: the loop runs to its iteration cap
-    np.savez(d / f"m{SLOW:03d}.npz", src=rng.uniform(0, 640, (n, 2)),
-             dst=rng.uniform(0, 640, (n, 2)))
+    for row in SLOW:
+        rng = np.random.default_rng(row)
+        n = 40_000  # all outliers: the loop runs to its iteration cap
+        np.savez(d / f"m{row:03d}.npz", src=rng.uniform(0, 640, (n, 2)),
+                 dst=rng.uniform(0, 640, (n, 2)))
     return d
 
 
@@ -342,7 +346,7 @@ def test_kill_9_of_a_loky_worker_mid_batch(slow_problems, slow_expected, tmp_pat
     assert {i: rows[i] for i in range(N_PROBLEMS)} == _by_index(expected)
     statuses = [json.loads(rows[i])["status"] for i in range(100)]
     assert [i for i, st in enumerate(statuses) if st == "error"] == [CORRUPT, CORRUPT + 50]
-    assert statuses[SLOW] == statuses[SLOW + 50] == "no_model"
+    assert all(statuses[i] == statuses[i + 50] == "no_model" for i in SLOW)
 
 
 # --------------------------------------------------------------------------- resume
