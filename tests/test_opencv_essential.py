@@ -170,6 +170,76 @@ def test_refine_essential_improves_a_perturbed_model() -> None:
     assert np.abs(sampson_distances(E1, x1, x2)).max() < 1e-6
 
 
+def test_pulled_uses_the_leave_one_out_residuals() -> None:
+    """`_pulled`'s deleted residuals r / (1 - h) are the leave-one-out residuals of least squares.
+
+    On a weighted linear least-squares problem the identity is exact: the
+    residual of point i under the fit without it is r_i / (1 - h_i).
+    """
+    from scgp_robust.models import essential as me
+
+    rng = np.random.default_rng(3)
+    J = rng.normal(size=(40, 5))
+    J[7] *= 30.0  # a point with leverage near 1
+    w = rng.uniform(0.5, 1.0, 40)
+    theta = rng.normal(size=5)
+    y = J @ theta + rng.normal(0, 0.1, 40)
+    y[7] += 5.0  # and wrong: the fit follows it
+    fit = np.linalg.lstsq(J * np.sqrt(w)[:, None], y * np.sqrt(w), rcond=None)[0]
+    res = J @ fit - y
+    Hinv = np.linalg.inv((J * w[:, None]).T @ J)
+    h = w * np.einsum("ij,jk,ik->i", J, Hinv, J)
+    for i in (0, 7):
+        keep = np.arange(40) != i
+        loo = np.linalg.lstsq((J * np.sqrt(w)[:, None])[keep], (y * np.sqrt(w))[keep],
+                              rcond=None)[0]
+        assert J[i] @ loo - y[i] == pytest.approx(res[i] / (1 - h[i]), rel=1e-9)
+    assert abs(res[7]) < 0.5 < 5.0 < abs(res[7] / (1 - h[7]))
+    pulled = me._pulled(J, w, res, 1.0)
+    np.testing.assert_array_equal(np.flatnonzero(pulled), [7])
+    w0 = w.copy()
+    w0[7] = 0.0  # outside the biweight: not the polish's to judge
+    assert not me._pulled(J, w0, res, 1.0)[7]
+
+
+def test_polish_does_not_rest_on_one_match(monkeypatch) -> None:
+    """A match that alone holds the polished E (leverage near 1) takes no part in its second run.
+
+    Here an inlier 4 px from the epipole: there the epipolar lines sweep
+    round with the smallest turn of E, so its Jacobian dwarfs the others'
+    and the first polish fits it to a few hundredths of a pixel. A wrong
+    match there would be fitted as well (on the essential benchmark one
+    11 px from the true E was held at 0.1 px by an E 0.19 degrees off).
+    """
+    from scgp_robust.models import essential as me
+
+    rng = np.random.default_rng(0)
+    p1, p2, K, R, t, _ = _scene(rng, n=100, outliers=0.1, sigma=0.5)
+    x1 = cv2.undistortPoints(p1.reshape(-1, 1, 2), K, None).reshape(-1, 2)
+    x2 = cv2.undistortPoints(p2.reshape(-1, 1, 2), K, None).reshape(-1, 2)
+    E_true, f = essential_from_rt(R, t), K[0, 0]
+    c = 2.34 / f
+    F = np.linalg.inv(K).T @ E_true @ np.linalg.inv(K)
+    e1 = np.linalg.svd(F)[2][-1]
+    i = int(np.argmin(np.linalg.norm(p1 - e1[:2] / e1[2], axis=1)))
+    assert np.linalg.norm(p1[i] - e1[:2] / e1[2]) < 5.0
+    calls = []
+    real = me._pulled
+
+    def spy(J, w, res, c):
+        calls.append(real(J, w, res, c))
+        return calls[-1]
+
+    monkeypatch.setattr(me, "_pulled", spy)
+    checked = me._refine_c(E_true, x1, x2, c, 10)
+    assert [int(m.sum()) for m in calls] == [1]
+    monkeypatch.setattr(me, "_pulled", lambda J, w, res, c: np.zeros(res.shape[0], bool))
+    unchecked = me._refine_c(E_true, x1, x2, c, 10)
+    held = abs(float(sampson_distances(unchecked, x1[i : i + 1], x2[i : i + 1])[0])) * f
+    freed = abs(float(sampson_distances(checked, x1[i : i + 1], x2[i : i + 1])[0])) * f
+    assert held < 0.05 < 5 * held < freed
+
+
 def _behind_matches(rng: np.random.Generator, R: np.ndarray, t: np.ndarray, n: int):
     """Normalized matches of points behind both cameras, on the epipolar lines of ``R`` ≈ R."""
     X = np.c_[rng.uniform(-2, 2, n), rng.uniform(-1.5, 1.5, n), -rng.uniform(4, 10, n)]

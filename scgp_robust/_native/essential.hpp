@@ -868,12 +868,15 @@ inline std::vector<char> chirality_mask(const Mat3& Ra, const Mat3& Rb, const do
 
 // `models.essential._CHIRAL_SIGMAS`.
 constexpr double kChiralSigmas = 3.0;
+// `models.essential._LEVERAGE_WIDTHS`.
+constexpr double kLeverageWidths = 1.0;
 
 // `_refine_c`: Levenberg-Marquardt on Tukey's biweight (zero at c) of the
 // Sampson distances, over a rotation increment and a tangent step of the
 // unit t; each step kept only if the robust cost falls. Matches behind a
 // camera (`chirality_mask`, parallax above 3 noise scales, c / 4.685 each)
-// take no part. Unit norm.
+// take no part, nor (after a first polish) the matches E fits only because
+// each pulls it there (`_pulled`). Unit norm.
 inline Vec9 refine_c(const Vec9& E0, const Pts& P, double c, int iterations) {
     Vec9 E = E0;
     std::vector<double> r;
@@ -929,36 +932,33 @@ inline Vec9 refine_c(const Vec9& E0, const Pts& P, double c, int iterations) {
         if (std::fabs(r[i]) <= 2.0 * c) keep.push(P, i);
     const Mat3 Wt{{0, -1, 0, 1, 0, 0, 0, 0, 1}};
     keep.keep_if(chirality_mask(R, mul(mul(U, Wt), Vt), t, keep, kChiralSigmas * c / 4.685));
-    std::vector<double> res, res_new, w(keep.size());
-    residuals(build(R, t).data(), keep, res);
-    double f0 = cost(res);
-    double lam = 1e-3;
-    const double eps = 1e-7;
-    std::vector<double> J(5 * keep.size()), rs;
-    for (int it = 0; it < iterations; ++it) {
+    std::vector<double> res, res_new, w, J, rs;
+    double B[3][2];  // an orthonormal basis of t's orthogonal complement
+    auto weigh = [&]() {  // Tukey's weights of res; how many are not zero
+        w.resize(res.size());
         int nz = 0;
         for (size_t i = 0; i < res.size(); ++i) {
             const double q = 1.0 - (res[i] / c) * (res[i] / c);
             w[i] = std::fabs(res[i]) < c ? q * q : 0.0;
             nz += w[i] != 0.0;
         }
-        if (nz < 8) break;
-        // An orthonormal basis of t's orthogonal complement.
-        double B[3][2];
-        {
-            const int a = std::fabs(t[0]) < 0.6 ? 0 : (std::fabs(t[1]) < 0.6 ? 1 : 2);
-            double e[3] = {0, 0, 0};
-            e[a] = 1.0;
-            double b1[3], b2[3];
-            cross(t, e, b1);
-            const double n1 = std::sqrt(b1[0] * b1[0] + b1[1] * b1[1] + b1[2] * b1[2]);
-            for (double& x : b1) x /= n1;
-            cross(t, b1, b2);
-            for (int k = 0; k < 3; ++k) {
-                B[k][0] = b1[k];
-                B[k][1] = b2[k];
-            }
+        return nz;
+    };
+    const double eps = 1e-7;
+    auto jacobian = [&]() {  // forward differences at (R, t), and B
+        const int a = std::fabs(t[0]) < 0.6 ? 0 : (std::fabs(t[1]) < 0.6 ? 1 : 2);
+        double e[3] = {0, 0, 0};
+        e[a] = 1.0;
+        double b1[3], b2[3];
+        cross(t, e, b1);
+        const double n1 = std::sqrt(b1[0] * b1[0] + b1[1] * b1[1] + b1[2] * b1[2]);
+        for (double& x : b1) x /= n1;
+        cross(t, b1, b2);
+        for (int k = 0; k < 3; ++k) {
+            B[k][0] = b1[k];
+            B[k][1] = b2[k];
         }
+        J.resize(5 * keep.size());
         for (int j = 0; j < 5; ++j) {
             Vec9 S;
             if (j < 3) {
@@ -975,7 +975,12 @@ inline Vec9 refine_c(const Vec9& E0, const Pts& P, double c, int iterations) {
             residuals(S.data(), keep, rs);
             for (size_t i = 0; i < keep.size(); ++i) J[5 * i + j] = (rs[i] - res[i]) * (1.0 / eps);
         }
-        double H[5][5] = {{0}}, g[5] = {0};
+    };
+    auto gauss_newton = [&](double H[5][5], double* g) {  // Jᵀ W J and Jᵀ W r
+        for (int a = 0; a < 5; ++a) {
+            g[a] = 0;
+            for (int b = 0; b < 5; ++b) H[a][b] = 0;
+        }
         for (size_t i = 0; i < keep.size(); ++i) {
             if (w[i] == 0.0) continue;
             const double* Ji = &J[5 * i];
@@ -988,36 +993,85 @@ inline Vec9 refine_c(const Vec9& E0, const Pts& P, double c, int iterations) {
         }
         for (int a = 0; a < 5; ++a)
             for (int b = 0; b < a; ++b) H[a][b] = H[b][a];
-        bool improved = false;
-        double rel = 0.0;
-        for (int inner = 0; inner < 4; ++inner) {
-            double A[5][5], rhs[5], step[5];
-            for (int a = 0; a < 5; ++a) {
-                for (int b = 0; b < 5; ++b) A[a][b] = H[a][b];
-                A[a][a] += lam * (H[a][a] + 1e-12);
-                rhs[a] = -g[a];
+    };
+    auto levenberg_marquardt = [&]() {
+        residuals(build(R, t).data(), keep, res);
+        double f0 = cost(res);
+        double lam = 1e-3;
+        for (int it = 0; it < iterations; ++it) {
+            if (weigh() < 8) break;
+            jacobian();
+            double H[5][5], g[5];
+            gauss_newton(H, g);
+            bool improved = false;
+            double rel = 0.0;
+            for (int inner = 0; inner < 4; ++inner) {
+                double A[5][5], rhs[5], step[5];
+                for (int a = 0; a < 5; ++a) {
+                    for (int b = 0; b < 5; ++b) A[a][b] = H[a][b];
+                    A[a][a] += lam * (H[a][a] + 1e-12);
+                    rhs[a] = -g[a];
+                }
+                if (!solve5(A, rhs, step)) break;
+                const Mat3 R_new = mul(exp_so3(step), R);
+                double t_new[3];
+                for (int k = 0; k < 3; ++k) t_new[k] = t[k] + B[k][0] * step[3] + B[k][1] * step[4];
+                const double n = std::sqrt(t_new[0] * t_new[0] + t_new[1] * t_new[1] + t_new[2] * t_new[2]);
+                for (double& x : t_new) x /= n;
+                residuals(build(R_new, t_new).data(), keep, res_new);
+                const double f_new = cost(res_new);
+                if (std::isfinite(f_new) && f_new < f0) {
+                    R = R_new;
+                    std::copy(t_new, t_new + 3, t);
+                    res.swap(res_new);
+                    rel = (f0 - f_new) / std::max(f0, 1e-300);
+                    f0 = f_new;
+                    lam = std::max(lam * 0.3, 1e-9);
+                    improved = true;
+                    break;
+                }
+                lam *= 10.0;
             }
-            if (!solve5(A, rhs, step)) break;
-            const Mat3 R_new = mul(exp_so3(step), R);
-            double t_new[3];
-            for (int k = 0; k < 3; ++k) t_new[k] = t[k] + B[k][0] * step[3] + B[k][1] * step[4];
-            const double n = std::sqrt(t_new[0] * t_new[0] + t_new[1] * t_new[1] + t_new[2] * t_new[2]);
-            for (double& x : t_new) x /= n;
-            residuals(build(R_new, t_new).data(), keep, res_new);
-            const double f_new = cost(res_new);
-            if (std::isfinite(f_new) && f_new < f0) {
-                R = R_new;
-                std::copy(t_new, t_new + 3, t);
-                res.swap(res_new);
-                rel = (f0 - f_new) / std::max(f0, 1e-300);
-                f0 = f_new;
-                lam = std::max(lam * 0.3, 1e-9);
-                improved = true;
-                break;
-            }
-            lam *= 10.0;
+            if (!improved || rel < 1e-7) break;
         }
-        if (!improved || rel < 1e-7) break;
+    };
+    levenberg_marquardt();
+    // `_pulled`: matches the polish fits only because each pulls E there
+    // (deleted residual beyond c) take no part, and the polish runs again.
+    if (weigh() >= 8) {
+        jacobian();
+        double H[5][5], g[5], Hinv[5][5];
+        gauss_newton(H, g);
+        bool invertible = true;
+        for (int col = 0; col < 5 && invertible; ++col) {
+            double A[5][5], e[5] = {0, 0, 0, 0, 0}, x[5];
+            for (int a = 0; a < 5; ++a)
+                for (int b = 0; b < 5; ++b) A[a][b] = H[a][b];
+            e[col] = 1.0;
+            invertible = solve5(A, e, x);
+            for (int a = 0; a < 5; ++a) Hinv[a][col] = x[a];
+        }
+        if (invertible) {
+            std::vector<char> ok(keep.size(), 1);
+            bool pulled = false;
+            for (size_t i = 0; i < keep.size(); ++i) {
+                if (w[i] == 0.0) continue;
+                const double* Ji = &J[5 * i];
+                double h = 0;
+                for (int a = 0; a < 5; ++a)
+                    for (int b = 0; b < 5; ++b) h += Ji[a] * Hinv[a][b] * Ji[b];
+                h *= w[i];
+                const double deleted = h < 1.0 ? std::fabs(res[i]) / (1.0 - h) : kInf;
+                if (deleted > kLeverageWidths * c) {
+                    ok[i] = 0;
+                    pulled = true;
+                }
+            }
+            if (pulled) {
+                keep.keep_if(ok);
+                levenberg_marquardt();
+            }
+        }
     }
     Vec9 out = build(R, t);
     if (!unit_norm(out)) return unitE;

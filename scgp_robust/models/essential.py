@@ -363,6 +363,33 @@ def refine_essential(
 # Matches with more parallax than this many noise scales (``c / 4.685``)
 # that triangulate behind a camera take no part in the polish.
 _CHIRAL_SIGMAS = 3.0
+# A match whose deleted residual exceeds this many Tukey widths takes no
+# part in the polish's second run (`_pulled`).
+_LEVERAGE_WIDTHS = 1.0
+
+
+def _pulled(J: np.ndarray, w: np.ndarray, res: np.ndarray, c: float) -> np.ndarray:
+    """Matches the polish fits only because each pulls E there: deleted residual beyond ``c``.
+
+    With the reweighted Gauss-Newton system ``H = Jᵀ W J`` at the polished
+    E, a match's leverage is ``h = w J H⁻¹ Jᵀ`` and its residual with the
+    match left out is about ``r / (1 - h)`` (the deleted residual of
+    regression diagnostics). A wrong match near the epipolar lines of a
+    slightly rotated E can hold a leverage near 1: E turns to fit it (in
+    the flat rotation-translation valley of a small scene) and its
+    residual is small, while without it the match is thresholds away. On
+    cv2-style scenes with 90 inliers and 10 wrong matches one such match
+    decided the median rotation error: it held 0.1 px of an E 0.19° off,
+    and 11 px of the true E. False where ``H`` is singular.
+    """
+    try:
+        Hinv = np.linalg.inv((J * w[:, None]).T @ J)
+    except np.linalg.LinAlgError:
+        return np.zeros(res.shape[0], dtype=bool)
+    h = w * np.einsum("ij,jk,ik->i", J, Hinv, J)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        deleted = np.where(h < 1.0, np.abs(res) / (1.0 - h), np.inf)
+    return (w > 0) & (deleted > _LEVERAGE_WIDTHS * c)
 
 
 def _chirality_mask(
@@ -407,7 +434,11 @@ def _chirality_mask(
 def _refine_c(
     E: np.ndarray, x1: np.ndarray, x2: np.ndarray, c: float, iterations: int
 ) -> np.ndarray:
-    """`refine_essential` at the Tukey width ``c``, without the matches behind a camera."""
+    """`refine_essential` at the Tukey width ``c``, without the matches behind a camera.
+
+    After a first polish, the matches it fits only because each pulls E
+    there (`_pulled`) are left out and the polish runs again.
+    """
     E = np.asarray(E, dtype=np.float64).reshape(3, 3)
     r = sampson_distances(E, x1, x2)
     R, R2, t = decompose_essential(E)
@@ -428,16 +459,16 @@ def _refine_c(
     h2 = _homogeneous_rows(x2[near])
     ok = _chirality_mask(R, R2, t, h1, h2, _CHIRAL_SIGMAS * c / 4.685)
     h1, h2 = h1[:, ok], h2[:, ok]
-    res = _sampson_batch(build(R, t)[None], h1, h2)[0]
-    f0 = cost(res)
-    lam = 1e-3
     eps = 1e-7
     steps = np.zeros((5, 3, 3))
-    for _ in range(iterations):
-        w = np.where(np.abs(res) < c, (1.0 - (res / c) ** 2) ** 2, 0.0)
-        if np.count_nonzero(w) < 8:
-            break
-        # Tangent basis of t; the five perturbed models scored in one batch.
+
+    def weights(res: np.ndarray) -> np.ndarray:
+        return np.where(np.abs(res) < c, (1.0 - (res / c) ** 2) ** 2, 0.0)
+
+    def jacobian(
+        R: np.ndarray, t: np.ndarray, h1: np.ndarray, h2: np.ndarray, res: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Forward differences ``(N, 5)`` at ``(R, t)`` and the tangent basis of t."""
         B = np.linalg.svd(t.reshape(1, 3))[2][1:].T  # (3, 2)
         for j in range(3):
             dw = np.zeros(3)
@@ -446,31 +477,52 @@ def _refine_c(
         for j in range(2):
             tj = t + eps * B[:, j]
             steps[3 + j] = build(R, tj / np.linalg.norm(tj))
-        J = ((_sampson_batch(steps, h1, h2) - res) * (1.0 / eps)).T  # (N, 5)
-        Jw = J * w[:, None]
-        H = Jw.T @ J
-        g = Jw.T @ res
-        improved = False
-        rel = 0.0
-        for _ in range(4):
-            try:
-                step = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), g)
-            except np.linalg.LinAlgError:
+        return ((_sampson_batch(steps, h1, h2) - res) * (1.0 / eps)).T, B
+
+    def levenberg_marquardt(
+        R: np.ndarray, t: np.ndarray, h1: np.ndarray, h2: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        res = _sampson_batch(build(R, t)[None], h1, h2)[0]
+        f0 = cost(res)
+        lam = 1e-3
+        for _ in range(iterations):
+            w = weights(res)
+            if np.count_nonzero(w) < 8:
                 break
-            R_new = _exp_so3(step[:3]) @ R
-            t_new = t + B @ step[3:]
-            t_new /= np.linalg.norm(t_new)
-            res_new = _sampson_batch(build(R_new, t_new)[None], h1, h2)[0]
-            f_new = cost(res_new)
-            if np.isfinite(f_new) and f_new < f0:
-                R, t, res, improved = R_new, t_new, res_new, True
-                rel = (f0 - f_new) / max(f0, 1e-300)
-                f0 = f_new
-                lam = max(lam * 0.3, 1e-9)
+            J, B = jacobian(R, t, h1, h2, res)
+            Jw = J * w[:, None]
+            H = Jw.T @ J
+            g = Jw.T @ res
+            improved = False
+            rel = 0.0
+            for _ in range(4):
+                try:
+                    step = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), g)
+                except np.linalg.LinAlgError:
+                    break
+                R_new = _exp_so3(step[:3]) @ R
+                t_new = t + B @ step[3:]
+                t_new /= np.linalg.norm(t_new)
+                res_new = _sampson_batch(build(R_new, t_new)[None], h1, h2)[0]
+                f_new = cost(res_new)
+                if np.isfinite(f_new) and f_new < f0:
+                    R, t, res, improved = R_new, t_new, res_new, True
+                    rel = (f0 - f_new) / max(f0, 1e-300)
+                    f0 = f_new
+                    lam = max(lam * 0.3, 1e-9)
+                    break
+                lam *= 10.0
+            if not improved or rel < 1e-7:
                 break
-            lam *= 10.0
-        if not improved or rel < 1e-7:
-            break
+        return R, t, res
+
+    R, t, res = levenberg_marquardt(R, t, h1, h2)
+    w = weights(res)
+    if np.count_nonzero(w) >= 8:
+        J, _ = jacobian(R, t, h1, h2, res)
+        pulled = _pulled(J, w, res, c)
+        if pulled.any():
+            R, t, _ = levenberg_marquardt(R, t, h1[:, ~pulled], h2[:, ~pulled])
     out = build(R, t).reshape(9)
     return out / np.linalg.norm(out)
 
