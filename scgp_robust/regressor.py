@@ -32,8 +32,8 @@ from ._validation import check_numeric, make_rng, naming_arguments
 from .affinity import DEFAULT_MEMORY_BUDGET, KERNELS
 from .engine import DEFAULT_MAX_SPECTRAL_POINTS
 from .engine_fast import _SPECTRAL_ROWS, LoopOptions, _lean_scgp, _LoopStats
-from .models._kernels2d import _F32, _LeanModel
-from .models._lean_generic import _identity_frame, _unit_scale
+from .models._kernels2d import _F32, _LeanModel, _unit_alg_scale
+from .models._lean_generic import _identity_frame
 
 __all__ = ["SCGPRegressor"]
 
@@ -370,7 +370,7 @@ class _RegressorLoop:
             self.score_sq,
             self.sq,
             self.fit,
-            _unit_scale,
+            _unit_alg_scale,
             _index_params,
             points=_Rows,
             frame=_identity_frame,

@@ -602,8 +602,13 @@ def _f_alg_scale(f: np.ndarray, pts: _Points, mask: np.ndarray) -> np.ndarray:
     return _f_sampson_parts(f, pts.sh[:, mask], pts.dh[:, mask])[1]
 
 
-def _unit_alg_scale(a: np.ndarray, pts: _Points, mask: np.ndarray) -> np.ndarray:
-    """Affine maps: the least-squares error is the transfer error."""
+def _unit_alg_scale(a: np.ndarray, pts: Any, mask: np.ndarray) -> np.ndarray:
+    """Unit scales, for every model whose fit minimizes the residual itself.
+
+    The affine maps (transfer error), the total-least-squares lines, planes
+    and regressors, the 3-D affine maps and PnP's reprojection fit: the
+    polish needs no algebraic rescaling.
+    """
     return np.ones(int(np.count_nonzero(mask)))
 
 

@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ._kernels2d import _F32, _LeanModel
+from ._kernels2d import _F32, _LeanModel, _unit_alg_scale
 from ._linalg import DEGENERACY_TOL, SIGN_TOL
 
 if TYPE_CHECKING:
@@ -314,7 +314,7 @@ def _hyperplane_lean(model: GeometricModel, d: int) -> _LeanModel:
         _hyperplane_score_sq,
         _hyperplane_sq,
         _hyperplane_fit,
-        _unit_scale,
+        _unit_alg_scale,
         _hyperplane_to_data,
         points=_RowPoints,
         frame=_unit_frame,
@@ -324,12 +324,6 @@ def _hyperplane_lean(model: GeometricModel, d: int) -> _LeanModel:
         kernel_consensus=True,
         chance_bound=True,
     )
-
-
-def _unit_scale(p: np.ndarray, pts: Any, mask: np.ndarray) -> np.ndarray:
-    """Unit scales: the fit minimizes the residual itself (total least squares, a
-    regressor's own loss), so the polish needs no algebraic rescaling."""
-    return np.ones(int(np.count_nonzero(mask)))
 
 
 # ---------------------------------------------------------------- generic
@@ -408,7 +402,7 @@ def _generic_lean(model: GeometricModel) -> _LeanModel:
         score_sq,
         sq,
         fit,
-        _unit_scale,
+        _unit_alg_scale,
         to_data,
         points=_RowPoints,
         frame=_identity_frame,

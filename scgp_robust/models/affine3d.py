@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from ._kernels2d import _F32, _LeanModel, _two_stage_prefilter, _weighted_affine
+from ._kernels2d import _F32, _LeanModel, _two_stage_prefilter, _unit_alg_scale, _weighted_affine
 
 __all__ = ["AFFINE_3D", "TRANSLATION_3D", "Points3D", "umeyama"]
 
@@ -97,11 +97,6 @@ def _affine_fit(pts: Points3D, mask: np.ndarray, w: np.ndarray | None = None) ->
     if sel.shape[0] < 4:
         return None
     return _weighted_affine(sel[:, 0:3], sel[:, 3:6], w)
-
-
-def _unit_scale(a: np.ndarray, pts: Points3D, mask: np.ndarray) -> np.ndarray:
-    """The least-squares error is the residual itself."""
-    return np.ones(int(np.count_nonzero(mask)))
 
 
 def _frame(common: bool) -> Any:
@@ -215,7 +210,7 @@ AFFINE_3D = _LeanModel(
     _affine_score_sq,
     _affine_sq,
     _affine_fit,
-    _unit_scale,
+    _unit_alg_scale,
     _affine_to_world,
     points=Points3D,
     frame=_frame(common=False),
@@ -231,7 +226,7 @@ TRANSLATION_3D = _LeanModel(
     _translation_score_sq,
     _translation_sq,
     _translation_fit,
-    _unit_scale,
+    _unit_alg_scale,
     _translation_to_world,
     min_fit=1,
     points=Points3D,

@@ -46,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from ._kernels2d import _F32, _LeanModel, _two_stage_prefilter
+from ._kernels2d import _F32, _LeanModel, _two_stage_prefilter, _unit_alg_scale
 
 __all__ = [
     "p3p",
@@ -881,11 +881,6 @@ def _pnp_fit_uncached(
     )
 
 
-def _unit_scale(p: np.ndarray, pts: PosePoints, mask: np.ndarray) -> np.ndarray:
-    """The fit minimizes the reprojection error itself: unit algebraic scale."""
-    return np.ones(int(np.count_nonzero(mask)))
-
-
 def _pnp_frame(
     data: np.ndarray, sums: np.ndarray, threshold: float
 ) -> tuple[tuple[Any, ...], float] | None:
@@ -936,7 +931,7 @@ def pnp_lean_model(
         partial(_pnp_score_sq, focal=f),
         partial(_pnp_sq, focal=f),
         fit,
-        _unit_scale,
+        _unit_alg_scale,
         _pnp_to_world,
         min_fit=4,
         points=PosePoints,
