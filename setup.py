@@ -13,8 +13,9 @@ setup(
         Pybind11Extension(
             "scgp_robust._lean_native",
             ["scgp_robust/_native/lean.cpp"],
-            # Included by lean.cpp (the essential matrix's solver and polish).
-            depends=["scgp_robust/_native/essential.hpp"],
+            # Included by lean.cpp: the essential matrix's solver and polish,
+            # and the Levenberg-Marquardt polish E and F share.
+            depends=["scgp_robust/_native/essential.hpp", "scgp_robust/_native/sampson_lm.hpp"],
             cxx_std=17,
             # -fno-trapping-math: the residual passes end in a select (inf
             # behind the camera) after a division, which GCC only vectorizes

@@ -698,117 +698,13 @@ struct EModel : FModel {
 // model of the residuals finds that more likely.
 namespace epolish {
 
-struct Mat3 {
-    double a[9];
-};
-
-inline Mat3 mul(const Mat3& A, const Mat3& B) {
-    Mat3 C;
-    for (int i = 0; i < 3; ++i)
-        for (int j = 0; j < 3; ++j)
-            C.a[3 * i + j] = A.a[3 * i] * B.a[j] + A.a[3 * i + 1] * B.a[3 + j] + A.a[3 * i + 2] * B.a[6 + j];
-    return C;
-}
-
-inline Mat3 skew(const double* v) { return Mat3{{0, -v[2], v[1], v[2], 0, -v[0], -v[1], v[0], 0}}; }
-
-// Rodrigues' formula: exp of the rotation vector w.
-inline Mat3 exp_so3(const double* w) {
-    const double th = std::sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
-    Mat3 R{{1, 0, 0, 0, 1, 0, 0, 0, 1}};
-    if (th < 1e-12) {
-        const Mat3 K = skew(w);
-        for (int i = 0; i < 9; ++i) R.a[i] += K.a[i];
-        return R;
-    }
-    const double k[3] = {w[0] / th, w[1] / th, w[2] / th};
-    const Mat3 K = skew(k), K2 = mul(K, K);
-    const double s = std::sin(th), c = 1.0 - std::cos(th);
-    for (int i = 0; i < 9; ++i) R.a[i] += s * K.a[i] + c * K2.a[i];
-    return R;
-}
-
-// Signed Sampson distance of point i under E (inf where undefined).
-inline double sampson(const double* E, double x, double y, double u, double v) {
-    double e, den;
-    sampson_terms(E, x, y, u, v, e, den);
-    return den > 0 ? e / std::sqrt(den) : kInf;
-}
-
-// Points as four coordinate arrays (a subset of the loop's, for the polish).
-struct Cols {
-    std::vector<double> x, y, u, v;
-    size_t size() const { return x.size(); }
-    void push(const Pts& P, int64_t i) {
-        x.push_back(P.x[i]);
-        y.push_back(P.y[i]);
-        u.push_back(P.u[i]);
-        v.push_back(P.v[i]);
-    }
-    // Keep the points whose flag is set, in order.
-    void keep_if(const std::vector<char>& ok) {
-        size_t k = 0;
-        for (size_t i = 0; i < x.size(); ++i) {
-            if (!ok[i]) continue;
-            x[k] = x[i];
-            y[k] = y[i];
-            u[k] = u[i];
-            v[k] = v[i];
-            ++k;
-        }
-        x.resize(k);
-        y.resize(k);
-        u.resize(k);
-        v.resize(k);
-    }
-};
-
-inline void residuals(const double* E, const double* X, const double* Y, const double* U,
-                      const double* V, int64_t n, double* r) {
-    for (int64_t i = 0; i < n; ++i) r[i] = sampson(E, X[i], Y[i], U[i], V[i]);
-}
-
-inline void residuals(const double* E, const Cols& c, std::vector<double>& r) {
-    r.resize(c.size());
-    residuals(E, c.x.data(), c.y.data(), c.u.data(), c.v.data(), static_cast<int64_t>(c.size()), r.data());
-}
-
-inline void residuals(const double* E, const Pts& P, std::vector<double>& r) {
-    r.resize(P.n);
-    residuals(E, P.x.data(), P.y.data(), P.u.data(), P.v.data(), P.n, r.data());
-}
+using namespace sampson_lm;
 
 inline Vec9 build(const Mat3& R, const double* t) {
     const Mat3 E = mul(skew(t), R);
     Vec9 out;
     std::copy(E.a, E.a + 9, out.begin());
     return out;
-}
-
-// Solve the 5 x 5 system A x = b (Gaussian elimination, partial pivoting).
-inline bool solve5(double A[5][5], double* b, double* x) {
-    for (int c = 0; c < 5; ++c) {
-        int p = c;
-        for (int r = c + 1; r < 5; ++r)
-            if (std::fabs(A[r][c]) > std::fabs(A[p][c])) p = r;
-        if (!(std::fabs(A[p][c]) > 0)) return false;
-        if (p != c) {
-            for (int k = 0; k < 5; ++k) std::swap(A[c][k], A[p][k]);
-            std::swap(b[c], b[p]);
-        }
-        for (int r = c + 1; r < 5; ++r) {
-            const double f = A[r][c] / A[c][c];
-            for (int k = c; k < 5; ++k) A[r][k] -= f * A[c][k];
-            b[r] -= f * b[c];
-        }
-    }
-    for (int r = 4; r >= 0; --r) {
-        double s = b[r];
-        for (int k = r + 1; k < 5; ++k) s -= A[r][k] * x[k];
-        x[r] = s / A[r][r];
-        if (!std::isfinite(x[r])) return false;
-    }
-    return true;
 }
 
 // `_chirality_mask`: whether match i may be an inlier of the pose E stands
@@ -868,8 +764,48 @@ inline std::vector<char> chirality_mask(const Mat3& Ra, const Mat3& Rb, const do
 
 // `models.essential._CHIRAL_SIGMAS`.
 constexpr double kChiralSigmas = 3.0;
-// `models.essential._LEVERAGE_WIDTHS`.
-constexpr double kLeverageWidths = 1.0;
+// E = [t]x R as a `sampson_lm` state: a rotation increment (3) and a
+// tangent step of the unit t (2) in the basis B of its orthogonal complement.
+struct EState {
+    Mat3 R;
+    double t[3];
+    double B[3][2];
+    Vec9 matrix() const { return build(R, t); }
+    void prepare() {
+        const int a = std::fabs(t[0]) < 0.6 ? 0 : (std::fabs(t[1]) < 0.6 ? 1 : 2);
+        double e[3] = {0, 0, 0};
+        e[a] = 1.0;
+        double b1[3], b2[3];
+        cross3(t, e, b1);
+        const double n1 = std::sqrt(b1[0] * b1[0] + b1[1] * b1[1] + b1[2] * b1[2]);
+        for (double& x : b1) x /= n1;
+        cross3(t, b1, b2);
+        for (int k = 0; k < 3; ++k) {
+            B[k][0] = b1[k];
+            B[k][1] = b2[k];
+        }
+    }
+    Vec9 perturbed(int j, double eps) const {
+        if (j < 3) {
+            double dw[3] = {0, 0, 0};
+            dw[j] = eps;
+            return build(mul(exp_so3(dw), R), t);
+        }
+        double tj[3];
+        for (int k = 0; k < 3; ++k) tj[k] = t[k] + eps * B[k][j - 3];
+        const double n = std::sqrt(tj[0] * tj[0] + tj[1] * tj[1] + tj[2] * tj[2]);
+        for (double& x : tj) x /= n;
+        return build(R, tj);
+    }
+    EState retracted(const double* step) const {
+        EState out = *this;
+        out.R = mul(exp_so3(step), R);
+        for (int k = 0; k < 3; ++k) out.t[k] = t[k] + B[k][0] * step[3] + B[k][1] * step[4];
+        const double n = std::sqrt(out.t[0] * out.t[0] + out.t[1] * out.t[1] + out.t[2] * out.t[2]);
+        for (double& x : out.t) x /= n;
+        return out;
+    }
+};
 
 // `_refine_c`: Levenberg-Marquardt on Tukey's biweight (zero at c) of the
 // Sampson distances, over a rotation increment and a tangent step of the
@@ -881,37 +817,14 @@ inline Vec9 refine_c(const Vec9& E0, const Pts& P, double c, int iterations) {
     Vec9 E = E0;
     std::vector<double> r;
     residuals(E.data(), P, r);
-    // E = U diag(s, s, 0) Vᵀ with det U = det V = 1 (right singular vectors
-    // from Eᵀ E, descending; the third ones completed by cross products).
-    double EtE[9];
-    ata3(E.data(), EtE);
-    double ev[3], V[9];
-    jacobi<3>(EtE, ev, V);
-    double va[3] = {V[2], V[5], V[8]}, vb[3] = {V[1], V[4], V[7]};
-    double ua[3], ub[3];
-    auto apply = [&E](const double* v, double* u) {
-        for (int a = 0; a < 3; ++a) u[a] = E[3 * a] * v[0] + E[3 * a + 1] * v[1] + E[3 * a + 2] * v[2];
-        const double n = std::sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2]);
-        if (!(n > 0)) return false;
-        for (int a = 0; a < 3; ++a) u[a] /= n;
-        return true;
-    };
     Vec9 unitE = E0;
     unit_norm(unitE);
-    if (!apply(va, ua) || !apply(vb, ub)) return unitE;
-    auto cross = [](const double* p, const double* q, double* o) {
-        o[0] = p[1] * q[2] - p[2] * q[1];
-        o[1] = p[2] * q[0] - p[0] * q[2];
-        o[2] = p[0] * q[1] - p[1] * q[0];
-    };
-    double uc[3], vc[3];
-    cross(ua, ub, uc);
-    cross(va, vb, vc);
-    const Mat3 U{{ua[0], ub[0], uc[0], ua[1], ub[1], uc[1], ua[2], ub[2], uc[2]}};
-    const Mat3 Vt{{va[0], va[1], va[2], vb[0], vb[1], vb[2], vc[0], vc[1], vc[2]}};
+    Mat3 U, Vt;
+    double sv[2];
+    if (!rank2_frame(E, U, Vt, sv)) return unitE;
     const Mat3 W{{0, 1, 0, -1, 0, 0, 0, 0, 1}};
     Mat3 R = mul(mul(U, W), Vt);
-    double t[3] = {uc[0], uc[1], uc[2]};
+    double t[3] = {U.a[2], U.a[5], U.a[8]};  // U's third column
     {
         const Vec9 Et = build(R, t);
         double d = 0;
@@ -919,161 +832,14 @@ inline Vec9 refine_c(const Vec9& E0, const Pts& P, double c, int iterations) {
         if (d < 0)
             for (double& x : t) x = -x;
     }
-    auto cost = [c](const std::vector<double>& res) {
-        double f = 0;
-        for (double e : res) {
-            const double q = std::fabs(e) < c ? 1.0 - (e / c) * (e / c) : 0.0;
-            f += 1.0 - q * q * q;
-        }
-        return f;
-    };
     Cols keep;  // the points that can matter during the polish, in front of the cameras
     for (int64_t i = 0; i < P.n; ++i)
         if (std::fabs(r[i]) <= 2.0 * c) keep.push(P, i);
     const Mat3 Wt{{0, -1, 0, 1, 0, 0, 0, 0, 1}};
     keep.keep_if(chirality_mask(R, mul(mul(U, Wt), Vt), t, keep, kChiralSigmas * c / 4.685));
-    std::vector<double> res, res_new, w, J, rs;
-    double B[3][2];  // an orthonormal basis of t's orthogonal complement
-    auto weigh = [&]() {  // Tukey's weights of res; how many are not zero
-        w.resize(res.size());
-        int nz = 0;
-        for (size_t i = 0; i < res.size(); ++i) {
-            const double q = 1.0 - (res[i] / c) * (res[i] / c);
-            w[i] = std::fabs(res[i]) < c ? q * q : 0.0;
-            nz += w[i] != 0.0;
-        }
-        return nz;
-    };
-    const double eps = 1e-7;
-    auto jacobian = [&]() {  // forward differences at (R, t), and B
-        const int a = std::fabs(t[0]) < 0.6 ? 0 : (std::fabs(t[1]) < 0.6 ? 1 : 2);
-        double e[3] = {0, 0, 0};
-        e[a] = 1.0;
-        double b1[3], b2[3];
-        cross(t, e, b1);
-        const double n1 = std::sqrt(b1[0] * b1[0] + b1[1] * b1[1] + b1[2] * b1[2]);
-        for (double& x : b1) x /= n1;
-        cross(t, b1, b2);
-        for (int k = 0; k < 3; ++k) {
-            B[k][0] = b1[k];
-            B[k][1] = b2[k];
-        }
-        J.resize(5 * keep.size());
-        for (int j = 0; j < 5; ++j) {
-            Vec9 S;
-            if (j < 3) {
-                double dw[3] = {0, 0, 0};
-                dw[j] = eps;
-                S = build(mul(exp_so3(dw), R), t);
-            } else {
-                double tj[3];
-                for (int k = 0; k < 3; ++k) tj[k] = t[k] + eps * B[k][j - 3];
-                const double n = std::sqrt(tj[0] * tj[0] + tj[1] * tj[1] + tj[2] * tj[2]);
-                for (double& x : tj) x /= n;
-                S = build(R, tj);
-            }
-            residuals(S.data(), keep, rs);
-            for (size_t i = 0; i < keep.size(); ++i) J[5 * i + j] = (rs[i] - res[i]) * (1.0 / eps);
-        }
-    };
-    auto gauss_newton = [&](double H[5][5], double* g) {  // Jᵀ W J and Jᵀ W r
-        for (int a = 0; a < 5; ++a) {
-            g[a] = 0;
-            for (int b = 0; b < 5; ++b) H[a][b] = 0;
-        }
-        for (size_t i = 0; i < keep.size(); ++i) {
-            if (w[i] == 0.0) continue;
-            const double* Ji = &J[5 * i];
-            // inf residuals give non-finite rows; their weight is 0.
-            for (int a = 0; a < 5; ++a) {
-                const double wa = w[i] * Ji[a];
-                g[a] += wa * res[i];
-                for (int b = a; b < 5; ++b) H[a][b] += wa * Ji[b];
-            }
-        }
-        for (int a = 0; a < 5; ++a)
-            for (int b = 0; b < a; ++b) H[a][b] = H[b][a];
-    };
-    auto levenberg_marquardt = [&]() {
-        residuals(build(R, t).data(), keep, res);
-        double f0 = cost(res);
-        double lam = 1e-3;
-        for (int it = 0; it < iterations; ++it) {
-            if (weigh() < 8) break;
-            jacobian();
-            double H[5][5], g[5];
-            gauss_newton(H, g);
-            bool improved = false;
-            double rel = 0.0;
-            for (int inner = 0; inner < 4; ++inner) {
-                double A[5][5], rhs[5], step[5];
-                for (int a = 0; a < 5; ++a) {
-                    for (int b = 0; b < 5; ++b) A[a][b] = H[a][b];
-                    A[a][a] += lam * (H[a][a] + 1e-12);
-                    rhs[a] = -g[a];
-                }
-                if (!solve5(A, rhs, step)) break;
-                const Mat3 R_new = mul(exp_so3(step), R);
-                double t_new[3];
-                for (int k = 0; k < 3; ++k) t_new[k] = t[k] + B[k][0] * step[3] + B[k][1] * step[4];
-                const double n = std::sqrt(t_new[0] * t_new[0] + t_new[1] * t_new[1] + t_new[2] * t_new[2]);
-                for (double& x : t_new) x /= n;
-                residuals(build(R_new, t_new).data(), keep, res_new);
-                const double f_new = cost(res_new);
-                if (std::isfinite(f_new) && f_new < f0) {
-                    R = R_new;
-                    std::copy(t_new, t_new + 3, t);
-                    res.swap(res_new);
-                    rel = (f0 - f_new) / std::max(f0, 1e-300);
-                    f0 = f_new;
-                    lam = std::max(lam * 0.3, 1e-9);
-                    improved = true;
-                    break;
-                }
-                lam *= 10.0;
-            }
-            if (!improved || rel < 1e-7) break;
-        }
-    };
-    levenberg_marquardt();
-    // `_pulled`: matches the polish fits only because each pulls E there
-    // (deleted residual beyond c) take no part, and the polish runs again.
-    if (weigh() >= 8) {
-        jacobian();
-        double H[5][5], g[5], Hinv[5][5];
-        gauss_newton(H, g);
-        bool invertible = true;
-        for (int col = 0; col < 5 && invertible; ++col) {
-            double A[5][5], e[5] = {0, 0, 0, 0, 0}, x[5];
-            for (int a = 0; a < 5; ++a)
-                for (int b = 0; b < 5; ++b) A[a][b] = H[a][b];
-            e[col] = 1.0;
-            invertible = solve5(A, e, x);
-            for (int a = 0; a < 5; ++a) Hinv[a][col] = x[a];
-        }
-        if (invertible) {
-            std::vector<char> ok(keep.size(), 1);
-            bool pulled = false;
-            for (size_t i = 0; i < keep.size(); ++i) {
-                if (w[i] == 0.0) continue;
-                const double* Ji = &J[5 * i];
-                double h = 0;
-                for (int a = 0; a < 5; ++a)
-                    for (int b = 0; b < 5; ++b) h += Ji[a] * Hinv[a][b] * Ji[b];
-                h *= w[i];
-                const double deleted = h < 1.0 ? std::fabs(res[i]) / (1.0 - h) : kInf;
-                if (deleted > kLeverageWidths * c) {
-                    ok[i] = 0;
-                    pulled = true;
-                }
-            }
-            if (pulled) {
-                keep.keep_if(ok);
-                levenberg_marquardt();
-            }
-        }
-    }
-    Vec9 out = build(R, t);
+    EState state{R, {t[0], t[1], t[2]}, {}};
+    state = sampson_lm::polish<5>(state, keep, c, iterations, 1e-7);
+    Vec9 out = state.matrix();
     if (!unit_norm(out)) return unitE;
     return out;
 }

@@ -4,7 +4,8 @@
 // docs/ARCHITECTURE.md describe every step and why it is there): the same
 // rounds, spectral selection, local optimization, MSAC comparison, biweight
 // polish and plane-and-parallax, on the same working-frame data (the
-// essential matrix's solver, refit and final polish are in essential.hpp). The numpy
+// essential matrix's solver, refit and final polish are in essential.hpp,
+// the Levenberg-Marquardt polish E and F share in sampson_lm.hpp). The numpy
 // loop costs 5-50 us per numpy call on arrays of a few hundred entries, which
 // is what kept it at 8-12x cv2's USAC; here those steps are plain loops.
 // Minimal solvers and fits are the numpy ones in exact arithmetic terms
@@ -1112,6 +1113,7 @@ bool mixture_noise(const std::vector<double>& r2, double w2, bool radial, double
     return true;
 }
 
+#include "sampson_lm.hpp"
 #include "essential.hpp"
 
 // The noise scale (over the threshold) whose error distribution, truncated

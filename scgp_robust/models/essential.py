@@ -42,7 +42,13 @@ import math
 
 import numpy as np
 
+from . import _sampson_lm as slm
 from ._linalg import mixture_noise
+from ._sampson_lm import exp_so3 as _exp_so3
+from ._sampson_lm import homogeneous_rows as _homogeneous_rows
+from ._sampson_lm import pulled as _pulled
+from ._sampson_lm import sampson_batch as _sampson_batch
+from ._sampson_lm import skew as _skew
 
 __all__ = [
     "decompose_essential",
@@ -317,18 +323,6 @@ def decompose_essential(E: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return R1, R2, t
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-def _exp_so3(w: np.ndarray) -> np.ndarray:
-    th = math.sqrt(float(w @ w))
-    if th < 1e-12:
-        return np.eye(3) + _skew(w)
-    k = _skew(w / th)
-    return np.eye(3) + math.sin(th) * k + (1.0 - math.cos(th)) * (k @ k)
-
-
 def refine_essential(
     E: np.ndarray,
     x1: np.ndarray,
@@ -363,35 +357,6 @@ def refine_essential(
 # Matches with more parallax than this many noise scales (``c / 4.685``)
 # that triangulate behind a camera take no part in the polish.
 _CHIRAL_SIGMAS = 3.0
-# A match whose deleted residual exceeds this many Tukey widths takes no
-# part in the polish's second run (`_pulled`).
-_LEVERAGE_WIDTHS = 1.0
-
-
-def _pulled(J: np.ndarray, w: np.ndarray, res: np.ndarray, c: float) -> np.ndarray:
-    """Matches the polish fits only because each pulls E there: deleted residual beyond ``c``.
-
-    With the reweighted Gauss-Newton system ``H = Jᵀ W J`` at the polished
-    E, a match's leverage is ``h = w J H⁻¹ Jᵀ`` and its residual with the
-    match left out is about ``r / (1 - h)`` (the deleted residual of
-    regression diagnostics). A wrong match near the epipolar lines of a
-    slightly rotated E can hold a leverage near 1: E turns to fit it (in
-    the flat rotation-translation valley of a small scene) and its
-    residual is small, while without it the match is thresholds away. On
-    cv2-style scenes with 90 inliers and 10 wrong matches one such match
-    decided the median rotation error: it held 0.1 px of an E 0.19° off,
-    and 11 px of the true E. False where ``H`` is singular.
-    """
-    try:
-        Hinv = np.linalg.inv((J * w[:, None]).T @ J)
-    except np.linalg.LinAlgError:
-        return np.zeros(res.shape[0], dtype=bool)
-    h = w * np.einsum("ij,jk,ik->i", J, Hinv, J)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        deleted = np.where(h < 1.0, np.abs(res) / (1.0 - h), np.inf)
-    return (w > 0) & (deleted > _LEVERAGE_WIDTHS * c)
-
-
 def _chirality_mask(
     R1: np.ndarray, R2: np.ndarray, t: np.ndarray, h1: np.ndarray, h2: np.ndarray,
     min_sin: float,
@@ -431,6 +396,38 @@ def _chirality_mask(
     return best[1]
 
 
+class _EssentialManifold:
+    """``E = [t]ₓ R``: a rotation increment (3) and a tangent step of the unit ``t`` (2)."""
+
+    dim = 5
+
+    def matrix(self, state: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        R, t = state
+        return _skew(t) @ R
+
+    def tangent(self, state: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        return np.linalg.svd(state[1].reshape(1, 3))[2][1:].T  # (3, 2)
+
+    def perturbed(
+        self, state: tuple[np.ndarray, np.ndarray], B: np.ndarray, j: int, eps: float
+    ) -> np.ndarray:
+        R, t = state
+        if j < 3:
+            dw = np.zeros(3)
+            dw[j] = eps
+            return _skew(t) @ (_exp_so3(dw) @ R)
+        tj = t + eps * B[:, j - 3]
+        return _skew(tj / np.linalg.norm(tj)) @ R
+
+    def retract(
+        self, state: tuple[np.ndarray, np.ndarray], B: np.ndarray, step: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        R, t = state
+        t_new = t + B @ step[3:]
+        t_new /= np.linalg.norm(t_new)
+        return _exp_so3(step[:3]) @ R, t_new
+
+
 def _refine_c(
     E: np.ndarray, x1: np.ndarray, x2: np.ndarray, c: float, iterations: int
 ) -> np.ndarray:
@@ -445,109 +442,18 @@ def _refine_c(
     t = t[:, 0]
     if np.einsum("ij,ij->", _skew(t) @ R, E) < 0:
         t = -t
-
-    def build(R_: np.ndarray, t_: np.ndarray) -> np.ndarray:
-        return _skew(t_) @ R_
-
-    def cost(res: np.ndarray) -> float:
-        q = 1.0 - (res / c) ** 2
-        q = np.where(np.abs(res) < c, q, 0.0)
-        return float(np.sum(1.0 - q**3))
-
     near = np.abs(r) <= 2.0 * c  # the points that can matter during the polish
     h1 = _homogeneous_rows(x1[near])
     h2 = _homogeneous_rows(x2[near])
     ok = _chirality_mask(R, R2, t, h1, h2, _CHIRAL_SIGMAS * c / 4.685)
-    h1, h2 = h1[:, ok], h2[:, ok]
-    eps = 1e-7
-    steps = np.zeros((5, 3, 3))
-
-    def weights(res: np.ndarray) -> np.ndarray:
-        return np.where(np.abs(res) < c, (1.0 - (res / c) ** 2) ** 2, 0.0)
-
-    def jacobian(
-        R: np.ndarray, t: np.ndarray, h1: np.ndarray, h2: np.ndarray, res: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Forward differences ``(N, 5)`` at ``(R, t)`` and the tangent basis of t."""
-        B = np.linalg.svd(t.reshape(1, 3))[2][1:].T  # (3, 2)
-        for j in range(3):
-            dw = np.zeros(3)
-            dw[j] = eps
-            steps[j] = build(_exp_so3(dw) @ R, t)
-        for j in range(2):
-            tj = t + eps * B[:, j]
-            steps[3 + j] = build(R, tj / np.linalg.norm(tj))
-        return ((_sampson_batch(steps, h1, h2) - res) * (1.0 / eps)).T, B
-
-    def levenberg_marquardt(
-        R: np.ndarray, t: np.ndarray, h1: np.ndarray, h2: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        res = _sampson_batch(build(R, t)[None], h1, h2)[0]
-        f0 = cost(res)
-        lam = 1e-3
-        for _ in range(iterations):
-            w = weights(res)
-            if np.count_nonzero(w) < 8:
-                break
-            J, B = jacobian(R, t, h1, h2, res)
-            Jw = J * w[:, None]
-            H = Jw.T @ J
-            g = Jw.T @ res
-            improved = False
-            rel = 0.0
-            for _ in range(4):
-                try:
-                    step = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), g)
-                except np.linalg.LinAlgError:
-                    break
-                R_new = _exp_so3(step[:3]) @ R
-                t_new = t + B @ step[3:]
-                t_new /= np.linalg.norm(t_new)
-                res_new = _sampson_batch(build(R_new, t_new)[None], h1, h2)[0]
-                f_new = cost(res_new)
-                if np.isfinite(f_new) and f_new < f0:
-                    R, t, res, improved = R_new, t_new, res_new, True
-                    rel = (f0 - f_new) / max(f0, 1e-300)
-                    f0 = f_new
-                    lam = max(lam * 0.3, 1e-9)
-                    break
-                lam *= 10.0
-            if not improved or rel < 1e-7:
-                break
-        return R, t, res
-
-    R, t, res = levenberg_marquardt(R, t, h1, h2)
-    w = weights(res)
-    if np.count_nonzero(w) >= 8:
-        J, _ = jacobian(R, t, h1, h2, res)
-        pulled = _pulled(J, w, res, c)
-        if pulled.any():
-            R, t, _ = levenberg_marquardt(R, t, h1[:, ~pulled], h2[:, ~pulled])
-    out = build(R, t).reshape(9)
+    manifold = _EssentialManifold()
+    R, t = slm.polish(manifold, (R, t), h1[:, ok], h2[:, ok], c, iterations, leverage=_pulled)
+    out = manifold.matrix((R, t)).reshape(9)
     return out / np.linalg.norm(out)
 
 
 # Relative consensus gain of a round of `local_five_point` that earns another.
 _ROUND_GAIN = 5e-3
-
-
-def _homogeneous_rows(x: np.ndarray) -> np.ndarray:
-    """``(N, 2)`` points as ``(3, N)`` homogeneous rows."""
-    h = np.ones((3, x.shape[0]))
-    h[0:2] = x.T
-    return h
-
-
-def _sampson_batch(Eb: np.ndarray, h1: np.ndarray, h2: np.ndarray) -> np.ndarray:
-    """Signed Sampson distances ``(K, N)`` of a batch ``(K, 3, 3)`` of E (two BLAS products)."""
-    K = Eb.shape[0]
-    n = h1.shape[1]
-    L2 = (Eb.reshape(3 * K, 3) @ h1).reshape(K, 3, n)  # E x1
-    L1 = (np.swapaxes(Eb, 1, 2).reshape(3 * K, 3) @ h2).reshape(K, 3, n)  # Eᵀ x2
-    e = np.einsum("kin,in->kn", L2, h2)
-    den = L2[:, 0] ** 2 + L2[:, 1] ** 2 + L1[:, 0] ** 2 + L1[:, 1] ** 2
-    with np.errstate(all="ignore"):
-        return np.where(den > 0, e / np.sqrt(den), np.inf)
 
 
 def _msac(E: np.ndarray, x1: np.ndarray, x2: np.ndarray, t2w: float) -> np.ndarray:
