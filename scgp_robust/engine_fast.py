@@ -77,7 +77,7 @@ from .models._kernels2d import (
 )
 from .models._linalg import mixture_noise
 from .models.essential import local_five_point
-from .models.fundamental import lies_on_one_line
+from .models.fundamental import lies_on_one_line, refine_fundamental
 
 __all__ = [
     "CorrespondenceFit",
@@ -223,6 +223,13 @@ _NOISE_EM_STEPS = 20
 # 0.75 px from 0.137 to 0.113; for the homographies it changed no result
 # and cost a tenth of the time).
 _WIDEN_INNER = {"fundamental": 2, "essential": 2}
+# F's last polish on the rank-2 manifold (`_fundamental_polish`): at most
+# _F_POLISH_STEPS Levenberg-Marquardt steps per run, until one gains less
+# than _F_POLISH_TOL of the robust cost (5 steps: kusvod2's errors of 10 at
+# every threshold, 0.3 ms less on the Motorcycle pair's 768 inliers; 3
+# raised the 3 px median 0.93 -> 0.97 px).
+_F_POLISH_STEPS = 5
+_F_POLISH_TOL = 1e-7
 # Krylov dimension of the ambiguity's second eigenvalue (its accuracy
 # grows fast with it: 10 gives about 1e-3 on the affinities of the loop).
 _AMBIGUITY_KRYLOV = 10
@@ -611,14 +618,7 @@ def _polish(lm: _LeanModel, pts: _Points, cand: _Best, t2: float) -> _Best:
     Each step is kept only while the objective grows; the inliers are then
     reselected at the threshold.
     """
-    t = math.sqrt(t2)
-    d = _POLISH_DOMAIN_MAX * t
-    inl = cand.r2[cand.r2 <= t2]
-    if inl.shape[0] >= 5:
-        # The upper median, as the compiled port takes it.
-        med = math.sqrt(float(np.partition(inl, inl.shape[0] // 2)[inl.shape[0] // 2]))
-        sigma = t * _truncated_scale(med / t, radial=lm.name not in _EPIPOLAR)
-        d = min(max(_POLISH_TUKEY * sigma, _POLISH_DOMAIN_MIN * t), _POLISH_DOMAIN_MAX * t)
+    d = _polish_width(lm, cand.r2, t2)
     dom2 = d * d
 
     def objective(r2: np.ndarray) -> float:
@@ -653,6 +653,48 @@ def _polish(lm: _LeanModel, pts: _Points, cand: _Best, t2: float) -> _Best:
     if best[0] is cand.params:
         return cand
     return _Best(_consensus(best[1], t2), best[0], best[1])
+
+
+def _polish_width(lm: _LeanModel, r2: np.ndarray, t2: float) -> float:
+    """Where the polish's biweight reaches zero (`_polish`), from squared residuals ``r2``.
+
+    Tukey's 4.685 noise scales, the scale from the inliers' median residual
+    allowing for their truncation at the threshold, within
+    ``[_POLISH_DOMAIN_MIN, _POLISH_DOMAIN_MAX]`` thresholds (the largest
+    with fewer than 5 inliers).
+    """
+    t = math.sqrt(t2)
+    inl = r2[r2 <= t2]
+    if inl.shape[0] < 5:
+        return _POLISH_DOMAIN_MAX * t
+    # The upper median, as the compiled port takes it.
+    med = math.sqrt(float(np.partition(inl, inl.shape[0] // 2)[inl.shape[0] // 2]))
+    sigma = t * _truncated_scale(med / t, radial=lm.name not in _EPIPOLAR)
+    return min(max(_POLISH_TUKEY * sigma, _POLISH_DOMAIN_MIN * t), _POLISH_DOMAIN_MAX * t)
+
+
+def _fundamental_polish(lm: _LeanModel, pts: _Points, best: _Best, t2: float) -> _Best:
+    """F's last step: `refine_fundamental` on the rank-2 manifold, at the polish's width.
+
+    The reweighted 8-point polish (`_polish`) often cannot lower the robust
+    Sampson cost at all; Levenberg-Marquardt on a minimal parametrization
+    can, and leaves out a match that holds F only by its own leverage.
+    kusvod2 (5 seeds, compiled loop): median error 0.92 / 0.91 / 1.14 px
+    -> 0.85 / 0.76 / 0.93 px at 0.75 / 1.5 / 3 px, failures 0.100 / 0.100
+    / 0.125 -> 0.100 / 0.075 / 0.100. The mask follows the polished F
+    unless it keeps fewer than the 8-point fit's points.
+    """
+    c = _polish_width(lm, best.r2, t2)
+    F = refine_fundamental(
+        best.params, pts.data[:, 0:2], pts.data[:, 2:4], c,
+        iterations=_F_POLISH_STEPS, tol=_F_POLISH_TOL,
+    )
+    if F is None:
+        return best
+    r2 = lm.sq(F, pts)
+    if np.count_nonzero(r2 <= t2) < lm.fit_size:
+        return best
+    return _Best(_consensus(r2, t2), F, r2)
 
 
 def _noise_scale(r2: np.ndarray, t2: float, radial: bool) -> float | None:
@@ -1247,6 +1289,8 @@ def _native_config(
             "line_spread": _LINE_SPREAD,
             "line_others": _LINE_OTHERS,
             "line_grown": _LINE_GROWN,
+            "f_polish_steps": _F_POLISH_STEPS,
+            "f_polish_tol": _F_POLISH_TOL,
         }
     if name == "essential":
         constants.update({f"search_{k}": v for k, v in _E_SEARCH.items()})
@@ -1721,6 +1765,8 @@ def _lean_scgp_in_frame(
                     best = _Best(_consensus(r2, t2), params, r2)
     best = _widen(lm, pts, _polish(lm, pts, best, t2), t2, rng)
     best = _complete_line(lm, pts, best, t2, rng)
+    if lm.name == "fundamental":
+        best = _fundamental_polish(lm, pts, best, t2)
     if lm.name == "essential":
         best = _essential_search(pts, best, t2, rng)
     mask = best.r2 <= t2

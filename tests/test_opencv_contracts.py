@@ -51,7 +51,10 @@ def test_homogeneous_points_are_dehomogenized(fn) -> None:
     w2 = np.random.default_rng(3).uniform(0.5, 2.0, (len(src), 1))
     ref, ref_mask = fn(src, dst, 8, 1.0)
     M, mask = fn(np.c_[src, np.ones(len(src))] * w1, np.c_[dst, np.ones(len(dst))] * w2, 8, 1.0)
-    np.testing.assert_allclose(M, ref, rtol=1e-9, atol=1e-12)
+    # Dehomogenizing rounds the points; F's last Levenberg-Marquardt polish
+    # carries that to about 1e-7 of the matrix (its steps are finite
+    # differences), far below a pixel.
+    np.testing.assert_allclose(M, ref, rtol=1e-6, atol=1e-10)
     np.testing.assert_array_equal(mask, ref_mask)
     M, mask = fn((np.c_[src, np.ones(len(src))] * w1)[None], np.c_[dst, np.ones(len(dst))][None],
                  8, 1.0)

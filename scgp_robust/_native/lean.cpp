@@ -1116,6 +1116,53 @@ bool mixture_noise(const std::vector<double>& r2, double w2, bool radial, double
 #include "sampson_lm.hpp"
 #include "essential.hpp"
 
+// ------------------------------------------------------ fundamental polish
+// `models.fundamental._Rank2Manifold` as a `sampson_lm` state:
+// F = U diag(1, s, 0) Vᵀ, a rotation increment of U and of V (both on the
+// right) and a step of the singular-value ratio s.
+struct FState {
+    sampson_lm::Mat3 U, Vt;
+    double s;
+    Vec9 matrix() const {
+        Vec9 F;
+        for (int i = 0; i < 3; ++i)
+            for (int j = 0; j < 3; ++j) F[3 * i + j] = U.a[3 * i] * Vt.a[j] + s * U.a[3 * i + 1] * Vt.a[3 + j];
+        return F;
+    }
+    void prepare() {}
+    Vec9 perturbed(int j, double eps) const {
+        double step[7] = {};
+        step[j] = eps;
+        return retracted(step).matrix();
+    }
+    FState retracted(const double* step) const {
+        using namespace sampson_lm;
+        const Mat3 Rv = exp_so3(step + 3);
+        const Mat3 RvT{{Rv.a[0], Rv.a[3], Rv.a[6], Rv.a[1], Rv.a[4], Rv.a[7], Rv.a[2], Rv.a[5], Rv.a[8]}};
+        return FState{mul(U, exp_so3(step)), mul(RvT, Vt), s + step[6]};
+    }
+};
+
+// `refine_fundamental`: F polished on the rank-2 manifold (unit norm in
+// `out`); false when F is not finite or not of rank 2.
+inline bool refine_fundamental(const Vec9& F0, const Pts& P, double c, int iterations, double tol,
+                               Vec9& out) {
+    for (double e : F0)
+        if (!std::isfinite(e)) return false;
+    sampson_lm::Mat3 U, Vt;
+    double sv[2];
+    if (!sampson_lm::rank2_frame(F0, U, Vt, sv) || !(sv[1] > 1e-12 * sv[0])) return false;
+    FState state{U, Vt, sv[1] / sv[0]};
+    std::vector<double> r;
+    sampson_lm::residuals(state.matrix().data(), P, r);
+    sampson_lm::Cols keep;  // the points that can matter during the polish
+    for (int64_t i = 0; i < P.n; ++i)
+        if (std::fabs(r[i]) <= 2.0 * c) keep.push(P, i);
+    state = sampson_lm::polish<7>(state, keep, c, iterations, tol);
+    out = state.matrix();
+    return unit_norm(out);
+}
+
 // The noise scale (over the threshold) whose error distribution, truncated
 // at the threshold, has median q (the inliers' median residual over the
 // threshold): residuals are 2-D norms (Rayleigh) for homographies and 1-D
@@ -1152,6 +1199,8 @@ struct Config {
     double guide_share;
     double line_ratio;
     int64_t line_spread, line_others, line_grown;
+    int f_polish_steps;  // F's last polish: Levenberg-Marquardt steps and tolerance
+    double f_polish_tol;
     epolish::SearchConfig search;  // E only: the final five-point search (rounds 0: none)
 };
 
@@ -1184,6 +1233,24 @@ std::vector<int64_t> where_le(const std::vector<double>& r2, double t2) {
     }
     out.resize(k);
     return out;
+}
+
+// `_polish_width`: where the polish's biweight reaches zero. Tukey's
+// 4.685 noise scales, the scale estimated from the inliers' median residual
+// (allowing for their truncation at the threshold), within [lo, hi]
+// thresholds: a data-driven width where a tight threshold hides half the
+// inliers and a loose one admits near outliers.
+template <class Model>
+double polish_width(const std::vector<double>& r2, const Config& cfg) {
+    const double t = std::sqrt(cfg.t2);
+    std::vector<double> r;
+    for (double e : r2)
+        if (e <= cfg.t2) r.push_back(std::sqrt(e));
+    if (r.size() < 5) return cfg.polish_domain_max * t;
+    std::nth_element(r.begin(), r.begin() + r.size() / 2, r.end());
+    const double sigma = t * truncated_scale<Model>(r[r.size() / 2] / t);
+    return std::min(std::max(cfg.polish_tukey * sigma, cfg.polish_domain_min * t),
+                    cfg.polish_domain_max * t);
 }
 
 template <class Model>
@@ -1263,24 +1330,7 @@ struct Loop {
 
     // `_polish`: IRLS under Tukey's biweight reaching zero at polish_domain thresholds.
     Best polish(const Best& cand) const {
-        // The biweight reaches zero at Tukey's 4.685 noise scales, the
-        // scale estimated from the inliers' median residual (allowing for
-        // their truncation at the threshold), within [lo, hi] thresholds:
-        // a data-driven width where a tight threshold hides half the
-        // inliers and a loose one admits near outliers.
-        const double t = std::sqrt(cfg.t2);
-        double d = cfg.polish_domain_max * t;
-        {
-            std::vector<double> r;
-            for (double e : cand.r2)
-                if (e <= cfg.t2) r.push_back(std::sqrt(e));
-            if (r.size() >= 5) {
-                std::nth_element(r.begin(), r.begin() + r.size() / 2, r.end());
-                const double sigma = t * truncated_scale<Model>(r[r.size() / 2] / t);
-                d = std::min(std::max(cfg.polish_tukey * sigma, cfg.polish_domain_min * t),
-                             cfg.polish_domain_max * t);
-            }
-        }
+        const double d = polish_width<Model>(cand.r2, cfg);
         const double dom2 = d * d;
         auto objective = [&](const std::vector<double>& r2) {
             double s = 0;
@@ -2107,6 +2157,23 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
     if constexpr (std::is_same_v<Model, HModel>) {
         best = complete_line(pts, spec, cfg, rng, loop, best);
     }
+    if constexpr (std::is_same_v<Model, FModel>) {
+        // `_fundamental_polish`: the mask follows the polished F unless it
+        // keeps fewer than the 8-point fit's points.
+        Vec9 F;
+        if (refine_fundamental(best.params, pts, polish_width<Model>(best.r2, cfg), cfg.f_polish_steps,
+                               cfg.f_polish_tol, F)) {
+            std::vector<double> r2(pts.n);
+            Model::sq_all(F.data(), pts, r2.data());
+            int64_t count = 0;
+            for (double e : r2) count += e <= cfg.t2;
+            if (count >= Model::fit_size) {
+                best.params = F;
+                best.r2.swap(r2);
+                best.score = loop.score(best.r2);
+            }
+        }
+    }
     if constexpr (std::is_same_v<Model, EModel>) {
         // The final five-point search and polish on the manifold; the mask
         // follows the polished E unless it keeps fewer than five points.
@@ -2193,6 +2260,8 @@ py::tuple run(const std::string& model, py::array_t<double, py::array::c_style |
     cfg.line_spread = c["line_spread"].cast<int64_t>();
     cfg.line_others = c["line_others"].cast<int64_t>();
     cfg.line_grown = c["line_grown"].cast<int64_t>();
+    cfg.f_polish_steps = c["f_polish_steps"].cast<int>();
+    cfg.f_polish_tol = c["f_polish_tol"].cast<double>();
     if (c.contains("search_rounds")) {
         cfg.search.samples = c["search_samples"].cast<int64_t>();
         cfg.search.polish = c["search_polish"].cast<int64_t>();

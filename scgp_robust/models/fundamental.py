@@ -7,9 +7,10 @@ import math
 import numpy as np
 
 from . import _projective as pj
+from . import _sampson_lm as slm
 from .base import GeometricModel
 
-__all__ = ["FundamentalMatrix"]
+__all__ = ["FundamentalMatrix", "refine_fundamental"]
 
 class FundamentalMatrix(GeometricModel):
     """Fundamental matrix ``F`` with ``[dst, 1] F [src, 1]^T = 0``.
@@ -409,6 +410,103 @@ def lies_on_one_line(src: np.ndarray, dst: np.ndarray, tol: float = 1e-2) -> boo
     model object, for the adapters' per-call check.
     """
     return _off_line(src) < tol and _off_line(dst) < tol
+
+
+class _Rank2Manifold:
+    """``F = U diag(1, s, 0) Vᵀ`` (Bartoli and Sturm's orthonormal representation).
+
+    A rotation increment of ``U`` (3) and of ``V`` (3), both on the right,
+    and a step of the singular-value ratio ``s`` (1): the 7 degrees of
+    freedom of a rank-2 matrix up to scale.
+    """
+
+    dim = 7
+
+    def matrix(self, state: tuple[np.ndarray, float, np.ndarray]) -> np.ndarray:
+        U, s, Vt = state
+        return (U * np.array([1.0, s, 0.0])) @ Vt
+
+    def tangent(self, state: tuple[np.ndarray, float, np.ndarray]) -> None:
+        return None
+
+    def perturbed(
+        self, state: tuple[np.ndarray, float, np.ndarray], tangent: None, j: int, eps: float
+    ) -> np.ndarray:
+        step = np.zeros(7)
+        step[j] = eps
+        return self.matrix(self.retract(state, tangent, step))
+
+    def retract(
+        self, state: tuple[np.ndarray, float, np.ndarray], tangent: None, step: np.ndarray
+    ) -> tuple[np.ndarray, float, np.ndarray]:
+        U, s, Vt = state
+        return U @ slm.exp_so3(step[0:3]), s + float(step[6]), slm.exp_so3(step[3:6]).T @ Vt
+
+
+def refine_fundamental(
+    F: np.ndarray,
+    x1: np.ndarray,
+    x2: np.ndarray,
+    c: float,
+    *,
+    iterations: int = 10,
+    tol: float = 1e-7,
+) -> np.ndarray | None:
+    """Polish ``F`` on the rank-2 manifold: Levenberg-Marquardt on robust Sampson distances.
+
+    The 8-point refit and its projection to rank 2 are not the
+    maximum-likelihood F, and a reweighted 8-point step (the polish of the
+    maps) does not even lower the robust Sampson cost reliably: on kusvod2's
+    `graff` its first step raised the cost and was refused. Here ``F`` is
+    parametrized minimally (`_Rank2Manifold`) and the sum of Tukey's
+    biweight of the Sampson distances (zero at ``c``) is minimized by
+    reweighted Levenberg-Marquardt, as `models.essential.refine_essential`
+    does on the essential manifold; the matches the first run fits only
+    because each pulls F there (`_sampson_lm.pulled`) take no part in a
+    second. Only the matches within ``2 c`` of ``F`` take part at all.
+
+    Parameters
+    ----------
+    F : ndarray of shape (9,) or (3, 3)
+        The starting F (rank 2 or near it), on ``x2ᵀ F x1 = 0``.
+    x1, x2 : ndarray of shape (N, 2)
+        Corresponding points; best in a normalized frame (the
+        finite-difference Jacobian assumes entries of comparable size).
+    c : float
+        Width of the biweight, in the units of the points.
+    iterations : int, default=10
+        Gauss-Newton systems at most, per run.
+    tol : float, default=1e-7
+        A run ends at the first step that lowers the cost by less than this
+        share of it.
+
+    Returns
+    -------
+    ndarray of shape (9,) or None
+        A unit-norm, rank-2 F (row-major); None when ``F`` is not finite or
+        its rank is below 2.
+    """
+    F = np.asarray(F, dtype=np.float64).reshape(3, 3)
+    if not np.all(np.isfinite(F)):
+        return None
+    U, sv, Vt = np.linalg.svd(F)
+    if not sv[1] > 1e-12 * sv[0]:
+        return None
+    # Proper rotations: the third column of U (row of Vᵀ) meets the zero
+    # singular value, so its sign leaves F unchanged.
+    if np.linalg.det(U) < 0:
+        U[:, 2] = -U[:, 2]
+    if np.linalg.det(Vt) < 0:
+        Vt[2] = -Vt[2]
+    h1 = slm.homogeneous_rows(np.asarray(x1, dtype=np.float64))
+    h2 = slm.homogeneous_rows(np.asarray(x2, dtype=np.float64))
+    manifold = _Rank2Manifold()
+    state = (U, float(sv[1] / sv[0]), Vt)
+    r = slm.sampson_batch(manifold.matrix(state)[None], h1, h2)[0]
+    near = np.abs(r) <= 2.0 * c  # the points that can matter during the polish
+    state = slm.polish(manifold, state, h1[:, near], h2[:, near], c, iterations, tol=tol)
+    out = manifold.matrix(state).reshape(9)
+    return out / np.linalg.norm(out)
 
 
 def _rank2(F: np.ndarray) -> np.ndarray:
