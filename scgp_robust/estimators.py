@@ -186,7 +186,8 @@ class SCGPEstimator(OutlierMixin, BaseEstimator):
     ``find_homography(src, dst, cv2.RANSAC, t, random_state=s)`` (and its
     siblings), at about the same speed. For them the loop compares
     candidates by a truncated-quadratic consensus and polishes the winner
-    by reweighted least squares, with the adapters' settings:
+    by reweighted least squares (F last by Levenberg-Marquardt on the
+    rank-2 manifold), with the adapters' settings:
     ``kernel``, ``discretization``, ``dc_offset``, ``refine``,
     ``resample_rounds``, ``max_spectral_points`` and ``memory_budget``
     (`scgp_robust.engine.fit_model`'s options, which every other model
