@@ -10,7 +10,7 @@ from . import _projective as pj
 from . import _sampson_lm as slm
 from .base import GeometricModel
 
-__all__ = ["FundamentalMatrix", "refine_fundamental"]
+__all__ = ["FundamentalMatrix"]
 
 class FundamentalMatrix(GeometricModel):
     """Fundamental matrix ``F`` with ``[dst, 1] F [src, 1]^T = 0``.
