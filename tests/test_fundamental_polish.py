@@ -96,6 +96,33 @@ def test_refine_fundamental_is_more_accurate_than_the_eight_point_fit() -> None:
     assert np.count_nonzero(after < before) >= 12
 
 
+def test_sampson_gradient_and_jacobian_match_finite_differences() -> None:
+    """The polish's chain-rule Jacobian: analytic distance gradients times matrix differences."""
+    from scgp_robust.models.fundamental import _Rank2Manifold
+
+    x1, x2, _, _, F, _ = _normalized_scene(0, wrong=10)
+    h1, h2 = slm.homogeneous_rows(x1), slm.homogeneous_rows(x2)
+    M = F + 0.01
+    G = slm.sampson_gradient(M, h1, h2)
+    central = np.empty_like(G)
+    for k in range(9):
+        d = np.zeros(9)
+        d[k] = 1e-6
+        up = slm.sampson_batch((M.reshape(9) + d).reshape(1, 3, 3), h1, h2)[0]
+        down = slm.sampson_batch((M.reshape(9) - d).reshape(1, 3, 3), h1, h2)[0]
+        central[:, k] = (up - down) / 2e-6
+    np.testing.assert_allclose(G, central, rtol=0, atol=1e-8 * np.abs(central).max())
+    U, sv, Vt = np.linalg.svd(M)
+    U[:, 2] *= np.sign(np.linalg.det(U))
+    Vt[2] *= np.sign(np.linalg.det(Vt))
+    manifold, state = _Rank2Manifold(), (U, sv[1] / sv[0], Vt)
+    res = slm.sampson_batch(manifold.matrix(state)[None], h1, h2)[0]
+    J, _ = slm.jacobian(manifold, state, h1, h2, res)
+    steps = np.array([manifold.perturbed(state, None, j, 1e-7) for j in range(7)])
+    forward = ((slm.sampson_batch(steps, h1, h2) - res) / 1e-7).T
+    np.testing.assert_allclose(J, forward, rtol=0, atol=1e-5 * np.abs(forward).max())
+
+
 def test_refine_fundamental_is_invariant_to_point_order() -> None:
     x1, x2, _, _, _, s = _normalized_scene(7, wrong=20)
     start = _eight_point(x1[20:], x2[20:])

@@ -171,7 +171,7 @@ State polish(State state, Cols& keep, double c, int iterations, double tol) {
         }
         return f;
     };
-    std::vector<double> res, res_new, w, J, rs;
+    std::vector<double> res, res_new, w, J;
     auto weigh = [&]() {  // Tukey's weights of res; how many are not zero
         w.resize(res.size());
         int nz = 0;
@@ -183,13 +183,45 @@ State polish(State state, Cols& keep, double c, int iterations, double tol) {
         return nz;
     };
     const double eps = 1e-7;
-    auto jacobian = [&]() {  // forward differences at the state (prepared)
+    // `_sampson_lm.jacobian`: the chain rule through the 3x3 matrix, the
+    // analytic gradient of each distance (`sampson_gradient`) times forward
+    // differences of the matrix.
+    auto jacobian = [&]() {
         state.prepare();
-        J.resize(D * keep.size());
+        const Vec9 M0 = state.matrix();
+        double dM[D][9];
         for (int j = 0; j < D; ++j) {
             const Vec9 S = state.perturbed(j, eps);
-            residuals(S.data(), keep, rs);
-            for (size_t i = 0; i < keep.size(); ++i) J[D * i + j] = (rs[i] - res[i]) * (1.0 / eps);
+            for (int q = 0; q < 9; ++q) dM[j][q] = (S[q] - M0[q]) * (1.0 / eps);
+        }
+        J.resize(D * keep.size());
+        const double* f = M0.data();
+        for (size_t i = 0; i < keep.size(); ++i) {
+            const double h1[3] = {keep.x[i], keep.y[i], 1.0}, h2[3] = {keep.u[i], keep.v[i], 1.0};
+            const double l0 = f[0] * h1[0] + f[1] * h1[1] + f[2];
+            const double l1 = f[3] * h1[0] + f[4] * h1[1] + f[5];
+            const double l2 = f[6] * h1[0] + f[7] * h1[1] + f[8];
+            const double m0 = f[0] * h2[0] + f[3] * h2[1] + f[6];
+            const double m1 = f[1] * h2[0] + f[4] * h2[1] + f[7];
+            const double e = h2[0] * l0 + h2[1] * l1 + l2;
+            const double s = 1.0 / std::sqrt(l0 * l0 + l1 * l1 + m0 * m0 + m1 * m1);
+            const double k = e * s * s * s;  // e / D^(3/2)
+            double g[9];
+            for (int a = 0; a < 3; ++a)
+                for (int b = 0; b < 3; ++b) g[3 * a + b] = h2[a] * h1[b] * s;
+            for (int b = 0; b < 3; ++b) {
+                g[b] -= k * l0 * h1[b];
+                g[3 + b] -= k * l1 * h1[b];
+            }
+            for (int a = 0; a < 3; ++a) {
+                g[3 * a] -= k * h2[a] * m0;
+                g[3 * a + 1] -= k * h2[a] * m1;
+            }
+            for (int j = 0; j < D; ++j) {
+                double sum = 0;
+                for (int q = 0; q < 9; ++q) sum += g[q] * dM[j][q];
+                J[D * i + j] = sum;
+            }
         }
     };
     auto gauss_newton = [&](double H[D][D], double* g) {  // Jᵀ W J and Jᵀ W r

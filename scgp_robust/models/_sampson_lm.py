@@ -23,7 +23,7 @@ import numpy as np
 # A match whose deleted residual exceeds this many Tukey widths takes no
 # part in the polish's second run (`pulled`).
 LEVERAGE_WIDTHS = 1.0
-# Forward-difference step of the Jacobian (the models are unit norm).
+# Forward-difference step of the matrix along a coordinate (the models are unit norm).
 _EPS = 1e-7
 
 
@@ -91,15 +91,46 @@ def tukey_weights(res: np.ndarray, c: float) -> np.ndarray:
     return np.where(np.abs(res) < c, (1.0 - (res / c) ** 2) ** 2, 0.0)
 
 
+def sampson_gradient(M: np.ndarray, h1: np.ndarray, h2: np.ndarray) -> np.ndarray:
+    """Gradients ``(N, 9)`` of the signed Sampson distances with respect to ``M`` (row-major).
+
+    ``r = e / √D`` with ``e = x₂ᵀ M x₁`` and ``D`` the squared norm of the
+    first two entries of ``M x₁`` and of ``Mᵀ x₂``: ``∂e/∂M_ab = x₂_a x₁_b``
+    and ``∂D/∂M_ab = 2 (l_a [a < 2] x₁_b + x₂_a m_b [b < 2])``.
+    """
+    l = M @ h1  # noqa: E741 - epipolar lines in the second image, (3, N)
+    m = M.T @ h2  # in the first
+    e = np.einsum("in,in->n", l, h2)
+    den = l[0] ** 2 + l[1] ** 2 + m[0] ** 2 + m[1] ** 2
+    with np.errstate(all="ignore"):
+        s = 1.0 / np.sqrt(den)
+        k = e * s * s * s  # e / D^(3/2); the factor 2 of dD cancels the 1/2
+    G = (h2.T[:, :, None] * h1.T[:, None, :]) * s[:, None, None]  # (N, 3, 3)
+    lk = l[0:2] * k
+    mk = m[0:2] * k
+    G[:, 0:2, :] -= lk.T[:, :, None] * h1.T[:, None, :]
+    G[:, :, 0:2] -= h2.T[:, :, None] * mk.T[:, None, :]
+    return G.reshape(-1, 9)
+
+
 def jacobian(
     manifold: Manifold, state: Any, h1: np.ndarray, h2: np.ndarray, res: np.ndarray
 ) -> tuple[np.ndarray, Any]:
-    """Forward differences ``(N, dim)`` of the Sampson distances at ``state``, and its tangent."""
+    """The Jacobian ``(N, dim)`` of the Sampson distances at ``state``, and its tangent.
+
+    By the chain rule through the 3x3 matrix: the analytic gradients of
+    the distances (`sampson_gradient`) times the forward differences of the
+    matrix along each coordinate. Differencing the distances themselves
+    took ``dim`` passes over the points per step; this takes one.
+    """
+    del res  # the residuals at ``state``: the chain rule needs only the matrix
     tangent = manifold.tangent(state)
-    steps = np.zeros((manifold.dim, 3, 3))
+    M0 = manifold.matrix(state)
+    steps = np.empty((manifold.dim, 9))
     for j in range(manifold.dim):
-        steps[j] = manifold.perturbed(state, tangent, j, _EPS)
-    return ((sampson_batch(steps, h1, h2) - res) * (1.0 / _EPS)).T, tangent
+        steps[j] = (manifold.perturbed(state, tangent, j, _EPS) - M0).reshape(9)
+    steps *= 1.0 / _EPS
+    return sampson_gradient(M0, h1, h2) @ steps.T, tangent
 
 
 def levenberg_marquardt(

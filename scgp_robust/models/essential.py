@@ -338,8 +338,8 @@ def refine_essential(
     nonlinear polish too. Here ``E = [t]ₓ R`` is parametrized by a rotation
     increment (3) and a tangent step of the unit ``t`` (2), and the sum of
     Tukey's biweight of the Sampson distances is minimized by reweighted
-    Levenberg-Marquardt (forward-difference Jacobian; the weights reach zero
-    at ``c``, 4.685 noise scales estimated from the inliers' median
+    Levenberg-Marquardt (`_sampson_lm`: a chain-rule Jacobian; the weights
+    reach zero at ``c``, 4.685 noise scales estimated from the inliers' median
     distance, within 1-3 thresholds). Each step is kept only if the robust
     cost falls. Returns a unit-norm flat ``(9,)`` E (``E`` itself when no
     step helped or too few points support it).
