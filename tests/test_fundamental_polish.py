@@ -117,7 +117,7 @@ def test_sampson_gradient_and_jacobian_match_finite_differences() -> None:
     Vt[2] *= np.sign(np.linalg.det(Vt))
     manifold, state = _Rank2Manifold(), (U, sv[1] / sv[0], Vt)
     res = slm.sampson_batch(manifold.matrix(state)[None], h1, h2)[0]
-    J, _ = slm.jacobian(manifold, state, h1, h2, res)
+    J, _ = slm.jacobian(manifold, state, h1, h2)
     steps = np.array([manifold.perturbed(state, None, j, 1e-7) for j in range(7)])
     forward = ((slm.sampson_batch(steps, h1, h2) - res) / 1e-7).T
     np.testing.assert_allclose(J, forward, rtol=0, atol=1e-5 * np.abs(forward).max())

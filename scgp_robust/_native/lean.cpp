@@ -2157,37 +2157,28 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
     if constexpr (std::is_same_v<Model, HModel>) {
         best = complete_line(pts, spec, cfg, rng, loop, best);
     }
+    // `_adopt`: the mask follows a final polished model unless it keeps
+    // fewer than `least` inliers (then the winner stands).
+    auto adopt = [&](const Vec9& M, int64_t least) {
+        std::vector<double> r2(pts.n);
+        Model::sq_all(M.data(), pts, r2.data());
+        int64_t count = 0;
+        for (double e : r2) count += e <= cfg.t2;
+        if (count < least) return;
+        best.params = M;
+        best.r2.swap(r2);
+    };
     if constexpr (std::is_same_v<Model, FModel>) {
-        // `_fundamental_polish`: the mask follows the polished F unless it
-        // keeps fewer than the 8-point fit's points.
+        // `_fundamental_polish`: at least the 8-point fit's points.
         Vec9 F;
         if (refine_fundamental(best.params, pts, polish_width<Model>(best.r2, cfg), cfg.f_polish_steps,
-                               cfg.f_polish_tol, F)) {
-            std::vector<double> r2(pts.n);
-            Model::sq_all(F.data(), pts, r2.data());
-            int64_t count = 0;
-            for (double e : r2) count += e <= cfg.t2;
-            if (count >= Model::fit_size) {
-                best.params = F;
-                best.r2.swap(r2);
-                best.score = loop.score(best.r2);
-            }
-        }
+                               cfg.f_polish_tol, F))
+            adopt(F, Model::fit_size);
     }
     if constexpr (std::is_same_v<Model, EModel>) {
-        // The final five-point search and polish on the manifold; the mask
-        // follows the polished E unless it keeps fewer than five points.
-        if (cfg.search.rounds > 0) {
-            const Vec9 E = epolish::local_five_point(best.params, pts, std::sqrt(cfg.t2), rng, cfg.search);
-            std::vector<double> r2e(pts.n);
-            Model::sq_all(E.data(), pts, r2e.data());
-            int64_t count = 0;
-            for (double e : r2e) count += e <= cfg.t2;
-            if (count >= 5) {
-                best.params = E;
-                best.r2.swap(r2e);
-            }
-        }
+        // The final five-point search and polish on the manifold: at least five points.
+        if (cfg.search.rounds > 0)
+            adopt(epolish::local_five_point(best.params, pts, std::sqrt(cfg.t2), rng, cfg.search), 5);
     }
     py::array_t<double> params(9);
     std::copy(best.params.begin(), best.params.end(), params.mutable_data());

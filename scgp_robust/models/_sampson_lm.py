@@ -114,7 +114,7 @@ def sampson_gradient(M: np.ndarray, h1: np.ndarray, h2: np.ndarray) -> np.ndarra
 
 
 def jacobian(
-    manifold: Manifold, state: Any, h1: np.ndarray, h2: np.ndarray, res: np.ndarray
+    manifold: Manifold, state: Any, h1: np.ndarray, h2: np.ndarray
 ) -> tuple[np.ndarray, Any]:
     """The Jacobian ``(N, dim)`` of the Sampson distances at ``state``, and its tangent.
 
@@ -123,7 +123,6 @@ def jacobian(
     matrix along each coordinate. Differencing the distances themselves
     took ``dim`` passes over the points per step; this takes one.
     """
-    del res  # the residuals at ``state``: the chain rule needs only the matrix
     tangent = manifold.tangent(state)
     M0 = manifold.matrix(state)
     steps = np.empty((manifold.dim, 9))
@@ -155,7 +154,7 @@ def levenberg_marquardt(
         w = tukey_weights(res, c)
         if np.count_nonzero(w) < 8:
             break
-        J, tangent = jacobian(manifold, state, h1, h2, res)
+        J, tangent = jacobian(manifold, state, h1, h2)
         Jw = J * w[:, None]
         H = Jw.T @ J
         g = Jw.T @ res
@@ -224,7 +223,7 @@ def polish(
     state, res = levenberg_marquardt(manifold, state, h1, h2, c, iterations, tol)
     w = tukey_weights(res, c)
     if np.count_nonzero(w) >= 8:
-        J, _ = jacobian(manifold, state, h1, h2, res)
+        J, _ = jacobian(manifold, state, h1, h2)
         out = leverage(J, w, res, c)
         if out.any():
             state, _ = levenberg_marquardt(

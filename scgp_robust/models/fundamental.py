@@ -470,8 +470,8 @@ def refine_fundamental(
     F : ndarray of shape (9,) or (3, 3)
         The starting F (rank 2 or near it), on ``x2ᵀ F x1 = 0``.
     x1, x2 : ndarray of shape (N, 2)
-        Corresponding points; best in a normalized frame (the
-        finite-difference Jacobian assumes entries of comparable size).
+        Corresponding points; best in a normalized frame (the Jacobian's
+        differences of F assume entries of comparable size).
     c : float
         Width of the biweight, in the units of the points.
     iterations : int, default=10
