@@ -21,7 +21,8 @@ except ImportError:  # pragma: no cover - built without a compiler
     _lean_native = None
 
 __all__ = [
-    "ambiguity_kernel", "available", "consistency_kernel", "five_point_kernel", "p3p_kernel",
+    "ambiguity_kernel", "available", "consistency_kernel", "fit_pairs_kernel", "five_point_kernel",
+    "p3p_kernel",
     "run",
 ]
 
@@ -42,6 +43,15 @@ def _kernel(name: str) -> Callable[..., Any] | None:
 def available(model: str) -> bool:
     """Whether the compiled loop serves ``model`` here."""
     return model in _MODELS and _kernel("run") is not None
+
+
+def fit_pairs_kernel() -> Callable[..., Any] | None:
+    """Compiled `scgp_robust.engine_fast.fit_correspondences` path for H and F, if built.
+
+    The working copy, the frame, the loop and the mask in one call (see
+    ``fit_pairs`` in ``lean.cpp``); the caller maps the model to pixels.
+    """
+    return _kernel("fit_pairs")
 
 
 def consistency_kernel() -> Callable[[np.ndarray, int], np.ndarray] | None:

@@ -1340,7 +1340,6 @@ def _run_native(
     order: np.ndarray | None,
     rng: np.random.Generator,
     t2: float,
-    gain: np.float32,
     log_miss: float,
     max_iters: int,
     schedule: dict[str, int],
@@ -1350,7 +1349,6 @@ def _run_native(
     stats: _LoopStats | None,
 ) -> tuple[np.ndarray | None, np.ndarray]:
     """The rest of `_lean_scgp`, compiled (`scgp_robust._native_loop`): same steps and contract."""
-    n = data.shape[0]
     prior = None
     if spatial_prior:
 
@@ -1360,19 +1358,44 @@ def _run_native(
             return _prior_order(data, spec_idx, scores)
 
     config = _native_config(lm.name, t2, log_miss, max_iters, schedule)
+    config["last_pass"] = stats is not None
     out = _native_loop.run(lm.name, data, spec_idx, order, rng, prior, config)
     if out is None:
+        return _native_result(lm, None, None, 0, None, data, spec_idx, t2, frame, stats)
+    params, r2, last, drawn = out
+    return _native_result(lm, params, r2, drawn, last, data, spec_idx, t2, frame, stats)
+
+
+def _native_result(
+    lm: _LeanModel,
+    params: np.ndarray | None,
+    r2: np.ndarray | None,
+    drawn: int,
+    last: dict[str, Any] | None,
+    data: np.ndarray,
+    spec_idx: np.ndarray | None,
+    t2: float,
+    frame: tuple[np.ndarray, ...],
+    stats: _LoopStats | None,
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """The compiled loop's working-frame answer as ``(pixel params or None, mask)``.
+
+    The inliers within ``t2``, too few of them or a non-finite map giving no
+    model; ``stats`` (when given) receives the samples drawn and the last
+    spectral pass, as in the numpy loop.
+    """
+    n = data.shape[0]
+    if params is None:
         if stats is not None:
             stats.n_samples = 0
         return _no_model(n)
-    params, r2, last, drawn = out
     if stats is not None:
         stats.n_samples = int(drawn)
         if last:
-            pts = _Points(data)
+            gain = _F32(min(-2.0 / t2, -1e-30))
             _record_pass(
-                stats, lm, pts, spec_idx, gain, last["u"], last["v"], float(last["sigma"]),
-                last["G"], last["H"], _F32(last["chance"]),
+                stats, lm, _Points(data), spec_idx, gain, last["u"], last["v"],
+                float(last["sigma"]), last["G"], last["H"], _F32(last["chance"]),
             )
     mask = r2 <= t2
     if np.count_nonzero(mask) < lm.min_samples:
@@ -1454,10 +1477,17 @@ def _pair_frame(
     if common_scale:
         sa = sb = 1.0 / max(ra, rb)
     data *= np.array([sa, sa, sb, sb])
+    return _frame_matrices(sa, sb, cx, cy, cu, cv), threshold * sb
+
+
+def _frame_matrices(
+    sa: float, sb: float, cx: float, cy: float, cu: float, cv: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(Ta, Tb, Tb⁻¹)`` of `_pair_frame`: image ``k`` maps by ``(p - centre) * scale``."""
     ta = np.array([[sa, 0.0, -sa * cx], [0.0, sa, -sa * cy], [0.0, 0.0, 1.0]])
     tb = np.array([[sb, 0.0, -sb * cu], [0.0, sb, -sb * cv], [0.0, 0.0, 1.0]])
     tb_inv = np.array([[1.0 / sb, 0.0, cu], [0.0, 1.0 / sb, cv], [0.0, 0.0, 1.0]])
-    return (ta, tb, tb_inv), threshold * sb
+    return ta, tb, tb_inv
 
 
 def _lean_scgp_in_frame(
@@ -1521,7 +1551,7 @@ def _lean_scgp_in_frame(
     order = _spec_order(scores, spec_idx) if scores is not None else None
     if _native_loop.available(lm.name) and opt is _DEFAULT_OPTIONS:
         return _run_native(
-            lm, data, spec_idx, order, rng, t2, gain, log_miss, max_iters, schedule,
+            lm, data, spec_idx, order, rng, t2, log_miss, max_iters, schedule,
             frame, spatial_prior, scores, stats,
         )
     # The numpy loop's working arrays (the compiled one builds its own).
@@ -1831,6 +1861,57 @@ class CorrespondenceFit:
     n_samples: int = 0
 
 
+def _fit_pairs_compiled(
+    model_name: str,
+    src: np.ndarray,
+    dst: np.ndarray,
+    threshold: float,
+    max_iters: int,
+    confidence: float,
+    random_state: Any,
+    spatial_prior: bool,
+    stats: _LoopStats | None,
+) -> tuple[np.ndarray | None, np.ndarray] | None:
+    """`_lean_scgp` for H and F in one compiled call (``fit_pairs``), where it applies.
+
+    The same steps as the Python path (working copy, `_pair_frame`, the
+    loop, `_native_result`) without its glue, which cost 45-70 µs of a
+    120-300 µs homography. None where it does not apply (other models, the
+    numpy loop, a spectral subsample, non-finite input): the caller's path
+    then runs, and raises what it raises.
+    """
+    lm = _LEAN_MODELS[model_name]
+    n = src.shape[0]
+    kernel = _native_loop.fit_pairs_kernel()
+    if (
+        kernel is None
+        or model_name not in ("homography", "fundamental")
+        or not lm.min_samples <= n <= _MAX_SPECTRAL_POINTS
+    ):
+        return None
+    rng = _seeded_rng(random_state)
+    schedule = lm.schedule or DEFAULT_SCHEDULE[lm.name]
+    log_miss = math.log1p(-confidence) if confidence < 1.0 else -math.inf
+    config = _native_config(lm.name, 0.0, log_miss, max_iters, schedule)
+    config["last_pass"] = stats is not None
+    prior = _frame_prior if spatial_prior else None
+    out = kernel(model_name, src, dst, float(threshold), lm.common_scale, rng, prior, config)
+    if out is None:
+        return None
+    params, r2, scalars, drawn, last, data = out
+    if scalars is None:  # every point coincides in one image
+        return _no_model(n)
+    t = float(threshold) * scalars[1]
+    t2 = min(max(t * t, 1e-38), 1e300)
+    frame = _frame_matrices(*scalars)
+    return _native_result(lm, params, r2, drawn, last, data, None, t2, frame, stats)
+
+
+def _frame_prior(data: np.ndarray) -> np.ndarray:
+    """`_prior_order` of working-frame pairs ``data`` on every point, without scores."""
+    return _prior_order(data, None, None)
+
+
 def fit_correspondences(
     model_name: str,
     src: np.ndarray,
@@ -1896,6 +1977,16 @@ def fit_correspondences(
         When a coordinate is NaN or infinite.
     """
     n = src.shape[0]
+    stats = _LoopStats() if diagnostics else None
+    fast = None
+    if scores is None and not least_squares:
+        with np.errstate(all="ignore"):
+            fast = _fit_pairs_compiled(
+                model_name, src, dst, threshold, max_iters, confidence, random_state,
+                spatial_prior, stats,
+            )
+    if fast is not None:
+        return _correspondence_fit(model_name, src, dst, *fast, stats)
     # [src | dst] in float64: the working copy (the inputs are never written).
     data = np.empty((n, 4))
     data[:, 0:2] = src
@@ -1928,7 +2019,6 @@ def fit_correspondences(
             lo = float(s.min())
             span = float(s.max()) - lo
             s = (s - lo) * (1.0 / span) if span > 1.0 else s
-        stats = _LoopStats() if diagnostics else None
         # The compiled loop calls no BLAS: limiting its threads (a few
         # threadpoolctl calls) would cost a fifth of an easy problem's time.
         native = _native_loop.available(model_name) and not least_squares
@@ -1947,6 +2037,18 @@ def fit_correspondences(
                 least_squares,
                 stats=stats,
             )
+    return _correspondence_fit(model_name, src, dst, params, mask, stats)
+
+
+def _correspondence_fit(
+    model_name: str,
+    src: np.ndarray,
+    dst: np.ndarray,
+    params: np.ndarray | None,
+    mask: np.ndarray,
+    stats: _LoopStats | None,
+) -> CorrespondenceFit:
+    """`fit_correspondences`' answer from the loop's ``(params, mask)`` and its ``stats``."""
     if (
         model_name == "fundamental"
         and params is not None
@@ -1954,7 +2056,7 @@ def fit_correspondences(
     ):
         # Inliers on one 3-D line satisfy a whole family of F: the 7-point
         # samples are only checked for coincident points, so the set is.
-        return CorrespondenceFit(None, np.zeros(n, dtype=bool))
+        return CorrespondenceFit(None, np.zeros(src.shape[0], dtype=bool))
     if stats is None:
         return CorrespondenceFit(params, mask)
     return CorrespondenceFit(params, mask, stats.indicator, stats.ambiguity, stats.n_samples)

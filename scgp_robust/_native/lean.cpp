@@ -74,6 +74,15 @@ py::tuple run(const std::string& model, py::array_t<double, py::array::c_style |
     return base_isa::run(model, data, spec_idx, order, seed, prior_fn, c);
 }
 
+py::object fit_pairs(const std::string& model, py::array_t<double, py::array::c_style | py::array::forcecast> src,
+                     py::array_t<double, py::array::c_style | py::array::forcecast> dst, double threshold,
+                     bool common_scale, py::object rng, py::object prior_fn, py::dict c) {
+#ifdef SCGP_LEAN_AVX2
+    if (use_avx2()) return avx2_isa::fit_pairs(model, src, dst, threshold, common_scale, rng, prior_fn, c);
+#endif
+    return base_isa::fit_pairs(model, src, dst, threshold, common_scale, rng, prior_fn, c);
+}
+
 py::array_t<double> consistency(py::array_t<double, py::array::c_style | py::array::forcecast> data,
                                 int k) {
 #ifdef SCGP_LEAN_AVX2
@@ -408,6 +417,9 @@ PYBIND11_MODULE(_lean_native, mod) {
     mod.attr("avx2") = use_avx2();
     mod.def("run", &run, py::arg("model"), py::arg("data"), py::arg("spec_idx"), py::arg("order"),
             py::arg("seed"), py::arg("prior_fn"), py::arg("config"));
+    mod.def("fit_pairs", &fit_pairs, py::arg("model"), py::arg("src"), py::arg("dst"), py::arg("threshold"),
+            py::arg("common_scale"), py::arg("rng"), py::arg("prior_fn"),
+            py::arg("config"));
 }
 
 #else  // SCGP_LEAN_CORE: the loop itself, included once per instruction set.
@@ -1202,6 +1214,7 @@ struct Config {
     int f_polish_steps;  // F's last polish: Levenberg-Marquardt steps and tolerance
     double f_polish_tol;
     epolish::SearchConfig search;  // E only: the final five-point search (rounds 0: none)
+    bool last_pass = true;  // return the last spectral pass (the estimators' diagnostics)
 };
 
 struct Best {
@@ -2187,7 +2200,7 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
     // The last spectral pass, for the estimators' indicator and ambiguity:
     // u, v, sigma, the Gram matrix of A - chance and the kept hypotheses.
     py::dict last;
-    if (!u_last.empty() && static_cast<int64_t>(u_last.size()) == K) {
+    if (cfg.last_pass && !u_last.empty() && static_cast<int64_t>(u_last.size()) == K) {
         py::array_t<double> v_out(static_cast<py::ssize_t>(v_last.size()));
         std::copy(v_last.begin(), v_last.end(), v_out.mutable_data());
         py::array_t<double> u_out(static_cast<py::ssize_t>(K));
@@ -2211,11 +2224,8 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
     return py::make_tuple(params, r2_out, last, valid);
 }
 
-py::tuple run(const std::string& model, py::array_t<double, py::array::c_style | py::array::forcecast> data,
-              py::array_t<int64_t, py::array::c_style | py::array::forcecast> spec_idx,
-              py::array_t<int64_t, py::array::c_style | py::array::forcecast> order, uint64_t seed,
-              py::object prior_fn, py::dict c) {
-    if (data.ndim() != 2 || data.shape(1) != 4) throw std::invalid_argument("data must be (N, 4)");
+// The loop's constants and the call's budget (`_native_config`'s dict).
+Config parse_config(const py::dict& c) {
     Config cfg;
     cfg.t2 = c["t2"].cast<double>();
     cfg.score_width = c["score_width"].cast<double>();
@@ -2262,6 +2272,16 @@ py::tuple run(const std::string& model, py::array_t<double, py::array::c_style |
     } else {
         cfg.search.rounds = 0;
     }
+    if (c.contains("last_pass")) cfg.last_pass = c["last_pass"].cast<bool>();
+    return cfg;
+}
+
+py::tuple run(const std::string& model, py::array_t<double, py::array::c_style | py::array::forcecast> data,
+              py::array_t<int64_t, py::array::c_style | py::array::forcecast> spec_idx,
+              py::array_t<int64_t, py::array::c_style | py::array::forcecast> order, uint64_t seed,
+              py::object prior_fn, py::dict c) {
+    if (data.ndim() != 2 || data.shape(1) != 4) throw std::invalid_argument("data must be (N, 4)");
+    const Config cfg = parse_config(c);
     const int64_t n = data.shape(0);
     Pts pts(data.data(), n, nullptr);
     std::vector<int64_t> sidx(spec_idx.data(), spec_idx.data() + spec_idx.size());
@@ -2276,6 +2296,86 @@ py::tuple run(const std::string& model, py::array_t<double, py::array::c_style |
     if (model == "essential")
         return run_loop<EModel>(pts, sub ? spec : pts, sub ? &sidx : nullptr, cfg, rng, ord, prior_fn);
     throw std::invalid_argument("model must be 'homography', 'fundamental' or 'essential'");
+}
+
+// `fit_correspondences`' path for H and F on every point, without scores, in
+// one call: the float64 working copy [src | dst], `_pair_frame`'s
+// normalization and the loop (`run`'s contract from there on). The Python
+// glue of those steps took 45-70 us per call, a third of a 20-200-match
+// homography. Returns None when a coordinate is NaN or infinite or a column
+// sum overflows (the caller's own path says which; nothing is drawn from
+// `rng` then); (None, None, None, 0, {}, None) when every point coincides
+// in one image; otherwise (params or None, r2 or None, frame (sa, sb, cx,
+// cy, cu, cv), samples drawn, the last pass, the working-frame data), the
+// params and residuals in the working frame. The last pass is returned
+// when the config's "last_pass" asks for it.
+py::object fit_pairs(const std::string& model, py::array_t<double, py::array::c_style | py::array::forcecast> src,
+                     py::array_t<double, py::array::c_style | py::array::forcecast> dst, double threshold,
+                     bool common_scale, py::object rng_in, py::object prior_fn, py::dict c) {
+    if (src.ndim() != 2 || src.shape(1) != 2 || dst.ndim() != 2 || dst.shape(1) != 2 ||
+        dst.shape(0) != src.shape(0))
+        throw std::invalid_argument("src and dst must both have shape (N, 2)");
+    const int64_t n = src.shape(0);
+    if (n < 1) throw std::invalid_argument("src and dst must hold at least one point");
+    py::array_t<double> data({n, static_cast<int64_t>(4)});
+    double* d = data.mutable_data();
+    const double* a = src.data();
+    const double* b = dst.data();
+    double sums[4] = {0.0, 0.0, 0.0, 0.0};
+    for (int64_t i = 0; i < n; ++i) {
+        double* r = d + 4 * i;
+        r[0] = a[2 * i];
+        r[1] = a[2 * i + 1];
+        r[2] = b[2 * i];
+        r[3] = b[2 * i + 1];
+        for (int k = 0; k < 4; ++k) sums[k] += r[k];
+    }
+    if (!std::isfinite(sums[0] + sums[1] + sums[2] + sums[3])) return py::none();
+    // `_pair_frame`: each image centred and scaled to unit RMS spread.
+    double mean[4], sq[4] = {0.0, 0.0, 0.0, 0.0};
+    for (int k = 0; k < 4; ++k) mean[k] = sums[k] * (1.0 / static_cast<double>(n));
+    for (int64_t i = 0; i < n; ++i)
+        for (int k = 0; k < 4; ++k) {
+            const double e = d[4 * i + k] - mean[k];
+            d[4 * i + k] = e;
+            sq[k] += e * e;
+        }
+    const double ra = std::sqrt((sq[0] + sq[1]) / static_cast<double>(n));
+    const double rb = std::sqrt((sq[2] + sq[3]) / static_cast<double>(n));
+    if (!(ra > 0 && rb > 0))  // every point coincides in one image
+        return py::make_tuple(py::none(), py::none(), py::none(), 0, py::dict(), py::none());
+    double sa = 1.0 / ra, sb = 1.0 / rb;
+    if (common_scale) sa = sb = 1.0 / std::max(ra, rb);
+    for (int64_t i = 0; i < n; ++i) {
+        double* r = d + 4 * i;
+        r[0] *= sa;
+        r[1] *= sa;
+        r[2] *= sb;
+        r[3] *= sb;
+    }
+    Config cfg = parse_config(c);
+    const double t = threshold * sb;
+    // `_lean_scgp_in_frame`'s guards: t² neither overflows nor underflows.
+    cfg.t2 = std::min(std::max(t * t, 1e-38), 1e300);
+    Pts pts(d, n, nullptr);
+    // `_native_loop.run`'s seed, drawn at the same point of the caller's stream.
+    const uint64_t seed =
+        rng_in.attr("integers")(0, py::int_(std::numeric_limits<int64_t>::max())).cast<uint64_t>();
+    Rng rng(seed);
+    py::object prior = py::none();
+    if (!prior_fn.is_none()) {
+        // The prior ranks the working-frame points (computed only on hard problems).
+        prior = py::cpp_function([prior_fn, data]() { return prior_fn(data); });
+    }
+    py::tuple out;
+    if (model == "homography")
+        out = run_loop<HModel>(pts, pts, nullptr, cfg, rng, {}, prior);
+    else if (model == "fundamental")
+        out = run_loop<FModel>(pts, pts, nullptr, cfg, rng, {}, prior);
+    else
+        throw std::invalid_argument("model must be 'homography' or 'fundamental'");
+    py::tuple frame = py::make_tuple(sa, sb, mean[0], mean[1], mean[2], mean[3]);
+    return py::make_tuple(out[0], out[1], frame, out[3], out[2], data);
 }
 
 // The k nearest other points of each of `n` points (`xy`, row stride
