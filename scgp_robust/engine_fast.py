@@ -1870,15 +1870,17 @@ def _fit_pairs_compiled(
     confidence: float,
     random_state: Any,
     spatial_prior: bool,
+    scores: np.ndarray | None,
     stats: _LoopStats | None,
 ) -> tuple[np.ndarray | None, np.ndarray] | None:
     """`_lean_scgp` for H and F in one compiled call (``fit_pairs``), where it applies.
 
     The same steps as the Python path (working copy, `_pair_frame`, the
     loop, `_native_result`) without its glue, which cost 45-70 µs of a
-    120-300 µs homography. None where it does not apply (other models, the
-    numpy loop, a spectral subsample, non-finite input): the caller's path
-    then runs, and raises what it raises.
+    120-300 µs homography. ``scores`` are the caller's, already brought to
+    `fit_correspondences`' range. None where it does not apply (other
+    models, the numpy loop, a spectral subsample, non-finite input): the
+    caller's path then runs, and raises what it raises.
     """
     lm = _LEAN_MODELS[model_name]
     n = src.shape[0]
@@ -1894,8 +1896,15 @@ def _fit_pairs_compiled(
     log_miss = math.log1p(-confidence) if confidence < 1.0 else -math.inf
     config = _native_config(lm.name, 0.0, log_miss, max_iters, schedule)
     config["last_pass"] = stats is not None
-    prior = _frame_prior if spatial_prior else None
-    out = kernel(model_name, src, dst, float(threshold), lm.common_scale, rng, prior, config)
+    prior = None
+    if spatial_prior:
+
+        def prior(data: np.ndarray) -> np.ndarray:
+            # The neighbourhood prior of the working-frame pairs (only on hard problems).
+            return _prior_order(data, None, scores)
+
+    order = _NO_ORDER if scores is None else _spec_order(scores, None)
+    out = kernel(model_name, src, dst, float(threshold), lm.common_scale, order, rng, prior, config)
     if out is None:
         return None
     params, r2, scalars, drawn, last, data = out
@@ -1907,9 +1916,8 @@ def _fit_pairs_compiled(
     return _native_result(lm, params, r2, drawn, last, data, None, t2, frame, stats)
 
 
-def _frame_prior(data: np.ndarray) -> np.ndarray:
-    """`_prior_order` of working-frame pairs ``data`` on every point, without scores."""
-    return _prior_order(data, None, None)
+_NO_ORDER = np.empty(0, dtype=np.int64)
+_NO_ORDER.flags.writeable = False
 
 
 def fit_correspondences(
@@ -1978,15 +1986,14 @@ def fit_correspondences(
     """
     n = src.shape[0]
     stats = _LoopStats() if diagnostics else None
-    fast = None
-    if scores is None and not least_squares:
+    if not least_squares:
         with np.errstate(all="ignore"):
             fast = _fit_pairs_compiled(
                 model_name, src, dst, threshold, max_iters, confidence, random_state,
-                spatial_prior, stats,
+                spatial_prior, _unit_range(scores), stats,
             )
-    if fast is not None:
-        return _correspondence_fit(model_name, src, dst, *fast, stats)
+        if fast is not None:
+            return _correspondence_fit(model_name, src, dst, *fast, stats)
     # [src | dst] in float64: the working copy (the inputs are never written).
     data = np.empty((n, 4))
     data[:, 0:2] = src
@@ -2012,13 +2019,7 @@ def fit_correspondences(
         lm = _LEAN_MODELS[model_name]
         if n < lm.min_samples:
             return CorrespondenceFit(None, np.zeros(n, dtype=bool))
-        s = scores
-        if s is not None:
-            # Bring the caller's scores to the [0, 1] range of the neighbourhood
-            # prior they may be added to (a new array: the caller's is not written).
-            lo = float(s.min())
-            span = float(s.max()) - lo
-            s = (s - lo) * (1.0 / span) if span > 1.0 else s
+        s = _unit_range(scores)
         # The compiled loop calls no BLAS: limiting its threads (a few
         # threadpoolctl calls) would cost a fifth of an easy problem's time.
         native = _native_loop.available(model_name) and not least_squares
@@ -2038,6 +2039,19 @@ def fit_correspondences(
                 stats=stats,
             )
     return _correspondence_fit(model_name, src, dst, params, mask, stats)
+
+
+def _unit_range(scores: np.ndarray | None) -> np.ndarray | None:
+    """The caller's match scores brought to the [0, 1] range of the neighbourhood prior.
+
+    The prior may add them to its own [0, 1] values; scores spanning at most
+    1 are kept as given. A new array: the caller's is not written.
+    """
+    if scores is None:
+        return None
+    lo = float(scores.min())
+    span = float(scores.max()) - lo
+    return (scores - lo) * (1.0 / span) if span > 1.0 else scores
 
 
 def _correspondence_fit(

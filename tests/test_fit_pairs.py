@@ -17,7 +17,8 @@ from _scenes import stereo_projections
 from scgp_robust import _native_loop, engine_fast
 
 pytestmark = pytest.mark.skipif(
-    _native_loop.fit_pairs_kernel() is None, reason="the compiled loop is not built or is switched off"
+    _native_loop.fit_pairs_kernel() is None,
+    reason="the compiled loop is not built or is switched off",
 )
 
 H_TRUE = np.array([[1.05, 0.08, 20.0], [-0.05, 0.97, -10.0], [2e-4, -1e-4, 1.0]])
@@ -42,10 +43,10 @@ def _fundamental_scene(n: int, share: float, seed: int) -> tuple[np.ndarray, np.
     return x1, x2
 
 
-def _fit(model: str, src, dst, t: float, random_state, diagnostics: bool):
+def _fit(model: str, src, dst, t: float, random_state, diagnostics: bool, scores=None):
     return engine_fast.fit_correspondences(
         model, src, dst, threshold=t, max_iters=2000, confidence=0.995,
-        random_state=random_state, diagnostics=diagnostics,
+        random_state=random_state, diagnostics=diagnostics, scores=scores,
     )
 
 
@@ -67,19 +68,27 @@ _CASES = [
 ]
 
 
+@pytest.mark.parametrize("with_scores", [False, True])
 @pytest.mark.parametrize("diagnostics", [False, True])
 @pytest.mark.parametrize(("model", "n", "share", "t"), _CASES)
 def test_compiled_path_gives_the_python_paths_answer(
     monkeypatch: pytest.MonkeyPatch, model: str, n: int, share: float, t: float,
-    diagnostics: bool,
+    diagnostics: bool, with_scores: bool,
 ) -> None:
     scene = _homography_scene if model == "homography" else _fundamental_scene
     for seed in range(3):
         src, dst = scene(n, share, seed)
-        fast = _fit(model, src, dst, t, seed, diagnostics)
+        # Match qualities as a matcher's ratio margins give them: spanning
+        # more than 1 (so that the loop rescales them), noisy, and higher
+        # for the matches the scene made correct.
+        scores = None
+        if with_scores:
+            q = np.random.default_rng(seed + 50).normal(0, 1, n)
+            scores = 3.0 * q - 4.0 * (np.arange(n) % 5 == 0)
+        fast = _fit(model, src, dst, t, seed, diagnostics, scores)
         with monkeypatch.context() as m:
             _python_path(m)
-            slow = _fit(model, src, dst, t, seed, diagnostics)
+            slow = _fit(model, src, dst, t, seed, diagnostics, scores)
         assert fast.params is not None and slow.params is not None
         np.testing.assert_array_equal(fast.inlier_mask, slow.inlier_mask)
         np.testing.assert_allclose(_unit(fast.params), _unit(slow.params), rtol=0, atol=1e-8)
@@ -90,8 +99,9 @@ def test_compiled_path_gives_the_python_paths_answer(
             assert fast.n_samples == pytest.approx(slow.n_samples, rel=0.05)
             assert fast.indicator.shape == (n,) and fast.indicator.max() == 1.0
             assert 0.0 <= fast.ambiguity <= 1.0
-            inl = fast.inlier_mask
-            assert fast.indicator[inl].mean() > fast.indicator[~inl].mean()
+            if fast.n_samples == slow.n_samples:
+                np.testing.assert_allclose(fast.indicator, slow.indicator, rtol=0, atol=1e-6)
+                assert fast.ambiguity == pytest.approx(slow.ambiguity, abs=1e-6)
         else:
             assert fast.indicator is None and fast.n_samples == slow.n_samples == 0
 
@@ -146,7 +156,8 @@ def test_huge_finite_coordinates_take_the_python_path() -> None:
     config = engine_fast._native_config("homography", 0.0, -5.0, 100, schedule)
     kernel = _native_loop.fit_pairs_kernel()
     rng = np.random.default_rng(0)
-    assert kernel("homography", src, dst, 2.0, False, rng, None, config) is None
+    order = np.empty(0, dtype=np.int64)
+    assert kernel("homography", src, dst, 2.0, False, order, rng, None, config) is None
     fit = _fit("homography", src, dst, 2.0, 0, False)  # does not raise
     assert fit.inlier_mask.shape == (40,)
 

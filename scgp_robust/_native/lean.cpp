@@ -76,11 +76,13 @@ py::tuple run(const std::string& model, py::array_t<double, py::array::c_style |
 
 py::object fit_pairs(const std::string& model, py::array_t<double, py::array::c_style | py::array::forcecast> src,
                      py::array_t<double, py::array::c_style | py::array::forcecast> dst, double threshold,
-                     bool common_scale, py::object rng, py::object prior_fn, py::dict c) {
+                     bool common_scale, py::array_t<int64_t, py::array::c_style | py::array::forcecast> order,
+                     py::object rng, py::object prior_fn, py::dict c) {
 #ifdef SCGP_LEAN_AVX2
-    if (use_avx2()) return avx2_isa::fit_pairs(model, src, dst, threshold, common_scale, rng, prior_fn, c);
+    if (use_avx2())
+        return avx2_isa::fit_pairs(model, src, dst, threshold, common_scale, order, rng, prior_fn, c);
 #endif
-    return base_isa::fit_pairs(model, src, dst, threshold, common_scale, rng, prior_fn, c);
+    return base_isa::fit_pairs(model, src, dst, threshold, common_scale, order, rng, prior_fn, c);
 }
 
 py::array_t<double> consistency(py::array_t<double, py::array::c_style | py::array::forcecast> data,
@@ -418,7 +420,7 @@ PYBIND11_MODULE(_lean_native, mod) {
     mod.def("run", &run, py::arg("model"), py::arg("data"), py::arg("spec_idx"), py::arg("order"),
             py::arg("seed"), py::arg("prior_fn"), py::arg("config"));
     mod.def("fit_pairs", &fit_pairs, py::arg("model"), py::arg("src"), py::arg("dst"), py::arg("threshold"),
-            py::arg("common_scale"), py::arg("rng"), py::arg("prior_fn"),
+            py::arg("common_scale"), py::arg("order"), py::arg("rng"), py::arg("prior_fn"),
             py::arg("config"));
 }
 
@@ -2298,9 +2300,10 @@ py::tuple run(const std::string& model, py::array_t<double, py::array::c_style |
     throw std::invalid_argument("model must be 'homography', 'fundamental' or 'essential'");
 }
 
-// `fit_correspondences`' path for H and F on every point, without scores, in
-// one call: the float64 working copy [src | dst], `_pair_frame`'s
-// normalization and the loop (`run`'s contract from there on). The Python
+// `fit_correspondences`' path for H and F on every point in one call: the
+// float64 working copy [src | dst], `_pair_frame`'s normalization and the
+// loop (`run`'s contract from there on; `order`: the first round's
+// progressive order along the caller's scores, or empty). The Python
 // glue of those steps took 45-70 us per call, a third of a 20-200-match
 // homography. Returns None when a coordinate is NaN or infinite or a column
 // sum overflows (the caller's own path says which; nothing is drawn from
@@ -2311,7 +2314,8 @@ py::tuple run(const std::string& model, py::array_t<double, py::array::c_style |
 // when the config's "last_pass" asks for it.
 py::object fit_pairs(const std::string& model, py::array_t<double, py::array::c_style | py::array::forcecast> src,
                      py::array_t<double, py::array::c_style | py::array::forcecast> dst, double threshold,
-                     bool common_scale, py::object rng_in, py::object prior_fn, py::dict c) {
+                     bool common_scale, py::array_t<int64_t, py::array::c_style | py::array::forcecast> order,
+                     py::object rng_in, py::object prior_fn, py::dict c) {
     if (src.ndim() != 2 || src.shape(1) != 2 || dst.ndim() != 2 || dst.shape(1) != 2 ||
         dst.shape(0) != src.shape(0))
         throw std::invalid_argument("src and dst must both have shape (N, 2)");
@@ -2368,10 +2372,11 @@ py::object fit_pairs(const std::string& model, py::array_t<double, py::array::c_
         prior = py::cpp_function([prior_fn, data]() { return prior_fn(data); });
     }
     py::tuple out;
+    std::vector<int64_t> ord(order.data(), order.data() + order.size());
     if (model == "homography")
-        out = run_loop<HModel>(pts, pts, nullptr, cfg, rng, {}, prior);
+        out = run_loop<HModel>(pts, pts, nullptr, cfg, rng, ord, prior);
     else if (model == "fundamental")
-        out = run_loop<FModel>(pts, pts, nullptr, cfg, rng, {}, prior);
+        out = run_loop<FModel>(pts, pts, nullptr, cfg, rng, ord, prior);
     else
         throw std::invalid_argument("model must be 'homography' or 'fundamental'");
     py::tuple frame = py::make_tuple(sa, sb, mean[0], mean[1], mean[2], mean[3]);
