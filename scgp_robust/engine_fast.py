@@ -1873,7 +1873,7 @@ def _fit_pairs_compiled(
     scores: np.ndarray | None,
     stats: _LoopStats | None,
 ) -> tuple[np.ndarray | None, np.ndarray] | None:
-    """`_lean_scgp` for H and F in one compiled call (``fit_pairs``), where it applies.
+    """`_lean_scgp` for H, F and E in one compiled call (``fit_pairs``), where it applies.
 
     The same steps as the Python path (working copy, `_pair_frame`, the
     loop, `_native_result`) without its glue, which cost 45-70 µs of a
@@ -1887,7 +1887,7 @@ def _fit_pairs_compiled(
     kernel = _native_loop.fit_pairs_kernel()
     if (
         kernel is None
-        or model_name not in ("homography", "fundamental")
+        or model_name not in ("homography", "fundamental", "essential")
         or not lm.min_samples <= n <= _MAX_SPECTRAL_POINTS
     ):
         return None
@@ -1912,10 +1912,14 @@ def _fit_pairs_compiled(
         return _no_model(n)
     t = float(threshold) * scalars[1]
     t2 = min(max(t * t, 1e-38), 1e300)
-    frame = _frame_matrices(*scalars)
+    # E's frame is the identity (`lm.frame`); the maps' is `_pair_frame`'s.
+    frame = _IDENTITY_FRAME if lm.frame is not None else _frame_matrices(*scalars)
     return _native_result(lm, params, r2, drawn, last, data, None, t2, frame, stats)
 
 
+_EYE3 = np.eye(3)
+_EYE3.flags.writeable = False
+_IDENTITY_FRAME = (_EYE3, _EYE3, _EYE3)  # `_identity_frame`'s (E's frame), shared
 _NO_ORDER = np.empty(0, dtype=np.int64)
 _NO_ORDER.flags.writeable = False
 

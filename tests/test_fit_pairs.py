@@ -1,7 +1,7 @@
-"""The compiled path of `engine_fast.fit_correspondences` for H and F (``fit_pairs``).
+"""The compiled path of `engine_fast.fit_correspondences` for H, F and E (``fit_pairs``).
 
-For homographies and fundamental matrices on every point, without scores,
-one compiled call does the working copy, the frame and the loop that the
+For homographies, fundamental and essential matrices on every point, one
+compiled call does the working copy, the frame and the loop that the
 Python path does step by step. These tests hold it to that path: the same
 model (to rounding: the frame's sums are added in another order), the same
 inliers and generator use, diagnostics of the same loop, and the same
@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _scenes import stereo_projections
+from _scenes import STEREO_K, stereo_projections
 
 from scgp_robust import _native_loop, engine_fast
 
@@ -41,6 +41,13 @@ def _fundamental_scene(n: int, share: float, seed: int) -> tuple[np.ndarray, np.
     bad = rng.permutation(n)[: n - int(round(share * n))]
     x2[bad] = rng.uniform(x2.min(0), x2.max(0), (bad.size, 2))
     return x1, x2
+
+
+def _essential_scene(n: int, share: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Normalized camera coordinates (``K⁻¹ x``) of a fundamental-matrix scene."""
+    x1, x2 = _fundamental_scene(n, share, seed)
+    f, c = STEREO_K[0, 0], STEREO_K[0:2, 2]
+    return (x1 - c) / f, (x2 - c) / f
 
 
 def _fit(model: str, src, dst, t: float, random_state, diagnostics: bool, scores=None):
@@ -106,6 +113,28 @@ def test_compiled_path_gives_the_python_paths_answer(
             assert fast.indicator is None and fast.n_samples == slow.n_samples == 0
 
 
+@pytest.mark.parametrize("diagnostics", [False, True])
+@pytest.mark.parametrize(("n", "share"), [(40, 0.8), (300, 0.5)])
+def test_essential_matrices_are_the_python_paths_bit_for_bit(
+    monkeypatch: pytest.MonkeyPatch, n: int, share: float, diagnostics: bool
+) -> None:
+    """E's frame is the identity: the compiled call copies, and nothing rounds differently."""
+    for seed in range(3):
+        x1, x2 = _essential_scene(n, share, seed)
+        t = 1.0 / STEREO_K[0, 0]
+        fast = _fit("essential", x1, x2, t, seed, diagnostics)
+        with monkeypatch.context() as m:
+            _python_path(m)
+            slow = _fit("essential", x1, x2, t, seed, diagnostics)
+        assert fast.params is not None
+        assert fast.params.tobytes() == slow.params.tobytes()
+        np.testing.assert_array_equal(fast.inlier_mask, slow.inlier_mask)
+        assert fast.n_samples == slow.n_samples
+        if diagnostics:
+            np.testing.assert_array_equal(fast.indicator, slow.indicator)
+            assert fast.ambiguity == slow.ambiguity
+
+
 def test_hard_problems_rank_the_working_frame(monkeypatch: pytest.MonkeyPatch) -> None:
     """The neighbourhood prior sees the normalized pairs, as on the Python path."""
     seen: list[np.ndarray] = []
@@ -165,7 +194,7 @@ def test_huge_finite_coordinates_take_the_python_path() -> None:
 def test_coincident_points_give_no_model() -> None:
     src = np.full((12, 2), 5.0)
     dst = np.random.default_rng(0).uniform(0, 100, (12, 2))
-    for model in ("homography", "fundamental"):
+    for model in ("homography", "fundamental", "essential"):
         fit = _fit(model, src, dst, 2.0, 0, True)
         assert fit.params is None
         assert not fit.inlier_mask.any()

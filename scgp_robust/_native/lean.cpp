@@ -2300,9 +2300,9 @@ py::tuple run(const std::string& model, py::array_t<double, py::array::c_style |
     throw std::invalid_argument("model must be 'homography', 'fundamental' or 'essential'");
 }
 
-// `fit_correspondences`' path for H and F on every point in one call: the
-// float64 working copy [src | dst], `_pair_frame`'s normalization and the
-// loop (`run`'s contract from there on; `order`: the first round's
+// `fit_correspondences`' path for H, F and E on every point in one call:
+// the float64 working copy [src | dst], `_pair_frame`'s normalization (E:
+// `_identity_frame`, the coordinates as given) and the loop (`run`'s contract from there on; `order`: the first round's
 // progressive order along the caller's scores, or empty). The Python
 // glue of those steps took 45-70 us per call, a third of a 20-200-match
 // homography. Returns None when a coordinate is NaN or infinite or a column
@@ -2335,27 +2335,47 @@ py::object fit_pairs(const std::string& model, py::array_t<double, py::array::c_
         for (int k = 0; k < 4; ++k) sums[k] += r[k];
     }
     if (!std::isfinite(sums[0] + sums[1] + sums[2] + sums[3])) return py::none();
+    const bool identity = model == "essential";
+    if (identity) {
+        // `_identity_frame`: normalized camera coordinates as given (a
+        // centred or scaled frame would make E a general rank-2 matrix).
+        double lo[4], hi[4];
+        for (int k = 0; k < 4; ++k) lo[k] = hi[k] = d[k];
+        for (int64_t i = 1; i < n; ++i)
+            for (int k = 0; k < 4; ++k) {
+                lo[k] = std::min(lo[k], d[4 * i + k]);
+                hi[k] = std::max(hi[k], d[4 * i + k]);
+            }
+        const bool spread_a = hi[0] > lo[0] || hi[1] > lo[1];
+        const bool spread_b = hi[2] > lo[2] || hi[3] > lo[3];
+        if (!(spread_a && spread_b))
+            return py::make_tuple(py::none(), py::none(), py::none(), 0, py::dict(), py::none());
+    }
     // `_pair_frame`: each image centred and scaled to unit RMS spread.
-    double mean[4], sq[4] = {0.0, 0.0, 0.0, 0.0};
-    for (int k = 0; k < 4; ++k) mean[k] = sums[k] * (1.0 / static_cast<double>(n));
-    for (int64_t i = 0; i < n; ++i)
-        for (int k = 0; k < 4; ++k) {
-            const double e = d[4 * i + k] - mean[k];
-            d[4 * i + k] = e;
-            sq[k] += e * e;
+    double mean[4] = {0.0, 0.0, 0.0, 0.0}, sq[4] = {0.0, 0.0, 0.0, 0.0};
+    double sa = 1.0, sb = 1.0;
+    if (!identity) {
+        for (int k = 0; k < 4; ++k) mean[k] = sums[k] * (1.0 / static_cast<double>(n));
+        for (int64_t i = 0; i < n; ++i)
+            for (int k = 0; k < 4; ++k) {
+                const double e = d[4 * i + k] - mean[k];
+                d[4 * i + k] = e;
+                sq[k] += e * e;
+            }
+        const double ra = std::sqrt((sq[0] + sq[1]) / static_cast<double>(n));
+        const double rb = std::sqrt((sq[2] + sq[3]) / static_cast<double>(n));
+        if (!(ra > 0 && rb > 0))  // every point coincides in one image
+            return py::make_tuple(py::none(), py::none(), py::none(), 0, py::dict(), py::none());
+        sa = 1.0 / ra;
+        sb = 1.0 / rb;
+        if (common_scale) sa = sb = 1.0 / std::max(ra, rb);
+        for (int64_t i = 0; i < n; ++i) {
+            double* r = d + 4 * i;
+            r[0] *= sa;
+            r[1] *= sa;
+            r[2] *= sb;
+            r[3] *= sb;
         }
-    const double ra = std::sqrt((sq[0] + sq[1]) / static_cast<double>(n));
-    const double rb = std::sqrt((sq[2] + sq[3]) / static_cast<double>(n));
-    if (!(ra > 0 && rb > 0))  // every point coincides in one image
-        return py::make_tuple(py::none(), py::none(), py::none(), 0, py::dict(), py::none());
-    double sa = 1.0 / ra, sb = 1.0 / rb;
-    if (common_scale) sa = sb = 1.0 / std::max(ra, rb);
-    for (int64_t i = 0; i < n; ++i) {
-        double* r = d + 4 * i;
-        r[0] *= sa;
-        r[1] *= sa;
-        r[2] *= sb;
-        r[3] *= sb;
     }
     Config cfg = parse_config(c);
     const double t = threshold * sb;
@@ -2377,8 +2397,10 @@ py::object fit_pairs(const std::string& model, py::array_t<double, py::array::c_
         out = run_loop<HModel>(pts, pts, nullptr, cfg, rng, ord, prior);
     else if (model == "fundamental")
         out = run_loop<FModel>(pts, pts, nullptr, cfg, rng, ord, prior);
+    else if (model == "essential")
+        out = run_loop<EModel>(pts, pts, nullptr, cfg, rng, ord, prior);
     else
-        throw std::invalid_argument("model must be 'homography' or 'fundamental'");
+        throw std::invalid_argument("model must be 'homography', 'fundamental' or 'essential'");
     py::tuple frame = py::make_tuple(sa, sb, mean[0], mean[1], mean[2], mean[3]);
     return py::make_tuple(out[0], out[1], frame, out[3], out[2], data);
 }
