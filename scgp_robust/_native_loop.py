@@ -46,7 +46,7 @@ def available(model: str) -> bool:
 
 
 def fit_pairs_kernel() -> Callable[..., Any] | None:
-    """Compiled `scgp_robust.engine_fast.fit_correspondences` path for H and F, if built.
+    """Compiled `scgp_robust.engine_fast.fit_correspondences` path for H, F and E, if built.
 
     The working copy, the frame, the loop and the mask in one call (see
     ``fit_pairs`` in ``lean.cpp``); the caller maps the model to pixels.
