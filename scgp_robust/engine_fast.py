@@ -159,6 +159,28 @@ _SEED_STATES: dict[int, dict[str, Any]] = {}
 _THREAD_RNG = threading.local()
 
 
+def _first_draw(random_state: Any) -> int | np.random.Generator:
+    """The compiled loop's seed: ``_seeded_rng(random_state).integers(0, 2**63 - 1)``.
+
+    For a small int seed that first draw is a function of the seed alone,
+    cached (setting a generator's state and drawing cost 20-130 µs on a
+    call whose caches the caller's other work has evicted); otherwise the
+    generator itself, which the compiled call draws from after its input
+    checks.
+    """
+    if type(random_state) is int and 0 <= random_state < 2**32:
+        seed = _FIRST_DRAWS.get(random_state)
+        if seed is None:
+            seed = int(_seeded_rng(random_state).integers(0, 2**63 - 1))
+            if len(_FIRST_DRAWS) < 64:
+                _FIRST_DRAWS[random_state] = seed
+        return seed
+    return _seeded_rng(random_state)
+
+
+_FIRST_DRAWS: dict[int, int] = {}
+
+
 def _seeded_rng(random_state: Any) -> np.random.Generator:
     """``make_rng(random_state)``, fast for small non-negative int seeds."""
     if type(random_state) is not int or not 0 <= random_state < 2**32:
@@ -1385,18 +1407,9 @@ def _native_result(
     spectral pass, as in the numpy loop.
     """
     n = data.shape[0]
+    _record_native_stats(stats, lm, params, drawn, last, data, spec_idx, t2)
     if params is None:
-        if stats is not None:
-            stats.n_samples = 0
         return _no_model(n)
-    if stats is not None:
-        stats.n_samples = int(drawn)
-        if last:
-            gain = _F32(min(-2.0 / t2, -1e-30))
-            _record_pass(
-                stats, lm, _Points(data), spec_idx, gain, last["u"], last["v"],
-                float(last["sigma"]), last["G"], last["H"], _F32(last["chance"]),
-            )
     mask = r2 <= t2
     if np.count_nonzero(mask) < lm.min_samples:
         return _no_model(n)
@@ -1404,6 +1417,31 @@ def _native_result(
     if px is None or not math.isfinite(float(px.sum())):
         return _no_model(n)
     return px, mask
+
+
+def _record_native_stats(
+    stats: _LoopStats | None,
+    lm: _LeanModel,
+    params: np.ndarray | None,
+    drawn: int,
+    last: dict[str, Any] | None,
+    data: np.ndarray,
+    spec_idx: np.ndarray | None,
+    t2: float,
+) -> None:
+    """The compiled loop's samples and last spectral pass into ``stats`` (None: nothing)."""
+    if stats is None:
+        return
+    if params is None:
+        stats.n_samples = 0
+        return
+    stats.n_samples = int(drawn)
+    if last:
+        gain = _F32(min(-2.0 / t2, -1e-30))
+        _record_pass(
+            stats, lm, _Points(data), spec_idx, gain, last["u"], last["v"],
+            float(last["sigma"]), last["G"], last["H"], _F32(last["chance"]),
+        )
 
 def _lean_scgp(
     lm: _LeanModel,
@@ -1891,7 +1929,7 @@ def _fit_pairs_compiled(
         or not lm.min_samples <= n <= _MAX_SPECTRAL_POINTS
     ):
         return None
-    rng = _seeded_rng(random_state)
+    seed = _first_draw(random_state)
     schedule = lm.schedule or DEFAULT_SCHEDULE[lm.name]
     log_miss = math.log1p(-confidence) if confidence < 1.0 else -math.inf
     config = _native_config(lm.name, 0.0, log_miss, max_iters, schedule)
@@ -1904,17 +1942,28 @@ def _fit_pairs_compiled(
             return _prior_order(data, None, scores)
 
     order = _NO_ORDER if scores is None else _spec_order(scores, None)
-    out = kernel(model_name, src, dst, float(threshold), lm.common_scale, order, rng, prior, config)
+    out = kernel(
+        model_name, src, dst, float(threshold), lm.common_scale, lm.min_samples, order, seed,
+        prior, config,
+    )
     if out is None:
         return None
-    params, r2, scalars, drawn, last, data = out
+    params, mask, scalars, drawn, last, data, px = out
     if scalars is None:  # every point coincides in one image
         return _no_model(n)
     t = float(threshold) * scalars[1]
-    t2 = min(max(t * t, 1e-38), 1e300)
-    # E's frame is the identity (`lm.frame`); the maps' is `_pair_frame`'s.
-    frame = _IDENTITY_FRAME if lm.frame is not None else _frame_matrices(*scalars)
-    return _native_result(lm, params, r2, drawn, last, data, None, t2, frame, stats)
+    _record_native_stats(stats, lm, params, drawn, last, data, None, min(max(t * t, 1e-38), 1e300))
+    if params is None or mask is None:
+        return _no_model(n)
+    if px is None:
+        # F and E (H comes mapped): E's frame is the identity, F's `_pair_frame`'s.
+        frame = _IDENTITY_FRAME if lm.frame is not None else _frame_matrices(*scalars)
+        px = lm.to_pixels(params, frame)
+        if px is not None and not math.isfinite(float(px.sum())):
+            px = None
+    if px is None or type(px) is str:
+        return _no_model(n)
+    return px, mask
 
 
 _EYE3 = np.eye(3)

@@ -166,6 +166,21 @@ def test_a_generator_is_drawn_from_alike(monkeypatch: pytest.MonkeyPatch) -> Non
     assert fast_rng.integers(1 << 62) == slow_rng.integers(1 << 62)
 
 
+def test_an_int_random_state_seeds_as_its_generator_would(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The cached first draw of an int seed is the draw its generator makes."""
+    src, dst = _homography_scene(90, 0.6, 3)
+    for seed in (0, 7, 2**31):
+        by_int = _fit("homography", src, dst, 2.0, seed, False)
+        engine_fast._FIRST_DRAWS.clear()
+        monkeypatch.setattr(engine_fast, "_first_draw", engine_fast._seeded_rng)
+        by_generator = _fit("homography", src, dst, 2.0, seed, False)
+        monkeypatch.undo()
+        assert by_int.params.tobytes() == by_generator.params.tobytes()
+        np.testing.assert_array_equal(by_int.inlier_mask, by_generator.inlier_mask)
+
+
 @pytest.mark.parametrize("bad", [np.nan, np.inf])
 def test_non_finite_input_is_refused_without_drawing(bad: float) -> None:
     src, dst = _homography_scene(40, 0.8, 2)
@@ -186,7 +201,7 @@ def test_huge_finite_coordinates_take_the_python_path() -> None:
     kernel = _native_loop.fit_pairs_kernel()
     rng = np.random.default_rng(0)
     order = np.empty(0, dtype=np.int64)
-    assert kernel("homography", src, dst, 2.0, False, order, rng, None, config) is None
+    assert kernel("homography", src, dst, 2.0, False, 4, order, rng, None, config) is None
     fit = _fit("homography", src, dst, 2.0, 0, False)  # does not raise
     assert fit.inlier_mask.shape == (40,)
 

@@ -76,13 +76,15 @@ py::tuple run(const std::string& model, py::array_t<double, py::array::c_style |
 
 py::object fit_pairs(const std::string& model, py::array_t<double, py::array::c_style | py::array::forcecast> src,
                      py::array_t<double, py::array::c_style | py::array::forcecast> dst, double threshold,
-                     bool common_scale, py::array_t<int64_t, py::array::c_style | py::array::forcecast> order,
-                     py::object rng, py::object prior_fn, py::dict c) {
+                     bool common_scale, int64_t min_inliers,
+                     py::array_t<int64_t, py::array::c_style | py::array::forcecast> order, py::object rng,
+                     py::object prior_fn, py::dict c) {
 #ifdef SCGP_LEAN_AVX2
     if (use_avx2())
-        return avx2_isa::fit_pairs(model, src, dst, threshold, common_scale, order, rng, prior_fn, c);
+        return avx2_isa::fit_pairs(model, src, dst, threshold, common_scale, min_inliers, order, rng, prior_fn,
+                                   c);
 #endif
-    return base_isa::fit_pairs(model, src, dst, threshold, common_scale, order, rng, prior_fn, c);
+    return base_isa::fit_pairs(model, src, dst, threshold, common_scale, min_inliers, order, rng, prior_fn, c);
 }
 
 py::array_t<double> consistency(py::array_t<double, py::array::c_style | py::array::forcecast> data,
@@ -420,7 +422,7 @@ PYBIND11_MODULE(_lean_native, mod) {
     mod.def("run", &run, py::arg("model"), py::arg("data"), py::arg("spec_idx"), py::arg("order"),
             py::arg("seed"), py::arg("prior_fn"), py::arg("config"));
     mod.def("fit_pairs", &fit_pairs, py::arg("model"), py::arg("src"), py::arg("dst"), py::arg("threshold"),
-            py::arg("common_scale"), py::arg("order"), py::arg("rng"), py::arg("prior_fn"),
+            py::arg("common_scale"), py::arg("min_inliers"), py::arg("order"), py::arg("rng"), py::arg("prior_fn"),
             py::arg("config"));
 }
 
@@ -2307,15 +2309,19 @@ py::tuple run(const std::string& model, py::array_t<double, py::array::c_style |
 // glue of those steps took 45-70 us per call, a third of a 20-200-match
 // homography. Returns None when a coordinate is NaN or infinite or a column
 // sum overflows (the caller's own path says which; nothing is drawn from
-// `rng` then); (None, None, None, 0, {}, None) when every point coincides
-// in one image; otherwise (params or None, r2 or None, frame (sa, sb, cx,
-// cy, cu, cv), samples drawn, the last pass, the working-frame data), the
-// params and residuals in the working frame. The last pass is returned
-// when the config's "last_pass" asks for it.
+// `rng` then; `rng` may also be the seed itself, an int); (None, None,
+// None, 0, {}, None, None) when every point coincides in one image; otherwise
+// (params or None, inlier mask or None, frame (sa, sb, cx, cy, cu, cv),
+// samples drawn, the last pass, the working-frame data, pixels): params in
+// the working frame (None: no model), the mask None when it holds fewer
+// than `min_inliers` points, and for H the map in pixels ("failed" when it
+// is not finite; None for F and E, which Python maps). The last pass is
+// returned when the config's "last_pass" asks for it.
 py::object fit_pairs(const std::string& model, py::array_t<double, py::array::c_style | py::array::forcecast> src,
                      py::array_t<double, py::array::c_style | py::array::forcecast> dst, double threshold,
-                     bool common_scale, py::array_t<int64_t, py::array::c_style | py::array::forcecast> order,
-                     py::object rng_in, py::object prior_fn, py::dict c) {
+                     bool common_scale, int64_t min_inliers,
+                     py::array_t<int64_t, py::array::c_style | py::array::forcecast> order, py::object rng_in,
+                     py::object prior_fn, py::dict c) {
     if (src.ndim() != 2 || src.shape(1) != 2 || dst.ndim() != 2 || dst.shape(1) != 2 ||
         dst.shape(0) != src.shape(0))
         throw std::invalid_argument("src and dst must both have shape (N, 2)");
@@ -2349,7 +2355,7 @@ py::object fit_pairs(const std::string& model, py::array_t<double, py::array::c_
         const bool spread_a = hi[0] > lo[0] || hi[1] > lo[1];
         const bool spread_b = hi[2] > lo[2] || hi[3] > lo[3];
         if (!(spread_a && spread_b))
-            return py::make_tuple(py::none(), py::none(), py::none(), 0, py::dict(), py::none());
+            return py::make_tuple(py::none(), py::none(), py::none(), 0, py::dict(), py::none(), py::none());
     }
     // `_pair_frame`: each image centred and scaled to unit RMS spread.
     double mean[4] = {0.0, 0.0, 0.0, 0.0}, sq[4] = {0.0, 0.0, 0.0, 0.0};
@@ -2365,7 +2371,7 @@ py::object fit_pairs(const std::string& model, py::array_t<double, py::array::c_
         const double ra = std::sqrt((sq[0] + sq[1]) / static_cast<double>(n));
         const double rb = std::sqrt((sq[2] + sq[3]) / static_cast<double>(n));
         if (!(ra > 0 && rb > 0))  // every point coincides in one image
-            return py::make_tuple(py::none(), py::none(), py::none(), 0, py::dict(), py::none());
+            return py::make_tuple(py::none(), py::none(), py::none(), 0, py::dict(), py::none(), py::none());
         sa = 1.0 / ra;
         sb = 1.0 / rb;
         if (common_scale) sa = sb = 1.0 / std::max(ra, rb);
@@ -2382,9 +2388,12 @@ py::object fit_pairs(const std::string& model, py::array_t<double, py::array::c_
     // `_lean_scgp_in_frame`'s guards: t² neither overflows nor underflows.
     cfg.t2 = std::min(std::max(t * t, 1e-38), 1e300);
     Pts pts(d, n, nullptr);
-    // `_native_loop.run`'s seed, drawn at the same point of the caller's stream.
+    // `_native_loop.run`'s seed, drawn at the same point of the caller's
+    // stream (or that draw itself, when the caller knows it: an int).
     const uint64_t seed =
-        rng_in.attr("integers")(0, py::int_(std::numeric_limits<int64_t>::max())).cast<uint64_t>();
+        py::isinstance<py::int_>(rng_in)
+            ? rng_in.cast<uint64_t>()
+            : rng_in.attr("integers")(0, py::int_(std::numeric_limits<int64_t>::max())).cast<uint64_t>();
     Rng rng(seed);
     py::object prior = py::none();
     if (!prior_fn.is_none()) {
@@ -2402,7 +2411,46 @@ py::object fit_pairs(const std::string& model, py::array_t<double, py::array::c_
     else
         throw std::invalid_argument("model must be 'homography', 'fundamental' or 'essential'");
     py::tuple frame = py::make_tuple(sa, sb, mean[0], mean[1], mean[2], mean[3]);
-    return py::make_tuple(out[0], out[1], frame, out[3], out[2], data);
+    if (out[0].is_none()) return py::make_tuple(py::none(), py::none(), frame, out[3], out[2], data, py::none());
+    // `_native_result`'s mask: the inliers at the threshold, at least `min_inliers`.
+    py::array_t<double> r2 = out[1].cast<py::array_t<double>>();
+    const double* e = r2.data();
+    py::array_t<bool> mask(n);
+    bool* mk = mask.mutable_data();
+    int64_t count = 0;
+    for (int64_t i = 0; i < n; ++i) {
+        mk[i] = e[i] <= cfg.t2;
+        count += mk[i];
+    }
+    if (count < min_inliers) return py::make_tuple(out[0], py::none(), frame, out[3], out[2], data, py::none());
+    py::object px = py::none();
+    if (model == "homography") {
+        // `_h_to_pixels`: Tb^-1 (H Ta), scaled as cv2 scales it (None when
+        // that fails or is not finite).
+        py::array_t<double> hp = out[0].cast<py::array_t<double>>();
+        const double* h = hp.data();
+        const double ta[9] = {sa, 0.0, -sa * mean[0], 0.0, sa, -sa * mean[1], 0.0, 0.0, 1.0};
+        const double tbi[9] = {1.0 / sb, 0.0, mean[2], 0.0, 1.0 / sb, mean[3], 0.0, 0.0, 1.0};
+        double hm[9];
+        Vec9 P;
+        for (int r = 0; r < 3; ++r)
+            for (int q = 0; q < 3; ++q)
+                hm[3 * r + q] = h[3 * r] * ta[q] + h[3 * r + 1] * ta[3 + q] + h[3 * r + 2] * ta[6 + q];
+        for (int r = 0; r < 3; ++r)
+            for (int q = 0; q < 3; ++q)
+                P[3 * r + q] = tbi[3 * r] * hm[q] + tbi[3 * r + 1] * hm[3 + q] + tbi[3 * r + 2] * hm[6 + q];
+        double total = 0;
+        const bool ok = scale_like_cv2(P);
+        for (double x : P) total += x;
+        if (ok && std::isfinite(total)) {
+            py::array_t<double> pa({static_cast<int64_t>(3), static_cast<int64_t>(3)});
+            std::copy(P.begin(), P.end(), pa.mutable_data());
+            px = pa;
+        } else {
+            px = py::str("failed");
+        }
+    }
+    return py::make_tuple(out[0], mask, frame, out[3], out[2], data, px);
 }
 
 // The k nearest other points of each of `n` points (`xy`, row stride
