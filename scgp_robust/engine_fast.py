@@ -1200,7 +1200,7 @@ class _LoopStats:
 def _record_pass(
     stats: _LoopStats,
     lm: _LeanModel,
-    pts: _Points,
+    pts: _Points | None,
     spec_idx: np.ndarray | None,
     gain: np.float32,
     u: np.ndarray,
@@ -1222,6 +1222,7 @@ def _record_pass(
     own kernel affinity to the same hypotheses (chance level removed), the
     formula that gave the others theirs; in column blocks whose affinity
     and its temporaries fit ``memory_budget`` bytes (None: one block).
+    ``pts`` is only read for those points (None when the pass saw them all).
     With ``energy`` below 1 only the hypotheses carrying that share of
     ``Σ u²`` are used for those points (the rest change them by little,
     and each costs its residuals over them).
@@ -1230,6 +1231,7 @@ def _record_pass(
     if spec_idx is None:
         full = v.copy()
     else:
+        assert pts is not None
         full = np.empty(pts.n)
         full[spec_idx] = v
         rest = np.ones(pts.n, dtype=bool)
@@ -1438,8 +1440,9 @@ def _record_native_stats(
     stats.n_samples = int(drawn)
     if last:
         gain = _F32(min(-2.0 / t2, -1e-30))
+        pts = None if spec_idx is None else _Points(data)
         _record_pass(
-            stats, lm, _Points(data), spec_idx, gain, last["u"], last["v"],
+            stats, lm, pts, spec_idx, gain, last["u"], last["v"],
             float(last["sigma"]), last["G"], last["H"], _F32(last["chance"]),
         )
 

@@ -316,90 +316,6 @@ py::tuple p3p(py::array_t<double, py::array::c_style | py::array::forcecast> wor
     return py::make_tuple(params, sample);
 }
 
-// `engine_fast._ambiguity` for more than kAmbiguityExact hypotheses: the
-// second over the first singular value of the affinity with Gram matrix G
-// (M x M, row-major), x its dominant eigenvector. The same Rayleigh-Ritz
-// step on the same Krylov space of the deflated D = G - l1 x x^T (dimension
-// kAmbiguityKrylov, started from ones orthogonal to x), built by Lanczos
-// with full reorthogonalization; the largest eigenvalue of its tridiagonal
-// matrix by Sturm bisection. numpy's version costs 0.1 ms a fit.
-// `_lean_native.ambiguity` (`engine_fast._ambiguity` calls it).
-constexpr int64_t kAmbiguityKrylov = 10;
-
-double krylov_ambiguity(const double* G, const std::vector<double>& x, int64_t M) {
-    if (M < 2) return 0.0;
-    auto dot = [M](const double* p, const double* q) {
-        double s = 0;
-#pragma omp simd reduction(+ : s)
-        for (int64_t a = 0; a < M; ++a) s += p[a] * q[a];
-        return s;
-    };
-    double l1 = 0;
-    for (int64_t a = 0; a < M; ++a) l1 += x[a] * dot(&G[a * M], x.data());
-    if (!(l1 > 0)) return 0.0;
-    const int64_t k = std::min<int64_t>(M - 1, kAmbiguityKrylov);
-    std::vector<double> Q(k * M), y(M, 1.0), w(M);
-    double xy = 0;
-    for (int64_t a = 0; a < M; ++a) xy += x[a];
-    for (int64_t a = 0; a < M; ++a) y[a] -= xy * x[a];
-    std::vector<double> alpha, beta;
-    double scale = 0;
-    for (int64_t a = 0; a < M; ++a) scale = std::max(scale, std::abs(G[a * M + a]));
-    for (int64_t j = 0; j < k; ++j) {
-        // Orthogonalize against x and the basis so far, twice (Lanczos loses
-        // orthogonality in rounding; the Krylov space is what counts).
-        for (int pass = 0; pass < 2; ++pass) {
-            const double cx = dot(x.data(), y.data());
-            for (int64_t a = 0; a < M; ++a) y[a] -= cx * x[a];
-            for (int64_t i = 0; i < j; ++i) {
-                const double* q = &Q[i * M];
-                const double c = dot(q, y.data());
-                for (int64_t a = 0; a < M; ++a) y[a] -= c * q[a];
-            }
-        }
-        const double nrm = std::sqrt(dot(y.data(), y.data()));
-        if (j > 0) {
-            if (!(nrm > 1e-13 * std::max(scale, 1e-300))) break;  // an invariant subspace
-            beta.push_back(nrm);
-        } else if (!(nrm > 0)) {
-            return 0.0;
-        }
-        double* q = &Q[j * M];
-        for (int64_t a = 0; a < M; ++a) q[a] = y[a] / nrm;
-        // w = D q = G q - l1 x (x . q)
-        const double xq = dot(x.data(), q);
-        for (int64_t a = 0; a < M; ++a) w[a] = dot(&G[a * M], q) - l1 * x[a] * xq;
-        alpha.push_back(dot(q, w.data()));
-        y = w;
-    }
-    const int64_t m = static_cast<int64_t>(alpha.size());
-    if (m == 0) return 0.0;
-    // Largest eigenvalue of the tridiagonal (alpha, beta): bisection on the
-    // Sturm count inside the Gershgorin interval.
-    double lo = std::numeric_limits<double>::infinity(), hi = -lo;
-    for (int64_t i = 0; i < m; ++i) {
-        const double r = (i > 0 ? std::abs(beta[i - 1]) : 0.0) + (i + 1 < m ? std::abs(beta[i]) : 0.0);
-        lo = std::min(lo, alpha[i] - r);
-        hi = std::max(hi, alpha[i] + r);
-    }
-    auto below = [&](double mu) {  // eigenvalues < mu
-        int64_t count = 0;
-        double d = 1.0;
-        for (int64_t i = 0; i < m; ++i) {
-            d = alpha[i] - mu - (i > 0 ? beta[i - 1] * beta[i - 1] / d : 0.0);
-            if (d == 0.0) d = -1e-300;
-            if (d < 0) ++count;
-        }
-        return count;
-    };
-    for (int it = 0; it < 200 && hi - lo > 1e-15 * std::max(std::abs(hi), std::abs(lo)); ++it) {
-        const double mid = 0.5 * (lo + hi);
-        if (below(mid) == m) hi = mid; else lo = mid;
-    }
-    const double l2 = 0.5 * (lo + hi);
-    return std::min(std::sqrt(std::max(l2, 0.0) / l1), 1.0);
-}
-
 double ambiguity(py::array_t<double, py::array::c_style | py::array::forcecast> G,
                  py::array_t<double, py::array::c_style | py::array::forcecast> x) {
     const int64_t M = static_cast<int64_t>(x.size());
@@ -407,7 +323,10 @@ double ambiguity(py::array_t<double, py::array::c_style | py::array::forcecast> 
         throw std::invalid_argument("ambiguity: G must be (M, M) for x of shape (M,)");
     std::vector<double> xv(x.data(), x.data() + M);
     py::gil_scoped_release release;
-    return krylov_ambiguity(G.data(), xv, M);
+#ifdef SCGP_LEAN_AVX2
+    if (use_avx2()) return avx2_isa::krylov_ambiguity(G.data(), xv, M);
+#endif
+    return base_isa::krylov_ambiguity(G.data(), xv, M);
 }
 
 }  // namespace
@@ -1199,6 +1118,111 @@ double truncated_scale(double q) {
 }
 
 // --------------------------------------------------------------------- loop
+// `engine_fast._ambiguity` for more than kAmbiguityExact hypotheses: the
+// second over the first singular value of the affinity with Gram matrix G
+// (M x M, row-major), x its dominant eigenvector. The same Rayleigh-Ritz
+// step on the same Krylov space of the deflated D = G - l1 x x^T (dimension
+// kAmbiguityKrylov, started from ones orthogonal to x), built by Lanczos
+// with full reorthogonalization; the largest eigenvalue of its tridiagonal
+// matrix by Sturm bisection. numpy's version costs 0.1 ms a fit.
+// `_lean_native.ambiguity` (`engine_fast._ambiguity` calls it), compiled
+// per instruction set like the loop: 56 -> about 15 us at 96 hypotheses.
+constexpr int64_t kAmbiguityKrylov = 10;
+
+double krylov_ambiguity(const double* G, const std::vector<double>& x, int64_t M) {
+    if (M < 2) return 0.0;
+    auto dot = [M](const double* p, const double* q) {
+        double s = 0;
+#pragma omp simd reduction(+ : s)
+        for (int64_t a = 0; a < M; ++a) s += p[a] * q[a];
+        return s;
+    };
+    double l1 = 0;
+    for (int64_t a = 0; a < M; ++a) l1 += x[a] * dot(&G[a * M], x.data());
+    if (!(l1 > 0)) return 0.0;
+    const int64_t k = std::min<int64_t>(M - 1, kAmbiguityKrylov);
+    std::vector<double> Q(k * M), y(M, 1.0), w(M);
+    double xy = 0;
+    for (int64_t a = 0; a < M; ++a) xy += x[a];
+    for (int64_t a = 0; a < M; ++a) y[a] -= xy * x[a];
+    std::vector<double> alpha, beta;
+    double scale = 0;
+    for (int64_t a = 0; a < M; ++a) scale = std::max(scale, std::abs(G[a * M + a]));
+    for (int64_t j = 0; j < k; ++j) {
+        // Orthogonalize against x and the basis so far, twice (Lanczos loses
+        // orthogonality in rounding; the Krylov space is what counts).
+        for (int pass = 0; pass < 2; ++pass) {
+            const double cx = dot(x.data(), y.data());
+            for (int64_t a = 0; a < M; ++a) y[a] -= cx * x[a];
+            for (int64_t i = 0; i < j; ++i) {
+                const double* q = &Q[i * M];
+                const double c = dot(q, y.data());
+                for (int64_t a = 0; a < M; ++a) y[a] -= c * q[a];
+            }
+        }
+        const double nrm = std::sqrt(dot(y.data(), y.data()));
+        if (j > 0) {
+            if (!(nrm > 1e-13 * std::max(scale, 1e-300))) break;  // an invariant subspace
+            beta.push_back(nrm);
+        } else if (!(nrm > 0)) {
+            return 0.0;
+        }
+        double* q = &Q[j * M];
+        for (int64_t a = 0; a < M; ++a) q[a] = y[a] / nrm;
+        // w = D q = G q - l1 x (x . q); G q four rows at a time (four
+        // independent sums per load of q: one sum chains every addition).
+        const double xq = dot(x.data(), q);
+        int64_t a = 0;
+        for (; a + 4 <= M; a += 4) {
+            const double* g0 = &G[a * M];
+            const double* g1 = g0 + M;
+            const double* g2 = g1 + M;
+            const double* g3 = g2 + M;
+            double s0 = 0, s1 = 0, s2 = 0, s3 = 0;
+#pragma omp simd reduction(+ : s0, s1, s2, s3)
+            for (int64_t b = 0; b < M; ++b) {
+                s0 += g0[b] * q[b];
+                s1 += g1[b] * q[b];
+                s2 += g2[b] * q[b];
+                s3 += g3[b] * q[b];
+            }
+            w[a] = s0 - l1 * x[a] * xq;
+            w[a + 1] = s1 - l1 * x[a + 1] * xq;
+            w[a + 2] = s2 - l1 * x[a + 2] * xq;
+            w[a + 3] = s3 - l1 * x[a + 3] * xq;
+        }
+        for (; a < M; ++a) w[a] = dot(&G[a * M], q) - l1 * x[a] * xq;
+        alpha.push_back(dot(q, w.data()));
+        y = w;
+    }
+    const int64_t m = static_cast<int64_t>(alpha.size());
+    if (m == 0) return 0.0;
+    // Largest eigenvalue of the tridiagonal (alpha, beta): bisection on the
+    // Sturm count inside the Gershgorin interval.
+    double lo = std::numeric_limits<double>::infinity(), hi = -lo;
+    for (int64_t i = 0; i < m; ++i) {
+        const double r = (i > 0 ? std::abs(beta[i - 1]) : 0.0) + (i + 1 < m ? std::abs(beta[i]) : 0.0);
+        lo = std::min(lo, alpha[i] - r);
+        hi = std::max(hi, alpha[i] + r);
+    }
+    auto below = [&](double mu) {  // eigenvalues < mu
+        int64_t count = 0;
+        double d = 1.0;
+        for (int64_t i = 0; i < m; ++i) {
+            d = alpha[i] - mu - (i > 0 ? beta[i - 1] * beta[i - 1] / d : 0.0);
+            if (d == 0.0) d = -1e-300;
+            if (d < 0) ++count;
+        }
+        return count;
+    };
+    for (int it = 0; it < 200 && hi - lo > 1e-15 * std::max(std::abs(hi), std::abs(lo)); ++it) {
+        const double mid = 0.5 * (lo + hi);
+        if (below(mid) == m) hi = mid; else lo = mid;
+    }
+    const double l2 = 0.5 * (lo + hi);
+    return std::min(std::sqrt(std::max(l2, 0.0) / l1), 1.0);
+}
+
 struct Config {
     double t2, score_width, log_miss, degeneracy_tol;
     int64_t max_iters, max_draw_factor, first, stage, spectral_rows, max_empty_draws, max_refits;
