@@ -33,10 +33,25 @@ __all__ = [
 _MAX_THREADS = 4
 
 # A per-thread (per-context) cap set by `limit_threads`: a ContextVar, so that
-# batch problems running in threads of one process each keep their own.
-_THREAD_LIMIT: contextvars.ContextVar[int | None] = contextvars.ContextVar(
+# batch problems running in threads of one process each keep their own. An
+# estimator's ``n_jobs`` is stored unresolved (`_NJobs`) and read through
+# joblib only when a block loop asks: most fits (the compiled loops) never
+# do, and joblib's reading costs 10-25 µs of a 0.1-0.3 ms fit.
+_THREAD_LIMIT: contextvars.ContextVar[int | _NJobs | None] = contextvars.ContextVar(
     "scgp_pairwise_threads", default=None
 )
+
+
+class _NJobs:
+    """An estimator's ``n_jobs`` (already checked), resolved by `effective_n_jobs` when read."""
+
+    __slots__ = ("n_jobs",)
+
+    def __init__(self, n_jobs: int | None) -> None:
+        self.n_jobs = n_jobs
+
+    def resolve(self) -> int:
+        return effective_n_jobs(self.n_jobs)
 
 
 @contextlib.contextmanager
@@ -134,7 +149,10 @@ def pairwise_threads() -> int:
     int
     """
     n = min(_MAX_THREADS, _cpu_count())
-    for limit in (_THREAD_LIMIT.get(), _env_threads(), _openmp_threads()):
+    cap = _THREAD_LIMIT.get()
+    if isinstance(cap, _NJobs):
+        cap = cap.resolve()
+    for limit in (cap, _env_threads(), _openmp_threads()):
         if limit is not None:
             n = min(n, limit)
     return max(1, n)
@@ -194,7 +212,14 @@ def fit_with_n_jobs(fit):
     @functools.wraps(fit)
     def wrapper(self, *args, **kwargs):
         self._validate_params()
-        with limit_threads(effective_n_jobs(self.n_jobs)):
+        n_jobs = self.n_jobs
+        if n_jobs is not None and int(n_jobs) == 0:
+            effective_n_jobs(n_jobs)  # raises its message
+        # The cap, resolved (through joblib) only if a block loop reads it.
+        token = _THREAD_LIMIT.set(_NJobs(n_jobs))
+        try:
             return fit(self, *args, **kwargs)
+        finally:
+            _THREAD_LIMIT.reset(token)
 
     return wrapper

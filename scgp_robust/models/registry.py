@@ -27,6 +27,10 @@ _MODELS: dict[str, tuple[str, str]] = {
 
 MODEL_NAMES: tuple[str, ...] = tuple(_MODELS)
 
+# The classes of the names looked up so far (an import per lookup cost more
+# than a small fit's bookkeeping should).
+_CLASSES: dict[str, type[GeometricModel]] = {}
+
 
 def get_model(model: Any) -> GeometricModel:
     """Return a model instance for a registry name or a model object.
@@ -52,9 +56,12 @@ def get_model(model: Any) -> GeometricModel:
                 f"unknown model {model!r}; expected one of {', '.join(MODEL_NAMES)} "
                 "or a GeometricModel instance."
             )
-        module_name, class_name = _MODELS[key]
-        module = importlib.import_module(f"{__package__}.{module_name}")
-        return getattr(module, class_name)()
+        cls = _CLASSES.get(key)
+        if cls is None:
+            module_name, class_name = _MODELS[key]
+            module = importlib.import_module(f"{__package__}.{module_name}")
+            cls = _CLASSES[key] = getattr(module, class_name)
+        return cls()
     raise ValueError(
         f"model must be a name ({', '.join(MODEL_NAMES)}) or a GeometricModel instance, "
         f"got {model!r}."
