@@ -136,3 +136,38 @@ def test_n_jobs_cap_follows_omp_num_threads(monkeypatch) -> None:
     SCGPRegressor(_RecordingRegression(), min_samples=2, residual_threshold=0.2, max_trials=5,
                   random_state=0, n_jobs=-1).fit(X, y)
     assert _RecordingRegression.counts == {1}
+
+
+def test_the_cap_is_read_inside_the_fit_and_only_when_asked(monkeypatch) -> None:
+    """``n_jobs`` caps the block threads of the fit; joblib reads it only if a block loop asks."""
+    from joblib import parallel_config
+
+    from scgp_robust import _threads, estimators
+
+    rng = np.random.default_rng(0)
+    src = rng.uniform(0, 500, (60, 2))
+    dst = src * 1.1 + 5.0 + rng.normal(0, 0.3, src.shape)
+    seen: list[int] = []
+    original = estimators.fit_correspondences
+
+    def reading(*args, **kwargs):
+        seen.append(pairwise_threads())
+        return original(*args, **kwargs)
+
+    free = pairwise_threads()
+    monkeypatch.setattr(estimators, "fit_correspondences", reading)
+    SCGPEstimator(model="homography", residual_threshold=2.0, n_jobs=1).fit(src, dst)
+    SCGPEstimator(model="homography", residual_threshold=2.0, n_jobs=2).fit(src, dst)
+    with parallel_config(n_jobs=2):
+        SCGPEstimator(model="homography", residual_threshold=2.0).fit(src, dst)
+    assert seen == [1, min(2, free), min(2, free)]
+    # Outside the fit the cap is gone again.
+    assert _threads._THREAD_LIMIT.get() is None
+    monkeypatch.setattr(estimators, "fit_correspondences", original)
+
+    def no_joblib(n_jobs):
+        raise AssertionError("n_jobs was resolved though no block loop asked")
+
+    monkeypatch.setattr(_threads, "effective_n_jobs", no_joblib)
+    est = SCGPEstimator(model="homography", residual_threshold=2.0).fit(src, dst)
+    assert est.inlier_mask_.sum() >= 50
