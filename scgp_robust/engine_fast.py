@@ -1446,6 +1446,7 @@ def _record_native_stats(
             float(last["sigma"]), last["G"], last["H"], _F32(last["chance"]),
         )
 
+
 def _lean_scgp(
     lm: _LeanModel,
     data: np.ndarray,
@@ -1962,10 +1963,8 @@ def _fit_pairs_compiled(
         # F and E (H comes mapped): E's frame is the identity, F's `_pair_frame`'s.
         frame = _IDENTITY_FRAME if lm.frame is not None else _frame_matrices(*scalars)
         px = lm.to_pixels(params, frame)
-        if px is not None and not math.isfinite(float(px.sum())):
-            px = None
-    if px is None or type(px) is str:
-        return _no_model(n)
+        if px is None or not math.isfinite(float(px.sum())):
+            return _no_model(n)
     return px, mask
 
 

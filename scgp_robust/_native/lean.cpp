@@ -2338,8 +2338,8 @@ py::tuple run(const std::string& model, py::array_t<double, py::array::c_style |
 // (params or None, inlier mask or None, frame (sa, sb, cx, cy, cu, cv),
 // samples drawn, the last pass, the working-frame data, pixels): params in
 // the working frame (None: no model), the mask None when it holds fewer
-// than `min_inliers` points, and for H the map in pixels ("failed" when it
-// is not finite; None for F and E, which Python maps). The last pass is
+// than `min_inliers` points (or H's map in pixels is not finite), and for
+// H that map (None for F and E, which Python maps). The last pass is
 // returned when the config's "last_pass" asks for it.
 py::object fit_pairs(const std::string& model, py::array_t<double, py::array::c_style | py::array::forcecast> src,
                      py::array_t<double, py::array::c_style | py::array::forcecast> dst, double threshold,
@@ -2466,13 +2466,12 @@ py::object fit_pairs(const std::string& model, py::array_t<double, py::array::c_
         double total = 0;
         const bool ok = scale_like_cv2(P);
         for (double x : P) total += x;
-        if (ok && std::isfinite(total)) {
-            py::array_t<double> pa({static_cast<int64_t>(3), static_cast<int64_t>(3)});
-            std::copy(P.begin(), P.end(), pa.mutable_data());
-            px = pa;
-        } else {
-            px = py::str("failed");
-        }
+        // A map that is not finite is no model: no mask, as for too few inliers.
+        if (!(ok && std::isfinite(total)))
+            return py::make_tuple(out[0], py::none(), frame, out[3], out[2], data, py::none());
+        py::array_t<double> pa({static_cast<int64_t>(3), static_cast<int64_t>(3)});
+        std::copy(P.begin(), P.end(), pa.mutable_data());
+        px = pa;
     }
     return py::make_tuple(out[0], mask, frame, out[3], out[2], data, px);
 }
