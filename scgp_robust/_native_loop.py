@@ -28,6 +28,10 @@ __all__ = [
 
 _MODELS = ("homography", "fundamental", "essential")
 
+# The compiled calls' "no index array" (no spectral subsample, no order).
+NO_INDICES = np.empty(0, dtype=np.int64)
+NO_INDICES.flags.writeable = False
+
 
 def _kernel(name: str) -> Callable[..., Any] | None:
     """The compiled function ``name``, or None: not built, switched off, or an older build.
@@ -45,13 +49,14 @@ def available(model: str) -> bool:
     return model in _MODELS and _kernel("run") is not None
 
 
-def fit_pairs_kernel() -> Callable[..., Any] | None:
-    """Compiled `scgp_robust.engine_fast.fit_correspondences` path for H, F and E, if built.
+def fit_pairs_kernel(model: str) -> Callable[..., Any] | None:
+    """Compiled `scgp_robust.engine_fast.fit_correspondences` path for ``model``, if built.
 
     The working copy, the frame, the loop and the mask in one call (see
-    ``fit_pairs`` in ``lean.cpp``); the caller maps the model to pixels.
+    ``fit_pairs`` in ``lean.cpp``); None for the models the compiled loop
+    does not serve.
     """
-    return _kernel("fit_pairs")
+    return _kernel("fit_pairs") if model in _MODELS else None
 
 
 def consistency_kernel() -> Callable[[np.ndarray, int], np.ndarray] | None:
@@ -94,12 +99,11 @@ def run(
     """
     assert _lean_native is not None
     seed = int(rng.integers(0, 2**63 - 1))
-    empty = np.empty(0, dtype=np.int64)
     out = _lean_native.run(
         model,
         data,
-        empty if spec_idx is None else spec_idx.astype(np.int64, copy=False),
-        empty if order is None else order.astype(np.int64, copy=False),
+        NO_INDICES if spec_idx is None else spec_idx.astype(np.int64, copy=False),
+        NO_INDICES if order is None else order.astype(np.int64, copy=False),
         seed,
         prior,
         config,

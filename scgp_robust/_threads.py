@@ -186,8 +186,7 @@ def effective_n_jobs(n_jobs: int | None) -> int:
     ValueError
         For 0, which means nothing.
     """
-    if n_jobs is not None and int(n_jobs) == 0:
-        raise ValueError("n_jobs must be a positive or negative integer or None, got 0.")
+    _check_n_jobs(n_jobs)
     try:
         from joblib import effective_n_jobs as joblib_n_jobs
     except ImportError:  # pragma: no cover - joblib comes with scikit-learn
@@ -198,6 +197,12 @@ def effective_n_jobs(n_jobs: int | None) -> int:
         return 1
     n_jobs = int(n_jobs)
     return n_jobs if n_jobs > 0 else max(1, _cpu_count() + 1 + n_jobs)
+
+
+def _check_n_jobs(n_jobs: int | None) -> None:
+    """Refuse ``n_jobs=0``, which means nothing (scikit-learn's rule)."""
+    if n_jobs is not None and int(n_jobs) == 0:
+        raise ValueError("n_jobs must be a positive or negative integer or None, got 0.")
 
 
 def fit_with_n_jobs(fit):
@@ -212,11 +217,9 @@ def fit_with_n_jobs(fit):
     @functools.wraps(fit)
     def wrapper(self, *args, **kwargs):
         self._validate_params()
-        n_jobs = self.n_jobs
-        if n_jobs is not None and int(n_jobs) == 0:
-            effective_n_jobs(n_jobs)  # raises its message
+        _check_n_jobs(self.n_jobs)
         # The cap, resolved (through joblib) only if a block loop reads it.
-        token = _THREAD_LIMIT.set(_NJobs(n_jobs))
+        token = _THREAD_LIMIT.set(_NJobs(self.n_jobs))
         try:
             return fit(self, *args, **kwargs)
         finally:

@@ -68,6 +68,7 @@ from .models._kernels2d import (
     _DEGENERACY_TOL,
     _F32,
     _LEAN_MODELS,
+    IDENTITY_FRAME,
     _f_sq,
     _h_minimal,
     _h_score_sq,
@@ -1532,6 +1533,20 @@ def _frame_matrices(
     return ta, tb, tb_inv
 
 
+def _guarded_t2(threshold: float) -> float:
+    """The squared working-frame threshold, kept finite and positive.
+
+    A huge threshold (everything is an inlier) must not overflow: t² is
+    capped, and the float32 kernel gain kept away from -0 (inf * -0 = NaN
+    for points behind the camera, whose kernel must be 0). A threshold far
+    below float32 resolution (t² underflowing to 0) means exact fits: t² is
+    floored so that the gain -2 / t² stays a finite float32 (an infinite
+    gain times a zero residual would be NaN). The compiled `fit_pairs`
+    applies the same bounds.
+    """
+    return min(max(threshold * threshold, 1e-38), 1e300)
+
+
 def _lean_scgp_in_frame(
     lm: _LeanModel,
     data: np.ndarray,
@@ -1579,13 +1594,7 @@ def _lean_scgp_in_frame(
     spec_idx = None
     if n > opt.max_spectral_points:
         spec_idx = np.sort(rng.choice(n, size=opt.max_spectral_points, replace=False))
-    # A huge threshold (everything is an inlier) must not overflow: t² is
-    # capped, and the float32 kernel gain kept away from -0 (inf * -0 = NaN
-    # for points behind the camera, whose kernel must be 0).
-    # A threshold far below float32 resolution (t² underflowing to 0) means
-    # exact fits: t² is floored so that the gain -2 / t² stays a finite
-    # float32 (an infinite gain times a zero residual would be NaN).
-    t2 = min(max(float(threshold) * float(threshold), 1e-38), 1e300)
+    t2 = _guarded_t2(float(threshold))
     gain = _F32(min(-2.0 / t2, -1e-30))
     schedule = opt.schedule or lm.schedule or DEFAULT_SCHEDULE[lm.name]
     log_miss = math.log1p(-confidence) if confidence < 1.0 else -math.inf
@@ -1926,12 +1935,8 @@ def _fit_pairs_compiled(
     """
     lm = _LEAN_MODELS[model_name]
     n = src.shape[0]
-    kernel = _native_loop.fit_pairs_kernel()
-    if (
-        kernel is None
-        or model_name not in ("homography", "fundamental", "essential")
-        or not lm.min_samples <= n <= _MAX_SPECTRAL_POINTS
-    ):
+    kernel = _native_loop.fit_pairs_kernel(model_name)
+    if kernel is None or not lm.min_samples <= n <= _MAX_SPECTRAL_POINTS:
         return None
     seed = _first_draw(random_state)
     schedule = lm.schedule or DEFAULT_SCHEDULE[lm.name]
@@ -1945,7 +1950,7 @@ def _fit_pairs_compiled(
             # The neighbourhood prior of the working-frame pairs (only on hard problems).
             return _prior_order(data, None, scores)
 
-    order = _NO_ORDER if scores is None else _spec_order(scores, None)
+    order = _native_loop.NO_INDICES if scores is None else _spec_order(scores, None)
     out = kernel(
         model_name, src, dst, float(threshold), lm.common_scale, lm.min_samples, order, seed,
         prior, config,
@@ -1955,24 +1960,17 @@ def _fit_pairs_compiled(
     params, mask, scalars, drawn, last, data, px = out
     if scalars is None:  # every point coincides in one image
         return _no_model(n)
-    t = float(threshold) * scalars[1]
-    _record_native_stats(stats, lm, params, drawn, last, data, None, min(max(t * t, 1e-38), 1e300))
+    t2 = _guarded_t2(float(threshold) * scalars[1])
+    _record_native_stats(stats, lm, params, drawn, last, data, None, t2)
     if params is None or mask is None:
         return _no_model(n)
     if px is None:
         # F and E (H comes mapped): E's frame is the identity, F's `_pair_frame`'s.
-        frame = _IDENTITY_FRAME if lm.frame is not None else _frame_matrices(*scalars)
+        frame = IDENTITY_FRAME if lm.frame is not None else _frame_matrices(*scalars)
         px = lm.to_pixels(params, frame)
         if px is None or not math.isfinite(float(px.sum())):
             return _no_model(n)
     return px, mask
-
-
-_EYE3 = np.eye(3)
-_EYE3.flags.writeable = False
-_IDENTITY_FRAME = (_EYE3, _EYE3, _EYE3)  # `_identity_frame`'s (E's frame), shared
-_NO_ORDER = np.empty(0, dtype=np.int64)
-_NO_ORDER.flags.writeable = False
 
 
 def fit_correspondences(

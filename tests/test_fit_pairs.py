@@ -17,7 +17,7 @@ from _scenes import STEREO_K, stereo_projections
 from scgp_robust import _native_loop, engine_fast
 
 pytestmark = pytest.mark.skipif(
-    _native_loop.fit_pairs_kernel() is None,
+    _native_loop.fit_pairs_kernel("homography") is None,
     reason="the compiled loop is not built or is switched off",
 )
 
@@ -58,7 +58,7 @@ def _fit(model: str, src, dst, t: float, random_state, diagnostics: bool, scores
 
 
 def _python_path(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(_native_loop, "fit_pairs_kernel", lambda: None)
+    monkeypatch.setattr(_native_loop, "fit_pairs_kernel", lambda model: None)
 
 
 def _unit(M: np.ndarray) -> np.ndarray:
@@ -198,7 +198,7 @@ def test_huge_finite_coordinates_take_the_python_path() -> None:
     src[1] = 1.6e308
     schedule = engine_fast.DEFAULT_SCHEDULE["homography"]
     config = engine_fast._native_config("homography", 0.0, -5.0, 100, schedule)
-    kernel = _native_loop.fit_pairs_kernel()
+    kernel = _native_loop.fit_pairs_kernel("homography")
     rng = np.random.default_rng(0)
     order = np.empty(0, dtype=np.int64)
     assert kernel("homography", src, dst, 2.0, False, 4, order, rng, None, config) is None
@@ -234,6 +234,6 @@ def test_switching_the_compiled_loop_off_switches_this_path_off(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     monkeypatch.setenv("SCGP_ROBUST_NATIVE", "0")
-    assert _native_loop.fit_pairs_kernel() is None
+    assert _native_loop.fit_pairs_kernel("homography") is None
     src, dst = _homography_scene(60, 0.7, 0)
     assert _fit("homography", src, dst, 2.0, 0, False).params is not None

@@ -2346,6 +2346,8 @@ py::object fit_pairs(const std::string& model, py::array_t<double, py::array::c_
                      bool common_scale, int64_t min_inliers,
                      py::array_t<int64_t, py::array::c_style | py::array::forcecast> order, py::object rng_in,
                      py::object prior_fn, py::dict c) {
+    if (model != "homography" && model != "fundamental" && model != "essential")
+        throw std::invalid_argument("model must be 'homography', 'fundamental' or 'essential'");
     if (src.ndim() != 2 || src.shape(1) != 2 || dst.ndim() != 2 || dst.shape(1) != 2 ||
         dst.shape(0) != src.shape(0))
         throw std::invalid_argument("src and dst must both have shape (N, 2)");
@@ -2430,10 +2432,8 @@ py::object fit_pairs(const std::string& model, py::array_t<double, py::array::c_
         out = run_loop<HModel>(pts, pts, nullptr, cfg, rng, ord, prior);
     else if (model == "fundamental")
         out = run_loop<FModel>(pts, pts, nullptr, cfg, rng, ord, prior);
-    else if (model == "essential")
-        out = run_loop<EModel>(pts, pts, nullptr, cfg, rng, ord, prior);
     else
-        throw std::invalid_argument("model must be 'homography', 'fundamental' or 'essential'");
+        out = run_loop<EModel>(pts, pts, nullptr, cfg, rng, ord, prior);
     py::tuple frame = py::make_tuple(sa, sb, mean[0], mean[1], mean[2], mean[3]);
     if (out[0].is_none()) return py::make_tuple(py::none(), py::none(), frame, out[3], out[2], data, py::none());
     // `_native_result`'s mask: the inliers at the threshold, at least `min_inliers`.
@@ -2451,18 +2451,15 @@ py::object fit_pairs(const std::string& model, py::array_t<double, py::array::c_
     if (model == "homography") {
         // `_h_to_pixels`: Tb^-1 (H Ta), scaled as cv2 scales it (None when
         // that fails or is not finite).
+        using sampson_lm::Mat3;
         py::array_t<double> hp = out[0].cast<py::array_t<double>>();
-        const double* h = hp.data();
-        const double ta[9] = {sa, 0.0, -sa * mean[0], 0.0, sa, -sa * mean[1], 0.0, 0.0, 1.0};
-        const double tbi[9] = {1.0 / sb, 0.0, mean[2], 0.0, 1.0 / sb, mean[3], 0.0, 0.0, 1.0};
-        double hm[9];
+        Mat3 H;
+        std::copy(hp.data(), hp.data() + 9, H.a);
+        const Mat3 ta{{sa, 0.0, -sa * mean[0], 0.0, sa, -sa * mean[1], 0.0, 0.0, 1.0}};
+        const Mat3 tbi{{1.0 / sb, 0.0, mean[2], 0.0, 1.0 / sb, mean[3], 0.0, 0.0, 1.0}};
+        const Mat3 M = sampson_lm::mul(tbi, sampson_lm::mul(H, ta));
         Vec9 P;
-        for (int r = 0; r < 3; ++r)
-            for (int q = 0; q < 3; ++q)
-                hm[3 * r + q] = h[3 * r] * ta[q] + h[3 * r + 1] * ta[3 + q] + h[3 * r + 2] * ta[6 + q];
-        for (int r = 0; r < 3; ++r)
-            for (int q = 0; q < 3; ++q)
-                P[3 * r + q] = tbi[3 * r] * hm[q] + tbi[3 * r + 1] * hm[3 + q] + tbi[3 * r + 2] * hm[6 + q];
+        std::copy(M.a, M.a + 9, P.begin());
         double total = 0;
         const bool ok = scale_like_cv2(P);
         for (double x : P) total += x;

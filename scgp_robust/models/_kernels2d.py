@@ -629,11 +629,14 @@ def _identity_frame(
     x0, y0, x1, y1 = np.ptp(data, axis=0).tolist()  # one reduction for both images
     if not ((x0 or y0) and (x1 or y1)):
         return None
-    return (_EYE3, _EYE3, _EYE3), threshold
+    return IDENTITY_FRAME, threshold
 
 
 _EYE3 = np.eye(3)
-_EYE3.flags.writeable = False  # shared by every call's frame
+_EYE3.flags.writeable = False
+# E's frame, ``(Ta, Tb, Tb⁻¹)`` all the identity: one read-only tuple shared
+# by every call (and by the compiled path, `engine_fast._fit_pairs_compiled`).
+IDENTITY_FRAME = (_EYE3, _EYE3, _EYE3)
 
 
 # Hypotheses a strided prefilter keeps at the least, and the share kept.
