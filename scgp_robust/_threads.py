@@ -43,15 +43,21 @@ _THREAD_LIMIT: contextvars.ContextVar[int | _NJobs | None] = contextvars.Context
 
 
 class _NJobs:
-    """An estimator's ``n_jobs`` (already checked), resolved by `effective_n_jobs` when read."""
+    """An estimator's ``n_jobs`` (already checked), resolved by `effective_n_jobs` when first read.
 
-    __slots__ = ("n_jobs",)
+    The fit's block loops may read the cap several times; joblib is asked once.
+    """
+
+    __slots__ = ("n_jobs", "_resolved")
 
     def __init__(self, n_jobs: int | None) -> None:
         self.n_jobs = n_jobs
+        self._resolved: int | None = None
 
     def resolve(self) -> int:
-        return effective_n_jobs(self.n_jobs)
+        if self._resolved is None:
+            self._resolved = effective_n_jobs(self.n_jobs)
+        return self._resolved
 
 
 @contextlib.contextmanager
