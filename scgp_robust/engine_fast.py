@@ -278,6 +278,12 @@ _LINE_RATIO = 0.05
 _LINE_SPREAD = 6
 _LINE_OTHERS = 64
 _LINE_GROWN = 3
+# Matches the winner extrapolates to (`_complete_uncertain`): a match outside
+# the threshold is retried when its residual is within the threshold plus
+# this many standard deviations of the winner's prediction there; at most
+# this many, least surprising first.
+_UNCERTAIN_SDS = 3.0
+_UNCERTAIN_TRIED = 8
 _GUIDED_SHARE = 0.25
 _GUIDE_EVERY = max(1, round(1 / _GUIDED_SHARE)) if _GUIDED_SHARE > 0 else 1
 # The essential matrix's final search on the manifold
@@ -687,13 +693,24 @@ def _polish_width(lm: _LeanModel, r2: np.ndarray, t2: float) -> float:
     with fewer than 5 inliers).
     """
     t = math.sqrt(t2)
+    sigma = _inlier_scale(lm, r2, t2)
+    if sigma is None:
+        return _POLISH_DOMAIN_MAX * t
+    return min(max(_POLISH_TUKEY * sigma, _POLISH_DOMAIN_MIN * t), _POLISH_DOMAIN_MAX * t)
+
+
+def _inlier_scale(lm: _LeanModel, r2: np.ndarray, t2: float) -> float | None:
+    """Noise scale of the inliers, from their median residual allowing for the truncation at ``t``.
+
+    None with fewer than 5 inliers.
+    """
     inl = r2[r2 <= t2]
     if inl.shape[0] < 5:
-        return _POLISH_DOMAIN_MAX * t
+        return None
     # The upper median, as the compiled port takes it.
     med = math.sqrt(float(np.partition(inl, inl.shape[0] // 2)[inl.shape[0] // 2]))
-    sigma = t * _truncated_scale(med / t, radial=lm.name not in _EPIPOLAR)
-    return min(max(_POLISH_TUKEY * sigma, _POLISH_DOMAIN_MIN * t), _POLISH_DOMAIN_MAX * t)
+    t = math.sqrt(t2)
+    return t * _truncated_scale(med / t, radial=lm.name not in _EPIPOLAR)
 
 
 def _fundamental_polish(lm: _LeanModel, pts: _Points, best: _Best, t2: float) -> _Best:
@@ -863,6 +880,87 @@ def _complete_line(
     top = np.argsort(-raw, kind="stable")[:_LINE_GROWN]
     for k in top[raw[top] > bar]:
         params, r2, _ = _refit_reselect(lm, pts, hyps[k], t2)
+        score = _consensus(r2, t2)
+        if score > grown.score:
+            grown = _local_optimize(lm, pts, _Best(score, params, r2), t2, rng)
+    if grown is best:
+        return best
+    return _widen(lm, pts, _polish(lm, pts, grown, t2), t2, rng)
+
+
+def _h_prediction_rows(h: np.ndarray, pts: _Points, idx: np.ndarray) -> np.ndarray:
+    """Jacobians ``(k, 2, 9)`` of the mapped points ``H(x)`` of matches ``idx`` in H's entries."""
+    x = pts.sh[:, idx]
+    q = h.reshape(3, 3) @ x
+    inv_w = 1.0 / q[2]
+    J = np.zeros((idx.shape[0], 2, 9))
+    xw = (x * inv_w).T
+    J[:, 0, 0:3] = xw
+    J[:, 1, 3:6] = xw
+    J[:, 0, 6:9] = -(q[0] * inv_w)[:, None] * xw
+    J[:, 1, 6:9] = -(q[1] * inv_w)[:, None] * xw
+    return J
+
+
+def _complete_uncertain(
+    lm: _LeanModel, pts: _Points, best: _Best, t2: float, rng: np.random.Generator
+) -> _Best:
+    """Retry the matches where the winning homography only extrapolates.
+
+    Inliers bunched in part of the image (a band of matches, with one or
+    two elsewhere) pin a homography down there and leave it loose
+    everywhere else: a true match far from them can sit 10 px off the
+    winner while the winner's own uncertainty there is as large, so its
+    residual says nothing against it. No resampling reaches it, since local
+    optimization only draws from the inliers. The uncertainty is the
+    first-order one of a least-squares fit to the inliers: the covariance
+    of ``H``'s entries is ``σ² (JᵀJ)⁺`` (``J`` the Jacobian of the inliers'
+    mapped points, ``σ`` their noise scale, `_inlier_scale`; the
+    pseudo-inverse without ``H``'s own direction, which changes no mapped
+    point, is ``(JᵀJ + ĥĥᵀ)⁻¹`` on the rest), and the prediction's variance
+    at a match is its own Jacobian through it (Hartley and Zisserman,
+    ch. 5). Matches outside the threshold within ``_UNCERTAIN_SDS``
+    standard deviations of it (at most ``_UNCERTAIN_TRIED``, least
+    surprising first) are each added to the inliers and refitted; a
+    refit replaces the winner only when its consensus is larger, then is
+    grown, polished and widened as the winner was. ExtremeZoom at 1 px:
+    the band's 13 matches, 3.7 px from the annotation, against 14 with the
+    far match, 1.06 px.
+    """
+    if lm.name != "homography":
+        return best
+    inl = np.flatnonzero(best.r2 <= t2)
+    out = np.flatnonzero((best.r2 > t2) & np.isfinite(best.r2))
+    sigma = _inlier_scale(lm, best.r2, t2)
+    if out.shape[0] == 0 or inl.shape[0] <= lm.fit_size or sigma is None:
+        return best
+    h = best.params
+    Ji = _h_prediction_rows(h, pts, inl).reshape(-1, 9)
+    hn = h * (1.0 / math.sqrt(float(h @ h)))
+    try:
+        L = np.linalg.cholesky(Ji.T @ Ji + np.outer(hn, hn))
+    except np.linalg.LinAlgError:
+        return best
+    Jo = _h_prediction_rows(h, pts, out).reshape(-1, 9)
+    # Variance over σ² of each mapped point: |L⁻¹ Jᵀ|² summed over its two rows.
+    Z = np.linalg.solve(L, Jo.T)
+    sd = sigma * np.sqrt((Z * Z).sum(axis=0).reshape(-1, 2).sum(axis=1))
+    excess = np.sqrt(best.r2[out]) - math.sqrt(t2)
+    near = np.flatnonzero((sd > 0) & (excess <= _UNCERTAIN_SDS * sd))
+    if near.shape[0] == 0:
+        return best
+    near = near[np.argsort(excess[near] / sd[near], kind="stable")][:_UNCERTAIN_TRIED]
+    grown = best
+    for j in out[near]:
+        mask = best.r2 <= t2
+        mask[j] = True
+        params = lm.fit(pts, mask)
+        if params is None:
+            continue
+        r2 = lm.sq(params, pts)
+        if not r2[j] <= t2:
+            continue  # only a refit that explains the match is worth growing
+        params, r2, _ = _refit_reselect(lm, pts, params, t2, r2)
         score = _consensus(r2, t2)
         if score > grown.score:
             grown = _local_optimize(lm, pts, _Best(score, params, r2), t2, rng)
@@ -1313,6 +1411,8 @@ def _native_config(
             "line_spread": _LINE_SPREAD,
             "line_others": _LINE_OTHERS,
             "line_grown": _LINE_GROWN,
+            "uncertain_sds": _UNCERTAIN_SDS,
+            "uncertain_tried": _UNCERTAIN_TRIED,
             "f_polish_steps": _F_POLISH_STEPS,
             "f_polish_tol": _F_POLISH_TOL,
         }
@@ -1476,7 +1576,8 @@ def _lean_scgp(
     until RANSAC's confidence bound on the best inlier share is met (or
     ``max_iters`` samples are drawn), so small and hard sets get the draws
     they need. The winner is polished by reweighted least squares; for F, a
-    dominant plane among its inliers triggers plane-and-parallax.
+    dominant plane among its inliers triggers plane-and-parallax; a
+    homography retries the matches where it only extrapolates.
 
     ``stats``, when given, receives what an estimator reports beyond the
     model (samples drawn, the last spectral pass's point indicator and its
@@ -1845,6 +1946,7 @@ def _lean_scgp_in_frame(
                     best = _Best(_consensus(r2, t2), params, r2)
     best = _widen(lm, pts, _polish(lm, pts, best, t2), t2, rng)
     best = _complete_line(lm, pts, best, t2, rng)
+    best = _complete_uncertain(lm, pts, best, t2, rng)
     if lm.name == "fundamental":
         best = _fundamental_polish(lm, pts, best, t2)
     if lm.name == "essential":

@@ -1239,6 +1239,8 @@ struct Config {
     double guide_share;
     double line_ratio;
     int64_t line_spread, line_others, line_grown;
+    double uncertain_sds;  // `_complete_uncertain`: deviations past the threshold, matches tried
+    int64_t uncertain_tried;
     int f_polish_steps;  // F's last polish: Levenberg-Marquardt steps and tolerance
     double f_polish_tol;
     epolish::SearchConfig search;  // E only: the final five-point search (rounds 0: none)
@@ -1276,6 +1278,20 @@ std::vector<int64_t> where_le(const std::vector<double>& r2, double t2) {
     return out;
 }
 
+// `_inlier_scale`: the inliers' noise scale from their (upper) median
+// residual, allowing for the truncation at the threshold; -1 with fewer
+// than 5 inliers.
+template <class Model>
+double inlier_scale(const std::vector<double>& r2, double t2) {
+    const double t = std::sqrt(t2);
+    std::vector<double> r;
+    for (double e : r2)
+        if (e <= t2) r.push_back(std::sqrt(e));
+    if (r.size() < 5) return -1.0;
+    std::nth_element(r.begin(), r.begin() + r.size() / 2, r.end());
+    return t * truncated_scale<Model>(r[r.size() / 2] / t);
+}
+
 // `_polish_width`: where the polish's biweight reaches zero. Tukey's
 // 4.685 noise scales, the scale estimated from the inliers' median residual
 // (allowing for their truncation at the threshold), within [lo, hi]
@@ -1284,12 +1300,8 @@ std::vector<int64_t> where_le(const std::vector<double>& r2, double t2) {
 template <class Model>
 double polish_width(const std::vector<double>& r2, const Config& cfg) {
     const double t = std::sqrt(cfg.t2);
-    std::vector<double> r;
-    for (double e : r2)
-        if (e <= cfg.t2) r.push_back(std::sqrt(e));
-    if (r.size() < 5) return cfg.polish_domain_max * t;
-    std::nth_element(r.begin(), r.begin() + r.size() / 2, r.end());
-    const double sigma = t * truncated_scale<Model>(r[r.size() / 2] / t);
+    const double sigma = inlier_scale<Model>(r2, cfg.t2);
+    if (!(sigma >= 0)) return cfg.polish_domain_max * t;
     return std::min(std::max(cfg.polish_tukey * sigma, cfg.polish_domain_min * t),
                     cfg.polish_domain_max * t);
 }
@@ -1605,6 +1617,143 @@ Best complete_line(const Pts& pts, const Pts& spec, const Config& cfg, Rng& rng,
     for (const auto& [raw, h] : top) {
         if (!(raw > bar)) continue;  // LO-RANSAC's rule: only a new raw best is grown
         Vec9 params = h;
+        HModel::sq_all(params.data(), pts, r2.data());
+        loop.refit_reselect(params, r2, t2);
+        const double s = loop.score(r2);
+        if (s > grown.score) {
+            Best cand;
+            cand.valid = true;
+            cand.score = s;
+            cand.params = params;
+            cand.r2 = r2;
+            grown = loop.local_optimize(cand);
+            changed = true;
+        }
+    }
+    if (!changed) return best;
+    return widen<HModel>(pts, spec, cfg, rng, loop.polish(grown));
+}
+
+// `_h_prediction_rows`: the Jacobian (2 x 9, row-major) of the mapped point
+// H(x) of match i in H's entries; false behind the camera.
+bool h_prediction_rows(const double* h, const Pts& P, int64_t i, double J[18]) {
+    const double x = P.x[i], y = P.y[i];
+    const double w = h[6] * x + h[7] * y + h[8];
+    if (!(w > 0)) return false;
+    const double iw = 1.0 / w;
+    const double u = (h[0] * x + h[1] * y + h[2]) * iw, v = (h[3] * x + h[4] * y + h[5]) * iw;
+    const double xw[3] = {x * iw, y * iw, iw};
+    for (int k = 0; k < 18; ++k) J[k] = 0.0;
+    for (int k = 0; k < 3; ++k) {
+        J[k] = xw[k];
+        J[9 + 3 + k] = xw[k];
+        J[6 + k] = -u * xw[k];
+        J[9 + 6 + k] = -v * xw[k];
+    }
+    return true;
+}
+
+// `_complete_uncertain`: matches outside the threshold where the winning
+// homography only extrapolates (its first-order prediction deviation there,
+// from the inliers' Jacobian and noise scale, leaves their residual within
+// uncertain_sds deviations past the threshold) are each added to the
+// inliers and refitted, least surprising first (at most uncertain_tried); a
+// refit replaces the winner only when its consensus is larger (then grown,
+// polished and widened as the winner was).
+Best complete_uncertain(const Pts& pts, const Pts& spec, const Config& cfg, Rng& rng,
+                        const Loop<HModel>& loop, const Best& best) {
+    const double t2 = cfg.t2;
+    std::vector<int64_t> inl, out;
+    for (int64_t i = 0; i < pts.n; ++i) {
+        if (best.r2[i] <= t2)
+            inl.push_back(i);
+        else if (std::isfinite(best.r2[i]))
+            out.push_back(i);
+    }
+    const double sigma = inlier_scale<HModel>(best.r2, t2);
+    if (out.empty() || static_cast<int64_t>(inl.size()) <= HModel::fit_size || !(sigma >= 0)) return best;
+    const double* h = best.params.data();
+    double hh = 0;
+    for (int k = 0; k < 9; ++k) hh += h[k] * h[k];
+    const double hs = 1.0 / std::sqrt(hh);
+    // JᵀJ + ĥĥᵀ over the inliers, then its Cholesky factor. An inlier's
+    // rows are [p, 0, -u p] and [0, p, -v p] with p = (x, y, 1) / w, so JᵀJ
+    // has the DLT moments' blocks [[Z, 0, -Zu], [0, Z, -Zv], [-Zu, -Zv, Zr]]
+    // with Z = Σ p pᵀ, Zu = Σ u p pᵀ, Zv = Σ v p pᵀ, Zr = Σ (u² + v²) p pᵀ.
+    double Z[4][9] = {};
+    for (int64_t i : inl) {
+        const double x = pts.x[i], y = pts.y[i];
+        const double w = h[6] * x + h[7] * y + h[8];
+        if (!(w > 0)) return best;
+        const double iw = 1.0 / w;
+        const double u = (h[0] * x + h[1] * y + h[2]) * iw, v = (h[3] * x + h[4] * y + h[5]) * iw;
+        const double p[3] = {x * iw, y * iw, iw};
+        const double c[4] = {1.0, u, v, u * u + v * v};
+        for (int a = 0; a < 3; ++a)
+            for (int b = a; b < 3; ++b) {
+                const double pp = p[a] * p[b];
+                for (int k = 0; k < 4; ++k) Z[k][a * 3 + b] += c[k] * pp;
+            }
+    }
+    double A[81], J[18];
+    for (int a = 0; a < 9; ++a)
+        for (int b = 0; b < 9; ++b) A[a * 9 + b] = h[a] * hs * h[b] * hs;
+    for (int a = 0; a < 3; ++a)
+        for (int b = 0; b < 3; ++b) {
+            const int e = a <= b ? a * 3 + b : b * 3 + a;
+            A[a * 9 + b] += Z[0][e];
+            A[(3 + a) * 9 + 3 + b] += Z[0][e];
+            A[a * 9 + 6 + b] -= Z[1][e];
+            A[(6 + a) * 9 + b] -= Z[1][e];
+            A[(3 + a) * 9 + 6 + b] -= Z[2][e];
+            A[(6 + a) * 9 + 3 + b] -= Z[2][e];
+            A[(6 + a) * 9 + 6 + b] += Z[3][e];
+        }
+    double L[81] = {0};
+    for (int j = 0; j < 9; ++j) {
+        double d = A[j * 9 + j];
+        for (int k = 0; k < j; ++k) d -= L[j * 9 + k] * L[j * 9 + k];
+        if (!(d > 0) || !std::isfinite(d)) return best;
+        d = std::sqrt(d);
+        L[j * 9 + j] = d;
+        for (int i = j + 1; i < 9; ++i) {
+            double s = A[i * 9 + j];
+            for (int k = 0; k < j; ++k) s -= L[i * 9 + k] * L[j * 9 + k];
+            L[i * 9 + j] = s / d;
+        }
+    }
+    const double t = std::sqrt(t2);
+    std::vector<std::pair<double, int64_t>> near;  // (excess over deviation, match)
+    for (int64_t j : out) {
+        if (!h_prediction_rows(h, pts, j, J)) continue;
+        double q = 0;  // |L⁻¹ Jᵀ|² over the two rows
+        for (int r = 0; r < 2; ++r) {
+            double z[9];
+            for (int i = 0; i < 9; ++i) {
+                double s = J[r * 9 + i];
+                for (int k = 0; k < i; ++k) s -= L[i * 9 + k] * z[k];
+                z[i] = s / L[i * 9 + i];
+                q += z[i] * z[i];
+            }
+        }
+        const double sd = sigma * std::sqrt(q);
+        const double excess = std::sqrt(best.r2[j]) - t;
+        if (sd > 0 && excess <= cfg.uncertain_sds * sd) near.push_back({excess / sd, j});
+    }
+    if (near.empty()) return best;
+    std::stable_sort(near.begin(), near.end(),
+                     [](const auto& a, const auto& b) { return a.first < b.first; });
+    if (static_cast<int64_t>(near.size()) > cfg.uncertain_tried) near.resize(cfg.uncertain_tried);
+    Best grown = best;
+    bool changed = false;
+    std::vector<double> r2(pts.n);
+    for (const auto& [z, j] : near) {
+        std::vector<int64_t> sel = inl;
+        sel.insert(std::lower_bound(sel.begin(), sel.end(), j), j);
+        Vec9 params;
+        // Only a refit that explains the match is worth growing.
+        if (!HModel::fit(pts, sel, nullptr, params) || !(HModel::sq_one(params.data(), pts, j) <= t2))
+            continue;
         HModel::sq_all(params.data(), pts, r2.data());
         loop.refit_reselect(params, r2, t2);
         const double s = loop.score(r2);
@@ -2197,6 +2346,7 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
     best = widen<Model>(pts, spec, cfg, rng, loop.polish(best));
     if constexpr (std::is_same_v<Model, HModel>) {
         best = complete_line(pts, spec, cfg, rng, loop, best);
+        best = complete_uncertain(pts, spec, cfg, rng, loop, best);
     }
     // `_adopt`: the mask follows a final polished model unless it keeps
     // fewer than `least` inliers (then the winner stands).
@@ -2289,6 +2439,8 @@ Config parse_config(const py::dict& c) {
     cfg.line_spread = c["line_spread"].cast<int64_t>();
     cfg.line_others = c["line_others"].cast<int64_t>();
     cfg.line_grown = c["line_grown"].cast<int64_t>();
+    cfg.uncertain_sds = c["uncertain_sds"].cast<double>();
+    cfg.uncertain_tried = c["uncertain_tried"].cast<int64_t>();
     cfg.f_polish_steps = c["f_polish_steps"].cast<int>();
     cfg.f_polish_tol = c["f_polish_tol"].cast<double>();
     if (c.contains("search_rounds")) {
