@@ -76,7 +76,7 @@ from .models._kernels2d import (
     _LeanModel,
     _Points,
 )
-from .models._linalg import mixture_noise
+from .models._linalg import mixture_loglik, mixture_noise
 from .models.essential import local_five_point
 from .models.fundamental import lies_on_one_line, refine_fundamental
 
@@ -241,6 +241,9 @@ _WIDEN_SIGMAS = 3.0
 _WIDEN_F_MAX = 2.0
 _NOISE_WINDOW = 5.0
 _NOISE_EM_STEPS = 20
+# EM steps of the maps' likelihood (`_map_loglik`): on homogr half the fits
+# converge within 10 steps, nine in ten within 40.
+_LOGLIK_EM_STEPS = 100
 # Inner fits of the widened local optimization: the fit on every widened
 # inlier, and for F one random subset too (it moved kusvod2's failures at
 # 0.75 px from 0.137 to 0.113; for the homographies it changed no result
@@ -789,7 +792,25 @@ def _widen(
     # winner's support at the threshold, `_refit_reselect`'s rule.
     if np.count_nonzero(out.r2 <= t2) < np.count_nonzero(best.r2 <= t2) // 2:
         return best
-    return _Best(_consensus(out.r2, t2), out.params, out.r2)
+    score = _consensus(out.r2, t2)
+    if (
+        lm.name not in _EPIPOLAR
+        and not score > best.score
+        and not _map_loglik(out.r2, pts, t2) > _map_loglik(best.r2, pts, t2)
+    ):
+        return best
+    return _Best(score, out.params, out.r2)
+
+
+def _map_loglik(r2: np.ndarray, pts: _Points, t2: float) -> float:
+    """MLESAC's log-likelihood of a map's squared transfer errors ``r2`` (`mixture_loglik`).
+
+    Gaussian inliers of the scale EM fits, outliers uniform over the
+    destination points' bounding box; -inf without a fit.
+    """
+    ext = pts.data[:, 2:4].max(axis=0) - pts.data[:, 2:4].min(axis=0)
+    ll = mixture_loglik(r2, float(ext[0] * ext[1]) / math.pi, True, 0.25 * t2, _LOGLIK_EM_STEPS)
+    return -math.inf if ll is None else ll
 
 
 def _essential_search(pts: _Points, best: _Best, t2: float, rng: np.random.Generator) -> _Best:
@@ -1398,6 +1419,7 @@ def _native_config(
             "widen_sigmas": _WIDEN_SIGMAS,
             "widen_f_max": _WIDEN_F_MAX,
             "noise_window": _NOISE_WINDOW,
+            "loglik_em_steps": _LOGLIK_EM_STEPS,
             "noise_em_steps": _NOISE_EM_STEPS,
             "widen_inner": _WIDEN_INNER.get(name, 1),
             "hard_share": _HARD_SHARE,

@@ -1048,6 +1048,30 @@ bool mixture_noise(const std::vector<double>& r2, double w2, bool radial, double
     return true;
 }
 
+// `models._linalg.mixture_loglik`: the log-likelihood of every residual
+// under the mixture `mixture_noise` fits (those beyond w2 are outliers of
+// the same uniform density); false without a fit or a positive w2.
+bool mixture_loglik(const std::vector<double>& r2, double w2, bool radial, double var, int64_t steps,
+                    double& ll) {
+    if (!(w2 > 0)) return false;
+    double sigma, share;
+    if (!mixture_noise(r2, w2, radial, var, steps, sigma, share)) return false;
+    const double v = sigma * sigma;
+    const double p_out = radial ? 1.0 / w2 : 1.0 / std::sqrt(w2);
+    const double c = (radial ? 0.5 / v : std::sqrt(2.0 / (M_PI * v))) * share;
+    const double floor = (1.0 - share) * p_out;
+    ll = 0;
+    int64_t beyond = 0;
+    for (double e : r2) {
+        if (e <= w2)
+            ll += std::log(std::exp(e * (-0.5 / v)) * c + floor);
+        else
+            ++beyond;
+    }
+    ll += static_cast<double>(beyond) * std::log(floor);
+    return true;
+}
+
 #include "sampson_lm.hpp"
 #include "essential.hpp"
 
@@ -1232,6 +1256,7 @@ struct Config {
     int64_t polish_steps;
     double widen_maps, widen_sigmas, widen_f_max, noise_window;
     int64_t noise_em_steps, widen_inner;
+    int64_t loglik_em_steps;  // `_map_loglik`'s EM steps
     double hard_share;
     int64_t round_growth;
     int64_t parallax_h_samples, parallax_pairs;
@@ -1449,6 +1474,24 @@ double noise_scale(const std::vector<double>& r2, double t2, bool radial, const 
     return sigma;
 }
 
+// `_map_loglik`: MLESAC's log-likelihood of a map's squared transfer errors,
+// outliers uniform over the destination points' bounding box; -inf without
+// a fit.
+double map_loglik(const std::vector<double>& r2, const Pts& pts, const Config& cfg) {
+    if (pts.n == 0) return -kInf;
+    double u0 = kInf, u1 = -kInf, v0 = kInf, v1 = -kInf;
+    for (int64_t i = 0; i < pts.n; ++i) {
+        u0 = std::min(u0, pts.u[i]);
+        u1 = std::max(u1, pts.u[i]);
+        v0 = std::min(v0, pts.v[i]);
+        v1 = std::max(v1, pts.v[i]);
+    }
+    double ll;
+    if (!mixture_loglik(r2, (u1 - u0) * (v1 - v0) / M_PI, true, 0.25 * cfg.t2, cfg.loglik_em_steps, ll))
+        return -kInf;
+    return ll;
+}
+
 // `_widen`: local optimization and polish of the winner at a widened
 // threshold (the maps: widen_maps thresholds; F: widen_sigmas noise scales,
 // at most widen_f_max thresholds). Only a search: the mask stays at t.
@@ -1479,6 +1522,13 @@ Best widen(const Pts& pts, const Pts& spec, const Config& cfg, Rng& rng, const B
         keeps += out.r2[i] <= cfg.t2;
     }
     if (keeps < had / 2) return best;
+    out.score = consensus(out.r2.data(), pts.n, cfg.t2, cfg.score_width);  // at the threshold
+    // A map that wins only at the widened threshold (a smaller consensus at
+    // the threshold) must also explain the data better: MLESAC's likelihood.
+    if constexpr (Model::radial) {
+        if (!(out.score > best.score) && !(map_loglik(out.r2, pts, cfg) > map_loglik(best.r2, pts, cfg)))
+            return best;
+    }
     return out;
 }
 
@@ -2428,6 +2478,7 @@ Config parse_config(const py::dict& c) {
     cfg.widen_f_max = c["widen_f_max"].cast<double>();
     cfg.noise_window = c["noise_window"].cast<double>();
     cfg.noise_em_steps = c["noise_em_steps"].cast<int64_t>();
+    cfg.loglik_em_steps = c["loglik_em_steps"].cast<int64_t>();
     cfg.widen_inner = c["widen_inner"].cast<int64_t>();
     cfg.hard_share = c["hard_share"].cast<double>();
     cfg.round_growth = c["round_growth"].cast<int64_t>();

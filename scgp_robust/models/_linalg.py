@@ -234,6 +234,31 @@ def mixture_noise(
     return math.sqrt(var), share
 
 
+def mixture_loglik(
+    r2: np.ndarray, w2: float, radial: bool, var: float, steps: int
+) -> float | None:
+    """Log-likelihood of every residual under the mixture `mixture_noise` fits (MLESAC's score).
+
+    The residuals beyond ``w2`` count as outliers of the same uniform
+    density as those within it. None when `mixture_noise` gives no fit or
+    ``w2`` is not positive.
+    """
+    if not w2 > 0:
+        return None
+    fit = mixture_noise(r2, w2, radial, var, steps)
+    if fit is None:
+        return None
+    sigma, share = fit
+    var = sigma * sigma
+    p_out = 1.0 / w2 if radial else 1.0 / math.sqrt(w2)
+    s = r2[r2 <= w2]
+    c = 0.5 / var if radial else math.sqrt(2.0 / (math.pi * var))
+    p = np.exp(s * (-0.5 / var)) * (share * c)
+    p += (1.0 - share) * p_out
+    beyond = r2.shape[0] - s.shape[0]
+    return float(np.log(p).sum()) + beyond * math.log((1.0 - share) * p_out)
+
+
 def coincident_samples(samples: np.ndarray) -> np.ndarray:
     """Flag samples whose points all coincide (scale-invariant).
 
