@@ -277,6 +277,9 @@ _MAX_DRAW_FACTOR = 8
 # Near-collinear winners (`_complete_line`): scatter eigenvalue ratio, points
 # spread along the line, other matches tried, completions grown.
 _LINE_MODELS = ("homography", "affine")
+# The maps between two images (2-D transfer errors on [src | dst] rows):
+# their widened search is checked by the likelihood (`_map_loglik`).
+_PLANE_MAPS = ("homography", "affine", "partial_affine")
 _LINE_RATIO = 0.05
 _LINE_SPREAD = 6
 _LINE_OTHERS = 64
@@ -794,7 +797,7 @@ def _widen(
         return best
     score = _consensus(out.r2, t2)
     if (
-        lm.name not in _EPIPOLAR
+        lm.name in _PLANE_MAPS
         and not score > best.score
         and not _map_loglik(out.r2, pts, t2) > _map_loglik(best.r2, pts, t2)
     ):
