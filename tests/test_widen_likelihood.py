@@ -107,3 +107,24 @@ def test_eiffel_is_decided_by_the_likelihood(monkeypatch: pytest.MonkeyPatch) ->
     H, _ = so.find_homography(src, dst, 8, 3.0, random_state=0)
     assert seen  # the conflict arose
     assert _transfer_rms(H, gt_src, gt_dst) > 4.0
+
+
+def test_only_the_two_image_maps_take_the_likelihood(monkeypatch: pytest.MonkeyPatch) -> None:
+    # The likelihood reads [src | dst] rows and 2-D residuals: PnP's and the
+    # 3-D models' rows are other things, and their widened search goes without it.
+    def refuse(*args, **kwargs):
+        raise AssertionError("_map_loglik called")
+
+    monkeypatch.setattr(ef, "_map_loglik", refuse)
+    rng = np.random.default_rng(0)
+    P = rng.uniform(-1, 1, (80, 3))
+    A = np.c_[np.eye(3) + rng.normal(0, 0.2, (3, 3)), [0.3, -0.2, 0.1]]
+    Q = P @ A[:, :3].T + A[:, 3] + rng.normal(0, 0.01, (80, 3))
+    Q[:30] = rng.uniform(-2, 2, (30, 3))
+    assert so.estimate_affine_3d(P, Q, ransacThreshold=0.03)[0] == 1
+    X = rng.uniform(-1, 1, (80, 3)) + [0, 0, 5]
+    K = np.array([[800.0, 0, 320], [0, 800, 240], [0, 0, 1]])
+    q = X @ K.T
+    x = q[:, :2] / q[:, 2:] + rng.normal(0, 0.5, (80, 2))
+    x[:30] = rng.uniform(0, 640, (30, 2))
+    assert so.solve_pnp_ransac(X, x, K, None, reprojectionError=3.0)[0]
