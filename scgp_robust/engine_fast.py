@@ -943,10 +943,12 @@ def _complete_uncertain(
     pseudo-inverse without ``H``'s own direction, which changes no mapped
     point, is ``(JᵀJ + ĥĥᵀ)⁻¹`` on the rest), and the prediction's variance
     at a match is its own Jacobian through it (Hartley and Zisserman,
-    ch. 5). Matches outside the threshold within ``_UNCERTAIN_SDS``
-    standard deviations of it (at most ``_UNCERTAIN_TRIED``, least
-    surprising first) are each added to the inliers and refitted; a
-    refit replaces the winner only when its consensus is larger, then is
+    ch. 5). Matches outside the threshold where that deviation exceeds
+    the noise scale (extrapolation) and within ``_UNCERTAIN_SDS`` of them
+    (at most ``_UNCERTAIN_TRIED``, least surprising first) are each added
+    to the inliers and refitted; a refit that explains its match replaces
+    the winner only when its consensus is larger than the winner's and than
+    that of the winner's own inliers refitted at the threshold, then is
     grown, polished and widened as the winner was. ExtremeZoom at 1 px:
     the band's 13 matches, 3.7 px from the annotation, against 14 with the
     far match, 1.06 px.
@@ -970,10 +972,18 @@ def _complete_uncertain(
     Z = np.linalg.solve(L, Jo.T)
     sd = sigma * np.sqrt((Z * Z).sum(axis=0).reshape(-1, 2).sum(axis=1))
     excess = np.sqrt(best.r2[out]) - math.sqrt(t2)
-    near = np.flatnonzero((sd > 0) & (excess <= _UNCERTAIN_SDS * sd))
+    # Only where the prediction is less certain than a measurement
+    # (extrapolation): inside the inliers' span a match just past the
+    # threshold is noise, not a model that could not reach it.
+    near = np.flatnonzero((sd > sigma) & (excess <= _UNCERTAIN_SDS * sd))
     if near.shape[0] == 0:
         return best
     near = near[np.argsort(excess[near] / sd[near], kind="stable")][:_UNCERTAIN_TRIED]
+    # A candidate must also beat the winner's own inliers refitted at the
+    # threshold: after the widened search the winner's consensus there is
+    # not the most its inliers give, and beating it says nothing of the match.
+    base_r2 = _refit_reselect(lm, pts, best.params, t2, best.r2)[1]
+    to_beat = max(best.score, _consensus(base_r2, t2))
     grown = best
     for j in out[near]:
         mask = best.r2 <= t2
@@ -986,8 +996,9 @@ def _complete_uncertain(
             continue  # only a refit that explains the match is worth growing
         params, r2, _ = _refit_reselect(lm, pts, params, t2, r2)
         score = _consensus(r2, t2)
-        if score > grown.score:
+        if score > to_beat:
             grown = _local_optimize(lm, pts, _Best(score, params, r2), t2, rng)
+            to_beat = grown.score
     if grown is best:
         return best
     return _widen(lm, pts, _polish(lm, pts, grown, t2), t2, rng)

@@ -1705,11 +1705,12 @@ bool h_prediction_rows(const double* h, const Pts& P, int64_t i, double J[18]) {
 
 // `_complete_uncertain`: matches outside the threshold where the winning
 // homography only extrapolates (its first-order prediction deviation there,
-// from the inliers' Jacobian and noise scale, leaves their residual within
-// uncertain_sds deviations past the threshold) are each added to the
-// inliers and refitted, least surprising first (at most uncertain_tried); a
-// refit replaces the winner only when its consensus is larger (then grown,
-// polished and widened as the winner was).
+// from the inliers' Jacobian and noise scale, exceeds the noise scale and
+// leaves their residual within uncertain_sds deviations past the threshold)
+// are each added to the inliers and refitted, least surprising first (at
+// most uncertain_tried); a refit that explains its match replaces the winner
+// only when its consensus is larger than the winner's and than its inliers'
+// own refit (then grown, polished and widened as the winner was).
 Best complete_uncertain(const Pts& pts, const Pts& spec, const Config& cfg, Rng& rng,
                         const Loop<HModel>& loop, const Best& best) {
     const double t2 = cfg.t2;
@@ -1788,15 +1789,24 @@ Best complete_uncertain(const Pts& pts, const Pts& spec, const Config& cfg, Rng&
         }
         const double sd = sigma * std::sqrt(q);
         const double excess = std::sqrt(best.r2[j]) - t;
-        if (sd > 0 && excess <= cfg.uncertain_sds * sd) near.push_back({excess / sd, j});
+        // Only where the prediction is less certain than a measurement
+        // (extrapolation): inside the inliers' span a match just past the
+        // threshold is noise, not a model that could not reach it.
+        if (sd > sigma && excess <= cfg.uncertain_sds * sd) near.push_back({excess / sd, j});
     }
     if (near.empty()) return best;
     std::stable_sort(near.begin(), near.end(),
                      [](const auto& a, const auto& b) { return a.first < b.first; });
     if (static_cast<int64_t>(near.size()) > cfg.uncertain_tried) near.resize(cfg.uncertain_tried);
+    // A candidate must also beat the winner's own inliers refitted at the
+    // threshold: after the widened search the winner's consensus there is
+    // not the most its inliers give, and beating it says nothing of the match.
+    Vec9 base = best.params;
+    std::vector<double> r2 = best.r2;
+    loop.refit_reselect(base, r2, t2);
+    double to_beat = std::max(best.score, loop.score(r2));
     Best grown = best;
     bool changed = false;
-    std::vector<double> r2(pts.n);
     for (const auto& [z, j] : near) {
         std::vector<int64_t> sel = inl;
         sel.insert(std::lower_bound(sel.begin(), sel.end(), j), j);
@@ -1807,13 +1817,14 @@ Best complete_uncertain(const Pts& pts, const Pts& spec, const Config& cfg, Rng&
         HModel::sq_all(params.data(), pts, r2.data());
         loop.refit_reselect(params, r2, t2);
         const double s = loop.score(r2);
-        if (s > grown.score) {
+        if (s > to_beat) {
             Best cand;
             cand.valid = true;
             cand.score = s;
             cand.params = params;
             cand.r2 = r2;
             grown = loop.local_optimize(cand);
+            to_beat = grown.score;
             changed = true;
         }
     }
