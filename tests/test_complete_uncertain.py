@@ -9,15 +9,14 @@ the winner's own prediction there is that uncertain.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
+from _real_pairs import REAL_PAIRS, load_pair, transfer_rms
 
 from scgp_robust import engine_fast as ef
 from scgp_robust import opencv as so
 
-_REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real-pairs"
 _H = np.array([[1.1, 0.1, 0.05], [-0.05, 0.95, 0.02], [0.3, -0.2, 1.0]])
 _LM = ef._LEAN_MODELS["homography"]
 _T2 = 0.01**2  # threshold 0.01 in the working frame's units; noise 0.003
@@ -99,13 +98,7 @@ def test_spread_inliers_pin_the_map_down_and_nothing_is_retried() -> None:
     assert ef._complete_uncertain(_LM, pts, best, _T2, np.random.default_rng(0)) is best
 
 
-def _extreme_zoom():
-    rows = np.loadtxt(_REAL / "homogr" / "ExtremeZoom_pts.txt")
-    putative, truth = rows[rows[:, 6] == 0], rows[rows[:, 6] == 1]
-    return putative[:, 0:2], putative[:, 3:5], truth[:, 0:2], truth[:, 3:5]
-
-
-@pytest.mark.skipif(not (_REAL / "homogr").is_dir(), reason="real pairs not available")
+@pytest.mark.skipif(not REAL_PAIRS.is_dir(), reason="real pairs not available")
 @pytest.mark.parametrize("native", [True, False])
 @pytest.mark.parametrize("seed", [2, 3])
 def test_extreme_zoom_at_one_pixel_keeps_the_far_match(
@@ -116,9 +109,8 @@ def test_extreme_zoom_at_one_pixel_keeps_the_far_match(
     # annotation) on these seeds; with the far match the map is 1.06 px off.
     if not native:
         monkeypatch.setenv("SCGP_ROBUST_NATIVE", "0")
-    src, dst, gt_src, gt_dst = _extreme_zoom()
+    src, dst, gt_src, gt_dst = load_pair("homogr", "ExtremeZoom")
     perm = np.random.default_rng(seed).permutation(len(src))
     H, mask = so.find_homography(src[perm], dst[perm], 8, 1.0, random_state=seed)
     assert int(mask.sum()) == 14
-    err = np.sqrt(np.mean(np.sum((_map(H, gt_src) - gt_dst) ** 2, axis=1)))
-    assert err < 1.5
+    assert transfer_rms(H, gt_src, gt_dst) < 1.5

@@ -9,16 +9,14 @@ it explains the data better.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
+from _real_pairs import REAL_PAIRS, load_pair, transfer_rms
 
 from scgp_robust import engine_fast as ef
 from scgp_robust import opencv as so
 from scgp_robust.models._linalg import mixture_loglik, mixture_noise
-
-_REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real-pairs"
 
 
 @pytest.mark.parametrize("radial", [True, False])
@@ -61,18 +59,7 @@ def test_tighter_map_of_the_same_matches_is_more_likely() -> None:
     assert ef._map_loglik(tight, pts, 1e-4) > ef._map_loglik(loose, pts, 1e-4)
 
 
-def _eiffel():
-    rows = np.loadtxt(_REAL / "homogr" / "Eiffel_pts.txt")
-    putative, truth = rows[rows[:, 6] == 0], rows[rows[:, 6] == 1]
-    return putative[:, 0:2], putative[:, 3:5], truth[:, 0:2], truth[:, 3:5]
-
-
-def _transfer_rms(H: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-    q = np.c_[a, np.ones(len(a))] @ H.T
-    return float(np.sqrt(np.mean(np.sum((q[:, :2] / q[:, 2:] - b) ** 2, axis=1))))
-
-
-@pytest.mark.skipif(not (_REAL / "homogr").is_dir(), reason="real pairs not available")
+@pytest.mark.skipif(not REAL_PAIRS.is_dir(), reason="real pairs not available")
 @pytest.mark.parametrize("native", [True, False])
 @pytest.mark.parametrize("threshold", [2.0, 3.0, 5.0])
 def test_eiffel_keeps_the_facade_at_loose_thresholds(
@@ -85,12 +72,12 @@ def test_eiffel_keeps_the_facade_at_loose_thresholds(
     # annotation; the facade's map is within 2 px of it.
     if not native:
         monkeypatch.setenv("SCGP_ROBUST_NATIVE", "0")
-    src, dst, gt_src, gt_dst = _eiffel()
+    src, dst, gt_src, gt_dst = load_pair("homogr", "Eiffel")
     H, _ = so.find_homography(src, dst, 8, threshold, random_state=0)
-    assert _transfer_rms(H, gt_src, gt_dst) < 2.0
+    assert transfer_rms(H, gt_src, gt_dst) < 2.0
 
 
-@pytest.mark.skipif(not (_REAL / "homogr").is_dir(), reason="real pairs not available")
+@pytest.mark.skipif(not REAL_PAIRS.is_dir(), reason="real pairs not available")
 def test_eiffel_is_decided_by_the_likelihood(monkeypatch: pytest.MonkeyPatch) -> None:
     # The same fit with the likelihood always preferring the widened map:
     # the between-structures map of before comes back.
@@ -103,10 +90,10 @@ def test_eiffel_is_decided_by_the_likelihood(monkeypatch: pytest.MonkeyPatch) ->
         return math.inf if len(seen) % 2 == 1 else -math.inf  # called (widened, winner)
 
     monkeypatch.setattr(ef, "_map_loglik", favour_widened)
-    src, dst, gt_src, gt_dst = _eiffel()
+    src, dst, gt_src, gt_dst = load_pair("homogr", "Eiffel")
     H, _ = so.find_homography(src, dst, 8, 3.0, random_state=0)
     assert seen  # the conflict arose
-    assert _transfer_rms(H, gt_src, gt_dst) > 4.0
+    assert transfer_rms(H, gt_src, gt_dst) > 4.0
 
 
 def test_only_the_two_image_maps_take_the_likelihood(monkeypatch: pytest.MonkeyPatch) -> None:

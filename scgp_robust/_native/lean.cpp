@@ -483,22 +483,14 @@ void jacobi(double* A, double* ev, double* V) {
 // rounding level. A second vector, kept orthogonal to the first, estimates
 // the next eigenvalue: false when it is at rounding level too (the points do
 // not determine the model), the test the Jacobi fallback makes exactly.
-bool smallest_eigvec9(const double* M, double* out) {
-    double L[81];
-    double dmax = 0;
-    for (int i = 0; i < 9; ++i) dmax = std::max(dmax, M[i * 9 + i]);
-    if (!(dmax > 0) || !std::isfinite(dmax)) return false;
-    const double shift = 1e-12 * dmax;
-    for (int i = 0; i < 81; ++i) L[i] = M[i];
-    for (int i = 0; i < 9; ++i) L[i * 9 + i] += shift;
-    bool ok = true;
-    for (int j = 0; j < 9 && ok; ++j) {
+// Cholesky factorization in place of a symmetric 9x9 matrix (row-major):
+// the lower triangle becomes L (the upper one is left as it was); false at
+// a pivot that is not positive.
+bool cholesky9(double* L) {
+    for (int j = 0; j < 9; ++j) {
         double d = L[j * 9 + j];
         for (int k = 0; k < j; ++k) d -= L[j * 9 + k] * L[j * 9 + k];
-        if (!(d > 0)) {
-            ok = false;
-            break;
-        }
+        if (!(d > 0)) return false;
         d = std::sqrt(d);
         L[j * 9 + j] = d;
         for (int i = j + 1; i < 9; ++i) {
@@ -507,6 +499,18 @@ bool smallest_eigvec9(const double* M, double* out) {
             L[i * 9 + j] = s / d;
         }
     }
+    return true;
+}
+
+bool smallest_eigvec9(const double* M, double* out) {
+    double L[81];
+    double dmax = 0;
+    for (int i = 0; i < 9; ++i) dmax = std::max(dmax, M[i * 9 + i]);
+    if (!(dmax > 0) || !std::isfinite(dmax)) return false;
+    const double shift = 1e-12 * dmax;
+    for (int i = 0; i < 81; ++i) L[i] = M[i];
+    for (int i = 0; i < 9; ++i) L[i * 9 + i] += shift;
+    bool ok = cholesky9(L);
     auto solve = [&L](double* x) {  // x <- (L L^T)^-1 x
         for (int i = 0; i < 9; ++i) {
             double s = x[i];
@@ -1684,15 +1688,25 @@ Best complete_line(const Pts& pts, const Pts& spec, const Config& cfg, Rng& rng,
     return widen<HModel>(pts, spec, cfg, rng, loop.polish(grown));
 }
 
-// `_h_prediction_rows`: the Jacobian (2 x 9, row-major) of the mapped point
-// H(x) of match i in H's entries; false behind the camera.
-bool h_prediction_rows(const double* h, const Pts& P, int64_t i, double J[18]) {
+// Match i mapped by H: (u, v) and p = (x, y, 1) / w; false behind the camera.
+inline bool h_map_point(const double* h, const Pts& P, int64_t i, double p[3], double& u, double& v) {
     const double x = P.x[i], y = P.y[i];
     const double w = h[6] * x + h[7] * y + h[8];
     if (!(w > 0)) return false;
     const double iw = 1.0 / w;
-    const double u = (h[0] * x + h[1] * y + h[2]) * iw, v = (h[3] * x + h[4] * y + h[5]) * iw;
-    const double xw[3] = {x * iw, y * iw, iw};
+    u = (h[0] * x + h[1] * y + h[2]) * iw;
+    v = (h[3] * x + h[4] * y + h[5]) * iw;
+    p[0] = x * iw;
+    p[1] = y * iw;
+    p[2] = iw;
+    return true;
+}
+
+// `_h_prediction_rows`: the Jacobian (2 x 9, row-major) of the mapped point
+// H(x) of match i in H's entries; false behind the camera.
+bool h_prediction_rows(const double* h, const Pts& P, int64_t i, double J[18]) {
+    double xw[3], u, v;
+    if (!h_map_point(h, P, i, xw, u, v)) return false;
     for (int k = 0; k < 18; ++k) J[k] = 0.0;
     for (int k = 0; k < 3; ++k) {
         J[k] = xw[k];
@@ -1733,12 +1747,8 @@ Best complete_uncertain(const Pts& pts, const Pts& spec, const Config& cfg, Rng&
     // with Z = Σ p pᵀ, Zu = Σ u p pᵀ, Zv = Σ v p pᵀ, Zr = Σ (u² + v²) p pᵀ.
     double Z[4][9] = {};
     for (int64_t i : inl) {
-        const double x = pts.x[i], y = pts.y[i];
-        const double w = h[6] * x + h[7] * y + h[8];
-        if (!(w > 0)) return best;
-        const double iw = 1.0 / w;
-        const double u = (h[0] * x + h[1] * y + h[2]) * iw, v = (h[3] * x + h[4] * y + h[5]) * iw;
-        const double p[3] = {x * iw, y * iw, iw};
+        double p[3], u, v;
+        if (!h_map_point(h, pts, i, p, u, v)) return best;
         const double c[4] = {1.0, u, v, u * u + v * v};
         for (int a = 0; a < 3; ++a)
             for (int b = a; b < 3; ++b) {
@@ -1760,19 +1770,10 @@ Best complete_uncertain(const Pts& pts, const Pts& spec, const Config& cfg, Rng&
             A[(6 + a) * 9 + 3 + b] -= Z[2][e];
             A[(6 + a) * 9 + 6 + b] += Z[3][e];
         }
-    double L[81] = {0};
-    for (int j = 0; j < 9; ++j) {
-        double d = A[j * 9 + j];
-        for (int k = 0; k < j; ++k) d -= L[j * 9 + k] * L[j * 9 + k];
-        if (!(d > 0) || !std::isfinite(d)) return best;
-        d = std::sqrt(d);
-        L[j * 9 + j] = d;
-        for (int i = j + 1; i < 9; ++i) {
-            double s = A[i * 9 + j];
-            for (int k = 0; k < j; ++k) s -= L[i * 9 + k] * L[j * 9 + k];
-            L[i * 9 + j] = s / d;
-        }
-    }
+    for (int a = 0; a < 9; ++a)
+        if (!std::isfinite(A[a * 9 + a])) return best;
+    double* L = A;  // factorized in place
+    if (!cholesky9(L)) return best;
     const double t = std::sqrt(t2);
     std::vector<std::pair<double, int64_t>> near;  // (excess over deviation, match)
     for (int64_t j : out) {
