@@ -1675,12 +1675,7 @@ Best complete_line(const Pts& pts, const Pts& spec, const Config& cfg, Rng& rng,
         loop.refit_reselect(params, r2, t2);
         const double s = loop.score(r2);
         if (s > grown.score) {
-            Best cand;
-            cand.valid = true;
-            cand.score = s;
-            cand.params = params;
-            cand.r2 = r2;
-            grown = loop.local_optimize(cand);
+            grown = loop.local_optimize(Best{s, params, r2, true});
             changed = true;
         }
     }
@@ -1819,12 +1814,7 @@ Best complete_uncertain(const Pts& pts, const Pts& spec, const Config& cfg, Rng&
         loop.refit_reselect(params, r2, t2);
         const double s = loop.score(r2);
         if (s > to_beat) {
-            Best cand;
-            cand.valid = true;
-            cand.score = s;
-            cand.params = params;
-            cand.r2 = r2;
-            grown = loop.local_optimize(cand);
+            grown = loop.local_optimize(Best{s, params, r2, true});
             to_beat = grown.score;
             changed = true;
         }
@@ -2366,12 +2356,7 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
                 loop.refit_reselect(start, r2, t2);
                 const double s = loop.score(r2);
                 if (!best.valid || s > best.score) {
-                    Best cand;
-                    cand.valid = true;
-                    cand.score = s;
-                    cand.params = start;
-                    cand.r2 = r2;
-                    best = loop.local_optimize(cand);
+                    best = loop.local_optimize(Best{s, start, r2, true});
                 }
             }
         }
