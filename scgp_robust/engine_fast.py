@@ -280,6 +280,8 @@ _LINE_MODELS = ("homography", "affine")
 # The maps between two images (2-D transfer errors on [src | dst] rows):
 # their widened search is checked by the likelihood (`_map_loglik`).
 _PLANE_MAPS = ("homography", "affine", "partial_affine")
+# Samples of the inliers drawn to see how many give a model (`_inlier_validity`).
+_VALIDITY_SAMPLES = 64
 _LINE_RATIO = 0.05
 _LINE_SPREAD = 6
 _LINE_OTHERS = 64
@@ -1004,17 +1006,41 @@ def _complete_uncertain(
     return _widen(lm, pts, _polish(lm, pts, grown, t2), t2, rng)
 
 
-def _samples_needed(count: int, n: int, m: int, log_miss: float) -> float:
-    """RANSAC's bound: samples for ``1 - exp(log_miss)`` confidence of one all-inlier sample."""
+def _samples_needed(count: int, n: int, m: int, log_miss: float, validity: float = 1.0) -> float:
+    """RANSAC's bound: samples for ``1 - exp(log_miss)`` confidence of one all-inlier sample.
+
+    ``validity`` is the share of all-inlier samples that give a hypothesis
+    (`_inlier_validity`).
+    """
     if count <= 0:
         return math.inf
     eps = min(count / n, 1.0)
-    p = eps**m
+    p = eps**m * validity
     if p >= 1.0:
         return 1.0
     if p <= 0.0:
         return math.inf
     return log_miss / math.log1p(-p)
+
+
+def _inlier_validity(lm: _LeanModel, pts: _Points, r2: np.ndarray, t2: float) -> float:
+    """Share of minimal samples of the inliers that give a hypothesis (at least 1 / 64).
+
+    RANSAC's bound counts a draw of inliers only as a chance to find the
+    model; a sample of true inliers can still fail the minimal solver's
+    tests (duplicated matches, inliers bunched on a band, where the
+    orientation test fails on noise). ``_VALIDITY_SAMPLES`` (64) samples of
+    the inliers, from a generator of their own seeded by the inlier count
+    (the loop's stream is not touched).
+    """
+    inl = np.flatnonzero(r2 <= t2)
+    m = lm.min_samples
+    if inl.shape[0] < m or _VALIDITY_SAMPLES <= 0:
+        return 1.0
+    local = np.random.default_rng(inl.shape[0])
+    idx = inl[_distinct_in_pools(local, np.full(_VALIDITY_SAMPLES, inl.shape[0]), m)]
+    given = lm.minimal(pts.cols[:, idx]).shape[0]
+    return max(given, 1) / _VALIDITY_SAMPLES
 
 
 def _parallax_fundamental(
@@ -1449,6 +1475,7 @@ def _native_config(
             "line_grown": _LINE_GROWN,
             "uncertain_sds": _UNCERTAIN_SDS,
             "uncertain_tried": _UNCERTAIN_TRIED,
+            "validity_samples": _VALIDITY_SAMPLES,
             "f_polish_steps": _F_POLISH_STEPS,
             "f_polish_tol": _F_POLISH_TOL,
         }
@@ -1921,6 +1948,10 @@ def _lean_scgp_in_frame(
         need = _samples_needed(count, n, m, log_miss)
         # RANSAC's bound is for uniform samples: the guided ones do not count.
         uniform = drawn - n_guided
+        if uniform >= need and lm.name in _PLANE_MAPS:
+            # ... and for samples of inliers that give a model (checked only
+            # when the bound is met: samples of spread inliers all do).
+            need = _samples_needed(count, n, m, log_miss, _inlier_validity(lm, pts, best.r2, t2))
         if uniform >= need:
             break
         if not prior_done and count < _HARD_SHARE * n:

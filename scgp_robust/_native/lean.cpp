@@ -1270,6 +1270,7 @@ struct Config {
     int64_t line_spread, line_others, line_grown;
     double uncertain_sds;  // `_complete_uncertain`: deviations past the threshold, matches tried
     int64_t uncertain_tried;
+    int64_t validity_samples;  // `_inlier_validity`: samples of the inliers
     int f_polish_steps;  // F's last polish: Levenberg-Marquardt steps and tolerance
     double f_polish_tol;
     epolish::SearchConfig search;  // E only: the final five-point search (rounds 0: none)
@@ -1977,13 +1978,34 @@ std::vector<int64_t> spectral_selection(const std::vector<double>& u, const std:
     return cols;
 }
 
-double samples_needed(int64_t count, int64_t n, int m, double log_miss) {
+double samples_needed(int64_t count, int64_t n, int m, double log_miss, double validity = 1.0) {
     if (count <= 0) return kInf;
     const double eps = std::min(static_cast<double>(count) / n, 1.0);
-    const double p = std::pow(eps, m);
+    const double p = std::pow(eps, m) * validity;
     if (p >= 1.0) return 1.0;
     if (p <= 0.0) return kInf;
     return log_miss / std::log1p(-p);
+}
+
+// `_inlier_validity`: the share of validity_samples minimal samples of the
+// inliers that give a hypothesis (at least one), from a generator of their
+// own seeded by the inlier count (the loop's stream is not touched).
+template <class Model>
+double inlier_validity(const Pts& pts, const std::vector<double>& r2, const Config& cfg) {
+    std::vector<int64_t> inl = where_le(r2, cfg.t2);
+    constexpr int m = Model::m;
+    const int64_t k = static_cast<int64_t>(inl.size());
+    if (k < m || cfg.validity_samples <= 0) return 1.0;
+    Rng local(static_cast<uint64_t>(k));
+    Vec9 sols[Model::solutions];
+    int64_t id[8];
+    int64_t given = 0;
+    for (int64_t r = 0; r < cfg.validity_samples; ++r) {
+        distinct(local, k, m, id);
+        for (int j = 0; j < m; ++j) id[j] = inl[id[j]];
+        given += Model::minimal(pts, id, sols, cfg.degeneracy_tol) > 0;
+    }
+    return static_cast<double>(std::max<int64_t>(given, 1)) / static_cast<double>(cfg.validity_samples);
 }
 
 std::vector<int64_t> pool_sizes(int64_t n, int m, int64_t total) {
@@ -2367,9 +2389,15 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
         }
         int64_t count = 0;
         for (double e : best.r2) count += e <= t2;
-        const double need = samples_needed(count, pts.n, m, cfg.log_miss);
+        double need = samples_needed(count, pts.n, m, cfg.log_miss);
         // RANSAC's bound is for uniform samples: the guided ones do not count.
         const int64_t uniform = drawn - n_guided;
+        if constexpr (std::is_same_v<Model, HModel>) {
+            // ... and for samples of inliers that give a model (checked only
+            // when the bound is met: samples of spread inliers all do).
+            if (uniform >= need)
+                need = samples_needed(count, pts.n, m, cfg.log_miss, inlier_validity<Model>(pts, best.r2, cfg));
+        }
         if (uniform >= need) break;
         if (!prior_done && count < cfg.hard_share * pts.n) {
             // A hard problem: one round progressive along the caller's
@@ -2489,6 +2517,7 @@ Config parse_config(const py::dict& c) {
     cfg.line_grown = c["line_grown"].cast<int64_t>();
     cfg.uncertain_sds = c["uncertain_sds"].cast<double>();
     cfg.uncertain_tried = c["uncertain_tried"].cast<int64_t>();
+    cfg.validity_samples = c["validity_samples"].cast<int64_t>();
     cfg.f_polish_steps = c["f_polish_steps"].cast<int>();
     cfg.f_polish_tol = c["f_polish_tol"].cast<double>();
     if (c.contains("search_rounds")) {
