@@ -277,15 +277,16 @@ _MAX_DRAW_FACTOR = 8
 # Near-collinear winners (`_complete_line`): scatter eigenvalue ratio, points
 # spread along the line, other matches tried, completions grown.
 _LINE_MODELS = ("homography", "affine")
-# The maps between two images (2-D transfer errors on [src | dst] rows):
-# their widened search is checked by the likelihood (`_map_loglik`).
-_PLANE_MAPS = ("homography", "affine", "partial_affine")
-# Samples of the inliers drawn to see how many give a model (`_inlier_validity`).
-_VALIDITY_SAMPLES = 64
 _LINE_RATIO = 0.05
 _LINE_SPREAD = 6
 _LINE_OTHERS = 64
 _LINE_GROWN = 3
+# The maps between two images (2-D transfer errors on [src | dst] rows):
+# their widened search is checked by the likelihood (`_map_loglik`), and
+# their RANSAC bound by the share of inlier samples giving a model.
+_PLANE_MAPS = ("homography", "affine", "partial_affine")
+# Samples of the inliers drawn to see how many give a model (`_inlier_validity`).
+_VALIDITY_SAMPLES = 64
 # Matches the winner extrapolates to (`_complete_uncertain`): a match outside
 # the threshold is retried when its residual is within the threshold plus
 # this many standard deviations of the winner's prediction there; at most
