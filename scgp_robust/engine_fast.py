@@ -242,8 +242,11 @@ _WIDEN_F_MAX = 2.0
 _NOISE_WINDOW = 5.0
 _NOISE_EM_STEPS = 20
 # EM steps of the maps' likelihood (`_map_loglik`): on homogr half the fits
-# converge within 10 steps, nine in ten within 40.
+# converge within 10 steps, nine in ten within 40. Above _LOGLIK_POINTS
+# matches it is taken over every k-th one (the same for both maps compared):
+# at 10^4 matches the whole set cost 3 ms a call.
 _LOGLIK_EM_STEPS = 100
+_LOGLIK_POINTS = 2048
 # Inner fits of the widened local optimization: the fit on every widened
 # inlier, and for F one random subset too (it moved kusvod2's failures at
 # 0.75 px from 0.137 to 0.113; for the homographies it changed no result
@@ -812,10 +815,14 @@ def _map_loglik(r2: np.ndarray, pts: _Points, t2: float) -> float:
     """MLESAC's log-likelihood of a map's squared transfer errors ``r2`` (`mixture_loglik`).
 
     Gaussian inliers of the scale EM fits, outliers uniform over the
-    destination points' bounding box; -inf without a fit.
+    destination points' bounding box; over every k-th match above
+    ``_LOGLIK_POINTS`` of them; -inf without a fit.
     """
     ext = pts.data[:, 2:4].max(axis=0) - pts.data[:, 2:4].min(axis=0)
-    ll = mixture_loglik(r2, float(ext[0] * ext[1]) / math.pi, True, 0.25 * t2, _LOGLIK_EM_STEPS)
+    step = -(-r2.shape[0] // _LOGLIK_POINTS)
+    ll = mixture_loglik(
+        r2[::step], float(ext[0] * ext[1]) / math.pi, True, 0.25 * t2, _LOGLIK_EM_STEPS
+    )
     return -math.inf if ll is None else ll
 
 
@@ -1461,6 +1468,7 @@ def _native_config(
             "widen_f_max": _WIDEN_F_MAX,
             "noise_window": _NOISE_WINDOW,
             "loglik_em_steps": _LOGLIK_EM_STEPS,
+            "loglik_points": _LOGLIK_POINTS,
             "noise_em_steps": _NOISE_EM_STEPS,
             "widen_inner": _WIDEN_INNER.get(name, 1),
             "hard_share": _HARD_SHARE,

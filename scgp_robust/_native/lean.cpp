@@ -1260,7 +1260,7 @@ struct Config {
     int64_t polish_steps;
     double widen_maps, widen_sigmas, widen_f_max, noise_window;
     int64_t noise_em_steps, widen_inner;
-    int64_t loglik_em_steps;  // `_map_loglik`'s EM steps
+    int64_t loglik_em_steps, loglik_points;  // `_map_loglik`: EM steps, matches at most
     double hard_share;
     int64_t round_growth;
     int64_t parallax_h_samples, parallax_pairs;
@@ -1491,8 +1491,14 @@ double map_loglik(const std::vector<double>& r2, const Pts& pts, const Config& c
         v0 = std::min(v0, pts.v[i]);
         v1 = std::max(v1, pts.v[i]);
     }
+    // Above loglik_points matches, every k-th one (the same for both maps).
+    const int64_t step = (pts.n + cfg.loglik_points - 1) / std::max<int64_t>(cfg.loglik_points, 1);
+    std::vector<double> sub;
+    if (step > 1)
+        for (int64_t i = 0; i < pts.n; i += step) sub.push_back(r2[i]);
     double ll;
-    if (!mixture_loglik(r2, (u1 - u0) * (v1 - v0) / M_PI, true, 0.25 * cfg.t2, cfg.loglik_em_steps, ll))
+    if (!mixture_loglik(step > 1 ? sub : r2, (u1 - u0) * (v1 - v0) / M_PI, true, 0.25 * cfg.t2,
+                        cfg.loglik_em_steps, ll))
         return -kInf;
     return ll;
 }
@@ -1698,21 +1704,6 @@ inline bool h_map_point(const double* h, const Pts& P, int64_t i, double p[3], d
     return true;
 }
 
-// `_h_prediction_rows`: the Jacobian (2 x 9, row-major) of the mapped point
-// H(x) of match i in H's entries; false behind the camera.
-bool h_prediction_rows(const double* h, const Pts& P, int64_t i, double J[18]) {
-    double xw[3], u, v;
-    if (!h_map_point(h, P, i, xw, u, v)) return false;
-    for (int k = 0; k < 18; ++k) J[k] = 0.0;
-    for (int k = 0; k < 3; ++k) {
-        J[k] = xw[k];
-        J[9 + 3 + k] = xw[k];
-        J[6 + k] = -u * xw[k];
-        J[9 + 6 + k] = -v * xw[k];
-    }
-    return true;
-}
-
 // `_complete_uncertain`: matches outside the threshold where the winning
 // homography only extrapolates (its first-order prediction deviation there,
 // from the inliers' Jacobian and noise scale, exceeds the noise scale and
@@ -1752,7 +1743,7 @@ Best complete_uncertain(const Pts& pts, const Pts& spec, const Config& cfg, Rng&
                 for (int k = 0; k < 4; ++k) Z[k][a * 3 + b] += c[k] * pp;
             }
     }
-    double A[81], J[18];
+    double A[81];
     for (int a = 0; a < 9; ++a)
         for (int b = 0; b < 9; ++b) A[a * 9 + b] = h[a] * hs * h[b] * hs;
     for (int a = 0; a < 3; ++a)
@@ -1770,21 +1761,49 @@ Best complete_uncertain(const Pts& pts, const Pts& spec, const Config& cfg, Rng&
         if (!std::isfinite(A[a * 9 + a])) return best;
     double* L = A;  // factorized in place
     if (!cholesky9(L)) return best;
+    // C = (JᵀJ + ĥĥᵀ)⁻¹ = L⁻ᵀ L⁻¹. A match's rows [p, 0, -u p] and
+    // [0, p, -v p] give j C jᵀ = pᵀ (C00 + C11) p - 2u pᵀ C02 p - 2v pᵀ C12 p
+    // + (u² + v²) pᵀ C22 p with Cab C's 3 x 3 blocks: four 3 x 3 quadratic
+    // forms a match, with no chain of dependent steps (two triangular solves
+    // a match were a millisecond at 5000 outliers).
+    double Li[81] = {0};
+    for (int j = 0; j < 9; ++j) {
+        Li[j * 9 + j] = 1.0 / L[j * 9 + j];
+        for (int i = j + 1; i < 9; ++i) {
+            double acc = 0;
+            for (int k = j; k < i; ++k) acc += L[i * 9 + k] * Li[k * 9 + j];
+            Li[i * 9 + j] = -acc / L[i * 9 + i];
+        }
+    }
+    double C[81];
+    for (int a = 0; a < 9; ++a)
+        for (int b = 0; b < 9; ++b) {
+            double acc = 0;
+            for (int k = std::max(a, b); k < 9; ++k) acc += Li[k * 9 + a] * Li[k * 9 + b];
+            C[a * 9 + b] = acc;
+        }
+    double Q[4][9];  // C00 + C11, C02, C12, C22 (3 x 3, row-major)
+    for (int a = 0; a < 3; ++a)
+        for (int b = 0; b < 3; ++b) {
+            Q[0][a * 3 + b] = C[a * 9 + b] + C[(3 + a) * 9 + 3 + b];
+            Q[1][a * 3 + b] = C[a * 9 + 6 + b];
+            Q[2][a * 3 + b] = C[(3 + a) * 9 + 6 + b];
+            Q[3][a * 3 + b] = C[(6 + a) * 9 + 6 + b];
+        }
+    auto form = [](const double* M, const double* p) {
+        double acc = 0;
+        for (int a = 0; a < 3; ++a)
+            for (int b = 0; b < 3; ++b) acc += M[a * 3 + b] * p[a] * p[b];
+        return acc;
+    };
     const double t = std::sqrt(t2);
     std::vector<std::pair<double, int64_t>> near;  // (excess over deviation, match)
     for (int64_t j : out) {
-        if (!h_prediction_rows(h, pts, j, J)) continue;
-        double q = 0;  // |L⁻¹ Jᵀ|² over the two rows
-        for (int r = 0; r < 2; ++r) {
-            double z[9];
-            for (int i = 0; i < 9; ++i) {
-                double s = J[r * 9 + i];
-                for (int k = 0; k < i; ++k) s -= L[i * 9 + k] * z[k];
-                z[i] = s / L[i * 9 + i];
-                q += z[i] * z[i];
-            }
-        }
-        const double sd = sigma * std::sqrt(q);
+        double p[3], u, v;
+        if (!h_map_point(h, pts, j, p, u, v)) continue;
+        const double q = form(Q[0], p) - 2.0 * u * form(Q[1], p) - 2.0 * v * form(Q[2], p) +
+                         (u * u + v * v) * form(Q[3], p);
+        const double sd = sigma * std::sqrt(std::max(q, 0.0));
         const double excess = std::sqrt(best.r2[j]) - t;
         // Only where the prediction is less certain than a measurement
         // (extrapolation): inside the inliers' span a match just past the
@@ -2504,6 +2523,7 @@ Config parse_config(const py::dict& c) {
     cfg.noise_window = c["noise_window"].cast<double>();
     cfg.noise_em_steps = c["noise_em_steps"].cast<int64_t>();
     cfg.loglik_em_steps = c["loglik_em_steps"].cast<int64_t>();
+    cfg.loglik_points = c["loglik_points"].cast<int64_t>();
     cfg.widen_inner = c["widen_inner"].cast<int64_t>();
     cfg.hard_share = c["hard_share"].cast<double>();
     cfg.round_growth = c["round_growth"].cast<int64_t>();
