@@ -115,3 +115,14 @@ def test_only_the_two_image_maps_take_the_likelihood(monkeypatch: pytest.MonkeyP
     x = q[:, :2] / q[:, 2:] + rng.normal(0, 0.5, (80, 2))
     x[:30] = rng.uniform(0, 640, (30, 2))
     assert so.solve_pnp_ransac(X, x, K, None, reprojectionError=3.0)[0]
+
+
+def test_large_sets_take_the_likelihood_over_every_kth_match() -> None:
+    rng = np.random.default_rng(4)
+    n = 5000  # above _LOGLIK_POINTS (2048): every third match
+    lm = ef._LEAN_MODELS["homography"]
+    pts = lm.points(np.c_[rng.uniform(-1, 1, (n, 2)), rng.uniform(-1, 1, (n, 2))])
+    r2 = np.concatenate([np.sum(rng.normal(0, 0.003, (3000, 2)) ** 2, 1), rng.uniform(0, 1, 2000)])
+    ext = pts.data[:, 2:4].max(axis=0) - pts.data[:, 2:4].min(axis=0)
+    want = mixture_loglik(r2[::3], ext[0] * ext[1] / math.pi, True, 0.25e-4, ef._LOGLIK_EM_STEPS)
+    assert ef._map_loglik(r2, pts, 1e-4) == want
