@@ -1263,8 +1263,8 @@ def _finish(
     """The answer in the caller's units and its inliers (None without ``min_samples`` of them)."""
     if np.count_nonzero(mask) < lm.min_samples:
         return None, np.zeros(mask.shape[0], dtype=bool)
-    out = lm.to_pixels(best.params, frame)
-    if out is None or not math.isfinite(float(out.sum())):
+    out = _pixels(lm, best.params, frame)
+    if out is None:
         return None, np.zeros(mask.shape[0], dtype=bool)
     if stats is not None:
         stats.score = _kernel_score(best.r2, t2, kernel)
@@ -1588,10 +1588,18 @@ def _native_result(
     mask = r2 <= t2
     if np.count_nonzero(mask) < lm.min_samples:
         return _no_model(n)
-    px = lm.to_pixels(params, frame)
-    if px is None or not math.isfinite(float(px.sum())):
+    px = _pixels(lm, params, frame)
+    if px is None:
         return _no_model(n)
     return px, mask
+
+
+def _pixels(lm: _LeanModel, params: np.ndarray, frame: tuple[Any, ...]) -> np.ndarray | None:
+    """The working-frame ``params`` in pixels; None when the map fails or is not finite."""
+    px = lm.to_pixels(params, frame)
+    if px is None or not math.isfinite(float(px.sum())):
+        return None
+    return px
 
 
 def _record_native_stats(
@@ -1799,6 +1807,8 @@ def _lean_scgp_in_frame(
     last_ambiguity: float | None = None
     chance_share = 0.0
     drawn = n_guided = valid = n_rounds = 0
+    validity_of: _Best | None = None  # the best whose inlier validity is `validity`
+    validity = 1.0
     one_solution = lm.solutions == 1
     max_draws = _MAX_DRAW_FACTOR * max_iters
     size = first
@@ -1959,8 +1969,11 @@ def _lean_scgp_in_frame(
         uniform = drawn - n_guided
         if uniform >= need and lm.name in _PLANE_MAPS:
             # ... and for samples of inliers that give a model (checked only
-            # when the bound is met: samples of spread inliers all do).
-            need = _samples_needed(count, n, m, log_miss, _inlier_validity(lm, pts, best.r2, t2))
+            # when the bound is met: samples of spread inliers all do; once
+            # per best, whose inliers alone decide it).
+            if validity_of is not best:
+                validity_of, validity = best, _inlier_validity(lm, pts, best.r2, t2)
+            need = _samples_needed(count, n, m, log_miss, validity)
         if uniform >= need:
             break
         if not prior_done and count < _HARD_SHARE * n:
@@ -2030,8 +2043,8 @@ def _lean_scgp_in_frame(
     mask = best.r2 <= t2
     if np.count_nonzero(mask) < m:
         return _no_model(n)
-    out = lm.to_pixels(best.params, frame)
-    if out is None or not math.isfinite(float(out.sum())):
+    out = _pixels(lm, best.params, frame)
+    if out is None:
         return _no_model(n)
     return out, mask
 
@@ -2145,8 +2158,8 @@ def _fit_pairs_compiled(
     if px is None:
         # F and E (H comes mapped): E's frame is the identity, F's `_pair_frame`'s.
         frame = IDENTITY_FRAME if lm.frame is not None else _frame_matrices(*scalars)
-        px = lm.to_pixels(params, frame)
-        if px is None or not math.isfinite(float(px.sum())):
+        px = _pixels(lm, params, frame)
+        if px is None:
             return _no_model(n)
     return px, mask
 

@@ -2231,6 +2231,9 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
     Best best;
     std::vector<double> v_last;
     int64_t drawn = 0, size = cfg.first, n_guided = 0, valid = 0;
+    Vec9 validity_of{};  // the best whose inlier validity is `validity`
+    double validity = 1.0;
+    bool have_validity = false;
     // max_iters counts the samples that give a hypothesis (cv2's
     // iterations); F counts every sample. All draws are capped too.
     constexpr bool one_solution = Model::solutions == 1;
@@ -2413,9 +2416,16 @@ py::tuple run_loop(const Pts& pts, const Pts& spec, const std::vector<int64_t>* 
         const int64_t uniform = drawn - n_guided;
         if constexpr (std::is_same_v<Model, HModel>) {
             // ... and for samples of inliers that give a model (checked only
-            // when the bound is met: samples of spread inliers all do).
-            if (uniform >= need)
-                need = samples_needed(count, pts.n, m, cfg.log_miss, inlier_validity<Model>(pts, best.r2, cfg));
+            // when the bound is met: samples of spread inliers all do; once
+            // per best, whose inliers alone decide it).
+            if (uniform >= need) {
+                if (!have_validity || validity_of != best.params) {
+                    validity = inlier_validity<Model>(pts, best.r2, cfg);
+                    validity_of = best.params;
+                    have_validity = true;
+                }
+                need = samples_needed(count, pts.n, m, cfg.log_miss, validity);
+            }
         }
         if (uniform >= need) break;
         if (!prior_done && count < cfg.hard_share * pts.n) {
